@@ -1,0 +1,247 @@
+"""The batched world: E warehouses x N robots stepped together as numpy arrays."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+
+from .layouts import Layout, get_layout
+from .observe import Observer
+from .paths import N_ACTIONS, move_table
+from .tasks import Rewards, make_task
+
+STAT_NAMES = ("deliveries", "collisions", "bumps", "team_reward", "length")
+
+
+@dataclass
+class WorldConfig:
+    """Everything that defines a world: robots, map, episode length, task, observation, rewards."""
+
+    n_robots: int = 4
+    layout: "str | Layout" = "classic"
+    max_steps: int = 100
+    task: str = "delivery"
+    solver_features: bool = False
+    rewards: Rewards = field(default_factory=Rewards)
+
+
+class StepResult(NamedTuple):
+    """What `Engine.step` returns. For envs whose episode just ended, `obs` is already the first
+    observation of the next episode and `final_obs` holds the last one of the ended episode."""
+
+    obs: np.ndarray  # (E, N, D) float32
+    rewards: np.ndarray  # (E, N) float32
+    terminated: np.ndarray  # (E,) bool
+    truncated: np.ndarray  # (E,) bool
+    final_obs: np.ndarray  # (E, N, D) float32: equals obs where the episode did not end
+
+
+class MoveResolver:
+    """Grants the greatest consistent set of wished moves, for E envs at once.
+
+    Rules: refuse both moves of a head-on swap and every move into a cell that two or more
+    movers target; then, repeatedly, refuse a move into a cell whose occupant does not leave,
+    until nothing changes. Cycles of three or more robots keep their moves and rotate.
+    Scratch arrays over all E x cells are kept between calls and cleaned where written, so a
+    call costs O(E x N), not O(E x cells).
+    """
+
+    def __init__(self, n_envs: int, n_cells: int):
+        size = n_envs * n_cells
+        self.offset = (np.arange(n_envs, dtype=np.int64) * n_cells)[:, None]
+        self.occupant = np.full(size, -1, dtype=np.int64)
+        self.claimant = np.full(size, -1, dtype=np.int64)
+        self.contested = np.zeros(size, dtype=bool)
+
+    def __call__(self, current: np.ndarray, target: np.ndarray) -> np.ndarray:
+        """(E, N) bool: which moves of flat cells current -> target are granted."""
+        e, n = current.shape
+        here = (current + self.offset[:e]).ravel()
+        there = (target + self.offset[:e]).ravel()
+        robot = np.arange(e * n)
+        moving = there != here
+        self.occupant[here] = robot
+        ahead = self.occupant[there]  # the robot standing where each robot wants to go
+        self.occupant[here] = -1
+        has_ahead = ahead >= 0
+        ahead = np.where(has_ahead, ahead, robot)
+        swap = has_ahead & (there[ahead] == here)
+        granted = moving & ~swap & ~self._contested_targets(robot[moving], there[moving], e * n)
+        while True:
+            blocked = granted & has_ahead & ~granted[ahead]
+            if not blocked.any():
+                return granted.reshape(e, n)
+            granted &= ~blocked
+
+    def _contested_targets(self, movers: np.ndarray, targets: np.ndarray, n_total: int) -> np.ndarray:
+        # Each target keeps one claimant (whichever write lands); any loser marks it contested.
+        self.claimant[targets] = movers
+        losers = self.claimant[targets] != movers
+        self.contested[targets[losers]] = True
+        contested = np.zeros(n_total, dtype=bool)
+        contested[movers] = self.contested[targets]
+        self.contested[targets] = False
+        self.claimant[targets] = -1
+        return contested
+
+
+def resolve_moves(current: np.ndarray, target: np.ndarray, n_cells: int) -> np.ndarray:
+    """(E, N) bool: granted moves for flat cells current -> target (a one-off MoveResolver)."""
+    return MoveResolver(current.shape[0], n_cells)(current, target)
+
+
+class Engine:
+    """E independent warehouses with N robots each, stepped in lockstep; finished envs auto-reset."""
+
+    def __init__(self, config: WorldConfig | None = None, n_envs: int = 1, seed: int | None = 0):
+        self.config = config = config if config is not None else WorldConfig()
+        self.layout = get_layout(config.layout)
+        _check_config(config, n_envs, self.layout)
+        self.n_envs, self.n_robots = int(n_envs), int(config.n_robots)
+        self.n_cells = self.layout.n_cells
+        self.moves = move_table(self.layout)
+        self.resolver = MoveResolver(self.n_envs, self.n_cells)
+        self.task = make_task(config.task, self.layout, config.rewards)
+        self.observer = Observer(self.layout, config.solver_features)
+        self.obs_size = self.observer.size
+        self.rng = np.random.default_rng(seed)
+        shape = (self.n_envs, self.n_robots)
+        self.cells = np.zeros(shape, dtype=np.int64)
+        self.goal_cells = np.zeros(shape, dtype=np.int64)
+        self.carrying = np.zeros(shape, dtype=bool)
+        self.t = np.zeros(self.n_envs, dtype=np.int64)
+        self._tally = {name: np.zeros(shape, dtype=np.float64) for name in STAT_NAMES[:-1]}
+        self.last_collided = np.zeros(shape, dtype=bool)
+        self.last_bumped = np.zeros(shape, dtype=bool)
+        self.last_delivered = np.zeros(shape, dtype=bool)
+        self._finished: list[dict[str, np.ndarray]] = []
+        self.reset()
+
+    # ----- state as (row, col) -----
+    @property
+    def positions(self) -> np.ndarray:
+        """(E, N, 2) int (row, col) of every robot."""
+        return np.stack(np.divmod(self.cells, self.layout.width), axis=-1)
+
+    @property
+    def goals(self) -> np.ndarray:
+        """(E, N, 2) int (row, col) of every robot's current goal (its package, or its drop cell)."""
+        return np.stack(np.divmod(self.goal_cells, self.layout.width), axis=-1)
+
+    def set_positions(self, positions) -> None:
+        """Place robots at (E, N, 2) (row, col); rejects overlaps, shelves and cells off the grid."""
+        self.cells = self._cells_from_rowcol(positions, "positions")
+        overlap = [e for e in range(self.n_envs) if len(np.unique(self.cells[e])) < self.n_robots]
+        if overlap:
+            raise ValueError(f"positions: two robots share a cell in env {overlap[0]}")
+
+    def set_goals(self, goals, carrying=None) -> None:
+        """Give robots goal cells (E, N, 2) and, optionally, whether each carries its package."""
+        self.goal_cells = self._cells_from_rowcol(goals, "goals")
+        if carrying is not None:
+            self.carrying = np.array(carrying, dtype=bool).reshape(self.n_envs, self.n_robots)
+
+    def _cells_from_rowcol(self, rowcol, what: str) -> np.ndarray:
+        rc = np.asarray(rowcol)
+        if rc.shape != (self.n_envs, self.n_robots, 2) or not np.issubdtype(rc.dtype, np.integer):
+            raise ValueError(f"{what}: expected an int array of shape {(self.n_envs, self.n_robots, 2)}, got {rc.dtype} {rc.shape}")
+        h, w = self.layout.grid.shape
+        off = (rc[..., 0] < 0) | (rc[..., 0] >= h) | (rc[..., 1] < 0) | (rc[..., 1] >= w)
+        if off.any():
+            raise ValueError(f"{what}: {tuple(rc[off][0])} is off the {h}x{w} grid")
+        cells = rc[..., 0].astype(np.int64) * w + rc[..., 1]
+        on_shelf = ~np.isin(cells, self.layout.free_cells)
+        if on_shelf.any():
+            raise ValueError(f"{what}: {tuple(rc[on_shelf][0])} is a shelf")
+        return cells
+
+    # ----- episode control -----
+    def reset(self, seed: int | None = None) -> np.ndarray:
+        """Start a new episode in every env (reseeding first if a seed is given); return obs."""
+        if seed is not None:
+            self.rng = np.random.default_rng(seed)
+        self._finished.clear()
+        self._reset_envs(np.ones(self.n_envs, dtype=bool))
+        return self.observe()
+
+    def _reset_envs(self, envs: np.ndarray) -> None:
+        count = int(envs.sum())
+        free = self.layout.free_cells
+        order = self.rng.random((count, len(free))).argsort(axis=1)[:, : self.n_robots]
+        self.cells[envs] = free[order]
+        self.goal_cells[envs], self.carrying[envs] = self.task.assign(self.rng, (count, self.n_robots))
+        self.t[envs] = 0
+        for tally in self._tally.values():
+            tally[envs] = 0
+
+    def observe(self) -> np.ndarray:
+        """(E, N, D) float32 observation of every robot."""
+        return self.observer(self.cells, self.goal_cells, self.carrying)
+
+    def step(self, actions) -> StepResult:
+        """Advance every env one step with (E, N) int actions in 0..4."""
+        actions = self._check_actions(actions)
+        target = self.moves[self.cells, actions]
+        wished = target != self.cells
+        self.last_bumped = (actions != 0) & ~wished
+        granted = self.resolver(self.cells, target)
+        self.last_collided = wished & ~granted
+        self.cells = np.where(granted, target, self.cells)
+        rewards, events = self.task.advance(self.rng, self.cells, self.goal_cells, self.carrying, self.last_collided)
+        self.last_delivered = events.delivered
+        self._count(events.delivered, rewards)
+        terminated = np.zeros(self.n_envs, dtype=bool)
+        truncated = self.t >= self.config.max_steps
+        obs = self.observe()
+        final_obs = obs
+        done = terminated | truncated
+        if done.any():
+            final_obs = obs.copy()
+            self._finish(done)
+            obs[done] = self.observe()[done]
+        return StepResult(obs, rewards, terminated, truncated, final_obs)
+
+    def _check_actions(self, actions) -> np.ndarray:
+        a = np.asarray(actions)
+        if a.shape != (self.n_envs, self.n_robots):
+            raise ValueError(f"actions: expected shape {(self.n_envs, self.n_robots)}, got {a.shape}")
+        if not np.issubdtype(a.dtype, np.integer):
+            raise ValueError(f"actions: expected integers 0..{N_ACTIONS - 1}, got dtype {a.dtype}")
+        if a.size and (a.min() < 0 or a.max() >= N_ACTIONS):
+            raise ValueError(f"actions: values must be in 0..{N_ACTIONS - 1}, got {a.min()}..{a.max()}")
+        return a
+
+    def _count(self, delivered: np.ndarray, rewards: np.ndarray) -> None:
+        # per-robot running sums (in-place adds are cheaper than per-step row sums)
+        tally = self._tally
+        tally["deliveries"] += delivered
+        tally["collisions"] += self.last_collided
+        tally["bumps"] += self.last_bumped
+        tally["team_reward"] += rewards
+        self.t += 1
+
+    @property
+    def episode(self) -> dict[str, np.ndarray]:
+        """Running statistics of the current episode of every env, (E,) arrays by name."""
+        stats = {name: tally.sum(axis=1) for name, tally in self._tally.items()}
+        stats["length"] = self.t.astype(np.float64)
+        return stats
+
+    def _finish(self, done: np.ndarray) -> None:
+        self._finished.append({name: stat[done] for name, stat in self.episode.items()})
+        self._reset_envs(done)
+
+    def pop_finished(self) -> dict[str, np.ndarray]:
+        """Statistics of every episode finished since the last call, one array per statistic."""
+        out = {name: np.concatenate([f[name] for f in self._finished]) if self._finished else np.zeros(0)
+               for name in STAT_NAMES}
+        self._finished.clear()
+        return out
+
+
+def _check_config(config: WorldConfig, n_envs, layout: Layout) -> None:
+    for name, value in (("n_envs", n_envs), ("n_robots", config.n_robots), ("max_steps", config.max_steps)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+            raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    layout.check_robot_count(int(config.n_robots))

@@ -1,0 +1,195 @@
+"""Warehouse maps: a grid of shelves, floor, pickup and drop cells, parsed from text."""
+from __future__ import annotations
+
+import re
+from collections import deque
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import numpy as np
+
+FLOOR, SHELF, PICKUP, DROP = 0, 1, 2, 3
+_CHAR_TO_CELL = {".": FLOOR, "#": SHELF, "P": PICKUP, "D": DROP}
+_CELL_TO_CHAR = {v: k for k, v in _CHAR_TO_CELL.items()}
+
+CLASSIC = """\
+############
+#PP......PP#
+##........##
+#..##..##..#
+#..##..##..#
+#..........#
+#..........#
+#..##..##..#
+#..##..##..#
+##........##
+#DD......DD#
+############"""
+
+
+def _wide_map() -> str:
+    """20x20: pickups along the top wall, drops along the bottom, blocks of shelves with 2-wide aisles."""
+    wall, floor = "#" * 20, "#" + "." * 18 + "#"
+    shelves = "#.." + "##.." * 4 + "#"
+    rows = [wall, "#" + "P." * 9 + "#", floor]
+    for _ in range(3):
+        rows += [shelves] * 3 + [floor]
+    rows += [floor] * 3 + ["#" + ".D" * 9 + "#", wall]
+    return "\n".join(rows)
+
+
+@dataclass(frozen=True, eq=False)
+class Layout:
+    """An H x W grid of cell kinds (FLOOR, SHELF, PICKUP, DROP) with a name."""
+
+    grid: np.ndarray
+    name: str = "custom"
+    free_cells: np.ndarray = field(init=False, repr=False)
+    pickup_cells: np.ndarray = field(init=False, repr=False)
+    drop_cells: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self):
+        grid = np.asarray(self.grid, dtype=np.int8)
+        grid.setflags(write=False)
+        object.__setattr__(self, "grid", grid)
+        flat = grid.ravel()
+        object.__setattr__(self, "free_cells", np.flatnonzero(flat != SHELF))
+        object.__setattr__(self, "pickup_cells", np.flatnonzero(flat == PICKUP))
+        object.__setattr__(self, "drop_cells", np.flatnonzero(flat == DROP))
+        _validate(self)
+
+    @property
+    def height(self) -> int:
+        return self.grid.shape[0]
+
+    @property
+    def width(self) -> int:
+        return self.grid.shape[1]
+
+    @property
+    def n_cells(self) -> int:
+        return self.grid.size
+
+    @classmethod
+    def from_text(cls, text: str, name: str = "custom") -> "Layout":
+        """Parse a map of '#' shelf, '.' floor, 'P' pickup and 'D' drop characters."""
+        lines = [line.strip() for line in text.strip().splitlines() if line.strip()]
+        if not lines:
+            raise ValueError("layout: the map is empty")
+        widths = {len(line) for line in lines}
+        if len(widths) != 1:
+            raise ValueError(f"layout: ragged rows (row widths {sorted(widths)}); every row must be as wide")
+        unknown = sorted({ch for line in lines for ch in line} - set(_CHAR_TO_CELL))
+        if unknown:
+            raise ValueError(f"layout: unknown characters {unknown}; use '#', '.', 'P', 'D'")
+        grid = np.array([[_CHAR_TO_CELL[ch] for ch in line] for line in lines], dtype=np.int8)
+        return cls(grid, name)
+
+    def to_text(self) -> str:
+        """The map back as text, one row per line."""
+        return "\n".join("".join(_CELL_TO_CHAR[int(v)] for v in row) for row in self.grid)
+
+    def check_robot_count(self, n_robots: int) -> None:
+        """Raise ValueError unless n_robots robots fit on distinct free cells."""
+        if n_robots < 1:
+            raise ValueError(f"n_robots must be at least 1, got {n_robots}")
+        if n_robots > len(self.free_cells):
+            raise ValueError(
+                f"layout {self.name!r}: {n_robots} robots do not fit on its {len(self.free_cells)} free cells"
+            )
+
+
+def _validate(layout: Layout) -> None:
+    if layout.grid.ndim != 2 or min(layout.grid.shape) < 2:
+        raise ValueError(f"layout {layout.name!r}: the grid must be 2-D and at least 2x2")
+    if not np.isin(layout.grid, list(_CELL_TO_CHAR)).all():
+        raise ValueError(f"layout {layout.name!r}: cells must be FLOOR, SHELF, PICKUP or DROP")
+    if len(layout.pickup_cells) == 0:
+        raise ValueError(f"layout {layout.name!r}: no pickup cell ('P')")
+    if len(layout.drop_cells) == 0:
+        raise ValueError(f"layout {layout.name!r}: no drop cell ('D')")
+    unreachable = _unreachable_cells(layout.grid)
+    if unreachable:
+        r, c = unreachable[0]
+        raise ValueError(
+            f"layout {layout.name!r}: {len(unreachable)} free cells cannot be reached from the others, e.g. (row {r}, col {c})"
+        )
+
+
+def _unreachable_cells(grid: np.ndarray) -> list[tuple[int, int]]:
+    """Free cells not connected to the first free cell (4-neighbour moves)."""
+    free = np.argwhere(grid != SHELF)
+    if len(free) == 0:
+        return []
+    seen = np.zeros(grid.shape, dtype=bool)
+    start = tuple(free[0])
+    seen[start] = True
+    queue = deque([start])
+    h, w = grid.shape
+    while queue:
+        r, c = queue.popleft()
+        for nr, nc in ((r - 1, c), (r + 1, c), (r, c - 1), (r, c + 1)):
+            if 0 <= nr < h and 0 <= nc < w and not seen[nr, nc] and grid[nr, nc] != SHELF:
+                seen[nr, nc] = True
+                queue.append((nr, nc))
+    return [tuple(map(int, cell)) for cell in free if not seen[tuple(cell)]]
+
+
+@lru_cache(maxsize=32)
+def random_layout(height: int = 12, width: int = 12, walls: int | None = None, seed: int = 0) -> Layout:
+    """A seeded random map: a walled border, `walls` inner shelves that never cut the floor in two,
+    pickups in the top rows and drops in the bottom rows."""
+    if height < 5 or width < 5:
+        raise ValueError(f"random layout: size must be at least 5x5, got {height}x{width}")
+    inner = (height - 2) * (width - 2)
+    walls = int(0.15 * inner) if walls is None else int(walls)
+    if not 0 <= walls <= inner // 2:
+        raise ValueError(f"random layout: walls must be in [0, {inner // 2}] for {height}x{width}, got {walls}")
+    rng = np.random.default_rng(seed)
+    grid = np.full((height, width), FLOOR, dtype=np.int8)
+    grid[0, :] = grid[-1, :] = grid[:, 0] = grid[:, -1] = SHELF
+    n_ports = max(2, (width - 2) // 4)
+    grid[1, rng.choice(np.arange(1, width - 1), n_ports, replace=False)] = PICKUP
+    grid[-2, rng.choice(np.arange(1, width - 1), n_ports, replace=False)] = DROP
+    candidates = [tuple(c) for c in np.argwhere(grid[2:-2, 1:-1] == FLOOR) + (2, 1)]
+    placed = 0
+    for idx in rng.permutation(len(candidates)):
+        if placed == walls:
+            break
+        cell = candidates[idx]
+        grid[cell] = SHELF
+        if _unreachable_cells(grid):
+            grid[cell] = FLOOR
+        else:
+            placed += 1
+    return Layout(grid, f"random-{height}x{width}-s{seed}")
+
+
+_RANDOM_NAME = re.compile(r"^random(?:-(\d+)x(\d+))?(?:-s?(\d+))?$")
+PRESETS = {"classic": CLASSIC, "wide": _wide_map()}
+
+
+def get_layout(spec: "str | Layout") -> Layout:
+    """A Layout from a preset name ('classic', 'wide'), 'random[-HxW][-sSEED]', or a Layout itself."""
+    if isinstance(spec, Layout):
+        return spec
+    if not isinstance(spec, str):
+        raise ValueError(f"layout must be a preset name or a Layout, got {type(spec).__name__}")
+    if spec in PRESETS:
+        return _preset(spec)
+    match = _RANDOM_NAME.match(spec)
+    if match:
+        h, w, seed = match.groups()
+        return random_layout(int(h or 12), int(w or 12), seed=int(seed or 0))
+    raise ValueError(
+        f"unknown layout {spec!r}; choose one of {sorted(PRESETS)} or 'random[-HxW][-sSEED]' (e.g. 'random-32x32-s7')"
+    )
+
+
+_PRESET_CACHE: dict[str, Layout] = {}
+
+
+def _preset(name: str) -> Layout:
+    if name not in _PRESET_CACHE:
+        _PRESET_CACHE[name] = Layout.from_text(PRESETS[name], name)
+    return _PRESET_CACHE[name]

@@ -1,0 +1,71 @@
+"""Task rules: what a robot is heading for, and what it earns when it gets there."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .layouts import Layout
+
+
+@dataclass(frozen=True)
+class Rewards:
+    """Reward table of the delivery task (per robot, per step)."""
+
+    step: float = -0.01  # every robot, every step
+    collision: float = -0.3  # a robot whose move another robot refused
+    pickup: float = 0.5  # to the robot that picks its package up
+    delivery: float = 2.0  # per delivery, to every robot if shared_delivery, else to the deliverer
+    shared_delivery: bool = True
+
+
+@dataclass
+class TaskEvents:
+    """What happened to each robot's task this step, (E, N) bool arrays."""
+
+    picked: np.ndarray
+    delivered: np.ndarray
+
+
+class DeliveryTask:
+    """Each robot fetches a package from a random pickup cell and takes it to a random drop cell."""
+
+    name = "delivery"
+
+    def __init__(self, layout: Layout, rewards: Rewards):
+        self.layout = layout
+        self.rewards = rewards
+
+    def assign(self, rng: np.random.Generator, shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
+        """Fresh tasks: (goal cells at random pickups, carrying all False)."""
+        goals = self.layout.pickup_cells[rng.integers(len(self.layout.pickup_cells), size=shape)]
+        return goals, np.zeros(shape, dtype=bool)
+
+    def advance(self, rng, cells, goals, carrying, collided) -> tuple[np.ndarray, TaskEvents]:
+        """Pick up and deliver where robots stand on their goals (goals, carrying updated in place);
+        return each robot's reward for the step."""
+        at_goal = cells == goals
+        picked = at_goal & ~carrying
+        delivered = at_goal & carrying
+        if picked.any():
+            drops = self.layout.drop_cells
+            goals[picked] = drops[rng.integers(len(drops), size=int(picked.sum()))]
+            carrying[picked] = True
+        if delivered.any():
+            pickups = self.layout.pickup_cells
+            goals[delivered] = pickups[rng.integers(len(pickups), size=int(delivered.sum()))]
+            carrying[delivered] = False
+        r = self.rewards
+        reward = r.step + r.collision * collided + r.pickup * picked
+        if r.shared_delivery:
+            reward = reward + r.delivery * delivered.sum(axis=1, keepdims=True)
+        else:
+            reward = reward + r.delivery * delivered
+        return reward.astype(np.float32), TaskEvents(picked, delivered)
+
+
+def make_task(name: str, layout: Layout, rewards: Rewards) -> DeliveryTask:
+    """The task object for a task name."""
+    if name == "delivery":
+        return DeliveryTask(layout, rewards)
+    raise ValueError(f"unknown task {name!r}; choose 'delivery'")
