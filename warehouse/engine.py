@@ -70,7 +70,7 @@ class MoveResolver:
         granted = moving & ~swap & ~self._contested_targets(robot[moving], there[moving], e * n)
         while True:
             blocked = granted & has_ahead & ~granted[ahead]
-            if not blocked.any():
+            if not np.count_nonzero(blocked):
                 return granted.reshape(e, n)
             granted &= ~blocked
 
@@ -196,7 +196,7 @@ class Engine:
         obs = self.observe()
         final_obs = obs
         done = terminated | truncated
-        if done.any():
+        if np.count_nonzero(done):
             final_obs = obs.copy()
             self._finish(done)
             obs[done] = self.observe()[done]
@@ -206,9 +206,11 @@ class Engine:
         a = np.asarray(actions)
         if a.shape != (self.n_envs, self.n_robots):
             raise ValueError(f"actions: expected shape {(self.n_envs, self.n_robots)}, got {a.shape}")
-        if not np.issubdtype(a.dtype, np.integer):
+        if a.dtype.kind not in "iu":
             raise ValueError(f"actions: expected integers 0..{N_ACTIONS - 1}, got dtype {a.dtype}")
-        if a.size and (a.min() < 0 or a.max() >= N_ACTIONS):
+        a = a.astype(np.int64, copy=False)
+        # as unsigned, negative actions become huge: one comparison checks both ends
+        if np.count_nonzero(a.view(np.uint64) >= N_ACTIONS):
             raise ValueError(f"actions: values must be in 0..{N_ACTIONS - 1}, got {a.min()}..{a.max()}")
         return a
 

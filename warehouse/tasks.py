@@ -47,21 +47,23 @@ class DeliveryTask:
         at_goal = cells == goals
         picked = at_goal & ~carrying
         delivered = at_goal & carrying
-        if picked.any():
+        n_picked, n_delivered = np.count_nonzero(picked), np.count_nonzero(delivered)
+        if n_picked:
             drops = self.layout.drop_cells
-            goals[picked] = drops[rng.integers(len(drops), size=int(picked.sum()))]
+            goals[picked] = drops[rng.integers(len(drops), size=n_picked)]
             carrying[picked] = True
-        if delivered.any():
+        if n_delivered:
             pickups = self.layout.pickup_cells
-            goals[delivered] = pickups[rng.integers(len(pickups), size=int(delivered.sum()))]
+            goals[delivered] = pickups[rng.integers(len(pickups), size=n_delivered)]
             carrying[delivered] = False
         r = self.rewards
-        reward = r.step + r.collision * collided + r.pickup * picked
-        if r.shared_delivery:
-            reward = reward + r.delivery * delivered.sum(axis=1, keepdims=True)
-        else:
-            reward = reward + r.delivery * delivered
-        return reward.astype(np.float32), TaskEvents(picked, delivered)
+        reward = np.where(collided, np.float32(r.step + r.collision), np.float32(r.step))
+        if n_picked:
+            reward += np.float32(r.pickup) * picked
+        if n_delivered:
+            shared = delivered.sum(axis=1, keepdims=True) if r.shared_delivery else delivered
+            reward += np.float32(r.delivery) * shared
+        return reward, TaskEvents(picked, delivered)
 
 
 def make_task(name: str, layout: Layout, rewards: Rewards) -> DeliveryTask:

@@ -1,0 +1,1 @@
+"""The minds: baselines, the PIBT planner, the IPPO trainer, checkpoints and CLIs."""

@@ -1,0 +1,131 @@
+"""PIBT: Priority Inheritance with Backtracking (Okumura et al., IJCAI 2019), one step at a time.
+
+Each step, robots are taken in order of priority. A robot reserves the best free cell among
+its own and its neighbours (by BFS distance to its goal); if another robot stands there and
+has no plan yet, that robot inherits the priority and must move out of the way first, without
+swapping with the robot that pushed it. If it cannot, the pusher backtracks to its next cell.
+The plan holds no shared cell and no head-on swap, so the engine grants every planned move.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from warehouse.engine import Engine
+from warehouse.paths import distance_matrix, move_table
+
+BLOCKED_KEY = 1e9  # sorts moves into shelves (which would stay put) after every real candidate
+TIE_NOISE = 0.5  # below the gap of 1 between BFS distances: it only reorders equals
+
+
+class PIBTPolicy:
+    """Cooperative one-step planner; its plans never collide."""
+
+    name = "pibt"
+
+    def __init__(self, seed: int | None = 0):
+        self.rng = np.random.default_rng(seed)
+        self._key = None  # (engine id, n_envs, n_robots, layout id) the memory belongs to
+        self.counter = np.zeros((0, 0), dtype=np.int64)
+        self.prev_goals = np.zeros((0, 0), dtype=np.int64)
+
+    def act(self, engine: Engine) -> np.ndarray:
+        """(E, N) int64 actions 0..4 that carry out one PIBT step in every env."""
+        self._remember(engine)
+        priority = self.update_priorities(engine)
+        order = np.argsort(-priority, axis=1, kind="stable").tolist()
+        candidates = self.candidates(engine).tolist()
+        cells = engine.cells.tolist()
+        planned = []
+        for e in range(engine.n_envs):
+            plan, yielded = plan_env(cells[e], candidates[e], order[e])
+            planned.append(plan)
+            self._inherit(e, yielded)
+        return actions_for(self._moves, engine.cells, np.array(planned, dtype=np.int64))
+
+    def _inherit(self, env: int, yielded: list) -> None:
+        # A pushed robot that could not get out of the way keeps the priority it inherited, so
+        # that next step it goes first: without this a robot in a dead end (the corner pickup
+        # and drop cells), pushed by a robot whose goal is that very cell, stays locked for the
+        # episode, since its counter was just reset and the pusher's only grows.
+        row = self.counter[env]
+        for robot, root, depth in yielded:
+            row[robot] = max(row[robot], row[root] + depth)
+
+    def _remember(self, engine: Engine) -> None:
+        # A policy may be handed a new engine (or one of another size): start its memory afresh.
+        key = (id(engine), engine.n_envs, engine.n_robots, id(engine.layout))
+        if key == self._key:
+            return
+        self._key = key
+        self._moves = move_table(engine.layout)
+        self._dist = distance_matrix(engine.layout)
+        self.counter = np.zeros((engine.n_envs, engine.n_robots), dtype=np.int64)
+        self.prev_goals = engine.goal_cells.copy()
+
+    def update_priorities(self, engine: Engine) -> np.ndarray:
+        """(E, N) float: steps since each robot last reached a goal, plus a fresh random fraction."""
+        goals = engine.goal_cells
+        fresh = engine.t == 0
+        self.counter[fresh] = 0
+        self.prev_goals[fresh] = goals[fresh]
+        # Robots never rest on a goal (the task hands out the next one at once), so "reached"
+        # shows up as a changed goal.
+        reached = goals != self.prev_goals
+        self.counter = np.where(reached | fresh[:, None], 0, self.counter + 1)
+        self.prev_goals = goals.copy()
+        # A fresh fraction every step: a fixed tie-break between equal counters can lock two
+        # robots at a dead end (the corner pickup/drop cells) for the rest of the episode.
+        return self.counter + self.rng.random(self.counter.shape)
+
+    def candidates(self, engine: Engine) -> np.ndarray:
+        """(E, N, 5) cells each robot may take, best first: own cell and neighbours by BFS distance."""
+        cells = engine.cells
+        targets = self._moves[cells]  # (E, N, 5); column 0 is staying
+        key = self._dist[engine.goal_cells[..., None], targets].astype(np.float64)
+        key += self.rng.random(key.shape) * TIE_NOISE
+        blocked = targets == cells[..., None]
+        blocked[..., 0] = False
+        key[blocked] = BLOCKED_KEY
+        return np.take_along_axis(targets, key.argsort(axis=-1), axis=-1)
+
+
+def plan_env(cells: list, candidates: list, order: list) -> list:
+    """Next cell of every robot of one env by PIBT over robots in `order` (highest priority
+    first), and the (robot, root, depth) of every pushed robot that could not make way."""
+    occupant = {cell: robot for robot, cell in enumerate(cells)}
+    planned = [-1] * len(cells)
+    reserved: set = set()
+    yielded: list = []
+    for robot in order:
+        if planned[robot] < 0:
+            _pibt(robot, -1, cells, candidates, occupant, planned, reserved, (robot, 0, yielded))
+    return planned, yielded
+
+
+def _pibt(robot, pusher_cell, cells, candidates, occupant, planned, reserved, chain) -> bool:
+    """Plan `robot` (pushed by a robot at `pusher_cell`, -1 for none); False if it must stay.
+    `chain` is (root robot, push depth, list collecting (robot, root, depth) of failed pushes)."""
+    for cell in candidates[robot]:
+        if cell in reserved or cell == pusher_cell:  # taken, or a head-on swap with the pusher
+            continue
+        reserved.add(cell)
+        planned[robot] = cell
+        other = occupant.get(cell, robot)
+        if other == robot or planned[other] >= 0:
+            return True
+        # The robot standing there inherits our priority; if it cannot leave it stays (keeping
+        # the cell reserved) and we backtrack to our next candidate.
+        root, depth, yielded = chain
+        if _pibt(other, cells[robot], cells, candidates, occupant, planned, reserved, (root, depth + 1, yielded)):
+            return True
+        yielded.append((other, root, depth + 1))
+    # Nowhere to go: stay. Only a pushed robot gets here; its pusher then sees the cell taken.
+    planned[robot] = cells[robot]
+    reserved.add(cells[robot])
+    return False
+
+
+def actions_for(moves: np.ndarray, cells: np.ndarray, planned: np.ndarray) -> np.ndarray:
+    """(E, N) int64 action leading from each cell to its planned next cell (0 when staying)."""
+    hits = moves[cells] == planned[..., None]  # staying matches column 0 first
+    return hits.argmax(axis=-1).astype(np.int64)

@@ -1,0 +1,154 @@
+"""Speed figures: engine, PettingZoo layer, renderer, planner, scaling. `--json` for one object.
+
+Each figure is the median of several timed repeats after a warm-up; the machine's load average
+is printed with them, since timings on shared machines are noisy.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+import numpy as np
+
+from warehouse.engine import Engine, WorldConfig
+
+
+def median_seconds(fn, repeats: int) -> float:
+    """Median wall time of `repeats` calls of fn() after one warm-up call."""
+    fn()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return float(np.median(times))
+
+
+def engine_agent_steps_per_s(n_robots=4, layout="classic", n_envs=256, steps=200, repeats=5) -> float:
+    """Engine throughput with uniformly random actions (drawn beforehand), observations built."""
+    engine = Engine(WorldConfig(n_robots=n_robots, layout=layout), n_envs=n_envs, seed=0)
+    pool = np.random.default_rng(0).integers(0, 5, size=(64, n_envs, n_robots))
+
+    def run():
+        for i in range(steps):
+            engine.step(pool[i % 64])
+
+    return steps * n_envs * n_robots / median_seconds(run, repeats)
+
+
+def pettingzoo_agent_steps_per_s(n_robots=4, steps=5000, repeats=5) -> float:
+    """PettingZoo ParallelEnv throughput, one env, random actions, resets included."""
+    from warehouse.env import parallel_env
+
+    env = parallel_env(n_robots=n_robots)
+    env.reset(seed=0)
+    pool = np.random.default_rng(0).integers(0, 5, size=(64, n_robots)).tolist()
+    action_dicts = [dict(zip(env.possible_agents, row)) for row in pool]
+
+    def run():
+        for i in range(steps):
+            if not env.agents:
+                env.reset()
+            env.step(action_dicts[i % 64])
+
+    return steps * n_robots / median_seconds(run, repeats)
+
+
+def render_ms_per_frame(layout="classic", n_robots=4, frames=200, repeats=5) -> float:
+    """Milliseconds to draw one ~480 px frame of a running episode."""
+    from warehouse.render import render_env
+
+    engine = Engine(WorldConfig(n_robots=n_robots, layout=layout), n_envs=1, seed=0)
+    pool = np.random.default_rng(0).integers(0, 5, size=(frames, 1, n_robots))
+    snapshots = []
+    for actions in pool:
+        engine.step(actions)
+        snapshots.append(engine.cells.copy())
+
+    def run():
+        for cells in snapshots:
+            engine.cells = cells
+            render_env(engine)
+
+    return 1000 * median_seconds(run, repeats) / frames
+
+
+def planner_us_per_robot_step(n_robots=4, layout="classic", n_envs=64, steps=100, repeats=3) -> float:
+    """Microseconds the PIBT planner spends per robot per step (planning only)."""
+    from agents.planner import PIBTPolicy
+
+    engine = Engine(WorldConfig(n_robots=n_robots, layout=layout), n_envs=n_envs, seed=0)
+    policy = PIBTPolicy(seed=0)
+    spent = []
+
+    def run():
+        start = time.perf_counter()
+        for _ in range(steps):
+            actions = policy.act(engine)
+            spent.append(time.perf_counter() - start)
+            engine.step(actions)
+            start = time.perf_counter()
+
+    times = []
+    for _ in range(repeats):
+        spent.clear()
+        run()
+        times.append(sum(spent))
+    return 1e6 * float(np.median(times)) / (steps * n_envs * n_robots)
+
+
+def train_agent_steps_per_s():
+    """End-to-end IPPO training throughput (arrives with the trainer; None until then)."""
+    try:
+        from agents.trainer import benchmark_throughput
+    except ImportError:
+        return None
+    return benchmark_throughput()
+
+
+SCALING = [(4, "wide", 256), (16, "wide", 64), (64, "wide", 16),
+           (4, "random-32x32-s0", 256), (16, "random-32x32-s0", 64), (64, "random-32x32-s0", 16)]
+
+
+def scaling() -> list[dict]:
+    """Engine agent-steps/s as robots grow (envs shrink so each step moves ~1024 robots)."""
+    return [{"robots": n, "layout": layout, "envs": envs,
+             "agent_steps_per_s": round(engine_agent_steps_per_s(n, layout, envs, steps=100, repeats=3))}
+            for n, layout, envs in SCALING]
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.speed", description=__doc__)
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--skip-scaling", action="store_true", help="only the four contract figures")
+    args = parser.parse_args(argv)
+    load_before = os.getloadavg()[0]
+    result = {
+        "env_agent_steps_per_s": round(engine_agent_steps_per_s()),
+        "pettingzoo_agent_steps_per_s": round(pettingzoo_agent_steps_per_s()),
+        "train_agent_steps_per_s": train_agent_steps_per_s(),
+        "render_ms_per_frame": round(render_ms_per_frame(), 3),
+        "pibt_us_per_robot_step": {f"{n}_robots": round(planner_us_per_robot_step(n), 2) for n in (4, 8)},
+    }
+    if not args.skip_scaling:
+        result["scaling"] = scaling()
+    result["settings"] = {"engine": "256 envs x 4 robots, classic, random actions, obs built",
+                          "pettingzoo": "1 env x 4 robots, classic", "render": "classic, 4 robots, ~480 px",
+                          "torch_threads": None, "cpus": os.cpu_count()}
+    result["load_average"] = [round(load_before, 2), round(os.getloadavg()[0], 2)]
+    if args.json:
+        print(json.dumps(result))
+        return
+    for key, value in result.items():
+        if key == "scaling":
+            print("scaling (engine agent-steps/s):")
+            for row in value:
+                print(f"  {row['robots']:>3} robots  {row['layout']:<18} {row['envs']:>4} envs  {row['agent_steps_per_s']:>12,}")
+        else:
+            print(f"{key}: {value}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,70 @@
+"""Observations: hand-built values, nearest-first ordering, padding, scaling, solver features."""
+import numpy as np
+import pytest
+
+from warehouse.engine import Engine, WorldConfig
+from warehouse.observe import observation_size
+from warehouse.paths import distance_matrix, move_table
+
+
+def classic_engine(positions, goals, carrying, solver_features=False):
+    engine = Engine(WorldConfig(n_robots=len(positions), solver_features=solver_features), n_envs=1)
+    engine.set_positions(np.array([positions]))
+    engine.set_goals(np.array([goals]), carrying=[carrying])
+    return engine.observe()[0]
+
+
+def test_hand_built_observation_with_tie_padding_and_solver_features():
+    # robot 1 and robot 2 are both 2 away from robot 0: the tie goes to the lower index
+    obs = classic_engine([(5, 5), (5, 7), (3, 5)], [(1, 1), (10, 1), (1, 10)], [False, True, False],
+                         solver_features=True)
+    assert obs.shape == (3, 17) and obs.dtype == np.float32
+    s = lambda v: 2 * v / 11 - 1  # noqa: E731  (12x12 grid: coordinates scaled to [-1, 1])
+    expected0 = [s(5), s(5), s(1), s(1), 0.0,
+                 0.0, 2 / 11,  # robot 1: same row, 2 to the right
+                 -2 / 11, 0.0,  # robot 2: 2 up
+                 1.0, 1.0, 1.0, 1.0,  # absent slots
+                 1.0, 0.0, 1.0, 0.0]  # up and left lower the BFS distance to (1, 1)
+    assert obs[0].tolist() == pytest.approx(expected0)
+    assert obs[1, 4] == 1.0  # robot 1 carries
+    assert obs[1, 5:9].tolist() == pytest.approx([0.0, -2 / 11, -2 / 11, -2 / 11])  # robot 0 (2), robot 2 (4)
+
+
+def brute_force_neighbours(positions, h, w):
+    out = []
+    for i, (r, c) in enumerate(positions):
+        others = sorted((abs(r2 - r) + abs(c2 - c), j) for j, (r2, c2) in enumerate(positions) if j != i)[:4]
+        row = []
+        for _, j in others:
+            row += [(positions[j][0] - r) / (h - 1), (positions[j][1] - c) / (w - 1)]
+        out.append(row + [1.0] * (8 - len(row)))
+    return np.array(out)
+
+
+@pytest.mark.parametrize("n_robots", [1, 2, 5, 8, 12])
+def test_neighbour_slots_match_a_brute_force_sort(n_robots):
+    engine = Engine(WorldConfig(n_robots=n_robots, layout="wide"), n_envs=16, seed=n_robots)
+    obs = engine.observe()
+    for env in range(16):
+        expected = brute_force_neighbours(engine.positions[env].tolist(), 20, 20)
+        assert obs[env, :, 5:13] == pytest.approx(expected, abs=1e-6)
+
+
+def test_solver_features_match_distances_everywhere():
+    engine = Engine(WorldConfig(n_robots=6, solver_features=True), n_envs=32, seed=4)
+    obs = engine.observe()
+    dist, table = distance_matrix(engine.layout), move_table(engine.layout)
+    for env in range(32):
+        for robot in range(6):
+            cell, goal = engine.cells[env, robot], engine.goal_cells[env, robot]
+            lowers = [dist[goal, table[cell, a]] < dist[goal, cell] for a in range(1, 5)]
+            assert obs[env, robot, 13:].tolist() == [float(x) for x in lowers]
+
+
+def test_sizes_and_bounds():
+    assert observation_size(False) == 13 and observation_size(True) == 17
+    engine = Engine(WorldConfig(n_robots=8, solver_features=True), n_envs=64, seed=0)
+    rng = np.random.default_rng(0)
+    for _ in range(100):
+        obs = engine.step(rng.integers(0, 5, size=(64, 8))).obs
+        assert obs.min() >= -1.0 and obs.max() <= 1.0

@@ -1,0 +1,170 @@
+"""PettingZoo ParallelEnv over one warehouse of the batched engine: a thin dict layer."""
+from __future__ import annotations
+
+import functools
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+
+from .engine import Engine, WorldConfig
+from .paths import N_ACTIONS
+
+RENDER_MODES = ("rgb_array", "ansi")
+# Map characters for robots 0..35; more robots than that share '@'.
+ROBOT_CHARS = "0123456789abcdefghijklmnopqrstuvwxyz"
+
+
+class WarehouseParallelEnv(ParallelEnv):
+    """N robots in one warehouse; agents "robot_0".."robot_{N-1}" act simultaneously.
+
+    Actions: Discrete(5), 0 stay, 1 up, 2 down, 3 left, 4 right. Every agent must get an action
+    each step: a missing or unknown agent, or an action outside the space, raises ValueError
+    (silently defaulting to "stay" would hide a misspelt agent name in a trainer).
+    Episodes end by truncation after `max_steps` steps (a time limit, never a termination for
+    the delivery task); then `agents` is empty and the last infos carry "episode" statistics.
+    The wrapper keeps the time limit itself and gives the engine a limit one step later, so the
+    engine never auto-resets under us: observations, render() and state() after the last step
+    all show the true final state.
+    """
+
+    metadata = {
+        "name": "warehouse_v0",
+        "render_modes": list(RENDER_MODES),
+        "render_fps": 4,
+        "is_parallelizable": True,
+    }
+
+    def __init__(self, n_robots=4, layout="classic", max_steps=100, task="delivery",
+                 solver_features=False, render_mode=None, seed=None):
+        if render_mode is not None and render_mode not in RENDER_MODES:
+            raise ValueError(f"unknown render_mode {render_mode!r}; choose one of {list(RENDER_MODES)} or None")
+        if isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer)) or max_steps < 1:
+            raise ValueError(f"max_steps must be a positive integer, got {max_steps!r}")
+        self.render_mode = render_mode
+        self.max_steps = int(max_steps)
+        config = WorldConfig(n_robots=n_robots, layout=layout, max_steps=self.max_steps + 1,
+                             task=task, solver_features=solver_features)
+        self.engine = Engine(config, n_envs=1, seed=seed)
+        self.possible_agents = [f"robot_{i}" for i in range(self.engine.n_robots)]
+        self.agents = []
+        self._index = {agent: i for i, agent in enumerate(self.possible_agents)}
+        self._obs = self.engine.observe()
+        self._steps = 0
+        size = self.engine.obs_size * self.engine.n_robots
+        self.state_space = spaces.Box(-1.0, 1.0, (size,), np.float32)
+
+    @functools.lru_cache(maxsize=None)
+    def observation_space(self, agent):
+        """Box(-1, 1, (D,), float32): own and goal position, has_package, 4 neighbour offsets[, solver features]."""
+        self._check_agent(agent)
+        return spaces.Box(-1.0, 1.0, (self.engine.obs_size,), np.float32)
+
+    @functools.lru_cache(maxsize=None)
+    def action_space(self, agent):
+        """Discrete(5): 0 stay, 1 up, 2 down, 3 left, 4 right."""
+        self._check_agent(agent)
+        return spaces.Discrete(N_ACTIONS)
+
+    def _check_agent(self, agent) -> None:
+        if agent not in self._index:
+            raise ValueError(f"unknown agent {agent!r}; agents are {self.possible_agents}")
+
+    def reset(self, seed=None, options=None):
+        """Start a new episode (reseeding the world if a seed is given); return (observations, infos)."""
+        self._obs = self.engine.reset(seed=seed)
+        self._steps = 0
+        self.agents = self.possible_agents[:]
+        return dict(zip(self.agents, self._obs[0])), {agent: {} for agent in self.agents}
+
+    def step(self, actions):
+        """Advance one step; return (observations, rewards, terminations, truncations, infos)."""
+        if not self.agents:
+            raise RuntimeError("the episode is over (or never started): call reset() before step()")
+        agents = self.possible_agents
+        values = self._action_values(actions)
+        try:
+            result = self.engine.step(np.array([values]))
+        except ValueError as error:  # the engine checks dtype and range; name the culprit here
+            raise self._action_error(values, error) from error
+        # final_obs equals obs unless the engine ended the episode itself (e.g. a terminating task)
+        self._obs = result.final_obs
+        self._steps += 1
+        terminated = bool(result.terminated[0])
+        truncated = self._steps >= self.max_steps and not terminated
+        # tolist()[0] rather than [0].tolist(): skips a numpy view per array, ~0.1 us each
+        collided = self.engine.last_collided.tolist()[0]
+        delivered = self.engine.last_delivered.tolist()[0]
+        infos = {a: {"collided": c, "delivered": d} for a, c, d in zip(agents, collided, delivered)}
+        if terminated or truncated:
+            self._end_episode(infos)
+        return (
+            dict(zip(agents, self._obs[0])),
+            dict(zip(agents, result.rewards.tolist()[0])),
+            dict.fromkeys(agents, terminated),
+            dict.fromkeys(agents, truncated),
+            infos,
+        )
+
+    def _action_values(self, actions) -> list:
+        try:
+            values = [actions[agent] for agent in self.possible_agents]
+        except KeyError:
+            missing = [agent for agent in self.possible_agents if agent not in actions]
+            raise ValueError(f"step: no action for {missing}; every agent in env.agents needs one") from None
+        if len(actions) != len(values):
+            unknown = [key for key in actions if key not in self._index]
+            raise ValueError(f"step: actions for unknown agents {unknown}; agents are {self.possible_agents}")
+        return values
+
+    def _action_error(self, values: list, error: ValueError) -> ValueError:
+        for agent, value in zip(self.possible_agents, values):
+            if not self.action_space(agent).contains(value):
+                return ValueError(f"step: invalid action {value!r} for {agent}; expected an int in 0..{N_ACTIONS - 1}")
+        return ValueError(f"step: invalid actions: {error}")
+
+    def _end_episode(self, infos) -> None:
+        stats = {name: float(values[0]) for name, values in self.engine.episode.items()}
+        for info in infos.values():
+            info["episode"] = dict(stats)
+        self.agents = []
+
+    def state(self) -> np.ndarray:
+        """Global state: every robot's current observation, concatenated ((N * D,) float32)."""
+        return self._obs[0].ravel().copy()
+
+    def render(self):
+        """An (H, W, 3) uint8 frame for "rgb_array", a text map for "ansi"; None (with a warning) without a mode."""
+        if self.render_mode is None:
+            gymnasium.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'ansi'")
+            return None
+        if self.render_mode == "ansi":
+            return self._render_text()
+        from .render import render_env  # imported late: numpy-only renderer, loaded only when asked for
+
+        return render_env(self.engine, env=0)
+
+    def _render_text(self) -> str:
+        eng = self.engine
+        rows = [list(line) for line in eng.layout.to_text().splitlines()]
+        carrying = eng.carrying[0].tolist()
+        for i, (r, c) in enumerate(eng.positions[0].tolist()):
+            rows[r][c] = ROBOT_CHARS[i] if i < len(ROBOT_CHARS) else "@"
+        stats = eng.episode
+        lines = ["".join(row) for row in rows]
+        lines.append(f"step {int(eng.t[0])}/{self.max_steps}  deliveries {int(stats['deliveries'][0])}"
+                     f"  collisions {int(stats['collisions'][0])}")
+        held = [str(i) for i, held in enumerate(carrying) if held]
+        lines.append("carrying a package: " + (" ".join(f"robot_{i}" for i in held) if held else "none"))
+        return "\n".join(lines)
+
+    def close(self) -> None:
+        """Nothing to release: the world is plain numpy arrays."""
+
+
+def parallel_env(n_robots=4, layout="classic", max_steps=100, task="delivery",
+                 solver_features=False, render_mode=None):
+    """The PettingZoo ParallelEnv over one warehouse (see WarehouseParallelEnv)."""
+    return WarehouseParallelEnv(n_robots=n_robots, layout=layout, max_steps=max_steps, task=task,
+                                solver_features=solver_features, render_mode=render_mode)

@@ -1,0 +1,300 @@
+"""Numpy raster frames of a warehouse (H x W x 3 uint8) and animated GIF export.
+
+Frame layout: a heads-up strip (step, deliveries, collisions) on top, then the grid, one
+`cell` x `cell` pixel square per map cell. Each robot is a disc in its own colour with its
+0-based number in the upper half; a carried package is a small brown box in the lower-right
+corner of its disc; its goal is an outlined square in its colour at the goal cell, plus a thin
+line from the robot. The centre patch of a robot's cell (`Renderer.centre_box`) always shows
+the robot's colour when cells are at least 16 px (smaller cells centre the digit on it).
+
+Everything per frame is a numpy copy of the background plus a few sprite blits per robot; text
+uses a built-in 3x5 bitmap font, so no font file is looked up. Pillow is imported only to
+write GIFs.
+"""
+from __future__ import annotations
+
+import os
+import tempfile
+import weakref
+
+import numpy as np
+
+from .layouts import DROP, FLOOR, PICKUP, SHELF, Layout, get_layout
+
+# Saturated colours, far from each other and from the pale floor / pickup / drop cells.
+ROBOT_COLOURS = np.array(
+    [
+        (230, 25, 75),  # red
+        (0, 110, 220),  # blue
+        (40, 160, 60),  # green
+        (245, 130, 20),  # orange
+        (130, 50, 190),  # purple
+        (0, 160, 160),  # teal
+        (220, 40, 200),  # magenta
+        (130, 130, 0),  # olive
+        (20, 30, 130),  # navy
+        (255, 105, 180),  # pink
+    ],
+    dtype=np.uint8,
+)
+CELL_COLOURS = {FLOOR: (238, 238, 232), SHELF: (70, 76, 92), PICKUP: (170, 225, 160), DROP: (250, 215, 130)}
+GRID_LINE = (208, 208, 202)
+HUD_BACK, HUD_TEXT = (32, 32, 38), (245, 245, 245)
+PACKAGE_FILL, PACKAGE_EDGE = (196, 140, 72), (70, 45, 20)
+MIN_CELL = 8
+
+# 3x5 glyphs of only the characters the frames need ('1' = ink).
+_FONT_ROWS = {
+    "0": "111 101 101 101 111", "1": "010 110 010 010 111", "2": "111 001 111 100 111",
+    "3": "111 001 111 001 111", "4": "101 101 111 001 001", "5": "111 100 111 001 111",
+    "6": "111 100 111 101 111", "7": "111 001 010 010 010", "8": "111 101 111 101 111",
+    "9": "111 101 111 001 111", " ": "000 000 000 000 000", "-": "000 000 111 000 000",
+    "C": "111 100 100 100 111", "D": "110 101 101 101 110", "E": "111 100 110 100 111",
+    "I": "111 010 010 010 111", "L": "100 100 100 100 111", "N": "111 101 101 101 101",
+    "O": "010 101 101 101 010", "P": "111 101 111 100 100", "R": "110 101 110 101 101",
+    "S": "011 100 010 001 110", "T": "111 010 010 010 010", "V": "101 101 101 101 010",
+}
+_GLYPHS = {ch: np.array([[b == "1" for b in row] for row in rows.split()]) for ch, rows in _FONT_ROWS.items()}
+_GAP = np.zeros((5, 1), dtype=bool)
+
+
+def text_mask(text: str, scale: int = 1) -> np.ndarray:
+    """Bool mask (5*scale, (4*len-1)*scale) of `text` in the built-in 3x5 font."""
+    unknown = sorted(set(text) - set(_GLYPHS))
+    if unknown:
+        raise ValueError(f"text: no glyph for {unknown}; the font has {''.join(sorted(_GLYPHS))!r}")
+    parts = []
+    for i, ch in enumerate(text):
+        parts += [_GAP, _GLYPHS[ch]] if i else [_GLYPHS[ch]]
+    mask = np.concatenate(parts, axis=1) if parts else np.zeros((5, 0), dtype=bool)
+    return mask.repeat(scale, axis=0).repeat(scale, axis=1)
+
+
+def robot_colour(index: int) -> np.ndarray:
+    """The (3,) uint8 colour of robot `index` (the palette cycles beyond its length)."""
+    return ROBOT_COLOURS[int(index) % len(ROBOT_COLOURS)]
+
+
+class Renderer:
+    """Draws frames of one layout: a background made once, plus robots, goals and a heads-up strip."""
+
+    def __init__(self, layout: "str | Layout", width: int = 480, goal_lines: bool = True):
+        self.layout = get_layout(layout)
+        if isinstance(width, bool) or not isinstance(width, (int, np.integer)) or width < 1:
+            raise ValueError(f"width: must be a positive integer number of pixels, got {width!r}")
+        self.cell = c = max(MIN_CELL, int(width) // self.layout.width)
+        self.goal_lines = bool(goal_lines)
+        self.text_scale = max(1, c // 20)
+        self.hud_pad = max(2, c // 8)
+        self.hud_height = 5 * self.text_scale + 2 * self.hud_pad
+        self.shape = (self.hud_height + c * self.layout.height, c * self.layout.width, 3)
+        # geometry inside one cell, shared by every sprite
+        self.inset = max(1, c // 10)
+        self.patch = max(1, c // 12)
+        self.line_width = max(1, c // 24)
+        self._disc = _disc_mask(c, c / 2 - self.inset)
+        self._ring = _ring_mask(c, max(1, c // 20))
+        self._package, self._package_mask = self._package_sprite()
+        self._robots: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self.background = self._background()
+        self.background.setflags(write=False)
+
+    # ----- geometry -----
+    def cell_box(self, row: int, col: int) -> tuple[int, int, int, int]:
+        """Pixel box (y0, y1, x0, x1), half-open, of grid cell (row, col) in the frame."""
+        y0, x0 = self.hud_height + int(row) * self.cell, int(col) * self.cell
+        return y0, y0 + self.cell, x0, x0 + self.cell
+
+    def centre_box(self, row: int, col: int) -> tuple[int, int, int, int]:
+        """Pixel box of the centre patch of a cell: a robot there shows its own colour in it."""
+        y0, _, x0, _ = self.cell_box(row, col)
+        lo, hi = self.cell // 2 - self.patch, self.cell // 2 + self.patch
+        return y0 + lo, y0 + hi, x0 + lo, x0 + hi
+
+    # ----- drawing -----
+    def draw(self, positions, goals, carrying, step=0, deliveries=0, collisions=0) -> np.ndarray:
+        """One (H, W, 3) uint8 frame of robots at (N, 2) (row, col) positions with their goals."""
+        pos = self._check_cells(positions, "positions")
+        goal = self._check_cells(goals, "goals", len(pos))
+        carry = _check_flags(carrying, len(pos))
+        counts = [_check_count(v, name) for v, name in ((step, "step"), (deliveries, "deliveries"), (collisions, "collisions"))]
+        frame = self.background.copy()
+        self._draw_hud(frame, *counts)
+        # goals first, so that robots standing on someone's goal stay on top
+        for i in range(len(pos)):
+            if self.goal_lines and (pos[i] != goal[i]).any():
+                self._draw_line(frame, pos[i], goal[i], robot_colour(i))
+        for i in range(len(pos)):
+            y0, y1, x0, x1 = self.cell_box(*goal[i])
+            frame[y0:y1, x0:x1][self._ring] = robot_colour(i)
+        for i in range(len(pos)):
+            self._blit(frame, pos[i], *self._robot_sprite(i))
+            if carry[i]:
+                self._blit(frame, pos[i], self._package, self._package_mask)
+        return frame
+
+    def _blit(self, frame: np.ndarray, rc, sprite: np.ndarray, mask: np.ndarray) -> None:
+        y0, y1, x0, x1 = self.cell_box(*rc)
+        np.copyto(frame[y0:y1, x0:x1], sprite, where=mask[..., None])
+
+    def _draw_line(self, frame: np.ndarray, start, end, colour) -> None:
+        half = self.cell // 2
+        (ya, _, xa, _), (yb, _, xb, _) = self.cell_box(*start), self.cell_box(*end)
+        n = max(abs(yb - ya), abs(xb - xa)) + 1
+        ys = np.rint(np.linspace(ya, yb, n)).astype(np.intp) + half
+        xs = np.rint(np.linspace(xa, xb, n)).astype(np.intp) + half
+        for k in range(self.line_width):
+            frame[ys + k, xs] = colour
+            frame[ys, xs + k] = colour
+
+    def _draw_hud(self, frame: np.ndarray, step: int, deliveries: int, collisions: int) -> None:
+        room = self.shape[1] - 2 * self.hud_pad
+        mask = text_mask(f"STEP {step}  DELIVERED {deliveries}  COLLISIONS {collisions}", self.text_scale)
+        if mask.shape[1] > room:  # narrow frames get the short form, then clip
+            mask = text_mask(f"T {step} D {deliveries} C {collisions}", self.text_scale)[:, :room]
+        y, x = self.hud_pad, self.hud_pad
+        frame[y : y + mask.shape[0], x : x + mask.shape[1]][mask] = HUD_TEXT
+
+    # ----- things made once -----
+    def _background(self) -> np.ndarray:
+        c, grid = self.cell, self.layout.grid
+        palette = np.zeros((max(CELL_COLOURS) + 1, 3), dtype=np.uint8)
+        for kind, colour in CELL_COLOURS.items():
+            palette[kind] = colour
+        cells = palette[grid].repeat(c, axis=0).repeat(c, axis=1)
+        cells[::c, :] = GRID_LINE
+        cells[:, ::c] = GRID_LINE
+        # a dark P / D letter in the top-left corner of pickup and drop cells, beside any robot
+        at = max(1, c // 20) + 2
+        for kind, letter in ((PICKUP, "P"), (DROP, "D")):
+            ink = (np.array(CELL_COLOURS[kind]) * 0.55).astype(np.uint8)
+            glyph = text_mask(letter, max(1, c // 40))
+            if c < 3 * glyph.shape[0]:
+                continue  # too small to leave room for the robot
+            for r, col in np.argwhere(grid == kind):
+                y, x = r * c + at, col * c + at
+                cells[y : y + glyph.shape[0], x : x + glyph.shape[1]][glyph] = ink
+        hud = np.empty((self.hud_height, cells.shape[1], 3), dtype=np.uint8)
+        hud[:] = HUD_BACK
+        return np.concatenate([hud, cells], axis=0)
+
+    def _robot_sprite(self, index: int) -> tuple[np.ndarray, np.ndarray]:
+        if index not in self._robots:
+            c, colour = self.cell, robot_colour(index)
+            sprite = np.empty((c, c, 3), dtype=np.uint8)
+            sprite[:] = colour
+            mask = self._disc.copy()
+            # the number sits just above the centre patch so that the patch keeps the robot colour
+            digits = text_mask(str(index), max(1, c // 20))[:, :c]
+            h, w = digits.shape
+            top = c // 2 - self.patch - 1 - h
+            top = top if top >= 0 else (c - h) // 2
+            left = (c - w) // 2
+            ink = (0, 0, 0) if _luminance(colour) > 150 else (255, 255, 255)
+            sprite[top : top + h, left : left + w][digits] = ink
+            mask[top : top + h, left : left + w] |= digits
+            self._robots[index] = (sprite, mask)
+        return self._robots[index]
+
+    def _package_sprite(self) -> tuple[np.ndarray, np.ndarray]:
+        c = self.cell
+        end = c - self.inset
+        start = max(end - max(2, c * 3 // 10), c // 2 + self.patch)  # stays clear of the centre patch
+        sprite = np.zeros((c, c, 3), dtype=np.uint8)
+        mask = np.zeros((c, c), dtype=bool)
+        mask[start:end, start:end] = True
+        sprite[start:end, start:end] = PACKAGE_EDGE
+        if end - start >= 4:
+            sprite[start + 1 : end - 1, start + 1 : end - 1] = PACKAGE_FILL
+        return sprite, mask
+
+    # ----- input checks -----
+    def _check_cells(self, value, name: str, n: int | None = None) -> np.ndarray:
+        rc = np.asarray(value)
+        wanted = "(N, 2)" if n is None else f"({n}, 2)"
+        if rc.ndim != 2 or rc.shape[1] != 2 or (n is not None and len(rc) != n) or not np.issubdtype(rc.dtype, np.integer):
+            raise ValueError(f"{name}: expected an int array of shape {wanted} of (row, col), got {rc.dtype} {rc.shape}")
+        h, w = self.layout.height, self.layout.width
+        off = (rc[:, 0] < 0) | (rc[:, 0] >= h) | (rc[:, 1] < 0) | (rc[:, 1] >= w)
+        if off.any():
+            i = int(np.flatnonzero(off)[0])
+            raise ValueError(f"{name}: robot {i} at {tuple(map(int, rc[i]))} is off the {h}x{w} grid")
+        return rc
+
+
+def _check_flags(value, n: int) -> np.ndarray:
+    flags = np.asarray(value)
+    if flags.shape != (n,) or not (flags.dtype == bool or np.issubdtype(flags.dtype, np.integer)):
+        raise ValueError(f"carrying: expected a bool array of shape ({n},), got {flags.dtype} {flags.shape}")
+    return flags.astype(bool)
+
+
+def _check_count(value, name: str) -> int:
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ValueError(f"{name}: expected a number, got {value!r}")
+    if not np.isfinite(value) or value < 0:
+        raise ValueError(f"{name}: expected a finite number >= 0, got {value!r}")
+    return int(round(float(value)))
+
+
+def _disc_mask(size: int, radius: float) -> np.ndarray:
+    centres = np.arange(size) + 0.5 - size / 2
+    return centres[:, None] ** 2 + centres[None, :] ** 2 <= radius**2
+
+
+def _ring_mask(size: int, thickness: int) -> np.ndarray:
+    # an outlined square one pixel inside the cell, clear of the grid line
+    mask = np.zeros((size, size), dtype=bool)
+    mask[1 : size - 1, 1 : size - 1] = True
+    mask[1 + thickness : size - 1 - thickness, 1 + thickness : size - 1 - thickness] = False
+    return mask
+
+
+def _luminance(colour) -> float:
+    r, g, b = (float(v) for v in colour)
+    return 0.299 * r + 0.587 * g + 0.114 * b
+
+
+_RENDERERS: "weakref.WeakKeyDictionary[Layout, Renderer]" = weakref.WeakKeyDictionary()
+
+
+def render_env(engine, env: int = 0, renderer: Renderer | None = None) -> np.ndarray:
+    """One frame of env `env` of an Engine (a default Renderer per layout is made once and cached)."""
+    if isinstance(env, bool) or not isinstance(env, (int, np.integer)) or not 0 <= env < engine.n_envs:
+        raise ValueError(f"env: expected an index in 0..{engine.n_envs - 1}, got {env!r}")
+    if renderer is None:
+        renderer = _RENDERERS.get(engine.layout)
+        if renderer is None:
+            renderer = _RENDERERS[engine.layout] = Renderer(engine.layout)
+    elif not np.array_equal(renderer.layout.grid, engine.layout.grid):
+        raise ValueError(f"renderer: made for layout {renderer.layout.name!r}, but the engine runs {engine.layout.name!r}")
+    stats = engine.episode
+    return renderer.draw(
+        engine.positions[env], engine.goals[env], engine.carrying[env],
+        step=int(engine.t[env]), deliveries=stats["deliveries"][env], collisions=stats["collisions"][env],
+    )
+
+
+def frames_to_gif(frames, fps: float, path: "str | os.PathLike | None" = None) -> str:
+    """Write frames (each H x W x 3 uint8) as a forever-looping GIF to `path` or a temp file; return the path.
+
+    Pillow merges consecutive identical frames into one longer frame, so playback time is kept."""
+    frames = [np.asarray(f) for f in frames]
+    if not frames:
+        raise ValueError("frames: need at least one frame, got none")
+    if isinstance(fps, (bool, np.bool_)) or not isinstance(fps, (int, float, np.integer, np.floating)) or not np.isfinite(fps) or fps <= 0:
+        raise ValueError(f"fps: must be a positive number, got {fps!r}")
+    shape = frames[0].shape
+    for i, f in enumerate(frames):
+        if f.ndim != 3 or f.shape[2] != 3 or f.dtype != np.uint8 or f.shape != shape:
+            raise ValueError(f"frames: frame {i} is {f.dtype} {f.shape}; expected uint8 (H, W, 3) like frame 0 {shape}")
+    from PIL import Image  # only here: the world itself needs numpy only
+
+    if path is None:
+        fd, path = tempfile.mkstemp(prefix="warehouse-", suffix=".gif")
+        os.close(fd)
+    # GIF delays are in hundredths of a second, and viewers slow delays under 20 ms to 100 ms
+    duration = max(20, int(round(1000 / float(fps))))
+    images = [Image.fromarray(f) for f in frames]
+    images[0].save(path, format="GIF", save_all=True, append_images=images[1:], duration=duration, loop=0)
+    return os.fspath(path)
