@@ -5,6 +5,10 @@ its own and its neighbours (by BFS distance to its goal); if another robot stand
 has no plan yet, that robot inherits the priority and must move out of the way first, without
 swapping with the robot that pushed it. If it cannot, the pusher backtracks to its next cell.
 The plan holds no shared cell and no head-on swap, so the engine grants every planned move.
+
+Priority: steps since the robot last reached a goal, plus a random fraction drawn every step.
+One addition to the paper: a pushed robot that could not make way keeps the inherited
+priority into the next steps (see `PIBTPolicy._inherit`); the paper assumes no dead ends.
 """
 from __future__ import annotations
 
@@ -65,16 +69,15 @@ class PIBTPolicy:
     def update_priorities(self, engine: Engine) -> np.ndarray:
         """(E, N) float: steps since each robot last reached a goal, plus a fresh random fraction."""
         goals = engine.goal_cells
-        fresh = engine.t == 0
-        self.counter[fresh] = 0
+        fresh = engine.t == 0  # a new episode (auto-reset or reset()): forget the old one
         self.prev_goals[fresh] = goals[fresh]
         # Robots never rest on a goal (the task hands out the next one at once), so "reached"
         # shows up as a changed goal.
         reached = goals != self.prev_goals
         self.counter = np.where(reached | fresh[:, None], 0, self.counter + 1)
         self.prev_goals = goals.copy()
-        # A fresh fraction every step: a fixed tie-break between equal counters can lock two
-        # robots at a dead end (the corner pickup/drop cells) for the rest of the episode.
+        # Equal counters (every robot at an episode's start) are broken afresh each step, so no
+        # robot is always the one to give way, e.g. two of them at a corner dead end.
         return self.counter + self.rng.random(self.counter.shape)
 
     def candidates(self, engine: Engine) -> np.ndarray:

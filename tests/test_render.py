@@ -99,7 +99,7 @@ def test_robots_carry_their_number(renderer):
         assert ink[i].any() and not ink[i].all(), f"robot {i} has no number"
     assert not np.array_equal(ink[0], ink[1])  # '0' and '1' differ
     # two-digit numbers still fit the cell and leave the centre patch clear
-    many = np.array([[r, c] for r in (5, 6) for c in range(1, 11)] + [[2, 3], [2, 4]])
+    many = np.array([[r, col] for r in (5, 6) for col in range(1, 11)] + [[2, 3], [2, 4]])
     frame = renderer.draw(many, many, np.zeros(len(many), bool))
     assert all_colour(frame, renderer.centre_box(*many[11]), ROBOT_COLOURS[11 % len(ROBOT_COLOURS)])
 

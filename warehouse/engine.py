@@ -11,6 +11,7 @@ from .observe import Observer
 from .paths import N_ACTIONS, move_table
 from .tasks import Rewards, make_task
 
+_N_ACTIONS_U64 = np.uint64(N_ACTIONS)
 STAT_NAMES = ("deliveries", "collisions", "bumps", "team_reward", "length")
 
 
@@ -50,6 +51,7 @@ class MoveResolver:
     def __init__(self, n_envs: int, n_cells: int):
         size = n_envs * n_cells
         self.offset = (np.arange(n_envs, dtype=np.int64) * n_cells)[:, None]
+        self.robot_index = np.arange(size)  # long enough for any robot count that fits
         self.occupant = np.full(size, -1, dtype=np.int64)
         self.claimant = np.full(size, -1, dtype=np.int64)
         self.contested = np.zeros(size, dtype=bool)
@@ -59,7 +61,7 @@ class MoveResolver:
         e, n = current.shape
         here = (current + self.offset[:e]).ravel()
         there = (target + self.offset[:e]).ravel()
-        robot = np.arange(e * n)
+        robot = self.robot_index[: e * n]
         moving = there != here
         self.occupant[here] = robot
         ahead = self.occupant[there]  # the robot standing where each robot wants to go
@@ -210,7 +212,7 @@ class Engine:
             raise ValueError(f"actions: expected integers 0..{N_ACTIONS - 1}, got dtype {a.dtype}")
         a = a.astype(np.int64, copy=False)
         # as unsigned, negative actions become huge: one comparison checks both ends
-        if np.count_nonzero(a.view(np.uint64) >= N_ACTIONS):
+        if np.count_nonzero(a.view(np.uint64) >= _N_ACTIONS_U64):
             raise ValueError(f"actions: values must be in 0..{N_ACTIONS - 1}, got {a.min()}..{a.max()}")
         return a
 

@@ -65,9 +65,15 @@ class Observer:
         bits = max(1, (n - 1).bit_length())
         key = ((np.abs(drow) + np.abs(dcol)) << bits) | self._index_key(n)
         key = np.sort(key, axis=2)[..., :k] if k == n - 1 else _smallest_sorted(key, k)
-        nearest = (key & ((1 << bits) - 1)) + (np.arange(e * n) * n).reshape(e, n, 1)
+        nearest = (key & ((1 << bits) - 1)) + self._row_starts(e, n)
         out[..., 0 : 2 * k : 2] = drow.ravel()[nearest] * self.inv_span[0]
         out[..., 1 : 2 * k : 2] = dcol.ravel()[nearest] * self.inv_span[1]
+
+    def _row_starts(self, e: int, n: int) -> np.ndarray:
+        """(E, N, 1): where each robot's row of others starts in a flattened (E, N, N) array."""
+        if getattr(self, "_starts_shape", None) != (e, n):
+            self._starts, self._starts_shape = (np.arange(e * n) * n).reshape(e, n, 1), (e, n)
+        return self._starts
 
     def _index_key(self, n: int) -> np.ndarray:
         if getattr(self, "_key_n", None) != n:

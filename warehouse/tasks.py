@@ -35,6 +35,9 @@ class DeliveryTask:
     def __init__(self, layout: Layout, rewards: Rewards):
         self.layout = layout
         self.rewards = rewards
+        # float32 scalars, so reward arithmetic stays float32 without casts
+        self._step, self._collision = np.float32(rewards.step), np.float32(rewards.collision)
+        self._pickup, self._delivery = np.float32(rewards.pickup), np.float32(rewards.delivery)
 
     def assign(self, rng: np.random.Generator, shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
         """Fresh tasks: (goal cells at random pickups, carrying all False)."""
@@ -57,12 +60,12 @@ class DeliveryTask:
             goals[delivered] = pickups[rng.integers(len(pickups), size=n_delivered)]
             carrying[delivered] = False
         r = self.rewards
-        reward = np.where(collided, np.float32(r.step + r.collision), np.float32(r.step))
+        reward = collided * self._collision + self._step
         if n_picked:
-            reward += np.float32(r.pickup) * picked
+            reward += self._pickup * picked
         if n_delivered:
             shared = delivered.sum(axis=1, keepdims=True) if r.shared_delivery else delivered
-            reward += np.float32(r.delivery) * shared
+            reward += self._delivery * shared
         return reward, TaskEvents(picked, delivered)
 
 
