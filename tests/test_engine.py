@@ -256,3 +256,13 @@ def test_bad_actions_and_configs_are_rejected():
         Engine(WorldConfig(max_steps=0))
     with pytest.raises(ValueError, match="task"):
         Engine(WorldConfig(task="juggling"))
+
+
+def test_without_auto_reset_an_ended_env_keeps_its_final_state():
+    engine = Engine(WorldConfig(n_robots=2, max_steps=3), n_envs=2, seed=0, auto_reset=False)
+    for _ in range(3):
+        result = engine.step(np.ones((2, 2), dtype=int))
+    assert result.truncated.all()
+    assert np.array_equal(result.obs, engine.observe())  # not a fresh episode
+    assert (engine.t == 3).all() and engine.pop_finished()["length"].size == 0
+    assert (engine.reset()[:, :, 0:2] != result.obs[:, :, 0:2]).any()

@@ -94,9 +94,14 @@ def resolve_moves(current: np.ndarray, target: np.ndarray, n_cells: int) -> np.n
 
 
 class Engine:
-    """E independent warehouses with N robots each, stepped in lockstep; finished envs auto-reset."""
+    """E independent warehouses with N robots each, stepped in lockstep.
 
-    def __init__(self, config: WorldConfig | None = None, n_envs: int = 1, seed: int | None = 0):
+    With `auto_reset` (the default) an env whose episode ends is recorded (see `pop_finished`)
+    and restarted at once; without it the env stays in its final state until `reset()`.
+    """
+
+    def __init__(self, config: WorldConfig | None = None, n_envs: int = 1, seed: int | None = 0,
+                 auto_reset: bool = True):
         self.config = config = config if config is not None else WorldConfig()
         self.layout = get_layout(config.layout)
         _check_config(config, n_envs, self.layout)
@@ -108,6 +113,7 @@ class Engine:
         self.observer = Observer(self.layout, config.solver_features)
         self.obs_size = self.observer.size
         self.rng = np.random.default_rng(seed)
+        self.auto_reset = bool(auto_reset)
         shape = (self.n_envs, self.n_robots)
         self.cells = np.zeros(shape, dtype=np.int64)
         self.goal_cells = np.zeros(shape, dtype=np.int64)
@@ -134,6 +140,7 @@ class Engine:
     def set_positions(self, positions) -> None:
         """Place robots at (E, N, 2) (row, col); rejects overlaps, shelves and cells off the grid."""
         self.cells = self._cells_from_rowcol(positions, "positions")
+        self.last_collided[:] = self.last_bumped[:] = self.last_delivered[:] = False
         overlap = [e for e in range(self.n_envs) if len(np.unique(self.cells[e])) < self.n_robots]
         if overlap:
             raise ValueError(f"positions: two robots share a cell in env {overlap[0]}")
@@ -198,10 +205,10 @@ class Engine:
         obs = self.observe()
         final_obs = obs
         done = terminated | truncated
-        if np.count_nonzero(done):
+        if self.auto_reset and np.count_nonzero(done):
             final_obs = obs.copy()
             self._finish(done)
-            obs[done] = self.observe()[done]
+            obs[done] = self.observer(self.cells[done], self.goal_cells[done], self.carrying[done])
         return StepResult(obs, rewards, terminated, truncated, final_obs)
 
     def _check_actions(self, actions) -> np.ndarray:

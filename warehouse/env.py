@@ -24,9 +24,8 @@ class WarehouseParallelEnv(ParallelEnv):
     (silently defaulting to "stay" would hide a misspelt agent name in a trainer).
     Episodes end by truncation after `max_steps` steps (a time limit, never a termination for
     the delivery task); then `agents` is empty and the last infos carry "episode" statistics.
-    The wrapper keeps the time limit itself and gives the engine a limit one step later, so the
-    engine never auto-resets under us: observations, render() and state() after the last step
-    all show the true final state.
+    The engine runs without auto-reset, so observations, render() and state() after the last
+    step all show the true final state.
     """
 
     metadata = {
@@ -44,14 +43,13 @@ class WarehouseParallelEnv(ParallelEnv):
             raise ValueError(f"max_steps must be a positive integer, got {max_steps!r}")
         self.render_mode = render_mode
         self.max_steps = int(max_steps)
-        config = WorldConfig(n_robots=n_robots, layout=layout, max_steps=self.max_steps + 1,
+        config = WorldConfig(n_robots=n_robots, layout=layout, max_steps=self.max_steps,
                              task=task, solver_features=solver_features)
-        self.engine = Engine(config, n_envs=1, seed=seed)
+        self.engine = Engine(config, n_envs=1, seed=seed, auto_reset=False)
         self.possible_agents = [f"robot_{i}" for i in range(self.engine.n_robots)]
         self.agents = []
         self._index = {agent: i for i, agent in enumerate(self.possible_agents)}
         self._obs = self.engine.observe()
-        self._steps = 0
         size = self.engine.obs_size * self.engine.n_robots
         self.state_space = spaces.Box(-1.0, 1.0, (size,), np.float32)
 
@@ -74,7 +72,6 @@ class WarehouseParallelEnv(ParallelEnv):
     def reset(self, seed=None, options=None):
         """Start a new episode (reseeding the world if a seed is given); return (observations, infos)."""
         self._obs = self.engine.reset(seed=seed)
-        self._steps = 0
         self.agents = self.possible_agents[:]
         return dict(zip(self.agents, self._obs[0])), {agent: {} for agent in self.agents}
 
@@ -88,11 +85,9 @@ class WarehouseParallelEnv(ParallelEnv):
             result = self.engine.step(np.array([values]))
         except ValueError as error:  # the engine checks dtype and range; name the culprit here
             raise self._action_error(values, error) from error
-        # final_obs equals obs unless the engine ended the episode itself (e.g. a terminating task)
-        self._obs = result.final_obs
-        self._steps += 1
+        self._obs = result.obs
         terminated = bool(result.terminated[0])
-        truncated = self._steps >= self.max_steps and not terminated
+        truncated = bool(result.truncated[0]) and not terminated
         # tolist()[0] rather than [0].tolist(): skips a numpy view per array, ~0.1 us each
         collided = self.engine.last_collided.tolist()[0]
         delivered = self.engine.last_delivered.tolist()[0]
