@@ -65,8 +65,9 @@ class IndependentActorCritic(nn.Module):
 
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """obs (B, N, D) -> action logits (B, N, 5) and values (B, N)."""
-        if obs.shape[1] != self.n_robots:
-            raise ValueError(f"this model has {self.n_robots} robots' networks, got observations of {obs.shape[1]}")
+        if obs.dim() != 3 or obs.shape[1] != self.n_robots or obs.shape[2] != self.obs_size:
+            raise ValueError(f"this model takes observations of shape (batch, {self.n_robots}, {self.obs_size}), "
+                             f"got {tuple(obs.shape)}")
         x = obs.transpose(0, 1)  # robots first: (N, B, D)
         return self.actor(x).transpose(0, 1), self.critic(x).squeeze(-1).transpose(0, 1)
 
@@ -120,6 +121,8 @@ def clip_grad_norm_per_robot(model: nn.Module, max_norm: float) -> torch.Tensor:
     """Clip gradients to `max_norm`, each robot's network on its own (independent learners stay
     independent: one robot's large gradient does not shrink another's step). Returns the norms."""
     params = [p for p in model.parameters() if p.grad is not None]
+    if not params:
+        return torch.zeros(1)
     if not isinstance(model, IndependentActorCritic):
         return torch.nn.utils.clip_grad_norm_(params, max_norm).reshape(1)
     squares = sum(p.grad.pow(2).reshape(p.shape[0], -1).sum(1) for p in params)

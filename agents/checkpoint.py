@@ -1,0 +1,255 @@
+"""Save and load actor-critic checkpoints with metadata; every way a file can be wrong gets a clear error.
+
+A checkpoint is one torch file, `{"metadata": {...}, "state_dict": {...}}`, readable by
+`torch.load(..., weights_only=True)`: plain containers, numbers, strings and tensors only, so loading
+a file never runs code from it.
+"""
+from __future__ import annotations
+
+import dataclasses
+import io
+import os
+import tempfile
+from datetime import datetime, timezone
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from warehouse.observe import observation_size
+
+from .networks import ARCHS, make_network
+
+FORMAT_VERSION = 1
+MAX_CHECKPOINT_BYTES = 64 * 1024 * 1024  # ~400 independent robots' networks; far above any shipped model
+
+# key -> allowed types; bool is checked apart because bool is a subclass of int
+_METADATA_TYPES = {
+    "format_version": (int,),
+    "arch": (str,),
+    "n_robots": (int, type(None)),
+    "obs_size": (int,),
+    "hidden": (int,),
+    "layout": (str,),
+    "solver_features": (bool,),
+    "training_steps": (int,),
+    "train_config": (dict, type(None)),
+    "saved_at": (str,),
+}
+
+
+class CheckpointError(ValueError):
+    """A checkpoint file that cannot be used: missing, corrupt, unsafe, or not matching the world."""
+
+
+def save_checkpoint(path, model: nn.Module, *, layout, solver_features: bool, training_steps: int,
+                    train_config: dict | None = None) -> dict:
+    """Write `model` and its metadata to `path` atomically (a crash leaves the old file intact); return the metadata."""
+    metadata = {
+        "format_version": FORMAT_VERSION,
+        "arch": model.arch,
+        "n_robots": None if model.arch == "shared" else int(model.n_robots),
+        "obs_size": int(model.obs_size),
+        "hidden": int(model.hidden),
+        "layout": _layout_name(layout),
+        "solver_features": bool(solver_features),
+        "training_steps": int(training_steps),
+        "train_config": _plain(train_config, "train_config"),
+        "saved_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+    }
+    _check_metadata(metadata)  # never write a file that load_checkpoint would refuse
+    state_dict = {k: v.detach().cpu() for k, v in model.state_dict().items()}
+    _write_atomically(Path(path), {"metadata": metadata, "state_dict": state_dict})
+    return metadata
+
+
+def load_checkpoint(path, n_robots: int | None = None, obs_size: int | None = None) -> tuple[nn.Module, dict]:
+    """The model (in eval mode) and metadata stored at `path`; CheckpointError if anything does not fit."""
+    payload = _read_payload(Path(path))
+    if not isinstance(payload, dict) or set(payload) != {"metadata", "state_dict"}:
+        found = sorted(map(str, payload)) if isinstance(payload, dict) else type(payload).__name__
+        raise CheckpointError(f"{path}: expected a dict with 'metadata' and 'state_dict', found {found}")
+    metadata, state_dict = payload["metadata"], payload["state_dict"]
+    try:
+        _check_metadata(metadata)
+    except CheckpointError as err:
+        raise CheckpointError(f"{path}: {err}") from None
+    check_fits_world(metadata, n_robots, obs_size, source=str(path))
+    model = _build_model(metadata, state_dict, str(path))
+    return model.eval(), metadata
+
+
+def check_fits_world(metadata: dict, n_robots: int | None, obs_size: int | None, source: str = "checkpoint") -> None:
+    """CheckpointError naming both sides if a world of `n_robots` robots / `obs_size` observations does not fit."""
+    if obs_size is not None and obs_size != metadata["obs_size"]:
+        raise CheckpointError(
+            f"{source}: checkpoint expects {metadata['obs_size']}-number observations "
+            f"(solver_features={metadata['solver_features']}), the world gives {obs_size}")
+    if n_robots is not None and metadata["n_robots"] is not None and n_robots != metadata["n_robots"]:
+        raise CheckpointError(
+            f"{source}: checkpoint was trained for {metadata['n_robots']} robots, the world has {n_robots} "
+            f"(independent networks are one per robot; a 'shared' model serves any count)")
+
+
+def _layout_name(layout) -> str:
+    name = layout if isinstance(layout, str) else getattr(layout, "name", None)
+    if not isinstance(name, str):
+        raise TypeError(f"layout must be a layout name or a Layout, got {type(layout).__name__}")
+    return name
+
+
+def _plain(value, where: str):
+    """`value` as nested lists/dicts of str/int/float/bool/None (what weights_only loading accepts)."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        value = dataclasses.asdict(value)  # a TrainConfig may be passed as it is
+    if value is None or isinstance(value, (str, bool, int, float)):
+        return value
+    if isinstance(value, (list, tuple)):
+        return [_plain(v, f"{where}[{i}]") for i, v in enumerate(value)]
+    if isinstance(value, dict):
+        out = {}
+        for k, v in value.items():
+            if not isinstance(k, str):
+                raise TypeError(f"{where}: keys must be strings, got {k!r}")
+            out[k] = _plain(v, f"{where}.{k}")
+        return out
+    raise TypeError(f"{where}: {type(value).__name__} is not a plain value (str, int, float, bool, None, list, dict)")
+
+
+def _write_atomically(path: Path, payload: dict) -> None:
+    """torch.save into a temp file beside `path`, fsync it, then os.replace: readers see the old or the new file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(payload, f)
+            f.flush()
+            os.fsync(f.fileno())
+            size = f.tell()
+        if size > MAX_CHECKPOINT_BYTES:
+            raise CheckpointError(f"{path}: checkpoint would be {size} bytes, over the {MAX_CHECKPOINT_BYTES}-byte "
+                                  f"limit that load_checkpoint accepts")
+        os.replace(tmp_name, path)
+    except BaseException:
+        try:
+            os.unlink(tmp_name)
+        except FileNotFoundError:
+            pass
+        raise
+    _fsync_dir(path.parent)
+
+
+def _fsync_dir(directory: Path) -> None:
+    # makes the rename itself durable on POSIX; directories cannot be opened this way on Windows
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def _read_payload(path: Path):
+    if not path.exists():
+        raise CheckpointError(f"{path}: no such checkpoint file")
+    if not path.is_file():
+        raise CheckpointError(f"{path}: not a file")
+    size = path.stat().st_size
+    if size > MAX_CHECKPOINT_BYTES:
+        raise CheckpointError(f"{path}: file is {size} bytes, over the {MAX_CHECKPOINT_BYTES}-byte checkpoint limit")
+    with open(path, "rb") as f:
+        data = f.read(MAX_CHECKPOINT_BYTES + 1)  # bounded even if the file grew since stat
+    if len(data) > MAX_CHECKPOINT_BYTES:
+        raise CheckpointError(f"{path}: file is over the {MAX_CHECKPOINT_BYTES}-byte checkpoint limit")
+    if not data:
+        raise CheckpointError(f"{path}: file is empty, not a torch checkpoint")
+    try:
+        return torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
+    except Exception as err:  # bad bytes raise many types (RuntimeError, UnpicklingError, EOFError, KeyError...)
+        raise CheckpointError(f"{path}: {_describe_load_error(err)}") from None
+
+
+def _describe_load_error(err: Exception) -> str:
+    lines = [ln.strip() for ln in str(err).splitlines() if ln.strip()]
+    unsafe = next((ln for ln in lines if "GLOBAL" in ln), None)
+    if unsafe is not None:
+        # weights_only's unpickler stops before the import: nothing from the file was run
+        return (f"refused to load: the file's pickle asks to import and call code, which a checkpoint never "
+                f"does; it was not run ({unsafe})")
+    detail = next((ln for ln in lines if "Unsupported" in ln or "failed" in ln), lines[0] if lines else "")
+    return (f"not a readable torch checkpoint (truncated, corrupt, or not made by save_checkpoint): "
+            f"{type(err).__name__}: {detail}")
+
+
+def _check_metadata(metadata) -> None:
+    if not isinstance(metadata, dict):
+        raise CheckpointError(f"metadata must be a dict, found {type(metadata).__name__}")
+    # the version first: a newer file may legitimately have other keys, and should say so
+    if "format_version" not in metadata:
+        raise CheckpointError("metadata has no 'format_version'")
+    version = metadata["format_version"]
+    if version != FORMAT_VERSION or isinstance(version, bool):
+        raise CheckpointError(f"checkpoint format version {version!r}, this code reads version {FORMAT_VERSION}")
+    missing = [k for k in _METADATA_TYPES if k not in metadata]
+    if missing:
+        raise CheckpointError(f"metadata is missing keys: {', '.join(missing)}")
+    extra = sorted(set(metadata) - set(_METADATA_TYPES))
+    if extra:
+        raise CheckpointError(f"metadata has unknown keys: {', '.join(map(str, extra))}")
+    for key, types in _METADATA_TYPES.items():
+        value = metadata[key]
+        if (isinstance(value, bool) and bool not in types) or not isinstance(value, types):
+            names = " or ".join("None" if t is type(None) else t.__name__ for t in types)
+            raise CheckpointError(f"metadata {key!r} must be {names}, found {type(value).__name__} {value!r}")
+    arch = metadata["arch"]
+    if arch not in ARCHS:
+        raise CheckpointError(f"unknown architecture {arch!r} in checkpoint; this code knows {', '.join(ARCHS)}")
+    n_robots = metadata["n_robots"]
+    if arch == "independent" and (n_robots is None or n_robots < 1):
+        raise CheckpointError(f"an 'independent' checkpoint needs a positive n_robots, found {n_robots!r}")
+    if arch == "shared" and n_robots is not None:
+        raise CheckpointError(f"a 'shared' checkpoint serves any robot count: n_robots must be None, found {n_robots!r}")
+    for key in ("obs_size", "hidden"):
+        if metadata[key] < 1:
+            raise CheckpointError(f"metadata {key!r} must be positive, found {metadata[key]}")
+    if metadata["training_steps"] < 0:
+        raise CheckpointError(f"metadata 'training_steps' must be >= 0, found {metadata['training_steps']}")
+    expected = observation_size(metadata["solver_features"])
+    if metadata["obs_size"] != expected:
+        raise CheckpointError(f"metadata says obs_size {metadata['obs_size']} but solver_features="
+                              f"{metadata['solver_features']} means {expected}-number observations")
+
+
+def _build_model(metadata: dict, state_dict, source: str) -> nn.Module:
+    """A fresh network for `metadata` holding `state_dict`, after checking every key, shape and value."""
+    args = (metadata["arch"], metadata["n_robots"], metadata["obs_size"], metadata["hidden"])
+    with torch.device("meta"):  # shapes only: a lying metadata cannot make us allocate a huge model
+        expected = {k: v.shape for k, v in make_network(*args).state_dict().items()}
+    if not isinstance(state_dict, dict):
+        raise CheckpointError(f"{source}: state_dict must be a dict, found {type(state_dict).__name__}")
+    missing, unexpected = sorted(set(expected) - set(state_dict)), sorted(set(state_dict) - set(expected), key=str)
+    if missing or unexpected:
+        raise CheckpointError(f"{source}: state_dict does not match a {metadata['arch']} network: "
+                              f"missing {missing or 'none'}, unexpected {unexpected or 'none'}")
+    for key, shape in expected.items():
+        tensor = state_dict[key]
+        if not isinstance(tensor, torch.Tensor) or not tensor.is_floating_point():
+            kind = f"{tensor.dtype} tensor" if isinstance(tensor, torch.Tensor) else type(tensor).__name__
+            raise CheckpointError(f"{source}: {key} must be a float tensor, found {kind}")
+        if tensor.shape != shape:
+            raise CheckpointError(f"{source}: tensor {key} has shape {tuple(tensor.shape)} in the checkpoint, "
+                                  f"the model for its metadata needs {tuple(shape)}")
+        if not bool(torch.isfinite(tensor).all()):
+            bad = int((~torch.isfinite(tensor)).sum())
+            raise CheckpointError(f"{source}: tensor {key} holds {bad} non-finite values (NaN or inf)")
+    model = make_network(*args)
+    model.load_state_dict(state_dict)
+    return model
+
+
+__all__ = ["FORMAT_VERSION", "MAX_CHECKPOINT_BYTES", "CheckpointError", "save_checkpoint", "load_checkpoint",
+           "check_fits_world"]

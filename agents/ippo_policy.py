@@ -1,0 +1,50 @@
+"""IPPOPolicy: a trained actor-critic checkpoint behind the common `policy.act(engine)` interface."""
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import nn
+
+from .checkpoint import check_fits_world, load_checkpoint
+from .networks import sample_actions
+
+
+class IPPOPolicy:
+    """Acts with a learned actor: samples from its softmax by default, argmax if `deterministic`.
+
+    Sampling is the default on purpose: with argmax, two robots facing each other in a corridor
+    both keep choosing the move into the other and lock head-on forever, so deterministic play
+    is usually the weaker option. Sampling uses the policy's own seeded generator, so two
+    policies with the same seed act the same and the global torch RNG is never touched.
+    """
+
+    name = "ippo"
+
+    def __init__(self, model: nn.Module, metadata: dict, seed: int | None = 0, deterministic: bool = False):
+        self.model = model
+        self.metadata = dict(metadata)
+        self.solver_features = bool(metadata["solver_features"])
+        self.deterministic = bool(deterministic)
+        self.device = next(model.parameters()).device
+        self.generator = torch.Generator(device=self.device)
+        if seed is None:
+            self.generator.seed()  # fresh nondeterministic seed, as the baselines do with seed=None
+        else:
+            self.generator.manual_seed(int(seed))
+
+    def act(self, engine) -> np.ndarray:
+        """(n_envs, n_robots) int64 actions for the engine's current observations."""
+        meta = {"obs_size": self.model.obs_size, "n_robots": getattr(self.model, "n_robots", None),
+                "solver_features": self.solver_features}
+        check_fits_world(meta, engine.n_robots, engine.obs_size, source="ippo policy")
+        obs = torch.as_tensor(engine.observe(), dtype=torch.float32, device=self.device)
+        with torch.inference_mode():
+            logits, _ = self.model(obs)
+            actions, _ = sample_actions(logits, self.deterministic, self.generator)
+        return actions.cpu().numpy().astype(np.int64, copy=False)
+
+
+def load_ippo_policy(path, seed: int | None = 0, deterministic: bool = False) -> IPPOPolicy:
+    """An IPPOPolicy from the checkpoint at `path` (CheckpointError if the file is unusable)."""
+    model, metadata = load_checkpoint(path)
+    return IPPOPolicy(model, metadata, seed=seed, deterministic=deterministic)

@@ -1,0 +1,102 @@
+"""CLI `python -m agents.train`: train IPPO, show progress, write a checkpoint and a metrics CSV."""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+from pathlib import Path
+
+from .networks import ARCHS
+from .trainer import TrainConfig, Trainer, TrainingDiverged
+
+CSV_FIELDS = ("update", "timesteps", "wall_time", "agent_steps_per_s", "episodes", "team_reward", "deliveries",
+              "collisions", "actor_loss", "critic_loss", "entropy", "approx_kl", "clip_fraction",
+              "explained_variance", "epochs_run")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command-line flags of `python -m agents.train`."""
+    defaults = TrainConfig()
+    p = argparse.ArgumentParser(prog="python -m agents.train", description=__doc__)
+    p.add_argument("--robots", type=int, default=defaults.n_robots)
+    p.add_argument("--layout", default=defaults.layout, help="classic, wide, or random[-HxW][-sSEED]")
+    budget = p.add_mutually_exclusive_group()
+    budget.add_argument("--timesteps", type=int, help=f"env steps to train for (default {defaults.total_timesteps:,})")
+    budget.add_argument("--minutes", type=float, help="wall-clock minutes to train for")
+    p.add_argument("--seed", type=int, default=defaults.seed)
+    p.add_argument("--solver-features", action="store_true", help="append the 4 BFS direction bits to observations")
+    p.add_argument("--arch", choices=ARCHS, default=defaults.arch)
+    p.add_argument("--envs", type=int, default=defaults.n_envs, help="warehouses stepped together")
+    p.add_argument("--lr", type=float, default=defaults.lr)
+    p.add_argument("--entropy-coef", type=float, default=defaults.entropy_coef)
+    p.add_argument("--target-kl", type=float, default=None, help="early-stop an update past this approx KL")
+    p.add_argument("--out", required=True, help="checkpoint path (.pt); the CSV of metrics goes beside it")
+    p.add_argument("--json", action="store_true", help="print one JSON summary at the end, no progress bar")
+    return p
+
+
+def config_from_args(args) -> TrainConfig:
+    """A validated TrainConfig from parsed flags (ValueError names a bad one)."""
+    budget = {"total_timesteps": args.timesteps} if args.timesteps is not None else {}
+    if args.minutes is not None:
+        budget = {"total_timesteps": None, "time_budget_s": args.minutes * 60}
+    return TrainConfig(n_robots=args.robots, layout=args.layout, seed=args.seed, solver_features=args.solver_features,
+                       arch=args.arch, n_envs=args.envs, lr=args.lr, entropy_coef=args.entropy_coef,
+                       target_kl=args.target_kl, **budget).validate()
+
+
+def progress_line(record: dict, config: TrainConfig) -> str:
+    """One line of the progress bar: share done, steps/s, latest deliveries and collisions."""
+    if config.total_timesteps is not None:
+        done = record["timesteps"] / config.total_timesteps
+    else:
+        done = record["wall_time"] / config.time_budget_s
+    done = min(done, 1.0)
+    bar = "#" * int(done * 24) + "." * (24 - int(done * 24))
+    latest = "" if record["deliveries"] is None else (
+        f" | deliveries {record['deliveries']:.2f} collisions {record['collisions']:.2f}")
+    return (f"\r[{bar}] {done:4.0%} {record['timesteps']:,} steps {record['wall_time']:.0f}s "
+            f"| {record['agent_steps_per_s']:,.0f} agent-steps/s{latest}")
+
+
+def train(config: TrainConfig, out: Path, show_progress: bool = True) -> tuple[dict | None, dict]:
+    """Run training to its budget (Ctrl-C stops early and keeps the model); save; return (last record, metadata)."""
+    trainer = Trainer(config)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    record = None
+    with open(out.with_suffix(".csv"), "w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=CSV_FIELDS, extrasaction="ignore")
+        writer.writeheader()
+        try:
+            for record in trainer.run():
+                writer.writerow(record)
+                handle.flush()
+                if show_progress:
+                    print(progress_line(record, config), end="", file=sys.stderr, flush=True)
+        except KeyboardInterrupt:
+            print("\nstopped: saving the model trained so far", file=sys.stderr)
+    if show_progress:
+        print(file=sys.stderr)
+    return record, trainer.save(out)
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        config = config_from_args(args)
+        record, metadata = train(config, Path(args.out), show_progress=not args.json)
+    except (ValueError, TrainingDiverged) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2 if isinstance(err, ValueError) else 1
+    summary = {"checkpoint": args.out, "csv": str(Path(args.out).with_suffix(".csv")),
+               "timesteps": metadata["training_steps"], "last_record": record}
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f"saved {args.out} after {metadata['training_steps']:,} steps; metrics in {summary['csv']}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,280 @@
+"""TrainConfig + Trainer: IPPO on the batched engine — rollouts, GAE, PPO updates, a metric stream."""
+from __future__ import annotations
+
+import math
+import os
+import time
+from dataclasses import asdict, dataclass, fields
+from typing import Iterator
+
+import numpy as np
+import torch
+
+from warehouse.engine import Engine, WorldConfig
+from warehouse.layouts import get_layout
+
+from . import ppo
+from .checkpoint import save_checkpoint
+from .networks import ARCHS, clip_grad_norm_per_robot, log_prob_and_entropy, make_network, sample_actions
+
+
+@dataclass
+class TrainConfig:
+    """Every knob of a training run, with its default (the app's Start button uses these)."""
+
+    n_robots: int = 4  # robots in each warehouse
+    layout: str = "classic"  # map: classic, wide, or random[-HxW][-sSEED]
+    task: str = "delivery"  # task rules of the world
+    max_steps: int = 100  # steps per episode (a time limit, bootstrapped)
+    solver_features: bool = False  # append the 4 BFS "this move gets closer" bits to observations
+    arch: str = "independent"  # independent (one network per robot) or shared (one for all)
+    n_envs: int = 64  # warehouses stepped together
+    rollout_steps: int = 100  # steps per env between updates
+    epochs: int = 4  # passes over each rollout
+    minibatches: int = 8  # minibatches per pass
+    lr: float = 1e-3  # Adam learning rate
+    gamma: float = 0.99  # discount
+    gae_lambda: float = 0.95  # GAE lambda
+    clip: float = 0.2  # PPO ratio clip
+    value_coef: float = 0.5  # critic loss weight
+    entropy_coef: float = 0.01  # entropy bonus weight
+    max_grad_norm: float = 0.5  # gradient-norm clip (per robot for independent networks)
+    target_kl: float | None = None  # stop an update's epochs once approx KL passes this (paper: 0.0325)
+    seed: int = 0  # seeds the world, the networks and the sampling
+    total_timesteps: int | None = 200_000  # budget in env steps (envs x steps); None for no cap
+    time_budget_s: float | None = None  # budget in wall-clock seconds; None for no cap
+    torch_threads: int | None = None  # None: min(2, cpu count)
+
+    def validate(self) -> "TrainConfig":
+        """Raise ValueError naming the first field that is out of range."""
+        _check_int(self, "n_robots", 1, 1000)
+        _check_int(self, "max_steps", 1, 100_000)
+        _check_int(self, "n_envs", 1, 4096)
+        _check_int(self, "rollout_steps", 1, 10_000)
+        _check_int(self, "epochs", 1, 100)
+        _check_int(self, "minibatches", 1, self.n_envs * self.rollout_steps)
+        for name, low, high in (("lr", 0.0, 1.0), ("gamma", 0.0, 1.0), ("gae_lambda", 0.0, 1.0), ("clip", 0.0, 10.0),
+                                ("value_coef", 0.0, 100.0), ("entropy_coef", 0.0, 10.0), ("max_grad_norm", 0.0, 1e6)):
+            _check_float(self, name, low, high, low_open=name in ("lr", "clip", "max_grad_norm"))
+        if self.target_kl is not None:
+            _check_float(self, "target_kl", 0.0, 10.0, low_open=True)
+        if self.arch not in ARCHS:
+            raise ValueError(f"arch must be one of {', '.join(ARCHS)}, got {self.arch!r}")
+        if self.total_timesteps is not None:
+            _check_int(self, "total_timesteps", 1, 10**10)
+        if self.time_budget_s is not None:
+            _check_float(self, "time_budget_s", 0.0, 7 * 24 * 3600.0, low_open=True)
+        if self.torch_threads is not None:
+            _check_int(self, "torch_threads", 1, 256)
+        get_layout(self.layout).check_robot_count(self.n_robots)
+        return self
+
+
+def _check_int(config, name: str, low: int, high: int) -> None:
+    value = getattr(config, name)
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not low <= value <= high:
+        raise ValueError(f"{name} must be an integer in {low}..{high}, got {value!r}")
+
+
+def _check_float(config, name: str, low: float, high: float, low_open: bool = False) -> None:
+    value = getattr(config, name)
+    ok = isinstance(value, (int, float, np.floating)) and not isinstance(value, bool) and math.isfinite(value)
+    if not ok or not (low < value if low_open else low <= value) or value > high:
+        bracket = "(" if low_open else "["
+        raise ValueError(f"{name} must be a number in {bracket}{low}, {high}], got {value!r}")
+
+
+class TrainingDiverged(RuntimeError):
+    """The loss or the weights became non-finite; the run stops instead of saving a broken model."""
+
+
+class Rollout:
+    """Preallocated (steps, envs, robots, ...) storage of one rollout."""
+
+    def __init__(self, steps: int, envs: int, robots: int, obs_size: int):
+        shape = (steps, envs, robots)
+        self.obs = torch.zeros(*shape, obs_size)
+        self.actions = torch.zeros(shape, dtype=torch.long)
+        self.logp = torch.zeros(shape)
+        self.values = torch.zeros(shape)
+        self.next_values = torch.zeros(shape)
+        self.rewards = torch.zeros(shape)
+        self.terminated = torch.zeros(steps, envs, 1, dtype=torch.bool)
+        self.ended = torch.zeros(steps, envs, 1, dtype=torch.bool)
+
+
+class Trainer:
+    """Independent (or shared) PPO for every robot of a batched warehouse engine.
+
+    Iterate `run()` for one metrics record per update; `stop()` ends the run between updates.
+    """
+
+    def __init__(self, config: TrainConfig | None = None):
+        self.config = cfg = (config or TrainConfig()).validate()
+        torch.set_num_threads(cfg.torch_threads or min(2, os.cpu_count() or 1))
+        world = WorldConfig(n_robots=cfg.n_robots, layout=cfg.layout, max_steps=cfg.max_steps, task=cfg.task,
+                            solver_features=cfg.solver_features)
+        self.engine = Engine(world, n_envs=cfg.n_envs, seed=cfg.seed)
+        self.generator = torch.Generator().manual_seed(cfg.seed)
+        with torch.random.fork_rng():  # seeded init without touching the caller's global RNG
+            torch.manual_seed(cfg.seed)
+            self.model = make_network(cfg.arch, cfg.n_robots, self.engine.obs_size)
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.lr, eps=1e-5)
+        self.rollout = Rollout(cfg.rollout_steps, cfg.n_envs, cfg.n_robots, self.engine.obs_size)
+        self.obs = torch.from_numpy(self.engine.observe())
+        self.timesteps = 0
+        self.updates = 0
+        self.wall_time = 0.0
+        self._stop = False
+
+    # ----- control -----
+    def stop(self) -> None:
+        """Ask the run to end after the update in progress."""
+        self._stop = True
+
+    def budget_left(self) -> bool:
+        """False once the step or time budget is spent or a stop was asked for."""
+        cfg = self.config
+        if self._stop:
+            return False
+        if cfg.total_timesteps is not None and self.timesteps >= cfg.total_timesteps:
+            return False
+        return cfg.time_budget_s is None or self.wall_time < cfg.time_budget_s
+
+    def run(self) -> Iterator[dict]:
+        """Train until the budget is spent or stop() is called, yielding a record per update."""
+        while self.budget_left():
+            yield self.train_step()
+
+    def train_step(self) -> dict:
+        """One rollout and one PPO update; returns the metrics record."""
+        start = time.perf_counter()
+        self.collect_rollout()
+        diagnostics = self.update()
+        elapsed = time.perf_counter() - start
+        self.wall_time += elapsed
+        self.updates += 1
+        cfg = self.config
+        steps = cfg.rollout_steps * cfg.n_envs
+        self.timesteps += steps
+        return {"update": self.updates, "timesteps": self.timesteps, "wall_time": round(self.wall_time, 3),
+                "agent_steps_per_s": steps * cfg.n_robots / elapsed, **self.episode_metrics(), **diagnostics}
+
+    def episode_metrics(self) -> dict:
+        """Means over the episodes finished since the last call (None when none finished)."""
+        finished = self.engine.pop_finished()
+        count = len(finished["deliveries"])
+        mean = (lambda key: float(finished[key].mean())) if count else (lambda key: None)
+        return {"episodes": count, "team_reward": mean("team_reward"), "deliveries": mean("deliveries"),
+                "collisions": mean("collisions")}
+
+    # ----- rollout -----
+    @torch.inference_mode()
+    def collect_rollout(self) -> None:
+        """Fill the rollout storage with `rollout_steps` steps of every env."""
+        buf, engine = self.rollout, self.engine
+        for t in range(self.config.rollout_steps):
+            buf.obs[t] = self.obs
+            logits, values = self.model(self.obs)
+            if not torch.isfinite(logits).all():
+                raise TrainingDiverged(f"non-finite policy outputs at update {self.updates + 1}; "
+                                       "try a smaller learning rate")
+            actions, logp = sample_actions(logits, generator=self.generator)
+            buf.actions[t], buf.logp[t], buf.values[t] = actions, logp, values
+            result = engine.step(actions.numpy())
+            buf.rewards[t] = torch.from_numpy(result.rewards)
+            buf.terminated[t, :, 0] = torch.from_numpy(result.terminated)
+            ended = result.terminated | result.truncated
+            buf.ended[t, :, 0] = torch.from_numpy(ended)
+            self.obs = torch.from_numpy(result.obs)
+            if ended.any():  # bootstrap an ended episode from its true last state, not the reset one
+                buf.next_values[t] = self.model(torch.from_numpy(result.final_obs))[1]
+            if t > 0:
+                keep = ~buf.ended[t - 1]
+                buf.next_values[t - 1] = torch.where(keep, values, buf.next_values[t - 1])
+        last_values = self.model(self.obs)[1]
+        keep = ~buf.ended[-1]
+        buf.next_values[-1] = torch.where(keep, last_values, buf.next_values[-1])
+
+    # ----- update -----
+    def update(self) -> dict:
+        """PPO epochs over the rollout; returns the mean diagnostics of the minibatches run."""
+        cfg, buf = self.config, self.rollout
+        advantages, returns = ppo.gae(buf.rewards, buf.values, buf.next_values, buf.terminated, buf.ended,
+                                      cfg.gamma, cfg.gae_lambda)
+        samples = cfg.rollout_steps * cfg.n_envs
+        flat = lambda x: x.reshape(samples, *x.shape[2:])  # noqa: E731  (steps x envs -> samples)
+        data = [flat(x) for x in (buf.obs, buf.actions, buf.logp, advantages, returns)]
+        size = samples // cfg.minibatches
+        logs, epochs_run = [], 0
+        for _ in range(cfg.epochs):
+            epochs_run += 1
+            order = torch.randperm(samples, generator=self.generator)
+            for start in range(0, size * cfg.minibatches, size):
+                terms = self.minibatch_step(*(x[order[start:start + size]] for x in data))
+                logs.append(terms)
+            if cfg.target_kl is not None and logs[-1]["approx_kl"] > cfg.target_kl:
+                break
+        self._check_weights_finite()
+        summary = {key: float(np.mean([log[key] for log in logs])) for key in logs[0]}
+        summary["explained_variance"] = ppo.explained_variance(buf.values.flatten(), returns.flatten())
+        summary["epochs_run"] = epochs_run
+        return summary
+
+    def minibatch_step(self, obs, actions, old_logp, advantages, returns) -> dict:
+        """One gradient step on a minibatch (samples x robots); returns its loss terms."""
+        cfg = self.config
+        # each independent learner normalises its own advantages; a shared one pools all robots
+        dims = 0 if cfg.arch == "independent" else None
+        advantages = (advantages - advantages.mean(dims, keepdim=dims is not None)) / (
+            advantages.std(dims, keepdim=dims is not None) + 1e-8)
+        logits, values = self.model(obs)
+        new_logp, entropy = log_prob_and_entropy(logits, actions)
+        terms = ppo.ppo_loss(new_logp, old_logp, advantages, values, returns, entropy,
+                             cfg.clip, cfg.value_coef, cfg.entropy_coef)
+        # the mean over robots x samples, times N, is the sum of each robot's own PPO loss
+        loss = terms.total * (cfg.n_robots if cfg.arch == "independent" else 1)
+        if not torch.isfinite(loss):
+            raise TrainingDiverged(f"non-finite loss ({loss.item()}) at update {self.updates + 1}; "
+                                   "try a smaller learning rate")
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        clip_grad_norm_per_robot(self.model, cfg.max_grad_norm)
+        self.optimizer.step()
+        return {"actor_loss": terms.actor.item(), "critic_loss": terms.critic.item(),
+                "entropy": terms.entropy.item(), "approx_kl": terms.approx_kl.item(),
+                "clip_fraction": terms.clip_fraction.item()}
+
+    def _check_weights_finite(self) -> None:
+        if not all(torch.isfinite(p).all() for p in self.model.parameters()):
+            raise TrainingDiverged(f"weights became non-finite at update {self.updates + 1}")
+
+    # ----- saving -----
+    def save(self, path) -> dict:
+        """Write a checkpoint of the current model (atomically); returns its metadata."""
+        self._check_weights_finite()
+        cfg = self.config
+        return save_checkpoint(path, self.model, layout=cfg.layout, solver_features=cfg.solver_features,
+                               training_steps=self.timesteps, train_config=asdict(cfg))
+
+
+def config_field_help() -> dict[str, str]:
+    """Field name -> its one-line meaning, read from the TrainConfig source comments."""
+    import inspect
+
+    lines = inspect.getsource(TrainConfig).splitlines()
+    names = {f.name for f in fields(TrainConfig)}
+    out = {}
+    for line in lines:
+        head, _, comment = line.partition("#")
+        name = head.strip().split(":")[0]
+        if name in names and comment:
+            out[name] = comment.strip()
+    return out
+
+
+def benchmark_throughput(updates: int = 3, **overrides) -> float:
+    """End-to-end training agent-steps/s with the default config (median over updates after a warm-up)."""
+    trainer = Trainer(TrainConfig(total_timesteps=None, **overrides))
+    trainer.train_step()
+    return float(np.median([trainer.train_step()["agent_steps_per_s"] for _ in range(updates)]))

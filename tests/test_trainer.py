@@ -1,0 +1,125 @@
+"""Trainer: config validation, determinism, stop, divergence, rollout bootstrapping, learning."""
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from agents.evaluate import evaluate
+from agents.ippo_policy import IPPOPolicy
+from agents.policies import make_policy
+from agents.trainer import TrainConfig, Trainer, TrainingDiverged, config_field_help
+
+SMALL = dict(n_envs=8, rollout_steps=20, minibatches=4, epochs=2)
+
+
+def first_records(seed, updates=2, **overrides):
+    trainer = Trainer(TrainConfig(seed=seed, **{**SMALL, **overrides}))
+    records = [trainer.train_step() for _ in range(updates)]
+    weights = torch.cat([p.detach().flatten() for p in trainer.model.parameters()])
+    return records, weights
+
+
+@pytest.mark.parametrize("arch", ["independent", "shared"])
+def test_same_seed_same_first_updates_other_seed_differs(arch):
+    (rec_a, w_a), (rec_b, w_b) = first_records(3, arch=arch), first_records(3, arch=arch)
+    keys = ("actor_loss", "critic_loss", "entropy", "approx_kl")
+    assert [[r[k] for k in keys] for r in rec_a] == [[r[k] for k in keys] for r in rec_b]
+    assert torch.equal(w_a, w_b)
+    _, w_c = first_records(4, arch=arch)
+    assert not torch.equal(w_a, w_c)
+
+
+def test_training_leaves_the_global_torch_rng_alone():
+    torch.manual_seed(123)
+    expected = torch.rand(3)
+    torch.manual_seed(123)
+    first_records(0, updates=1)
+    assert torch.equal(torch.rand(3), expected)
+
+
+def test_records_carry_progress_episode_means_and_diagnostics():
+    trainer = Trainer(TrainConfig(n_envs=4, rollout_steps=50, max_steps=25, minibatches=2, epochs=1))
+    record = trainer.train_step()
+    assert record["timesteps"] == 200 and record["update"] == 1
+    assert record["episodes"] == 8  # two 25-step episodes in each of 4 envs
+    for key in ("team_reward", "deliveries", "collisions", "agent_steps_per_s", "actor_loss", "critic_loss",
+                "entropy", "approx_kl", "clip_fraction", "explained_variance", "wall_time"):
+        assert record[key] is not None and math.isfinite(record[key]), key
+    assert record["entropy"] == pytest.approx(math.log(5), abs=0.05)  # a fresh policy is near uniform
+
+
+def test_no_finished_episode_gives_none_not_zero():
+    record = Trainer(TrainConfig(n_envs=2, rollout_steps=10, minibatches=1, epochs=1)).train_step()
+    assert record["episodes"] == 0 and record["deliveries"] is None
+
+
+def test_step_budget_and_stop_flag_end_the_run():
+    trainer = Trainer(TrainConfig(total_timesteps=8 * 20 * 3, **SMALL))
+    assert len(list(trainer.run())) == 3
+    trainer = Trainer(TrainConfig(total_timesteps=None, **SMALL))
+    seen = 0
+    for seen, _ in enumerate(trainer.run(), start=1):
+        if seen == 2:
+            trainer.stop()
+    assert seen == 2
+
+
+def test_truncated_steps_bootstrap_from_the_final_observation():
+    trainer = Trainer(TrainConfig(n_envs=3, rollout_steps=10, max_steps=4, minibatches=1, epochs=1))
+    trainer.collect_rollout()
+    buf = trainer.rollout
+    ended_steps = buf.ended[:, 0, 0].nonzero().flatten().tolist()
+    assert ended_steps == [3, 7]
+    with torch.no_grad():
+        # a step that did not end bootstraps from the value of the next stored state
+        assert torch.allclose(buf.next_values[4], buf.values[5])
+        # an ended step bootstraps from its own final state, which is not the stored next (reset) state
+        assert not torch.allclose(buf.next_values[3], buf.values[4])
+
+
+def test_non_finite_loss_stops_with_a_clear_error():
+    trainer = Trainer(TrainConfig(**SMALL))
+    with torch.no_grad():
+        next(trainer.model.parameters()).fill_(float("nan"))
+    with pytest.raises(TrainingDiverged, match="non-finite"):
+        trainer.train_step()
+    with pytest.raises(TrainingDiverged):
+        trainer.save("/tmp/never-written.pt")
+
+
+@pytest.mark.parametrize("field, value, message", [
+    ("n_robots", 0, "n_robots"), ("lr", float("nan"), "lr"), ("lr", -1.0, "lr"), ("gamma", 1.5, "gamma"),
+    ("arch", "hive-mind", "arch"), ("n_envs", 10**6, "n_envs"), ("layout", "moon", "unknown layout"),
+    ("minibatches", 10**9, "minibatches"), ("time_budget_s", -5.0, "time_budget_s"), ("n_robots", 81, "do not fit"),
+    ("entropy_coef", "0.1", "entropy_coef"), ("epochs", True, "epochs")])
+def test_bad_config_values_are_named(field, value, message):
+    with pytest.raises(ValueError, match=message):
+        TrainConfig(**{field: value}).validate()
+
+
+def test_every_config_field_has_a_help_line():
+    help_lines = config_field_help()
+    assert set(help_lines) == set(TrainConfig.__dataclass_fields__)
+    assert all(len(text) > 5 for text in help_lines.values())
+
+
+def test_a_short_run_beats_the_random_policy(tmp_path):
+    """A learning check, not a benchmark: a few seconds of training must improve team reward."""
+    config = TrainConfig(total_timesteps=64 * 100 * 12, seed=0)
+    trainer = Trainer(config)
+    records = list(trainer.run())
+    trainer.save(tmp_path / "short.pt")
+    trained = evaluate(make_policy("ippo", checkpoint=str(tmp_path / "short.pt")), episodes=64, seed=11)
+    random_ = evaluate(make_policy("random"), episodes=64, seed=11)
+    assert trained["team_reward_mean"] > random_["team_reward_mean"] + 1.5
+    assert trained["collisions_mean"] < random_["collisions_mean"]
+    assert records[-1]["entropy"] < records[0]["entropy"]
+
+
+def test_trained_policy_acts_through_the_policy_interface():
+    trainer = Trainer(TrainConfig(**SMALL))
+    policy = IPPOPolicy(trainer.model, {"solver_features": False, "arch": "independent", "n_robots": 4,
+                                        "obs_size": 13}, seed=0)
+    actions = policy.act(trainer.engine)
+    assert actions.shape == (8, 4) and actions.dtype == np.int64
