@@ -42,50 +42,60 @@ class MoveResolver:
     """Grants the greatest consistent set of wished moves, for E envs at once.
 
     Rules: refuse both moves of a head-on swap and every move into a cell that two or more
-    movers target; then, repeatedly, refuse a move into a cell whose occupant does not leave,
+    robots target; then, repeatedly, refuse a move into a cell whose occupant does not leave,
     until nothing changes. Cycles of three or more robots keep their moves and rotate.
     Scratch arrays over all E x cells are kept between calls and cleaned where written, so a
-    call costs O(E x N), not O(E x cells).
+    call costs O(E x N), not O(E x cells), and only a few small numpy calls when robots are few.
     """
 
     def __init__(self, n_envs: int, n_cells: int):
         size = n_envs * n_cells
         self.offset = (np.arange(n_envs, dtype=np.int64) * n_cells)[:, None]
         self.robot_index = np.arange(size)  # long enough for any robot count that fits
+        # cell -> robot standing there, -1 for nobody; per-robot arrays below have one slot more
+        # than robots, at the end, so that index -1 ("nobody ahead") reads a neutral value there
         self.occupant = np.full(size, -1, dtype=np.int64)
-        self.claimant = np.full(size, -1, dtype=np.int64)
+        self.claimant = np.empty(size, dtype=np.int64)  # read only where just written: never cleaned
         self.contested = np.zeros(size, dtype=bool)
+        self.target = np.full(size + 1, -1, dtype=np.int64)  # last slot -1: no cell
+        self.granted = np.ones(size + 1, dtype=bool)  # last slot True: nobody ahead never blocks
 
     def __call__(self, current: np.ndarray, target: np.ndarray) -> np.ndarray:
         """(E, N) bool: which moves of flat cells current -> target are granted."""
         e, n = current.shape
-        here = (current + self.offset[:e]).ravel()
-        there = (target + self.offset[:e]).ravel()
-        robot = self.robot_index[: e * n]
-        moving = there != here
+        m = e * n
+        if e == 1:
+            here, there = current.ravel(), target.ravel()
+        else:
+            here, there = (current + self.offset[:e]).ravel(), (target + self.offset[:e]).ravel()
+        robot = self.robot_index[:m]
         self.occupant[here] = robot
-        ahead = self.occupant[there]  # the robot standing where each robot wants to go
+        ahead = self.occupant[there]  # the robot standing where each robot wants to go, or -1
         self.occupant[here] = -1
-        has_ahead = ahead >= 0
-        ahead = np.where(has_ahead, ahead, robot)
-        swap = has_ahead & (there[ahead] == here)
-        granted = moving & ~swap & ~self._contested_targets(robot[moving], there[moving], e * n)
+        self.target[:m] = there
+        granted = self.granted[:m]
+        # Refused: a head-on swap (the robot ahead targets my cell) and, as a robot that stays
+        # is its own robot ahead, every non-move; a move into an empty cell reads the -1 slot.
+        np.not_equal(self.target[ahead], here, out=granted)
+        self._refuse_contested(granted, robot, there)
         while True:
-            blocked = granted & has_ahead & ~granted[ahead]
+            blocked = granted > self.granted[ahead]  # granted, but the robot ahead stays
             if not np.count_nonzero(blocked):
-                return granted.reshape(e, n)
-            granted &= ~blocked
+                return granted.reshape(e, n).copy()
+            granted ^= blocked
 
-    def _contested_targets(self, movers: np.ndarray, targets: np.ndarray, n_total: int) -> np.ndarray:
+    def _refuse_contested(self, granted: np.ndarray, robot: np.ndarray, there: np.ndarray) -> None:
         # Each target keeps one claimant (whichever write lands); any loser marks it contested.
-        self.claimant[targets] = movers
-        losers = self.claimant[targets] != movers
-        self.contested[targets[losers]] = True
-        contested = np.zeros(n_total, dtype=bool)
-        contested[movers] = self.contested[targets]
-        self.contested[targets] = False
-        self.claimant[targets] = -1
-        return contested
+        # Robots that stay claim their own cell too: a move into it is refused here rather than
+        # in the blocking loop, which is the same outcome.
+        self.claimant[there] = robot
+        losers = self.claimant[there] != robot
+        if not np.count_nonzero(losers):
+            return
+        contested_cells = there[losers]
+        self.contested[contested_cells] = True
+        granted &= ~self.contested[there]
+        self.contested[contested_cells] = False
 
 
 def resolve_moves(current: np.ndarray, target: np.ndarray, n_cells: int) -> np.ndarray:
@@ -108,13 +118,19 @@ class Engine:
         self.n_envs, self.n_robots = int(n_envs), int(config.n_robots)
         self.n_cells = self.layout.n_cells
         self.moves = move_table(self.layout)
+        # flat by cell * N_ACTIONS + action: where the move leads, and whether it bumps (a move
+        # that stays put), so both come from one index
+        self._move_target = self.moves.ravel()
+        self._move_bumps = (self.moves == np.arange(self.n_cells)[:, None]).ravel()
+        self._move_bumps[::N_ACTIONS] = False  # "stay" is not a bump
         self.resolver = MoveResolver(self.n_envs, self.n_cells)
         self.task = make_task(config.task, self.layout, config.rewards)
         self.observer = Observer(self.layout, config.solver_features)
         self.obs_size = self.observer.size
         self.rng = np.random.default_rng(seed)
         self.auto_reset = bool(auto_reset)
-        shape = (self.n_envs, self.n_robots)
+        self._max_steps = np.int64(config.max_steps)  # a numpy scalar compares faster than an int
+        self._shape = shape = (self.n_envs, self.n_robots)
         self.cells = np.zeros(shape, dtype=np.int64)
         self.goal_cells = np.zeros(shape, dtype=np.int64)
         self.carrying = np.zeros(shape, dtype=bool)
@@ -191,20 +207,20 @@ class Engine:
     def step(self, actions) -> StepResult:
         """Advance every env one step with (E, N) int actions in 0..4."""
         actions = self._check_actions(actions)
-        target = self.moves[self.cells, actions]
-        wished = target != self.cells
-        self.last_bumped = (actions != 0) & ~wished
+        move = self.cells * N_ACTIONS + actions  # (cell, action) as one index into the move tables
+        target = self._move_target[move]
+        self.last_bumped = self._move_bumps[move]
         granted = self.resolver(self.cells, target)
-        self.last_collided = wished & ~granted
+        self.last_collided = (target != self.cells) ^ granted  # wished but refused (granted ⊆ wished)
         self.cells = np.where(granted, target, self.cells)
         rewards, events = self.task.advance(self.rng, self.cells, self.goal_cells, self.carrying, self.last_collided)
         self.last_delivered = events.delivered
         self._count(events.delivered, rewards)
         terminated = np.zeros(self.n_envs, dtype=bool)
-        truncated = self.t >= self.config.max_steps
+        truncated = self.t >= self._max_steps
         obs = self.observe()
         final_obs = obs
-        done = terminated | truncated
+        done = truncated  # | terminated: the delivery task never terminates an episode
         if self.auto_reset and np.count_nonzero(done):
             final_obs = obs.copy()
             self._finish(done)
@@ -212,25 +228,30 @@ class Engine:
         return StepResult(obs, rewards, terminated, truncated, final_obs)
 
     def _check_actions(self, actions) -> np.ndarray:
-        a = np.asarray(actions)
-        if a.shape != (self.n_envs, self.n_robots):
-            raise ValueError(f"actions: expected shape {(self.n_envs, self.n_robots)}, got {a.shape}")
-        if a.dtype.kind not in "iu":
-            raise ValueError(f"actions: expected integers 0..{N_ACTIONS - 1}, got dtype {a.dtype}")
-        a = a.astype(np.int64, copy=False)
+        a = actions if type(actions) is np.ndarray else np.asarray(actions)
+        if a.shape != self._shape:
+            raise ValueError(f"actions: expected shape {self._shape}, got {a.shape}")
+        if a.dtype != np.int64:
+            if a.dtype.kind not in "iu":
+                raise ValueError(f"actions: expected integers 0..{N_ACTIONS - 1}, got dtype {a.dtype}")
+            a = a.astype(np.int64)
         # as unsigned, negative actions become huge: one comparison checks both ends
         if np.count_nonzero(a.view(np.uint64) >= _N_ACTIONS_U64):
             raise ValueError(f"actions: values must be in 0..{N_ACTIONS - 1}, got {a.min()}..{a.max()}")
         return a
 
     def _count(self, delivered: np.ndarray, rewards: np.ndarray) -> None:
-        # per-robot running sums (in-place adds are cheaper than per-step row sums)
+        # per-robot running sums (in-place adds are cheaper than per-step row sums); an add of
+        # all zeros is skipped, as a count_nonzero costs a third of a float64 += bool
         tally = self._tally
-        tally["deliveries"] += delivered
-        tally["collisions"] += self.last_collided
-        tally["bumps"] += self.last_bumped
         tally["team_reward"] += rewards
-        self.t += 1
+        if np.count_nonzero(delivered):
+            tally["deliveries"] += delivered
+        if np.count_nonzero(self.last_collided):
+            tally["collisions"] += self.last_collided
+        if np.count_nonzero(self.last_bumped):
+            tally["bumps"] += self.last_bumped
+        self.t = self.t + 1  # a new array is cheaper than an in-place add for one env
 
     @property
     def episode(self) -> dict[str, np.ndarray]:

@@ -26,12 +26,10 @@ class Observer:
         self.solver_features = solver_features
         self.size = observation_size(solver_features)
         rows, cols = np.divmod(np.arange(h * w), w)
-        self.rows, self.cols = rows.astype(np.int32), cols.astype(np.int32)
-        # own and goal (row, col) scaled to [-1, 1]; each float32 pair viewed as one float64 so
-        # that a gather moves both numbers at once
-        scaled = np.stack([2 * rows / max(h - 1, 1) - 1, 2 * cols / max(w - 1, 1) - 1], -1).astype(np.float32)
-        self.scaled_pairs = scaled.view(np.float64).ravel()
-        self.inv_span = (1 / max(h - 1, 1), 1 / max(w - 1, 1))
+        # own and goal (row, col) scaled to [-1, 1], by cell
+        self.scaled = np.stack([2 * rows / max(h - 1, 1) - 1, 2 * cols / max(w - 1, 1) - 1], -1).astype(np.float32)
+        self.packed, self.manhattan, self.offset_pairs = _offset_tables(h, w)
+        self._shapes: dict[tuple[int, int], _ShapeParts] = {}
         if solver_features:
             self.dist = distance_matrix(layout).ravel()
             self.next_cells = move_table(layout)[:, 1:]
@@ -39,48 +37,44 @@ class Observer:
 
     def __call__(self, cells: np.ndarray, goals: np.ndarray, carrying: np.ndarray) -> np.ndarray:
         """Observations for robots at flat `cells` with flat `goals`, all (E, N)."""
-        e, n = cells.shape
-        obs = np.empty((e, n, self.size), dtype=np.float32)
-        obs[..., 0:2] = self.scaled_pairs[cells].view(np.float32).reshape(e, n, 2)
-        obs[..., 2:4] = self.scaled_pairs[goals].view(np.float32).reshape(e, n, 2)
+        parts = self._shapes.get(cells.shape) or self._new_shape_parts(*cells.shape)
+        obs = parts.blank.copy()
+        # take(axis=0) gathers (row, col) pairs with less overhead than fancy indexing
+        obs[..., 0:2] = self.scaled.take(cells, axis=0)
+        obs[..., 2:4] = self.scaled.take(goals, axis=0)
         obs[..., 4] = carrying
-        self.write_neighbours(cells, obs[..., 5:BASE_SIZE])
+        if parts.k:
+            self._write_neighbours(cells, obs[..., 5 : 5 + 2 * parts.k], parts)
         if self.solver_features:
             obs[..., BASE_SIZE:] = self.descent_moves(cells, goals)
         return obs
 
-    def write_neighbours(self, cells: np.ndarray, out: np.ndarray) -> None:
-        """Fill out (E, N, 8) with (drow, dcol) of the 4 nearest other robots by Manhattan
-        distance, ties by robot index, nearest first, scaled by the grid span; absent slots (1, 1)."""
+    def _write_neighbours(self, cells: np.ndarray, out: np.ndarray, parts: "_ShapeParts") -> None:
+        """Fill out (E, N, 2k) with (drow, dcol) of the k nearest other robots by Manhattan
+        distance, ties by robot index, nearest first, scaled by the grid span."""
         e, n = cells.shape
-        k = min(N_NEIGHBOURS, n - 1)
-        if k < N_NEIGHBOURS:
-            out[...] = ABSENT
-        if k <= 0:
-            return
-        rows, cols = self.rows[cells], self.cols[cells]
-        drow = rows[:, None, :] - rows[:, :, None]  # [env, robot, other]
-        dcol = cols[:, None, :] - cols[:, :, None]
-        # (distance << bits) | other is a unique key sorting by distance, then index; self sorts last
-        bits = max(1, (n - 1).bit_length())
-        key = ((np.abs(drow) + np.abs(dcol)) << bits) | self._index_key(n)
-        key = np.sort(key, axis=2)[..., :k] if k == n - 1 else _smallest_sorted(key, k)
-        nearest = (key & ((1 << bits) - 1)) + self._row_starts(e, n)
-        out[..., 0 : 2 * k : 2] = drow.ravel()[nearest] * self.inv_span[0]
-        out[..., 1 : 2 * k : 2] = dcol.ravel()[nearest] * self.inv_span[1]
+        k = parts.k
+        packed = self.packed[cells]
+        offset = packed[:, None, :] - packed[:, :, None]  # [env, robot, other]: one code per (drow, dcol)
+        # (distance << bits) | flat index: unique, sorts by distance then by other robot; a robot
+        # itself (distance 0: two robots never share a cell) sorts first and is dropped
+        key = parts.distance_key[offset]
+        if k == n - 1:
+            key = key | parts.index
+            key.sort(axis=2)
+        else:  # many robots: in place, as these E x N x N arrays are large
+            key |= parts.index
+            key.partition(k, axis=2)
+            key = np.sort(key[..., : k + 1], axis=2)
+        nearest = key[..., 1 : k + 1] & parts.mask
+        pairs = self.offset_pairs[offset.ravel()[nearest]]
+        out[...] = pairs.view(np.float32).reshape(e, n, 2 * k)
 
-    def _row_starts(self, e: int, n: int) -> np.ndarray:
-        """(E, N, 1): where each robot's row of others starts in a flattened (E, N, N) array."""
-        if getattr(self, "_starts_shape", None) != (e, n):
-            self._starts, self._starts_shape = (np.arange(e * n) * n).reshape(e, n, 1), (e, n)
-        return self._starts
-
-    def _index_key(self, n: int) -> np.ndarray:
-        if getattr(self, "_key_n", None) != n:
-            key = np.tile(np.arange(n, dtype=np.int32), (n, 1))
-            key[np.arange(n), np.arange(n)] = 1 << 30
-            self._key, self._key_n = key, n
-        return self._key
+    def _new_shape_parts(self, e: int, n: int) -> "_ShapeParts":
+        if len(self._shapes) > 8:  # a few shapes recur (all envs, the envs that just ended)
+            self._shapes.clear()
+        parts = self._shapes[(e, n)] = _ShapeParts(e, n, self.size, self.manhattan)
+        return parts
 
     def descent_moves(self, cells: np.ndarray, goals: np.ndarray) -> np.ndarray:
         """(E, N, 4): 1 where up/down/left/right lowers the BFS distance to the goal."""
@@ -90,6 +84,40 @@ class Observer:
         return (after < here[..., None]).astype(np.float32)
 
 
-def _smallest_sorted(key: np.ndarray, k: int) -> np.ndarray:
-    """The k smallest values along the last axis, in ascending order."""
-    return np.sort(np.partition(key, k - 1, axis=-1)[..., :k], axis=-1)
+class _ShapeParts:
+    """What observations of E envs x N robots reuse: a blank observation (absent neighbour
+    slots filled in) and the pieces of the neighbour sort key, in int32 where it fits (sorting
+    int32 is faster)."""
+
+    def __init__(self, e: int, n: int, size: int, manhattan: np.ndarray):
+        self.k = k = max(0, min(N_NEIGHBOURS, n - 1))
+        self.blank = np.zeros((e, n, size), dtype=np.float32)
+        self.blank[..., 5 + 2 * k : BASE_SIZE] = ABSENT
+        bits = max(1, (e * n * n - 1).bit_length())  # of a flat index into (E, N, N)
+        fits = (int(manhattan.max()) + 1) << bits <= np.iinfo(np.int32).max
+        dtype = np.int32 if fits else np.int64
+        self.distance_key = manhattan.astype(dtype) << bits
+        self.index = np.arange(e * n * n, dtype=dtype).reshape(e, n, n)
+        self.mask = (1 << bits) - 1
+
+
+def _offset_tables(h: int, w: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Cell codes whose difference names the (drow, dcol) between two cells, and tables by it.
+
+    A cell (r, c) gets the code r * (2w - 1) + c; the difference of two codes is
+    drow * (2w - 1) + dcol with |dcol| < w, a distinct number for each offset. The tables are
+    indexed by that difference directly: a negative one wraps round to the end of the table,
+    where its entry is stored. Returns (code of each cell, Manhattan distance by offset,
+    (drow / (h-1), dcol / (w-1)) by offset as a float32 pair viewed as one float64).
+    """
+    span = 2 * w - 1
+    rows, cols = np.divmod(np.arange(h * w), w)
+    size = (2 * h - 1) * span
+    offset = np.arange(size)
+    offset[offset > size // 2] -= size  # the slots past the middle hold negative offsets
+    drow = (offset + w - 1) // span
+    dcol = offset - drow * span
+    manhattan = np.abs(drow) + np.abs(dcol)
+    scaled = np.stack([drow * (1 / max(h - 1, 1)), dcol * (1 / max(w - 1, 1))], -1).astype(np.float32)
+    return rows * span + cols, manhattan, scaled.view(np.float64).ravel()
+

@@ -38,6 +38,9 @@ class DeliveryTask:
         # float32 scalars, so reward arithmetic stays float32 without casts
         self._step, self._collision = np.float32(rewards.step), np.float32(rewards.collision)
         self._pickup, self._delivery = np.float32(rewards.pickup), np.float32(rewards.delivery)
+        # the step reward without and with a collision, by exactly the arithmetic it replaces
+        # (collided * collision + step), so a gather gives the same float32 values
+        self._base_reward = np.array([False, True]) * self._collision + self._step
 
     def assign(self, rng: np.random.Generator, shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
         """Fresh tasks: (goal cells at random pickups, carrying all False)."""
@@ -47,7 +50,10 @@ class DeliveryTask:
     def advance(self, rng, cells, goals, carrying, collided) -> tuple[np.ndarray, TaskEvents]:
         """Pick up and deliver where robots stand on their goals (goals, carrying updated in place);
         return each robot's reward for the step."""
+        reward = self._base_reward[collided.view(np.uint8)]
         at_goal = cells == goals
+        if not np.count_nonzero(at_goal):  # most steps: nobody picks up or delivers
+            return reward, TaskEvents(at_goal, at_goal)
         picked = at_goal & ~carrying
         delivered = at_goal & carrying
         n_picked, n_delivered = np.count_nonzero(picked), np.count_nonzero(delivered)
@@ -59,12 +65,10 @@ class DeliveryTask:
             pickups = self.layout.pickup_cells
             goals[delivered] = pickups[rng.integers(len(pickups), size=n_delivered)]
             carrying[delivered] = False
-        r = self.rewards
-        reward = collided * self._collision + self._step
         if n_picked:
             reward += self._pickup * picked
         if n_delivered:
-            shared = delivered.sum(axis=1, keepdims=True) if r.shared_delivery else delivered
+            shared = delivered.sum(axis=1, keepdims=True) if self.rewards.shared_delivery else delivered
             reward += self._delivery * shared
         return reward, TaskEvents(picked, delivered)
 
