@@ -105,7 +105,15 @@ def train_agent_steps_per_s():
         from agents.trainer import benchmark_throughput
     except ImportError:
         return None
-    return benchmark_throughput()
+    return round(benchmark_throughput())
+
+
+def _torch_threads():
+    try:
+        import torch
+    except ImportError:
+        return None
+    return torch.get_num_threads()
 
 
 SCALING = [(4, "wide", 256), (16, "wide", 64), (64, "wide", 16),
@@ -136,7 +144,8 @@ def main(argv=None) -> None:
         result["scaling"] = scaling()
     result["settings"] = {"engine": "256 envs x 4 robots, classic, random actions, obs built",
                           "pettingzoo": "1 env x 4 robots, classic", "render": "classic, 4 robots, ~480 px",
-                          "torch_threads": None, "cpus": os.cpu_count()}
+                          "train": "TrainConfig defaults (64 envs x 100 steps, 4 robots, 4 epochs x 8 minibatches)",
+                          "torch_threads": _torch_threads(), "cpus": os.cpu_count()}
     result["load_average"] = [round(load_before, 2), round(os.getloadavg()[0], 2)]
     if args.json:
         print(json.dumps(result))
