@@ -32,7 +32,8 @@ class TrainConfig:
     rollout_steps: int = 100  # steps per env between updates
     epochs: int = 4  # passes over each rollout
     minibatches: int = 8  # minibatches per pass
-    lr: float = 1e-3  # Adam learning rate
+    lr: float = 2.5e-3  # Adam learning rate
+    anneal_lr: bool = False  # decay the learning rate linearly to 0 over the budget
     gamma: float = 0.99  # discount
     gae_lambda: float = 0.95  # GAE lambda
     clip: float = 0.2  # PPO ratio clip
@@ -146,9 +147,19 @@ class Trainer:
         while self.budget_left():
             yield self.train_step()
 
+    def budget_used(self) -> float:
+        """Share of the step or time budget spent so far (0 when there is no budget)."""
+        cfg = self.config
+        shares = [self.timesteps / cfg.total_timesteps if cfg.total_timesteps else 0.0,
+                  self.wall_time / cfg.time_budget_s if cfg.time_budget_s else 0.0]
+        return min(1.0, max(shares))
+
     def train_step(self) -> dict:
         """One rollout and one PPO update; returns the metrics record."""
         start = time.perf_counter()
+        if self.config.anneal_lr:
+            for group in self.optimizer.param_groups:
+                group["lr"] = self.config.lr * max(1.0 - self.budget_used(), 0.02)
         self.collect_rollout()
         diagnostics = self.update()
         elapsed = time.perf_counter() - start
@@ -158,6 +169,7 @@ class Trainer:
         steps = cfg.rollout_steps * cfg.n_envs
         self.timesteps += steps
         return {"update": self.updates, "timesteps": self.timesteps, "wall_time": round(self.wall_time, 3),
+                "lr": self.optimizer.param_groups[0]["lr"],
                 "agent_steps_per_s": steps * cfg.n_robots / elapsed, **self.episode_metrics(), **diagnostics}
 
     def episode_metrics(self) -> dict:

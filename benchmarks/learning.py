@@ -1,0 +1,97 @@
+"""Time to competence: train IPPO from scratch and evaluate it every few seconds of training.
+
+Evaluation time is not counted as training time. Prints one row per evaluation and, at the end,
+the training seconds at which sampled deliveries first passed `bfs` and first reached a target.
+`--json` prints one object instead.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from dataclasses import fields
+
+from agents.evaluate import evaluate
+from agents.ippo_policy import IPPOPolicy
+from agents.policies import make_policy
+from agents.trainer import TrainConfig, Trainer
+
+
+def parse_overrides(pairs: list[str]) -> dict:
+    """TrainConfig overrides from KEY=VALUE strings, typed like the field's default."""
+    types = {f.name: type(f.default) for f in fields(TrainConfig)}
+    out = {}
+    for pair in pairs:
+        key, _, value = pair.partition("=")
+        if key not in types:
+            raise SystemExit(f"unknown TrainConfig field {key!r}")
+        if types[key] is bool:
+            out[key] = value.lower() in ("1", "true", "yes")
+        elif types[key] is type(None):  # optional numbers: an int if it reads as one
+            out[key] = int(value) if value.lstrip("-").isdigit() else float(value)
+        else:
+            out[key] = types[key](value)
+    return out
+
+
+def time_to_competence(config: TrainConfig, seconds: float, eval_every: float, episodes: int, target: float):
+    """Train for `seconds`, evaluating every `eval_every`; return (rows, bfs level)."""
+    bfs = evaluate(make_policy("bfs"), config.n_robots, config.layout, episodes, config.max_steps, seed=99)
+    trainer = Trainer(config)
+    rows, next_eval = [], eval_every
+    for record in trainer.run():
+        if record["wall_time"] < next_eval and trainer.budget_left():
+            continue
+        next_eval += eval_every
+        policy = IPPOPolicy(trainer.model, {"solver_features": config.solver_features}, seed=1)
+        result = evaluate(policy, config.n_robots, config.layout, episodes, config.max_steps, seed=99)
+        rows.append({"train_s": record["wall_time"], "timesteps": record["timesteps"],
+                     "agent_steps_per_s": round(record["timesteps"] * config.n_robots / record["wall_time"]),
+                     "deliveries": result["deliveries_mean"], "collisions": result["collisions_mean"],
+                     "team_reward": result["team_reward_mean"]})
+        print_row(rows[-1])
+    return rows, bfs
+
+
+def print_row(row: dict) -> None:
+    print(f"  {row['train_s']:6.1f} s  {row['timesteps']:>9,} steps  {row['agent_steps_per_s']:>7,} a-s/s  "
+          f"deliveries {row['deliveries']:5.2f}  collisions {row['collisions']:6.2f}", file=sys.stderr, flush=True)
+
+
+def first_time(rows: list[dict], level: float):
+    """Training seconds of the first evaluation with deliveries above `level` (None if never)."""
+    return next((row["train_s"] for row in rows if row["deliveries"] > level), None)
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.learning", description=__doc__)
+    parser.add_argument("--seconds", type=float, default=60.0, help="training time budget")
+    parser.add_argument("--eval-every", type=float, default=10.0, help="training seconds between evaluations")
+    parser.add_argument("--episodes", type=int, default=100, help="evaluation episodes (sampled actions)")
+    parser.add_argument("--target", type=float, default=8.0, help="deliveries per episode to report the time of")
+    parser.add_argument("--solver-features", action="store_true")
+    parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="TrainConfig overrides")
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args(argv)
+    config = TrainConfig(solver_features=args.solver_features, total_timesteps=None, time_budget_s=args.seconds,
+                         **parse_overrides(args.set))
+    load = os.getloadavg()[0]
+    print(f"training {config.arch} IPPO, {config.n_robots} robots on {config.layout}, solver features "
+          f"{config.solver_features}, {args.seconds:.0f} s (load {load:.2f})", file=sys.stderr)
+    rows, bfs = time_to_competence(config, args.seconds, args.eval_every, args.episodes, args.target)
+    summary = {"config": {k: getattr(config, k) for k in ("n_robots", "layout", "solver_features", "arch", "n_envs",
+                                                          "rollout_steps", "epochs", "minibatches", "lr",
+                                                          "entropy_coef", "seed")},
+               "bfs_deliveries": bfs["deliveries_mean"], "seconds_to_beat_bfs": first_time(rows, bfs["deliveries_mean"]),
+               f"seconds_to_{args.target:g}_deliveries": first_time(rows, args.target - 1e-9),
+               "rows": rows, "load_average": [round(load, 2), round(os.getloadavg()[0], 2)]}
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f"bfs delivers {bfs['deliveries_mean']:.2f}; beaten after {summary['seconds_to_beat_bfs']} s; "
+              f"{args.target:g} deliveries after {summary[f'seconds_to_{args.target:g}_deliveries']} s")
+
+
+if __name__ == "__main__":
+    main()
