@@ -32,6 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--entropy-coef", type=float, default=defaults.entropy_coef)
     p.add_argument("--target-kl", type=float, default=None, help="early-stop an update past this approx KL")
     p.add_argument("--anneal-lr", action="store_true", help="decay the learning rate linearly over the budget")
+    p.add_argument("--threads", type=int, default=None, help="torch threads (default: min(2, cpu count))")
     p.add_argument("--out", required=True, help="checkpoint path (.pt); the CSV of metrics goes beside it")
     p.add_argument("--json", action="store_true", help="print one JSON summary at the end, no progress bar")
     return p
@@ -44,7 +45,8 @@ def config_from_args(args) -> TrainConfig:
         budget = {"total_timesteps": None, "time_budget_s": args.minutes * 60}
     return TrainConfig(n_robots=args.robots, layout=args.layout, seed=args.seed, solver_features=args.solver_features,
                        arch=args.arch, n_envs=args.envs, lr=args.lr, entropy_coef=args.entropy_coef,
-                       target_kl=args.target_kl, anneal_lr=args.anneal_lr, **budget).validate()
+                       target_kl=args.target_kl, anneal_lr=args.anneal_lr, torch_threads=args.threads,
+                       **budget).validate()
 
 
 def progress_line(record: dict, config: TrainConfig) -> str:

@@ -123,3 +123,30 @@ def test_trained_policy_acts_through_the_policy_interface():
                                         "obs_size": 13}, seed=0)
     actions = policy.act(trainer.engine)
     assert actions.shape == (8, 4) and actions.dtype == np.int64
+
+
+def test_train_cli_writes_a_checkpoint_and_a_csv_of_records(tmp_path, capsys):
+    import csv
+    import json
+
+    from agents.checkpoint import load_checkpoint
+    from agents.train import main
+
+    out = tmp_path / "run" / "model.pt"
+    assert main(["--robots", "2", "--timesteps", "1200", "--envs", "4", "--out", str(out), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["timesteps"] == 1200
+    rows = list(csv.DictReader(open(out.with_suffix(".csv"))))
+    assert [int(r["timesteps"]) for r in rows] == [400, 800, 1200]
+    model, meta = load_checkpoint(out)
+    assert meta["n_robots"] == 2 and meta["training_steps"] == 1200
+
+
+def test_train_cli_rejects_bad_flags(tmp_path, capsys):
+    from agents.train import main
+
+    assert main(["--robots", "0", "--out", str(tmp_path / "x.pt")]) == 2
+    assert "n_robots" in capsys.readouterr().err
+    assert main(["--lr", "nan", "--out", str(tmp_path / "x.pt")]) == 2
+    assert "lr" in capsys.readouterr().err
+    assert not (tmp_path / "x.pt").exists()
