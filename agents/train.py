@@ -27,6 +27,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=defaults.seed)
     p.add_argument("--solver-features", action="store_true", help="append the 4 BFS direction bits to observations")
     p.add_argument("--arch", choices=ARCHS, default=defaults.arch)
+    p.add_argument("--robot-counts", type=int, nargs="+", default=None,
+                   help="shared arch: train on worlds of these robot counts at once (envs split between them)")
     p.add_argument("--envs", type=int, default=defaults.n_envs, help="warehouses stepped together")
     p.add_argument("--lr", type=float, default=defaults.lr)
     p.add_argument("--entropy-coef", type=float, default=defaults.entropy_coef)
@@ -43,7 +45,8 @@ def config_from_args(args) -> TrainConfig:
     budget = {"total_timesteps": args.timesteps} if args.timesteps is not None else {}
     if args.minutes is not None:
         budget = {"total_timesteps": None, "time_budget_s": args.minutes * 60}
-    return TrainConfig(n_robots=args.robots, layout=args.layout, seed=args.seed, solver_features=args.solver_features,
+    counts = tuple(args.robot_counts) if args.robot_counts else None
+    return TrainConfig(n_robots=args.robots, robot_counts=counts, layout=args.layout, seed=args.seed, solver_features=args.solver_features,
                        arch=args.arch, n_envs=args.envs, lr=args.lr, entropy_coef=args.entropy_coef,
                        target_kl=args.target_kl, anneal_lr=args.anneal_lr, torch_threads=args.threads,
                        **budget).validate()

@@ -23,6 +23,7 @@ class TrainConfig:
     """Every knob of a training run, with its default (the app's Start button uses these)."""
 
     n_robots: int = 4  # robots in each warehouse
+    robot_counts: tuple[int, ...] | None = None  # shared arch only: train on worlds of these robot counts at once
     layout: str = "classic"  # map: classic, wide, or random[-HxW][-sSEED]
     task: str = "delivery"  # task rules of the world
     max_steps: int = 100  # steps per episode (a time limit, bootstrapped)
@@ -67,8 +68,25 @@ class TrainConfig:
             _check_float(self, "time_budget_s", 0.0, 7 * 24 * 3600.0, low_open=True)
         if self.torch_threads is not None:
             _check_int(self, "torch_threads", 1, 256)
+        if self.robot_counts is not None:
+            self._check_robot_counts()
         get_layout(self.layout).check_robot_count(self.n_robots)
         return self
+
+    def _check_robot_counts(self) -> None:
+        counts = self.robot_counts
+        if self.arch != "shared":
+            raise ValueError("robot_counts needs arch='shared' (an independent model has one network per robot)")
+        if not counts or any(isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1 for n in counts):
+            raise ValueError(f"robot_counts must be a non-empty list of positive integers, got {counts!r}")
+        if self.n_envs < len(counts):
+            raise ValueError(f"n_envs ({self.n_envs}) must be at least the number of robot_counts ({len(counts)})")
+        for n in counts:
+            get_layout(self.layout).check_robot_count(int(n))
+
+    def world_robot_counts(self) -> list[int]:
+        """The robot count of each world trained on (one world unless robot_counts is set)."""
+        return [int(n) for n in self.robot_counts] if self.robot_counts else [self.n_robots]
 
 
 def _check_int(config, name: str, low: int, high: int) -> None:
@@ -90,9 +108,13 @@ class TrainingDiverged(RuntimeError):
 
 
 class Rollout:
-    """Preallocated (steps, envs, robots, ...) storage of one rollout."""
+    """One world (an engine of E envs x N robots), its current observation, and preallocated
+    (steps, envs, robots, ...) storage of its rollout."""
 
-    def __init__(self, steps: int, envs: int, robots: int, obs_size: int):
+    def __init__(self, engine: Engine, steps: int):
+        self.engine = engine
+        self.current_obs = torch.from_numpy(engine.observe())
+        envs, robots, obs_size = engine.n_envs, engine.n_robots, engine.obs_size
         shape = (steps, envs, robots)
         self.obs = torch.zeros(*shape, obs_size)
         self.actions = torch.zeros(shape, dtype=torch.long)
@@ -113,20 +135,26 @@ class Trainer:
     def __init__(self, config: TrainConfig | None = None):
         self.config = cfg = (config or TrainConfig()).validate()
         torch.set_num_threads(cfg.torch_threads or min(2, os.cpu_count() or 1))
-        world = WorldConfig(n_robots=cfg.n_robots, layout=cfg.layout, max_steps=cfg.max_steps, task=cfg.task,
-                            solver_features=cfg.solver_features)
-        self.engine = Engine(world, n_envs=cfg.n_envs, seed=cfg.seed)
+        self.rollouts = [Rollout(engine, cfg.rollout_steps) for engine in _make_engines(cfg)]
         self.generator = torch.Generator().manual_seed(cfg.seed)
         with torch.random.fork_rng():  # seeded init without touching the caller's global RNG
             torch.manual_seed(cfg.seed)
             self.model = make_network(cfg.arch, cfg.n_robots, self.engine.obs_size)
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.lr, eps=1e-5)
-        self.rollout = Rollout(cfg.rollout_steps, cfg.n_envs, cfg.n_robots, self.engine.obs_size)
-        self.obs = torch.from_numpy(self.engine.observe())
         self.timesteps = 0
         self.updates = 0
         self.wall_time = 0.0
         self._stop = False
+
+    @property
+    def engine(self) -> Engine:
+        """The (first) world being trained on."""
+        return self.rollouts[0].engine
+
+    @property
+    def rollout(self) -> Rollout:
+        """The (first) world's rollout storage."""
+        return self.rollouts[0]
 
     # ----- control -----
     def stop(self) -> None:
@@ -165,29 +193,34 @@ class Trainer:
         elapsed = time.perf_counter() - start
         self.wall_time += elapsed
         self.updates += 1
-        cfg = self.config
-        steps = cfg.rollout_steps * cfg.n_envs
+        steps = sum(r.engine.n_envs for r in self.rollouts) * self.config.rollout_steps
+        agent_steps = sum(r.engine.n_envs * r.engine.n_robots for r in self.rollouts) * self.config.rollout_steps
         self.timesteps += steps
         return {"update": self.updates, "timesteps": self.timesteps, "wall_time": round(self.wall_time, 3),
                 "lr": self.optimizer.param_groups[0]["lr"],
-                "agent_steps_per_s": steps * cfg.n_robots / elapsed, **self.episode_metrics(), **diagnostics}
+                "agent_steps_per_s": agent_steps / elapsed, **self.episode_metrics(), **diagnostics}
 
     def episode_metrics(self) -> dict:
         """Means over the episodes finished since the last call (None when none finished)."""
-        finished = self.engine.pop_finished()
+        per_world = [r.engine.pop_finished() for r in self.rollouts]
+        finished = {key: np.concatenate([f[key] for f in per_world]) for key in per_world[0]}
         count = len(finished["deliveries"])
         mean = (lambda key: float(finished[key].mean())) if count else (lambda key: None)
         return {"episodes": count, "team_reward": mean("team_reward"), "deliveries": mean("deliveries"),
                 "collisions": mean("collisions")}
 
     # ----- rollout -----
-    @torch.inference_mode()
     def collect_rollout(self) -> None:
-        """Fill the rollout storage with `rollout_steps` steps of every env."""
-        buf, engine = self.rollout, self.engine
+        """Fill every world's rollout storage with `rollout_steps` steps of all its envs."""
+        for rollout in self.rollouts:
+            self._collect(rollout)
+
+    @torch.inference_mode()
+    def _collect(self, buf: Rollout) -> None:
+        engine = buf.engine
         for t in range(self.config.rollout_steps):
-            buf.obs[t] = self.obs
-            logits, values = self.model(self.obs)
+            buf.obs[t] = buf.current_obs
+            logits, values = self.model(buf.current_obs)
             if not torch.isfinite(logits).all():
                 raise TrainingDiverged(f"non-finite policy outputs at update {self.updates + 1}; "
                                        "try a smaller learning rate")
@@ -198,25 +231,22 @@ class Trainer:
             buf.terminated[t, :, 0] = torch.from_numpy(result.terminated)
             ended = result.terminated | result.truncated
             buf.ended[t, :, 0] = torch.from_numpy(ended)
-            self.obs = torch.from_numpy(result.obs)
+            buf.current_obs = torch.from_numpy(result.obs)
             if ended.any():  # bootstrap an ended episode from its true last state, not the reset one
                 buf.next_values[t] = self.model(torch.from_numpy(result.final_obs))[1]
             if t > 0:
                 keep = ~buf.ended[t - 1]
                 buf.next_values[t - 1] = torch.where(keep, values, buf.next_values[t - 1])
-        last_values = self.model(self.obs)[1]
+        last_values = self.model(buf.current_obs)[1]
         keep = ~buf.ended[-1]
         buf.next_values[-1] = torch.where(keep, last_values, buf.next_values[-1])
 
     # ----- update -----
     def update(self) -> dict:
         """PPO epochs over the rollout; returns the mean diagnostics of the minibatches run."""
-        cfg, buf = self.config, self.rollout
-        advantages, returns = ppo.gae(buf.rewards, buf.values, buf.next_values, buf.terminated, buf.ended,
-                                      cfg.gamma, cfg.gae_lambda)
-        samples = cfg.rollout_steps * cfg.n_envs
-        flat = lambda x: x.reshape(samples, *x.shape[2:])  # noqa: E731  (steps x envs -> samples)
-        data = [flat(x) for x in (buf.obs, buf.actions, buf.logp, advantages, returns)]
+        cfg = self.config
+        data, values, returns = self.training_samples()
+        samples = len(data[0])
         size = samples // cfg.minibatches
         logs, epochs_run = [], 0
         for _ in range(cfg.epochs):
@@ -229,9 +259,23 @@ class Trainer:
                 break
         self._check_weights_finite()
         summary = {key: float(np.mean([log[key] for log in logs])) for key in logs[0]}
-        summary["explained_variance"] = ppo.explained_variance(buf.values.flatten(), returns.flatten())
+        summary["explained_variance"] = ppo.explained_variance(values, returns)
         summary["epochs_run"] = epochs_run
         return summary
+
+    def training_samples(self) -> tuple[list[torch.Tensor], torch.Tensor, torch.Tensor]:
+        """GAE per world, then every world's steps x envs flattened into samples: [obs, actions,
+        logp, advantages, returns] (samples, robots, ...), plus flat values and returns. A shared
+        network sees robots as samples too, so worlds of different robot counts pool."""
+        cfg, parts = self.config, []
+        for buf in self.rollouts:
+            advantages, returns = ppo.gae(buf.rewards, buf.values, buf.next_values, buf.terminated, buf.ended,
+                                          cfg.gamma, cfg.gae_lambda)
+            lead = 3 if cfg.arch == "shared" else 2  # (steps, envs[, robots]) become samples
+            parts.append([x.reshape(-1, *([1] if lead == 3 else []), *x.shape[lead:])
+                          for x in (buf.obs, buf.actions, buf.logp, advantages, returns, buf.values)])
+        columns = [torch.cat(column) for column in zip(*parts)]
+        return columns[:5], columns[5].flatten(), columns[4].flatten()
 
     def minibatch_step(self, obs, actions, old_logp, advantages, returns) -> dict:
         """One gradient step on a minibatch (samples x robots); returns its loss terms."""
@@ -268,6 +312,15 @@ class Trainer:
         cfg = self.config
         return save_checkpoint(path, self.model, layout=cfg.layout, solver_features=cfg.solver_features,
                                training_steps=self.timesteps, train_config=asdict(cfg))
+
+
+def _make_engines(cfg: TrainConfig) -> list[Engine]:
+    """One engine per robot count, the envs split between them as evenly as they go."""
+    counts = cfg.world_robot_counts()
+    envs = [cfg.n_envs // len(counts) + (i < cfg.n_envs % len(counts)) for i in range(len(counts))]
+    return [Engine(WorldConfig(n_robots=n, layout=cfg.layout, max_steps=cfg.max_steps, task=cfg.task,
+                               solver_features=cfg.solver_features), n_envs=e, seed=cfg.seed + 7919 * i)
+            for i, (n, e) in enumerate(zip(counts, envs))]
 
 
 def config_field_help() -> dict[str, str]:

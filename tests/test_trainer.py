@@ -150,3 +150,21 @@ def test_train_cli_rejects_bad_flags(tmp_path, capsys):
     assert main(["--lr", "nan", "--out", str(tmp_path / "x.pt")]) == 2
     assert "lr" in capsys.readouterr().err
     assert not (tmp_path / "x.pt").exists()
+
+
+def test_a_shared_model_trains_on_several_robot_counts_at_once():
+    trainer = Trainer(TrainConfig(arch="shared", robot_counts=(2, 5), n_envs=5, rollout_steps=20, max_steps=20,
+                                  minibatches=2, epochs=1))
+    assert [r.engine.n_robots for r in trainer.rollouts] == [2, 5]
+    assert [r.engine.n_envs for r in trainer.rollouts] == [3, 2]
+    record = trainer.train_step()
+    assert record["timesteps"] == 5 * 20 and record["episodes"] == 5
+    data, _, _ = trainer.training_samples()
+    assert data[0].shape == ((3 * 2 + 2 * 5) * 20, 1, 13)  # every robot-step is one sample
+
+
+def test_robot_counts_need_the_shared_architecture():
+    with pytest.raises(ValueError, match="shared"):
+        TrainConfig(robot_counts=(2, 4)).validate()
+    with pytest.raises(ValueError, match="robot_counts"):
+        TrainConfig(arch="shared", robot_counts=(2, 0)).validate()
