@@ -34,6 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--entropy-coef", type=float, default=defaults.entropy_coef)
     p.add_argument("--target-kl", type=float, default=None, help="early-stop an update past this approx KL")
     p.add_argument("--anneal-lr", action="store_true", help="decay the learning rate linearly over the budget")
+    p.add_argument("--init", default=None, help="start from this checkpoint's weights (fine-tuning)")
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: min(2, cpu count))")
     p.add_argument("--out", required=True, help="checkpoint path (.pt); the CSV of metrics goes beside it")
     p.add_argument("--json", action="store_true", help="print one JSON summary at the end, no progress bar")
@@ -48,7 +49,7 @@ def config_from_args(args) -> TrainConfig:
     counts = tuple(args.robot_counts) if args.robot_counts else None
     return TrainConfig(n_robots=args.robots, robot_counts=counts, layout=args.layout, seed=args.seed, solver_features=args.solver_features,
                        arch=args.arch, n_envs=args.envs, lr=args.lr, entropy_coef=args.entropy_coef,
-                       target_kl=args.target_kl, anneal_lr=args.anneal_lr, torch_threads=args.threads,
+                       target_kl=args.target_kl, anneal_lr=args.anneal_lr, torch_threads=args.threads, init_checkpoint=args.init,
                        **budget).validate()
 
 

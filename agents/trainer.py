@@ -14,7 +14,7 @@ from warehouse.engine import Engine, WorldConfig
 from warehouse.layouts import get_layout
 
 from . import ppo
-from .checkpoint import save_checkpoint
+from .checkpoint import load_checkpoint, save_checkpoint
 from .networks import ARCHS, clip_grad_norm_per_robot, log_prob_and_entropy, make_network, sample_actions
 
 
@@ -46,6 +46,7 @@ class TrainConfig:
     total_timesteps: int | None = 200_000  # budget in env steps (envs x steps); None for no cap
     time_budget_s: float | None = None  # budget in wall-clock seconds; None for no cap
     torch_threads: int | None = None  # None: min(2, cpu count)
+    init_checkpoint: str | None = None  # start from this model's weights (same arch, robots, observation)
 
     def validate(self) -> "TrainConfig":
         """Raise ValueError naming the first field that is out of range."""
@@ -140,11 +141,19 @@ class Trainer:
         with torch.random.fork_rng():  # seeded init without touching the caller's global RNG
             torch.manual_seed(cfg.seed)
             self.model = make_network(cfg.arch, cfg.n_robots, self.engine.obs_size)
+        if cfg.init_checkpoint:
+            self._load_initial_weights(cfg.init_checkpoint)
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.lr, eps=1e-5)
         self.timesteps = 0
         self.updates = 0
         self.wall_time = 0.0
         self._stop = False
+
+    def _load_initial_weights(self, path: str) -> None:
+        model, meta = load_checkpoint(path, n_robots=self.config.n_robots, obs_size=self.engine.obs_size)
+        if meta["arch"] != self.config.arch:
+            raise ValueError(f"init_checkpoint {path} holds a {meta['arch']} model, the run trains {self.config.arch}")
+        self.model.load_state_dict(model.state_dict())
 
     @property
     def engine(self) -> Engine:

@@ -168,3 +168,16 @@ def test_robot_counts_need_the_shared_architecture():
         TrainConfig(robot_counts=(2, 4)).validate()
     with pytest.raises(ValueError, match="robot_counts"):
         TrainConfig(arch="shared", robot_counts=(2, 0)).validate()
+
+
+def test_training_can_start_from_a_checkpoint(tmp_path):
+    first = Trainer(TrainConfig(**SMALL))
+    first.train_step()
+    first.save(tmp_path / "a.pt")
+    resumed = Trainer(TrainConfig(init_checkpoint=str(tmp_path / "a.pt"), seed=9, **SMALL))
+    for mine, theirs in zip(resumed.model.parameters(), first.model.parameters()):
+        assert torch.equal(mine, theirs)
+    with pytest.raises(ValueError, match="shared"):
+        Trainer(TrainConfig(init_checkpoint=str(tmp_path / "a.pt"), arch="shared", **SMALL))
+    with pytest.raises(ValueError, match="robots"):
+        Trainer(TrainConfig(init_checkpoint=str(tmp_path / "a.pt"), n_robots=3, **SMALL))
