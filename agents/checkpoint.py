@@ -43,8 +43,9 @@ class CheckpointError(ValueError):
 
 
 def save_checkpoint(path, model: nn.Module, *, layout, solver_features: bool, training_steps: int,
-                    train_config: dict | None = None) -> dict:
-    """Write `model` and its metadata to `path` atomically (a crash leaves the old file intact); return the metadata."""
+                    train_config: dict | None = None, half: bool = False) -> dict:
+    """Write `model` and its metadata to `path` atomically (a crash leaves the old file intact); return the metadata.
+    `half` stores the weights as float16 (half the file; loading turns them back into float32)."""
     metadata = {
         "format_version": FORMAT_VERSION,
         "arch": model.arch,
@@ -58,7 +59,7 @@ def save_checkpoint(path, model: nn.Module, *, layout, solver_features: bool, tr
         "saved_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
     }
     _check_metadata(metadata)  # never write a file that load_checkpoint would refuse
-    state_dict = {k: v.detach().cpu() for k, v in model.state_dict().items()}
+    state_dict = {k: v.detach().cpu().to(torch.float16 if half else v.dtype) for k, v in model.state_dict().items()}
     _write_atomically(Path(path), {"metadata": metadata, "state_dict": state_dict})
     return metadata
 
@@ -77,6 +78,13 @@ def load_checkpoint(path, n_robots: int | None = None, obs_size: int | None = No
     check_fits_world(metadata, n_robots, obs_size, source=str(path))
     model = _build_model(metadata, state_dict, str(path))
     return model.eval(), metadata
+
+
+def compact_checkpoint(source, target) -> dict:
+    """Rewrite the checkpoint at `source` to `target` with float16 weights (for shipping)."""
+    model, meta = load_checkpoint(source)
+    return save_checkpoint(target, model, layout=meta["layout"], solver_features=meta["solver_features"],
+                           training_steps=meta["training_steps"], train_config=meta["train_config"], half=True)
 
 
 def check_fits_world(metadata: dict, n_robots: int | None, obs_size: int | None, source: str = "checkpoint") -> None:
@@ -252,4 +260,4 @@ def _build_model(metadata: dict, state_dict, source: str) -> nn.Module:
 
 
 __all__ = ["FORMAT_VERSION", "MAX_CHECKPOINT_BYTES", "CheckpointError", "save_checkpoint", "load_checkpoint",
-           "check_fits_world"]
+           "check_fits_world", "compact_checkpoint"]

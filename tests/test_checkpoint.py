@@ -430,3 +430,18 @@ def test_evaluate_cli_reports_a_bad_checkpoint(tmp_path, capsys):
     (tmp_path / "m.pt").write_bytes(b"garbage")
     rc = evaluate_main(["--policy", "ippo", "--checkpoint", str(tmp_path / "m.pt"), "--episodes", "1", "--json"])
     assert rc == 2 and "not a readable torch checkpoint" in capsys.readouterr().err
+
+
+def test_compact_checkpoint_halves_the_file_and_keeps_the_policy(tmp_path):
+    from agents.checkpoint import compact_checkpoint, load_checkpoint, save_checkpoint
+    from agents.networks import make_network
+
+    model = make_network("independent", 3, 13)
+    save_checkpoint(tmp_path / "full.pt", model, layout="classic", solver_features=False, training_steps=5)
+    compact_checkpoint(tmp_path / "full.pt", tmp_path / "half.pt")
+    assert (tmp_path / "half.pt").stat().st_size < 0.6 * (tmp_path / "full.pt").stat().st_size
+    loaded, meta = load_checkpoint(tmp_path / "half.pt")
+    assert meta["training_steps"] == 5
+    obs = torch.randn(8, 3, 13)
+    assert next(loaded.parameters()).dtype == torch.float32
+    torch.testing.assert_close(loaded(obs)[0], model(obs)[0], atol=2e-3, rtol=1e-2)
