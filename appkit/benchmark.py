@@ -1,0 +1,71 @@
+"""Benchmark tab: every strategy on the same seeds; a bar chart with error bars and a table."""
+from __future__ import annotations
+
+import gradio as gr
+import pandas as pd
+
+from agents.evaluate import evaluate
+
+from . import inputs, settings, strategies
+from .session import get_session
+
+
+def run_all(robots: int, layout: str, episodes: int, steps: int, seed: int,
+            session=None) -> tuple[list[dict], list[str]]:
+    """Evaluate every strategy that exists (shipped and session models too) on the same seeds."""
+    results, notes = [], []
+    labels = list(settings.STRATEGIES) + ([settings.SESSION_STRATEGY] if session and session.model_path else [])
+    for label in labels:
+        choice = strategies.resolve(label, robots, seed, session)
+        if choice.policy is None:
+            notes.append(choice.note)
+            continue
+        if choice.n_robots != robots:
+            notes.append(f"{label} skipped: its model is for {choice.n_robots} robots, not {robots}.")
+            continue
+        if label == "IPPO pretrained" and choice.note:
+            notes.append(choice.note)
+        result = evaluate(choice.policy, robots, layout, episodes, steps, seed)
+        results.append({"strategy": label, **result})
+    return results, notes
+
+
+def table(results: list[dict]) -> pd.DataFrame:
+    return pd.DataFrame([{
+        "strategy": r["strategy"], "episodes": r["episodes"],
+        "deliveries mean": round(r["deliveries_mean"], 2), "deliveries std": round(r["deliveries_std"], 2),
+        "collisions mean": round(r["collisions_mean"], 1), "collisions std": round(r["collisions_std"], 1),
+        "team reward mean": round(r["team_reward_mean"], 2), "team reward std": round(r["team_reward_std"], 2),
+    } for r in results])
+
+
+def chart(results: list[dict]):
+    """A matplotlib figure: deliveries and collisions per episode, mean with a one-std error bar."""
+    from matplotlib.figure import Figure  # not pyplot: no global figure registry to leak into
+
+    fig = Figure(figsize=(9, 3.4), layout="constrained")
+    names = [r["strategy"] for r in results]
+    colours = ["#1f5fbf" if "IPPO" in n else "#8a8f99" for n in names]
+    for ax, key, label in zip(fig.subplots(1, 2), ("deliveries", "collisions"), ("deliveries", "collisions")):
+        means = [r[f"{key}_mean"] for r in results]
+        stds = [r[f"{key}_std"] for r in results]
+        ax.bar(names, means, yerr=stds, capsize=4, color=colours)
+        ax.set_title(f"{label} per episode (mean ± std)", fontsize=10)
+        ax.tick_params(axis="x", labelrotation=25, labelsize=8)
+        ax.grid(axis="y", alpha=0.3)
+    return fig
+
+
+def benchmark(robots, layout, map_seed, episodes, steps, seed, state=None, request: gr.Request = None):
+    """Run button of the Benchmark tab: (figure, table, notes, session)."""
+    session = get_session(state, request)
+    robots = inputs.integer(robots, "robots", settings.ROBOTS)
+    layout = settings.layout_name(inputs.choice(layout, "layout", settings.LAYOUTS),
+                                  inputs.integer(map_seed, "map seed", settings.SEED))
+    episodes = inputs.integer(episodes, "episodes", settings.BENCH_EPISODES)
+    steps = inputs.integer(steps, "episode length (steps)", settings.STEPS)
+    seed = inputs.integer(seed, "seed", settings.SEED)
+    results, notes = run_all(robots, layout, episodes, steps, seed, session)
+    title = f"{robots} robots on {layout}, {episodes} episodes of {steps} steps, seeds from {seed} (same for all)"
+    text = "\n".join([f"**{title}.**", *(f"- {n}" for n in notes)])
+    return chart(results), table(results), text, session

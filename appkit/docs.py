@@ -1,0 +1,104 @@
+"""The How-it-works tab: the world's rules, IPPO and PPO in plain words, how to read the charts."""
+from __future__ import annotations
+
+from warehouse.layouts import PRESETS
+from warehouse.tasks import Rewards
+
+
+def rules_markdown() -> str:
+    r = Rewards()
+    return f"""
+## The world
+
+Robots share a grid warehouse. Each robot holds one task: fetch its package from a **pickup** cell
+(`P`, green), then carry it to a **drop** cell (`D`, yellow). Shelves (`#`, dark) cannot be entered.
+Every step each robot picks one of 5 actions: 0 stay, 1 up, 2 down, 3 left, 4 right.
+An episode lasts a fixed number of steps (a time limit, never a "game over").
+
+```
+{PRESETS["classic"]}
+```
+
+| event | reward |
+|---|---|
+| every robot, every step | {r.step:+g} |
+| a robot whose move another robot refused (a **collision**) | {r.collision:+g} |
+| picking up its package | {r.pickup:+g} to that robot |
+| delivering it | **{r.delivery:+g} to every robot** (shared), and a new package appears |
+| walking into a shelf or the wall (a **bump**) | 0: the robot just stays |
+
+**The collision rule.** All robots move at once. The world grants the largest set of moves that fit
+together: it refuses every move into a cell that two robots want, both moves of a head-on swap, and
+(repeating until nothing changes) any move into a cell whose robot is not leaving. A robot may follow
+another into the cell it vacates, and a ring of robots rotates. Two robots never share a cell. Each
+refused robot counts one collision. Because the delivery bonus is shared, a robot gains from making
+way for another: that is the cooperation to learn.
+
+**What a robot sees** (13 numbers, no map):
+
+| # | numbers | meaning |
+|---|---|---|
+| 1-2 | own row, column | scaled to [-1, 1] |
+| 3-4 | goal row, column | its package, or its drop cell once it carries it; same scale |
+| 5 | has package | 0 or 1 |
+| 6-13 | 4 nearest robots | (row offset / (H-1), column offset / (W-1)) each, nearest first; (1, 1) if absent |
+
+With **solver features** on, 4 more numbers say for up, down, left, right whether that move brings
+the robot closer to its goal along the shortest path (a BFS distance), 1 or 0.
+
+**The strategies.** *Random* moves at random. *Greedy* walks straight at its goal. *BFS solver*
+follows the shortest path and ignores other robots (so robots jam). *PIBT planner* plans all robots'
+next step together with priorities (a strong hand-written coordinator, the bar to beat).
+*IPPO* is learned, below.
+"""
+
+
+IPPO_MARKDOWN = r"""
+## How the robots learn: IPPO
+
+**IPPO** (independent PPO) gives every robot its own small neural network, a policy
+$\pi_\theta(a \mid o)$ that turns the robot's 13 observation numbers into probabilities of the 5 actions,
+and a critic $V(o)$ that guesses how much reward is still to come. Robots act only on what they see;
+they learn from their own rewards, and since a delivery pays every robot, helping others pays.
+*Shared* uses one network for all robots (it then works for any number of robots).
+
+Training repeats two phases. **Collect:** run 64 warehouses for 100 steps with the current policies.
+**Improve:** nudge each network so that actions that turned out better than expected become more likely,
+but not by too much at once. That is PPO.
+
+**Advantage (GAE).** How much better an action was than the critic expected:
+
+$$\delta_t = r_t + \gamma\, V(o_{t+1}) - V(o_t), \qquad \hat A_t = \delta_t + \gamma \lambda\, \hat A_{t+1}$$
+
+with $\gamma = 0.99$ (how much the future counts) and $\lambda = 0.95$ (how far to trust the critic).
+The time limit is not the end of the world, so the last step still looks ahead through $V$.
+
+**Clipped surrogate.** With the probability ratio $\rho_t = \pi_\theta(a_t \mid o_t) / \pi_{\text{old}}(a_t \mid o_t)$,
+
+$$L^{\text{clip}} = \mathbb{E}_t\left[\min\left(\rho_t \hat A_t,\ \operatorname{clip}(\rho_t, 1-\epsilon, 1+\epsilon)\, \hat A_t\right)\right], \quad \epsilon = 0.2$$
+
+The clip removes any gain from moving an action's probability more than 20% away from the policy
+that collected the data, so one update cannot wreck the policy.
+
+**The loss** each robot minimises (value weight $c_v = 0.5$, entropy weight $c_e$ set in the Training tab):
+
+$$L = -L^{\text{clip}} + c_v\, \mathbb{E}_t\left[(V(o_t) - \hat R_t)^2\right] - c_e\, \mathbb{E}_t\left[H(\pi_\theta(\cdot \mid o_t))\right], \qquad \hat R_t = \hat A_t + V(o_t)$$
+
+The entropy $H$ term keeps the robots exploring; a larger coefficient keeps them curious for longer.
+
+## Reading the charts
+
+- **Collisions per episode** should fall: robots learn to make way instead of pushing into each other.
+- **Team reward per episode** is the sum of all robots' rewards; it rises as deliveries go up and
+  collisions go down.
+- **Deliveries per episode** is the goal. The red line is the **bfs** solver (shortest paths, no
+  cooperation) and the green line the **pibt** planner, both measured on this world over 20 episodes.
+  Crossing the red line means the learned robots already cooperate better than shortest paths alone.
+- Every point is the mean over the episodes that ended in one update (64 of them by default), with
+  the robots *sampling* their actions, so the curve is a little noisy.
+- The status line shows the training throughput (agent-steps/s: robot decisions per second).
+"""
+
+
+def how_it_works_markdown() -> str:
+    return rules_markdown() + IPPO_MARKDOWN

@@ -1,0 +1,62 @@
+"""Checks of handler inputs: a bad value raises gr.Error naming the field, the range and the value."""
+from __future__ import annotations
+
+import math
+
+import gradio as gr
+
+
+def _number(value, name: str):
+    if isinstance(value, bool) or value is None:
+        raise gr.Error(f"{name} must be a number, got {value!r}")
+    if isinstance(value, str):
+        try:
+            value = float(value.strip())
+        except ValueError:
+            raise gr.Error(f"{name} must be a number, got {value!r}") from None
+    try:
+        value = float(value)
+    except (TypeError, ValueError):
+        raise gr.Error(f"{name} must be a number, got {value!r}") from None
+    if not math.isfinite(value):
+        raise gr.Error(f"{name} must be a finite number, got {value!r}")
+    return value
+
+
+def integer(value, name: str, bounds: tuple[int, int]) -> int:
+    """`value` as an int in bounds (inclusive), else gr.Error."""
+    low, high = bounds
+    number = _number(value, name)
+    if number != int(number):
+        raise gr.Error(f"{name} must be a whole number from {low} to {high}, got {value!r}")
+    if not low <= number <= high:
+        raise gr.Error(f"{name} must be from {low} to {high}, got {int(number)}")
+    return int(number)
+
+
+def real(value, name: str, bounds: tuple[float, float]) -> float:
+    """`value` as a float in bounds (inclusive), else gr.Error."""
+    low, high = bounds
+    number = _number(value, name)
+    if not low <= number <= high:
+        raise gr.Error(f"{name} must be from {low:g} to {high:g}, got {number:g}")
+    return number
+
+
+def choice(value, name: str, options) -> str:
+    """`value` if it is one of `options`, else gr.Error listing them."""
+    options = list(options)
+    if value not in options:
+        raise gr.Error(f"{name} must be one of {', '.join(map(repr, options))}; got {value!r}")
+    return value
+
+
+def flag(value, name: str) -> bool:
+    """A checkbox value: a bool (or 0/1, 'true'/'false' from scripts)."""
+    if isinstance(value, bool):
+        return value
+    if value in (0, 1):
+        return bool(value)
+    if isinstance(value, str) and value.strip().lower() in ("true", "false"):
+        return value.strip().lower() == "true"
+    raise gr.Error(f"{name} must be true or false, got {value!r}")

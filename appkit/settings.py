@@ -1,0 +1,63 @@
+"""Limits, paths and the choices the controls offer; server-wide limits come from environment variables."""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+
+def _env_int(name: str, default: int, low: int = 1) -> int:
+    text = os.environ.get(name, "").strip()
+    if not text:
+        return default
+    try:
+        value = int(text)
+    except ValueError:
+        raise SystemExit(f"{name} must be an integer, got {text!r}") from None
+    if value < low:
+        raise SystemExit(f"{name} must be at least {low}, got {value}")
+    return value
+
+
+ROOT = Path(__file__).resolve().parents[1]
+# where the shipped models live; tests point this elsewhere (read at call time, never cached)
+CHECKPOINT_DIR = Path(os.environ.get("WAREHOUSE_CHECKPOINT_DIR", ROOT / "assets" / "checkpoints"))
+
+# ----- server-wide limits (a 2-core Space by default) -----
+MAX_TRAININGS = _env_int("WAREHOUSE_MAX_TRAININGS", 2)  # trainings running at once; more wait in line
+MAX_WAITING_TRAININGS = _env_int("WAREHOUSE_MAX_WAITING_TRAININGS", 6, low=0)  # in our line; beyond, Gradio's queue
+MAX_TRAIN_SECONDS = _env_int("WAREHOUSE_MAX_TRAIN_SECONDS", 600)  # the most one run may ask for
+MAX_TRAIN_TIMESTEPS = _env_int("WAREHOUSE_MAX_TRAIN_TIMESTEPS", 10_000_000)
+MAX_SIMULATIONS = _env_int("WAREHOUSE_MAX_SIMULATIONS", 8)  # simulations streaming at once
+# torch threads per training: trainings in parallel must not oversubscribe the cores (with 2 runs x 2
+# threads on 2 cores, OpenMP threads spin against each other and an update takes 50x longer)
+TRAIN_THREADS = _env_int("WAREHOUSE_TRAIN_THREADS", max(1, (os.cpu_count() or 1) // MAX_TRAININGS))
+
+# ----- what the controls allow -----
+ROBOTS = (2, 8)
+STEPS = (10, 500)
+FPS = (1, 30)
+SEED = (0, 2**31 - 1)
+BENCH_EPISODES = (1, 200)
+LR = (1e-5, 0.05)
+ENTROPY = (0.0, 0.5)
+
+STRATEGIES = {  # label in the app -> policy
+    "Random": "random",
+    "Greedy": "greedy",
+    "BFS solver": "bfs",
+    "PIBT planner": "pibt",
+    "IPPO pretrained": "pretrained",
+}
+SESSION_STRATEGY = "IPPO (this session)"  # offered once this browser session has trained a model
+LAYOUTS = ("classic", "wide", "random")  # "random" is a 12x12 map made from the map seed
+ARCHS = {"independent IPPO": "independent", "shared": "shared"}
+BUDGET_KINDS = ("seconds", "timesteps")
+
+# bfs and pibt reference levels on the training charts: episodes evaluated, once per world
+REFERENCE_EPISODES = 20
+REFERENCE_SEED = 99
+
+
+def layout_name(layout: str, map_seed: int) -> str:
+    """The warehouse.layouts name of a layout choice ('random' takes the map seed)."""
+    return f"random-12x12-s{int(map_seed)}" if layout == "random" else layout

@@ -1,0 +1,157 @@
+"""Strategy labels -> policies: baselines, the shipped IPPO models (with fallbacks), this session's model.
+
+Also the bfs / pibt reference levels of the training charts, computed once per world and cached.
+torch is imported only when a learned policy is first needed (or by `warm_up` after the server starts),
+so the app serves its page before torch has loaded.
+"""
+from __future__ import annotations
+
+import threading
+from collections import OrderedDict
+from dataclasses import dataclass
+from pathlib import Path
+
+from agents.evaluate import evaluate
+from agents.policies import make_policy
+
+from . import settings
+
+_MODEL_CACHE: "OrderedDict[tuple, tuple]" = OrderedDict()
+_MODEL_LOCK = threading.Lock()
+_MODEL_CACHE_SIZE = 8
+_REFERENCE_CACHE: dict[tuple, dict] = {}
+_REFERENCE_LOCK = threading.Lock()
+
+
+@dataclass
+class Choice:
+    """What a strategy choice resolved to: a policy (None if there is none), the robot count, a note."""
+
+    policy: object | None
+    n_robots: int
+    note: str = ""
+
+    @property
+    def solver_features(self) -> bool:
+        return bool(getattr(self.policy, "solver_features", False))
+
+
+def independent_path(n_robots: int) -> Path:
+    return Path(settings.CHECKPOINT_DIR) / f"ippo-classic-{int(n_robots)}.pt"
+
+
+def shared_path() -> Path:
+    return Path(settings.CHECKPOINT_DIR) / "shared-classic.pt"
+
+
+def load_model(path: Path):
+    """(model, metadata) of a checkpoint, cached by path and file version; CheckpointError if unusable."""
+    from agents.checkpoint import load_checkpoint
+
+    path = Path(path)
+    stat = path.stat() if path.is_file() else None
+    key = (str(path.resolve()), stat.st_mtime_ns if stat else None, stat.st_size if stat else None)
+    with _MODEL_LOCK:
+        if key in _MODEL_CACHE:
+            _MODEL_CACHE.move_to_end(key)
+            return _MODEL_CACHE[key]
+    loaded = load_checkpoint(path)  # outside the lock: a slow file must not block other sessions
+    with _MODEL_LOCK:
+        _MODEL_CACHE[key] = loaded
+        while len(_MODEL_CACHE) > _MODEL_CACHE_SIZE:
+            _MODEL_CACHE.popitem(last=False)
+    return loaded
+
+
+def _ippo(model, meta, seed):
+    from agents.ippo_policy import IPPOPolicy
+
+    return IPPOPolicy(model, meta, seed=seed)
+
+
+def pretrained(n_robots: int, seed: int) -> Choice:
+    """The shipped model for `n_robots`: its independent model, else the shared one, else none (said so)."""
+    from agents.checkpoint import CheckpointError
+
+    problems = []
+    indep = independent_path(n_robots)
+    if indep.is_file():
+        try:
+            model, meta = load_model(indep)
+            if meta["n_robots"] in (None, n_robots):
+                return Choice(_ippo(model, meta, seed), n_robots,
+                              f"IPPO pretrained: the independent model for {n_robots} robots ({indep.name}).")
+            problems.append(f"{indep.name} is for {meta['n_robots']} robots")
+        except CheckpointError as err:
+            problems.append(f"{indep.name} could not be read ({err})")
+    shared = shared_path()
+    if shared.is_file():
+        try:
+            model, meta = load_model(shared)
+            why = "; ".join(problems) or f"no independent model for {n_robots} robots is shipped"
+            return Choice(_ippo(model, meta, seed), n_robots,
+                          f"IPPO pretrained: {why}, so this uses the shared model ({shared.name}: one network "
+                          f"that every robot runs).")
+        except CheckpointError as err:
+            problems.append(f"{shared.name} could not be read ({err})")
+    detail = "; ".join(problems) or f"neither {indep.name} nor {shared.name} is in {settings.CHECKPOINT_DIR}"
+    return Choice(None, n_robots, f"No pretrained IPPO model is available ({detail}). Pick another strategy, "
+                                  f"or train one in the Training tab and pick '{settings.SESSION_STRATEGY}'.")
+
+
+def session_model(session, n_robots: int, seed: int) -> Choice:
+    """This session's trained model; an independent model runs with the robot count it was trained for."""
+    if session.model_path is None:
+        return Choice(None, n_robots, f"No model has been trained in this session yet: train one in the Training "
+                                      f"tab, then pick '{settings.SESSION_STRATEGY}'.")
+    model, meta = load_model(session.model_path)
+    trained_for = meta["n_robots"]
+    note = (f"{settings.SESSION_STRATEGY}: {meta['arch']} model, {meta['training_steps']:,} training steps "
+            f"on {meta['layout']}.")
+    if trained_for is not None and trained_for != n_robots:
+        note += (f" It has one network per robot for {trained_for} robots, so this episode runs {trained_for} "
+                 f"robots instead of {n_robots}.")
+        n_robots = trained_for
+    return Choice(_ippo(model, meta, seed), n_robots, note)
+
+
+def resolve(label: str, n_robots: int, seed: int, session) -> Choice:
+    """The policy behind a strategy label of the Simulation tab."""
+    if label == settings.SESSION_STRATEGY:
+        return session_model(session, n_robots, seed)
+    name = settings.STRATEGIES[label]
+    if name == "pretrained":
+        return pretrained(n_robots, seed)
+    return Choice(make_policy(name, seed=seed), n_robots)
+
+
+def reference_levels(n_robots: int, layout: str, steps: int = 100) -> dict[str, float]:
+    """Mean deliveries per episode of bfs and pibt in this world (evaluated once, then cached)."""
+    key = (int(n_robots), str(layout), int(steps))
+    with _REFERENCE_LOCK:  # one evaluation per world even when two sessions ask at once
+        if key not in _REFERENCE_CACHE:
+            _REFERENCE_CACHE[key] = {
+                name: evaluate(make_policy(name, seed=settings.REFERENCE_SEED), n_robots, layout,
+                               settings.REFERENCE_EPISODES, steps, seed=settings.REFERENCE_SEED)["deliveries_mean"]
+                for name in ("bfs", "pibt")}
+        return dict(_REFERENCE_CACHE[key])
+
+
+def warm_up() -> None:
+    """Import what the first requests would otherwise wait for, off the request path: matplotlib
+    (Gradio imports it around every event, ~0.5 s the first time), torch with the learned-policy code,
+    the shipped models, and the reference levels of the default training world."""
+    import matplotlib  # noqa: F401
+    import matplotlib.figure  # noqa: F401  (the Benchmark tab's chart)
+
+    import agents.ippo_policy  # noqa: F401  (pulls in torch)
+    import agents.trainer  # noqa: F401
+    from agents.checkpoint import CheckpointError
+
+    for path in [shared_path(), *(independent_path(n) for n in range(settings.ROBOTS[0], settings.ROBOTS[1] + 1))]:
+        if path.is_file():
+            try:
+                load_model(path)
+            except CheckpointError:
+                pass  # said so when that model is picked
+    reference_levels(4, "classic")

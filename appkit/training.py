@@ -1,0 +1,236 @@
+"""Training tab: run IPPO in this browser session and stream charts, a status line and policy frames.
+
+The trainer runs inside the generator, one PPO update per `next()`; each update yields the charts.
+Stop asks the trainer to end after the update in progress, and the model is saved either way (also
+when the stream is cancelled or the tab closes). A server-wide line (`SLOTS`) caps how many
+sessions train at once; the others see their place in line until a slot frees.
+"""
+from __future__ import annotations
+
+import itertools
+import threading
+import time
+
+import gradio as gr
+import pandas as pd
+
+from warehouse.render import render_env
+
+from . import inputs, settings, strategies
+from .session import get_session
+from .slots import TrainingSlots
+
+SLOTS = TrainingSlots(settings.MAX_TRAININGS)
+FRAME_EVERY_S = 3.0  # a frame of the current policy acting, this often
+SERIES_COLOURS = {"IPPO": "#1f5fbf", "bfs": "#d62728", "pibt": "#2ca02c"}
+CHARTS = {  # chart -> column of the update records it plots
+    "collisions": "collisions per episode", "team_reward": "team reward per episode",
+    "deliveries": "deliveries per episode",
+}
+_RUN_NUMBERS = itertools.count(1)
+RUN_DEFAULTS: dict = {}  # TrainConfig fields set for every run of the app (none: TrainConfig's own defaults)
+
+
+class TrainingRun:
+    """One Start press: its config, its trainer (once it holds a slot), its metric rows, its stop switch."""
+
+    def __init__(self, config, budget_text: str):
+        self.config, self.budget_text = config, budget_text
+        self.number = next(_RUN_NUMBERS)
+        self.trainer = None
+        self.rows: list[dict] = []
+        self.last_record: dict | None = None
+        self.references: dict[str, float] = {}
+        self.started = time.perf_counter()
+        self.active = True
+        self.stop_requested = False
+        self.saved = False
+        self.error: str | None = None
+        self._wake = threading.Event()
+
+    def stop(self) -> None:
+        self.stop_requested = True
+        self._wake.set()
+        if self.trainer is not None:
+            self.trainer.stop()
+
+    def wait(self, seconds: float) -> None:
+        self._wake.wait(seconds)
+
+    def add(self, record: dict) -> None:
+        self.last_record = record
+        if record.get("deliveries") is None:
+            return  # no episode ended in this update: nothing to plot
+        self.rows.append({"seconds": record["wall_time"], "timesteps": record["timesteps"], "series": "IPPO",
+                          CHARTS["collisions"]: record["collisions"], CHARTS["team_reward"]: record["team_reward"],
+                          CHARTS["deliveries"]: record["deliveries"]})
+
+    def charts(self) -> tuple:
+        """DataFrames of the three charts (the deliveries one with the bfs and pibt reference lines), or
+        None each while there is nothing to plot: a LinePlot first fed an empty DataFrame draws its later
+        lines without their colours (Gradio 6.33), while None leaves it blank and intact."""
+        if not self.rows:
+            return None, None, None
+        frame = pd.DataFrame(self.rows)
+        x_end = max(float(frame["seconds"].max()), 1.0)
+        refs = pd.DataFrame([{"seconds": x, "series": name, CHARTS["deliveries"]: level}
+                             for name, level in self.references.items() for x in (0.0, x_end)])
+        deliveries = frame[["seconds", "series", CHARTS["deliveries"]]]
+        if len(refs):
+            deliveries = pd.concat([deliveries, refs], ignore_index=True)
+        return (frame[["seconds", "series", CHARTS["collisions"]]], frame[["seconds", "series", CHARTS["team_reward"]]],
+                deliveries)
+
+    def status(self) -> str:
+        t = self.trainer
+        if t is None or self.last_record is None:
+            return f"Starting: {self.budget_text}…"
+        r, cfg = self.last_record, self.config
+        rate = r["timesteps"] / max(r["wall_time"], 1e-9)  # env steps per second
+        left = []
+        if cfg.time_budget_s is not None:
+            left.append(cfg.time_budget_s - r["wall_time"])
+        if cfg.total_timesteps is not None:
+            left.append((cfg.total_timesteps - r["timesteps"]) / rate)
+        elapsed = time.perf_counter() - self.started
+        text = (f"Training · update {r['update']} · {r['timesteps']:,} timesteps · {elapsed:.1f} s elapsed"
+                f" · {r['agent_steps_per_s']:,.0f} agent-steps/s · about {max(min(left), 0):.0f} s left")
+        if r.get("deliveries") is not None:
+            text += f" · last episodes: {r['deliveries']:.2f} deliveries, {r['collisions']:.1f} collisions"
+        return text
+
+
+def check_inputs(robots, layout, map_seed, arch, solver_features, budget_kind, budget, lr, entropy, seed):
+    """A validated TrainConfig and a one-line description of its budget; gr.Error names a bad value."""
+    from agents.trainer import TrainConfig
+
+    robots = inputs.integer(robots, "robots", settings.ROBOTS)
+    layout = settings.layout_name(inputs.choice(layout, "layout", settings.LAYOUTS),
+                                  inputs.integer(map_seed, "map seed", settings.SEED))
+    arch = settings.ARCHS[inputs.choice(arch, "architecture", settings.ARCHS)]
+    solver = inputs.flag(solver_features, "solver features")
+    kind = inputs.choice(budget_kind, "budget unit", settings.BUDGET_KINDS)
+    if kind == "seconds":
+        seconds = inputs.real(budget, "budget (seconds)", (1, settings.MAX_TRAIN_SECONDS))
+        steps, text = None, f"{seconds:g} s budget"
+    else:
+        steps = inputs.integer(budget, "budget (timesteps)", (1, settings.MAX_TRAIN_TIMESTEPS))
+        seconds, text = float(settings.MAX_TRAIN_SECONDS), f"{steps:,} timesteps budget"
+    config = TrainConfig(**{"torch_threads": settings.TRAIN_THREADS, **RUN_DEFAULTS}, n_robots=robots, layout=layout,
+                         arch=arch, solver_features=solver,
+                         lr=inputs.real(lr, "learning rate", settings.LR),
+                         entropy_coef=inputs.real(entropy, "entropy coefficient", settings.ENTROPY),
+                         seed=inputs.integer(seed, "seed", settings.SEED), total_timesteps=steps, time_budget_s=seconds)
+    try:
+        config.validate()
+    except ValueError as err:
+        raise gr.Error(f"training settings: {err}") from None
+    return config, f"{arch} IPPO, {robots} robots on {layout}, {text}"
+
+
+def _save(run: TrainingRun, session) -> None:
+    """Keep the run's model: write it to this session's folder and make it the session's model."""
+    trainer = run.trainer
+    if run.saved or trainer is None or trainer.updates == 0 or run.error is not None:
+        return
+    cfg = trainer.config
+    path = session.dir / f"ippo-{cfg.arch}-{cfg.layout}-{cfg.n_robots}robots-run{run.number}.pt"
+    meta = trainer.save(path)
+    previous = session.model_path
+    session.model_path, session.model_meta, run.saved = path, meta, True
+    if previous is not None and previous != path:
+        previous.unlink(missing_ok=True)
+
+
+def _strategy_choices() -> list[str]:
+    return [*settings.STRATEGIES, settings.SESSION_STRATEGY]
+
+
+def train(robots, layout, map_seed, arch, solver_features, budget_kind, budget, lr, entropy, seed, state=None,
+          request: gr.Request = None):
+    """Stream a training run: yields (status, 3 charts, frame, latest record, strategy choices, download, session)."""
+    session = get_session(state, request)
+    config, budget_text = check_inputs(robots, layout, map_seed, arch, solver_features, budget_kind, budget, lr,
+                                       entropy, seed)
+    with session.lock:
+        if session.training is not None and session.training.active:
+            raise gr.Error("This session is already training: press Stop first, or wait for it to finish.")
+        run = session.training = TrainingRun(config, budget_text)
+    skip = gr.skip()
+    empty = [None] * len(CHARTS)  # clears the charts of an earlier run
+    SLOTS.join(run)
+    try:
+        yield (f"Starting: {budget_text}…", *empty, skip, None, skip, skip, session)
+        said = 0.0
+        while not SLOTS.try_acquire(run):
+            if run.stop_requested:
+                yield ("Stopped before it started (it was waiting for a training slot).", *empty, skip, None, skip,
+                       skip, skip)
+                return
+            if time.perf_counter() - said >= 1.0:  # a yield a second: a closed tab cancels the wait there
+                said = time.perf_counter()
+                yield (f"Waiting for a training slot: all {SLOTS.capacity} are in use on this server and you are "
+                       f"number {SLOTS.position(run)} in line. Your run ({budget_text}) starts by itself when one "
+                       f"frees; Stop leaves the line.", *empty, skip, None, skip, skip, skip)
+            run.wait(0.2)
+        run.references = strategies.reference_levels(config.n_robots, config.layout, config.max_steps)
+        from agents.trainer import Trainer, TrainingDiverged
+
+        trainer = run.trainer = Trainer(config)
+        if run.stop_requested:
+            trainer.stop()
+        next_frame = time.perf_counter() + FRAME_EVERY_S
+        yield (run.status(), *run.charts(), render_env(trainer.engine), None, skip, skip, skip)
+        try:
+            for record in trainer.run():
+                run.add(record)
+                frame = skip
+                if time.perf_counter() >= next_frame:
+                    frame, next_frame = render_env(trainer.engine), time.perf_counter() + FRAME_EVERY_S
+                yield (run.status(), *run.charts(), frame, _plain(record), skip, skip, skip)
+        except TrainingDiverged as err:
+            run.error = str(err)
+        _save(run, session)
+        yield (_final_status(run, trainer), *run.charts(), render_env(trainer.engine), _plain(run.last_record),
+               gr.Dropdown(choices=_strategy_choices()) if session.model_path else skip,
+               gr.DownloadButton(value=str(session.model_path), interactive=True) if run.saved else skip, skip)
+    finally:  # also on cancel or a closed tab: the model trained so far is kept
+        run.stop()
+        try:
+            _save(run, session)
+        finally:
+            run.active = False
+            SLOTS.release(run)
+
+
+def _final_status(run: TrainingRun, trainer) -> str:
+    r = run.last_record or {}
+    how = "Stopped by you" if run.stop_requested else "Done"
+    if run.error is not None:
+        return f"Training stopped: {run.error}. The previous model of this session (if any) is kept."
+    if not run.saved:
+        return f"{how} before the first update finished; no model to keep."
+    text = (f"{how} after {r.get('wall_time', 0):.1f} s of training ({r.get('timesteps', 0):,} timesteps, "
+            f"{r.get('update', 0)} updates). Model kept: pick **{settings.SESSION_STRATEGY}** in the Simulation "
+            f"tab, or Download model.")
+    if run.rows and run.references:
+        last = run.rows[-1][CHARTS["deliveries"]]
+        refs = run.references
+        text += f" Last episodes: {last:.2f} deliveries (bfs {refs['bfs']:.2f}, pibt {refs['pibt']:.2f})."
+    return text
+
+
+def _plain(record: dict | None):
+    if record is None:
+        return None
+    return {k: (round(v, 6) if isinstance(v, float) else v) for k, v in record.items()}
+
+
+def stop(state=None, request: gr.Request = None) -> str:
+    """Stop button: the run ends after the update in progress and keeps its model."""
+    session = get_session(state, request)
+    run = session.training
+    if run is None or not run.active:
+        return gr.skip()
+    run.stop()
+    return "Stopping after the update in progress; the model is kept…"

@@ -1,0 +1,193 @@
+"""The Gradio Blocks of the app: four tabs wired to their handlers, plus how to launch them."""
+from __future__ import annotations
+
+import os
+import threading
+
+import gradio as gr
+
+from . import benchmark, docs, settings, simulation, strategies, training
+from .session import on_state_deleted, on_unload
+
+SYSTEM_FONTS = ["ui-sans-serif", "system-ui", "-apple-system", "Segoe UI", "Roboto", "Helvetica Neue", "Arial",
+                "sans-serif"]
+MONO_FONTS = ["ui-monospace", "SFMono-Regular", "Menlo", "Consolas", "Liberation Mono", "monospace"]
+CSS = """
+#sim-image img, #train-frame img { image-rendering: pixelated; object-fit: contain; }
+#sim-counters, #train-status { min-height: 2.2em; }
+"""
+LATEX = [{"left": "$$", "right": "$$", "display": True}, {"left": "$", "right": "$", "display": False}]
+INTRO = """# MARL Warehouse Coordinator
+Robots in a grid warehouse fetch packages and deliver them. Watch a strategy work in **Simulation**,
+teach a fleet to cooperate with IPPO in **Training** (live charts), compare every strategy in
+**Benchmark**, and read the rules and the maths in **How it works**."""
+
+
+def theme() -> gr.themes.Base:
+    """The default look with system fonts only: the page loads nothing from outside the server."""
+    return gr.themes.Default(font=SYSTEM_FONTS, font_mono=MONO_FONTS)
+
+
+def _unload(request: gr.Request):
+    on_unload(request)
+
+
+def _preview(robots, layout, map_seed, seed):
+    try:
+        return simulation.first_frame(int(robots), layout, int(map_seed or 0), int(seed or 0))
+    except (TypeError, ValueError):
+        return gr.skip()  # a half-typed number: keep the picture
+
+
+def _world_inputs(prefix: str, robots: int = 4):
+    robots_ = gr.Slider(*settings.ROBOTS, value=robots, step=1, label="Robots", elem_id=f"{prefix}-robots")
+    layout = gr.Dropdown(list(settings.LAYOUTS), value="classic", label="Layout", elem_id=f"{prefix}-layout",
+                         info="classic 12x12, wide 20x20, or a random 12x12 map")
+    map_seed = gr.Number(0, precision=0, minimum=settings.SEED[0], maximum=settings.SEED[1],
+                         label="Map seed (random layout)", elem_id=f"{prefix}-map-seed")
+    return robots_, layout, map_seed
+
+
+def _simulation_tab(state):
+    with gr.Row():
+        with gr.Column(scale=1, min_width=280):
+            strategy = gr.Dropdown(list(settings.STRATEGIES), value="PIBT planner", label="Strategy",
+                                   elem_id="sim-strategy", allow_custom_value=True,
+                                   info=f"'{settings.SESSION_STRATEGY}' appears once you train a model")
+            robots, layout, map_seed = _world_inputs("sim")
+            steps = gr.Slider(*settings.STEPS, value=100, step=10, label="Episode length (steps)", elem_id="sim-steps")
+            seed = gr.Number(0, precision=0, minimum=settings.SEED[0], maximum=settings.SEED[1], label="Seed",
+                             elem_id="sim-seed")
+            fps = gr.Slider(*settings.FPS, value=15, step=1, label="Playback speed (frames per second)",
+                            elem_id="sim-fps")
+            with gr.Row():
+                run = gr.Button("Run", variant="primary", elem_id="sim-run")
+                stop = gr.Button("Stop", variant="stop", elem_id="sim-stop")
+        with gr.Column(scale=2):
+            image = gr.Image(simulation.first_frame(4, "classic", 0, 0), format="png", label="Warehouse",
+                             interactive=False, elem_id="sim-image", buttons=["fullscreen"], height=520)
+            counters = gr.Markdown("Press **Run** to watch an episode.", label="Counters", elem_id="sim-counters")
+            note = gr.Markdown("", label="Note", elem_id="sim-note")
+    summary = gr.Dataframe(label="Summary of the last run", interactive=False, elem_id="sim-summary")
+    with gr.Row():
+        make_gif = gr.Button("Make a GIF of the last episode", elem_id="sim-make-gif", scale=0)
+        gif = gr.File(label="Episode GIF", elem_id="sim-gif", interactive=False)
+    run_event = run.click(simulation.simulate, [strategy, robots, layout, map_seed, steps, seed, fps, state],
+                          [image, counters, note, summary, state], api_name="simulate", show_progress="hidden",
+                          concurrency_limit=settings.MAX_SIMULATIONS, concurrency_id="simulate")
+    stop.click(simulation.stop, [state], [summary, note], cancels=[run_event], api_name="stop_simulation",
+               show_progress="hidden", concurrency_limit=None)
+    make_gif.click(simulation.make_gif, [state], [gif], api_name="make_gif", concurrency_limit=2,
+                   concurrency_id="gif")
+    gr.on([layout.change, robots.release, map_seed.submit, seed.submit], _preview, [robots, layout, map_seed, seed],
+          [image], api_visibility="private", show_progress="hidden", trigger_mode="always_last",
+          concurrency_limit=None)
+    return strategy
+
+
+def _training_tab(state, strategy):
+    with gr.Row():
+        with gr.Column(scale=1, min_width=280):
+            robots, layout, map_seed = _world_inputs("train")
+            arch = gr.Radio(list(settings.ARCHS), value="independent IPPO", label="Architecture",
+                            elem_id="train-arch", info="one network per robot, or one shared by all")
+            solver = gr.Checkbox(False, label="Solver features (4 'this move gets closer' bits)",
+                                 elem_id="train-solver")
+            with gr.Row():
+                budget_kind = gr.Radio(list(settings.BUDGET_KINDS), value="seconds", label="Budget in",
+                                       elem_id="train-budget-kind")
+                budget = gr.Number(120, minimum=1, label=f"Budget (at most {settings.MAX_TRAIN_SECONDS} s or "
+                                   f"{settings.MAX_TRAIN_TIMESTEPS:,} timesteps)", elem_id="train-budget")
+            with gr.Row():
+                lr = gr.Number(2.5e-3, minimum=settings.LR[0], maximum=settings.LR[1], label="Learning rate",
+                               elem_id="train-lr")
+                entropy = gr.Number(0.01, minimum=settings.ENTROPY[0], maximum=settings.ENTROPY[1],
+                                    label="Entropy coefficient", elem_id="train-entropy")
+            seed = gr.Number(0, precision=0, minimum=settings.SEED[0], maximum=settings.SEED[1], label="Seed",
+                             elem_id="train-seed")
+            with gr.Row():
+                start = gr.Button("Start", variant="primary", elem_id="train-start")
+                stop = gr.Button("Stop", variant="stop", elem_id="train-stop")
+            download = gr.DownloadButton("Download model", interactive=False, elem_id="train-download")
+        with gr.Column(scale=2):
+            status = gr.Markdown("Press **Start** to train a fleet in this browser tab.", label="Status",
+                                 elem_id="train-status")
+            plots = []
+            with gr.Row():
+                plots.append(_chart("collisions", "Collisions per episode"))
+                plots.append(_chart("team_reward", "Team reward per episode"))
+            with gr.Row():
+                plots.append(_chart("deliveries", "Deliveries per episode (lines: bfs, pibt)"))
+                frame = gr.Image(None, format="png", label="The current policy acting (every few seconds)",
+                                 interactive=False, elem_id="train-frame", height=300)
+            with gr.Accordion("Latest update, raw metrics", open=False):
+                metrics = gr.JSON(label="Latest update", elem_id="train-metrics")
+    inputs = [robots, layout, map_seed, arch, solver, budget_kind, budget, lr, entropy, seed, state]
+    start.click(training.train, inputs, [status, *plots, frame, metrics, strategy, download, state], api_name="train",
+                show_progress="hidden", concurrency_limit=settings.MAX_TRAININGS + settings.MAX_WAITING_TRAININGS,
+                concurrency_id="train")
+    stop.click(training.stop, [state], [status], api_name="stop_training", show_progress="hidden",
+               concurrency_limit=None)
+
+
+def _chart(key: str, title: str) -> gr.LinePlot:
+    column = training.CHARTS[key]
+    return gr.LinePlot(None, x="seconds", y=column, color="series",
+                       color_map=training.SERIES_COLOURS, title=title, x_title="training time (s)",
+                       y_title=column, label=title, elem_id=f"train-{key.replace('_', '-')}", height=320)
+
+
+def _benchmark_tab(state):
+    with gr.Row():
+        with gr.Column(scale=1, min_width=280):
+            robots, layout, map_seed = _world_inputs("bench")
+            episodes = gr.Slider(*settings.BENCH_EPISODES, value=20, step=1, label="Episodes per strategy",
+                                 elem_id="bench-episodes")
+            steps = gr.Slider(*settings.STEPS, value=100, step=10, label="Episode length (steps)",
+                              elem_id="bench-steps")
+            seed = gr.Number(0, precision=0, minimum=settings.SEED[0], maximum=settings.SEED[1], label="Seed",
+                             elem_id="bench-seed")
+            run = gr.Button("Run benchmark", variant="primary", elem_id="bench-run")
+        with gr.Column(scale=2):
+            chart = gr.Plot(label="Deliveries and collisions per episode", elem_id="bench-chart", format="png")
+            notes = gr.Markdown("Every strategy plays the same episodes (same seeds).", label="Notes",
+                                elem_id="bench-notes")
+    table = gr.Dataframe(label="Mean and spread per strategy", interactive=False, elem_id="bench-table")
+    run.click(benchmark.benchmark, [robots, layout, map_seed, episodes, steps, seed, state],
+              [chart, table, notes, state], api_name="benchmark", concurrency_limit=1, concurrency_id="benchmark")
+
+
+def build_demo() -> gr.Blocks:
+    """The whole app (not launched)."""
+    # every streamed frame is a small PNG in Gradio's cache: every 10 min, files over 30 min old go
+    with gr.Blocks(title="MARL Warehouse Coordinator", delete_cache=(600, 1800)) as demo:
+        state = gr.State(None, delete_callback=on_state_deleted)
+        gr.Markdown(INTRO, elem_id="intro")
+        with gr.Tabs(elem_id="tabs"):
+            with gr.Tab("Simulation", id="simulation", elem_id="tab-simulation"):
+                strategy = _simulation_tab(state)
+            with gr.Tab("Training", id="training", elem_id="tab-training"):
+                _training_tab(state, strategy)
+            with gr.Tab("Benchmark", id="benchmark", elem_id="tab-benchmark"):
+                _benchmark_tab(state)
+            with gr.Tab("How it works", id="how", elem_id="tab-how"):
+                gr.Markdown(docs.how_it_works_markdown(), latex_delimiters=LATEX, elem_id="how-it-works")
+        demo.unload(_unload)
+    demo.queue(default_concurrency_limit=2)
+    return demo
+
+
+def launch_kwargs(**overrides) -> dict:
+    """Arguments of demo.launch: address from GRADIO_SERVER_NAME / _PORT, the theme, nothing external."""
+    kwargs = dict(server_name=os.environ.get("GRADIO_SERVER_NAME", "127.0.0.1"),
+                  server_port=int(os.environ.get("GRADIO_SERVER_PORT", "7860")),
+                  theme=theme(), css=CSS, footer_links=["api", "settings"], run_history=False, show_error=True)
+    kwargs.update(overrides)
+    return kwargs
+
+
+def warm_up_in_background() -> threading.Thread:
+    """Load torch, the shipped models and the chart library after the page is being served."""
+    thread = threading.Thread(target=strategies.warm_up, name="warm-up", daemon=True)
+    thread.start()
+    return thread

@@ -1,0 +1,191 @@
+"""The app in a real browser: Playwright drives Debian's /usr/bin/chromium against the app served in-process.
+
+Measures, and prints (run with -s to see them): click to first frame, playback fps at 30 asked.
+"""
+import os
+
+os.environ.setdefault("GRADIO_ANALYTICS_ENABLED", "False")  # before gradio is imported
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+
+import json
+import shutil
+import socket
+import time
+
+import pytest
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                 "--disable-component-update", "--no-first-run"]
+
+sync_api = pytest.importorskip("playwright.sync_api")
+if not shutil.which(CHROMIUM):
+    pytest.skip(f"{CHROMIUM} is missing (apt-get install chromium; never `playwright install`)",
+                allow_module_level=True)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def app_url(tmp_path_factory):
+    from appkit import settings
+    from appkit.ui import build_demo, launch_kwargs, warm_up_in_background
+
+    old_dir = settings.CHECKPOINT_DIR
+    settings.CHECKPOINT_DIR = tmp_path_factory.mktemp("no-checkpoints")  # the app must cope with none
+    demo = build_demo()
+    _, url, _ = demo.launch(prevent_thread_lock=True, **launch_kwargs(server_port=free_port(), quiet=True))
+    warm_up_in_background().join(timeout=60)  # as `python app.py` does in its first seconds of serving
+    yield url.rstrip("/")
+    demo.close()
+    settings.CHECKPOINT_DIR = old_dir
+
+
+@pytest.fixture(scope="module")
+def browser():
+    with sync_api.sync_playwright() as playwright:
+        browser = playwright.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        yield browser
+        browser.close()
+
+
+@pytest.fixture
+def page(browser, app_url):
+    context = browser.new_context(viewport={"width": 1280, "height": 900})
+    page = context.new_page()
+    page.requests = []
+    page.on("request", lambda request: page.requests.append(request.url))
+    page.goto(app_url)
+    page.wait_for_selector("#sim-run")
+    yield page
+    outside = [url for url in page.requests if not url.startswith(app_url)]
+    context.close()
+    assert not outside, f"the page fetched from outside the app: {outside[:5]}"
+
+
+def set_number(page, elem_id: str, value) -> None:
+    """Type into the number box of a Slider or Number and leave it, as a person would."""
+    box = page.locator(f"#{elem_id} input[type=number]")
+    box.fill(str(value))
+    box.press("Tab")
+
+
+WATCH_FRAMES = """() => {
+    // frames the page received (the <img> source changed) and frames it painted (the image loaded)
+    const root = document.querySelector('#sim-image');
+    const still = root.querySelector('img');
+    window.__srcs = [[0, still ? still.src : '']]; window.__frames = [];  // [0] is the picture before Run
+    new MutationObserver(() => {
+        const img = root.querySelector('img');
+        const last = window.__srcs[window.__srcs.length - 1];
+        if (img && (!last || last[1] !== img.src)) window.__srcs.push([performance.now(), img.src]);
+    }).observe(root, {subtree: true, childList: true, attributes: true, attributeFilter: ['src']});
+    root.addEventListener('load', (e) => {
+        if (e.target.tagName === 'IMG') window.__frames.push([performance.now(), e.target.currentSrc]);
+    }, true);
+    document.querySelector('#sim-run').addEventListener('click', () => { window.__click = performance.now(); }, true);
+}"""
+
+
+def rate(times) -> float:
+    return (len(times) - 1) / ((times[-1] - times[0]) / 1000)
+
+
+def test_run_streams_frames_into_the_image_at_the_asked_fps(page):
+    set_number(page, "sim-fps", 30)
+    set_number(page, "sim-steps", 90)
+    page.fill("#sim-seed input", "7")  # a world unlike the still shown on load, so frame 0 is a new picture
+    page.press("#sim-seed input", "Tab")
+    page.evaluate(WATCH_FRAMES)
+    first_src = page.get_attribute("#sim-image img", "src")
+    page.click("#sim-run")
+    page.wait_for_function("document.querySelector('#sim-summary').innerText.includes('90 / 90')", timeout=20_000)
+    page.wait_for_timeout(200)  # the last frame's picture may land just after the summary
+    frames, received, click = page.evaluate("[window.__frames, window.__srcs.slice(1), window.__click]")
+    frames = [(t, src) for t, src in frames if src != first_src]  # not a re-mount of the still
+    times = [t for t, _ in frames]
+    sources = [src for _, src in frames]
+    latency = (times[0] - click) / 1000
+    fps, fps_received = rate(times), rate([t for t, _ in received])
+    print("\nFIGURES " + json.dumps({"click_to_first_frame_shown_s": round(latency, 3),
+                                     "click_to_first_frame_received_s": round((received[0][0] - click) / 1000, 3),
+                                     "fps_received_at_30": round(fps_received, 1), "fps_shown_at_30": round(fps, 1),
+                                     "frames_received": len(received), "frames_shown": len(times)}))
+    # every frame reached the page as a new picture, paced at ~30 fps (not a burst at the end) ...
+    assert len(received) == 91 and len({src for _, src in received} - {first_src}) == 91
+    assert 24 < fps_received < 33
+    assert latency < 1.0  # the goal is 0.5 s; slack for a loaded test machine
+    # ... and the browser painted them as they came (one may be overtaken by the next before it loads)
+    assert len(set(sources)) >= 30 and fps > 10
+    assert "PIBT planner" in page.inner_text("#sim-summary")
+
+
+def test_stop_halts_the_stream(page):
+    set_number(page, "sim-fps", 10)
+    page.evaluate(WATCH_FRAMES)
+    page.click("#sim-run")
+    page.wait_for_function("window.__frames.length >= 3", timeout=10_000)
+    page.click("#sim-stop")
+    page.wait_for_function("document.querySelector('#sim-note').innerText.includes('Stopped at step')", timeout=5_000)
+    count = page.evaluate("window.__frames.length")
+    page.wait_for_timeout(1000)
+    assert page.evaluate("window.__frames.length") <= count + 1  # at 10 fps another second would add 10
+
+
+LINE_POINTS = """(id) => {
+    const paths = Array.from(document.querySelectorAll(`#${id} g.mark-line path`));
+    return paths.map((p) => (p.getAttribute('d') || '').split('L').length - ((p.getAttribute('d') || '') ? 0 : 1));
+}"""
+
+
+LINE_COLOURS = """(id) => Array.from(document.querySelectorAll(`#${id} g.mark-line path`))
+    .map((p) => p.getAttribute('stroke'))"""
+
+
+def test_training_draws_points_on_the_charts_and_offers_the_model(page):
+    from appkit.training import SERIES_COLOURS
+
+    page.click("#tab-training-button")
+    page.wait_for_selector("#train-collisions svg", state="visible")
+    assert sum(page.evaluate(LINE_POINTS, "train-collisions")) == 0  # empty before Start
+    set_number(page, "train-budget", 6)
+    page.click("#train-start")
+    page.wait_for_function(f"({LINE_POINTS})('train-collisions').reduce((a, b) => a + b, 0) >= 3", timeout=30_000)
+    page.wait_for_function("document.querySelector('#train-status').innerText.startsWith('Done')", timeout=30_000)
+    # drawn in their colours (a line without a stroke has points but shows nothing)
+    assert page.evaluate(LINE_COLOURS, "train-collisions") == [SERIES_COLOURS["IPPO"]]
+    assert sorted(page.evaluate(LINE_COLOURS, "train-deliveries")) == sorted(SERIES_COLOURS.values())  # + bfs, pibt
+    assert page.is_enabled("#train-download")
+    # the model is now a strategy of the Simulation tab
+    page.click("#tab-simulation-button")
+    page.click("#sim-strategy input")
+    assert page.locator("ul[role=listbox] li", has_text="IPPO (this session)").count() == 1
+
+
+def test_closing_the_tab_stops_its_training(browser, app_url):
+    from appkit import training
+
+    context = browser.new_context()
+    page = context.new_page()
+    page.goto(app_url)
+    page.click("#tab-training-button")
+    set_number(page, "train-budget", 120)
+    page.click("#train-start")
+    page.wait_for_function("document.querySelector('#train-status').innerText.startsWith('Training')", timeout=30_000)
+    assert training.SLOTS.running == 1
+    context.close()
+    deadline = time.time() + 15
+    while training.SLOTS.running and time.time() < deadline:
+        time.sleep(0.1)
+    assert training.SLOTS.running == 0  # the run ended with the tab, well before its 120 s
+
+
+def test_how_it_works_renders_its_formulas_locally(page):
+    page.click("#tab-how-button")
+    page.wait_for_selector("#how-it-works .katex", timeout=10_000)
+    text = page.inner_text("#how-it-works")
+    assert "collision" in text and "13 numbers" in text
