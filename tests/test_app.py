@@ -4,7 +4,6 @@ import os
 os.environ.setdefault("GRADIO_ANALYTICS_ENABLED", "False")  # before gradio is imported
 os.environ.setdefault("HF_HUB_OFFLINE", "1")  # gradio_client would otherwise ask the Hub about the app
 
-import socket
 import time
 import weakref
 from pathlib import Path
@@ -380,21 +379,15 @@ def test_the_app_keeps_one_lazy_state_per_session_and_stops_training_on_unload()
 # ----------------------------------------------------------------- the live app through gradio_client
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture(scope="module")
-def app_url(shipped_dir):
+def app_url(shipped_dir, free_port):
     from appkit.ui import build_demo, launch_kwargs
 
     old = settings.CHECKPOINT_DIR, training.RUN_DEFAULTS, training.SLOTS
     # two training slots whatever WAREHOUSE_MAX_TRAININGS says: two clients train at once below
     settings.CHECKPOINT_DIR, training.RUN_DEFAULTS, training.SLOTS = shipped_dir, FAST_RUNS, TrainingSlots(2)
     demo = build_demo()
-    _, url, _ = demo.launch(prevent_thread_lock=True, **launch_kwargs(server_port=free_port(), quiet=True))
+    _, url, _ = demo.launch(prevent_thread_lock=True, **launch_kwargs(server_port=free_port, quiet=True))
     yield url
     demo.close()
     settings.CHECKPOINT_DIR, training.RUN_DEFAULTS, training.SLOTS = old

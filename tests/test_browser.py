@@ -9,7 +9,6 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
 import json
 import shutil
-import socket
 import time
 
 import pytest
@@ -24,21 +23,15 @@ if not shutil.which(CHROMIUM):
                 allow_module_level=True)
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture(scope="module")
-def app_url(tmp_path_factory):
+def app_url(tmp_path_factory, free_port):
     from appkit import settings
     from appkit.ui import build_demo, launch_kwargs, warm_up_in_background
 
     old_dir = settings.CHECKPOINT_DIR
     settings.CHECKPOINT_DIR = tmp_path_factory.mktemp("no-checkpoints")  # the app must cope with none
     demo = build_demo()
-    _, url, _ = demo.launch(prevent_thread_lock=True, **launch_kwargs(server_port=free_port(), quiet=True))
+    _, url, _ = demo.launch(prevent_thread_lock=True, **launch_kwargs(server_port=free_port, quiet=True))
     warm_up_in_background().join(timeout=60)  # as `python app.py` does in its first seconds of serving
     yield url.rstrip("/")
     demo.close()

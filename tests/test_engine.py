@@ -228,8 +228,12 @@ def test_truncation_reports_stats_and_auto_resets():
 
 def test_set_positions_rejects_overlap_shelves_and_off_grid():
     engine = Engine(WorldConfig(n_robots=2, layout=ROOM), n_envs=1)
+    before = engine.positions
     with pytest.raises(ValueError, match="share a cell"):
         engine.set_positions(np.array([[(2, 2), (2, 2)]]))
+    assert np.array_equal(engine.positions, before)  # a refused placement changes nothing
+    with pytest.raises(ValueError, match="carrying"):
+        engine.set_goals(np.array([[(4, 4), (4, 1)]]), carrying=[[True]])
     with pytest.raises(ValueError, match="shelf"):
         engine.set_positions(np.array([[(1, 4), (2, 2)]]))
     with pytest.raises(ValueError, match="off the"):

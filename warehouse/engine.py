@@ -155,17 +155,22 @@ class Engine:
 
     def set_positions(self, positions) -> None:
         """Place robots at (E, N, 2) (row, col); rejects overlaps, shelves and cells off the grid."""
-        self.cells = self._cells_from_rowcol(positions, "positions")
-        self.last_collided[:] = self.last_bumped[:] = self.last_delivered[:] = False
-        overlap = [e for e in range(self.n_envs) if len(np.unique(self.cells[e])) < self.n_robots]
-        if overlap:
+        cells = self._cells_from_rowcol(positions, "positions")
+        overlap = [e for e in range(self.n_envs) if len(np.unique(cells[e])) < self.n_robots]
+        if overlap:  # checked before anything changes: a refused placement leaves the world as it was
             raise ValueError(f"positions: two robots share a cell in env {overlap[0]}")
+        self.cells = cells
+        self.last_collided[:] = self.last_bumped[:] = self.last_delivered[:] = False
 
     def set_goals(self, goals, carrying=None) -> None:
         """Give robots goal cells (E, N, 2) and, optionally, whether each carries its package."""
-        self.goal_cells = self._cells_from_rowcol(goals, "goals")
+        goal_cells = self._cells_from_rowcol(goals, "goals")
         if carrying is not None:
-            self.carrying = np.array(carrying, dtype=bool).reshape(self.n_envs, self.n_robots)
+            carrying = np.asarray(carrying, dtype=bool)
+            if carrying.shape != self._shape:
+                raise ValueError(f"carrying: expected shape {self._shape}, got {carrying.shape}")
+            self.carrying = carrying.copy()
+        self.goal_cells = goal_cells
 
     def _cells_from_rowcol(self, rowcol, what: str) -> np.ndarray:
         rc = np.asarray(rowcol)

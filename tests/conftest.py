@@ -1,0 +1,12 @@
+"""Fixtures shared by the test files that launch the app."""
+import socket
+
+import pytest
+
+
+@pytest.fixture(scope="module")
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on right now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
