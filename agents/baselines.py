@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 from warehouse.engine import Engine
-from warehouse.paths import N_ACTIONS, distance_matrix, move_table
+from warehouse.paths import N_ACTIONS
 
 STAY, UP, DOWN, LEFT, RIGHT = range(N_ACTIONS)
 
@@ -43,12 +43,12 @@ class GreedyPolicy:
 
 def _blocked(engine: Engine, actions: np.ndarray) -> np.ndarray:
     """(E, N) bool: the move leads into a shelf or off the grid."""
-    return (actions != STAY) & (move_table(engine.layout)[engine.cells, actions] == engine.cells)
+    return (actions != STAY) & (engine.targets(actions) == engine.cells)
 
 
 class BFSPolicy:
-    """The paper's solver: a move that lowers the BFS distance to the goal, ties broken at
-    random. Ignores other robots."""
+    """The paper's solver: a move that lowers the BFS distance to the goal (in the cleaning task,
+    to the nearest dirty tile), ties broken at random. Ignores other robots."""
 
     name = "bfs"
 
@@ -62,11 +62,7 @@ class BFSPolicy:
 
 def descending_moves(engine: Engine, rng: np.random.Generator) -> np.ndarray:
     """(E, N): a uniformly chosen move lowering the BFS distance to the goal (stay if none)."""
-    dist = distance_matrix(engine.layout)
-    n_cells = engine.layout.n_cells
-    nxt = move_table(engine.layout)[engine.cells][..., 1:]  # (E, N, 4): up, down, left, right
-    base = (engine.goal_cells * n_cells)[..., None]
-    lowers = dist.ravel()[base + nxt] < dist.ravel()[base[..., 0] + engine.cells][..., None]
+    lowers = engine.descent()  # (E, N, 4): up, down, left, right
     # random scores on the good moves; argmax picks one of them uniformly
     score = np.where(lowers, rng.random(lowers.shape), -1.0)
     return np.where(lowers.any(axis=-1), score.argmax(axis=-1) + 1, STAY)

@@ -60,6 +60,8 @@ class PIBTPolicy:
         key = (id(engine), engine.n_envs, engine.n_robots, id(engine.layout))
         if key == self._key:
             return
+        if engine.maps.random:
+            raise ValueError("pibt plans on one fixed map: it does not support worlds with a map pool (map_pool > 0)")
         self._key = key
         self._moves = move_table(engine.layout)
         self._dist = distance_matrix(engine.layout)

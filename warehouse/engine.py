@@ -7,12 +7,13 @@ from typing import NamedTuple
 import numpy as np
 
 from .layouts import Layout, get_layout
+from .maps import MapPool
 from .observe import Observer
-from .paths import N_ACTIONS, move_table
-from .tasks import Rewards, make_task
+from .paths import N_ACTIONS
+from .tasks import TASKS, CleaningRewards, Rewards, make_task
 
 _N_ACTIONS_U64 = np.uint64(N_ACTIONS)
-STAT_NAMES = ("deliveries", "collisions", "bumps", "team_reward", "length")
+STAT_NAMES = ("deliveries", "cleaned", "collisions", "bumps", "team_reward", "length")
 
 
 @dataclass
@@ -21,10 +22,11 @@ class WorldConfig:
 
     n_robots: int = 4
     layout: "str | Layout" = "classic"
-    max_steps: int = 100
-    task: str = "delivery"
+    max_steps: int | None = 100  # None: no time limit (cleaning only: its episodes end by themselves)
+    task: str = "delivery"  # "delivery" or "cleaning"
     solver_features: bool = False
-    rewards: Rewards = field(default_factory=Rewards)
+    rewards: "Rewards | CleaningRewards | None" = None  # None: the task's default table
+    map_pool: int = 0  # cleaning: each episode draws one of this many random maps shaped like `layout`
 
 
 class StepResult(NamedTuple):
@@ -117,19 +119,20 @@ class Engine:
         _check_config(config, n_envs, self.layout)
         self.n_envs, self.n_robots = int(n_envs), int(config.n_robots)
         self.n_cells = self.layout.n_cells
-        self.moves = move_table(self.layout)
-        # flat by cell * N_ACTIONS + action: where the move leads, and whether it bumps (a move
-        # that stays put), so both come from one index
-        self._move_target = self.moves.ravel()
-        self._move_bumps = (self.moves == np.arange(self.n_cells)[:, None]).ravel()
-        self._move_bumps[::N_ACTIONS] = False  # "stay" is not a bump
+        self.rng = np.random.default_rng(seed)
+        # every env's map, stacked: flat by (map * cells + cell) * N_ACTIONS + action, where the
+        # move leads and whether it bumps (a move that stays put), so both come from one index
+        self.maps = MapPool(self.layout, config.map_pool, seed=None if seed is None else [int(seed), 1])
+        self._move_target, self._move_bumps = self.maps.move_target, self.maps.move_bumps
+        self.map_index = np.zeros(self.n_envs, dtype=np.int64)
+        self._map_base = np.zeros((self.n_envs, 1), dtype=np.int64) if self.maps.random else 0
         self.resolver = MoveResolver(self.n_envs, self.n_cells)
-        self.task = make_task(config.task, self.layout, config.rewards)
+        self.task = make_task(config.task, self.maps, config.rewards, self.n_envs, self.n_robots)
         self.observer = Observer(self.layout, config.solver_features)
         self.obs_size = self.observer.size
-        self.rng = np.random.default_rng(seed)
         self.auto_reset = bool(auto_reset)
-        self._max_steps = np.int64(config.max_steps)  # a numpy scalar compares faster than an int
+        # a numpy scalar compares faster than an int; no limit is a limit never reached
+        self._max_steps = np.int64(config.max_steps if config.max_steps is not None else np.iinfo(np.int64).max)
         self._shape = shape = (self.n_envs, self.n_robots)
         self.cells = np.zeros(shape, dtype=np.int64)
         self.goal_cells = np.zeros(shape, dtype=np.int64)
@@ -139,8 +142,31 @@ class Engine:
         self.last_collided = np.zeros(shape, dtype=bool)
         self.last_bumped = np.zeros(shape, dtype=bool)
         self.last_delivered = np.zeros(shape, dtype=bool)
+        self.last_cleaned = np.zeros(shape, dtype=bool)
         self._finished: list[dict[str, np.ndarray]] = []
         self.reset()
+
+    @property
+    def moves(self) -> np.ndarray:
+        """(cells, 5) move table of env 0's map (the only map unless the world has a map pool)."""
+        return self.maps.move_target.reshape(-1, self.n_cells, N_ACTIONS)[self.map_index[0]]
+
+    def env_layout(self, env: int) -> Layout:
+        """The map env `env` is playing on now."""
+        return self.maps.layout(int(self.map_index[env]))
+
+    def dirty_cells(self, env: int) -> np.ndarray:
+        """Flat cells of the tiles still dirty in env `env` (none in the delivery task)."""
+        task = self.task
+        return task.tile_cells[env][task.dirty[env]] if hasattr(task, "dirty") else np.zeros(0, dtype=np.int64)
+
+    def targets(self, actions: np.ndarray) -> np.ndarray:
+        """(E, N) the cell each robot's action leads to on its env's map (its own cell if blocked)."""
+        return self._move_target[(self.cells + self._map_base) * N_ACTIONS + actions]
+
+    def descent(self) -> np.ndarray:
+        """(E, N, 4) bool: which of up/down/left/right brings each robot closer to its goal (BFS)."""
+        return self.task.descent(self.cells, self.goal_cells, self._map_base)
 
     # ----- state as (row, col) -----
     @property
@@ -160,7 +186,7 @@ class Engine:
         if overlap:  # checked before anything changes: a refused placement leaves the world as it was
             raise ValueError(f"positions: two robots share a cell in env {overlap[0]}")
         self.cells = cells
-        self.last_collided[:] = self.last_bumped[:] = self.last_delivered[:] = False
+        self.last_collided[:] = self.last_bumped[:] = self.last_delivered[:] = self.last_cleaned[:] = False
 
     def set_goals(self, goals, carrying=None) -> None:
         """Give robots goal cells (E, N, 2) and, optionally, whether each carries its package."""
@@ -181,7 +207,7 @@ class Engine:
         if off.any():
             raise ValueError(f"{what}: {tuple(rc[off][0])} is off the {h}x{w} grid")
         cells = rc[..., 0].astype(np.int64) * w + rc[..., 1]
-        on_shelf = ~np.isin(cells, self.layout.free_cells)
+        on_shelf = self.maps.shelf[cells + self._map_base]
         if on_shelf.any():
             raise ValueError(f"{what}: {tuple(rc[on_shelf][0])} is a shelf")
         return cells
@@ -197,39 +223,60 @@ class Engine:
 
     def _reset_envs(self, envs: np.ndarray) -> None:
         count = int(envs.sum())
-        free = self.layout.free_cells
-        order = self.rng.random((count, len(free))).argsort(axis=1)[:, : self.n_robots]
-        self.cells[envs] = free[order]
-        self.goal_cells[envs], self.carrying[envs] = self.task.assign(self.rng, (count, self.n_robots))
+        base = 0
+        if self.maps.random:
+            self.map_index[envs] = self.maps.draw(self.rng, count)
+            self._map_base[envs, 0] = self.map_index[envs] * self.n_cells
+            base = self._map_base[envs]
+        spawn = self.maps.spawn_cells[self.map_index[envs]]  # (count, S) cells robots may start on
+        order = self.rng.random(spawn.shape).argsort(axis=1)[:, : self.n_robots]
+        cells = self.cells[envs] = np.take_along_axis(spawn, order, axis=1)
+        self.goal_cells[envs], self.carrying[envs] = self.task.reset(self.rng, envs, cells, base)
         self.t[envs] = 0
         for tally in self._tally.values():
             tally[envs] = 0
 
     def observe(self) -> np.ndarray:
         """(E, N, D) float32 observation of every robot."""
-        return self.observer(self.cells, self.goal_cells, self.carrying)
+        solver = self.descent() if self.observer.solver_features else None
+        return self.observer(self.cells, self.goal_cells, self.task.status(self.carrying), solver)
+
+    def _observe_envs(self, envs: np.ndarray) -> np.ndarray:
+        cells, goals = self.cells[envs], self.goal_cells[envs]
+        solver = None
+        if self.observer.solver_features:
+            base = self._map_base[envs] if self.maps.random else 0
+            solver = self.task.descent(cells, goals, base, envs)
+        return self.observer(cells, goals, self.task.status(self.carrying, envs), solver)
 
     def step(self, actions) -> StepResult:
         """Advance every env one step with (E, N) int actions in 0..4."""
         actions = self._check_actions(actions)
-        move = self.cells * N_ACTIONS + actions  # (cell, action) as one index into the move tables
+        # (map, cell, action) as one index into the move tables
+        move = (self.cells + self._map_base if self.maps.random else self.cells) * N_ACTIONS + actions
         target = self._move_target[move]
         self.last_bumped = self._move_bumps[move]
         granted = self.resolver(self.cells, target)
         self.last_collided = (target != self.cells) ^ granted  # wished but refused (granted ⊆ wished)
         self.cells = np.where(granted, target, self.cells)
-        rewards, events = self.task.advance(self.rng, self.cells, self.goal_cells, self.carrying, self.last_collided)
-        self.last_delivered = events.delivered
-        self._count(events.delivered, rewards)
-        terminated = np.zeros(self.n_envs, dtype=bool)
+        rewards, events = self.task.advance(self.rng, self.cells, self.goal_cells, self.carrying,
+                                            self.last_collided, self._map_base)
+        self.last_delivered, self.last_cleaned = events.delivered, events.cleaned
+        self._count(events, rewards)
         truncated = self.t >= self._max_steps
+        if events.terminated is None:  # the delivery task never terminates an episode
+            terminated = np.zeros(self.n_envs, dtype=bool)
+            done = truncated
+        else:  # a finished task is a termination, even on the last allowed step
+            terminated = events.terminated
+            truncated = (truncated | events.exhausted) & ~terminated
+            done = truncated | terminated
         obs = self.observe()
         final_obs = obs
-        done = truncated  # | terminated: the delivery task never terminates an episode
         if self.auto_reset and np.count_nonzero(done):
             final_obs = obs.copy()
             self._finish(done)
-            obs[done] = self.observer(self.cells[done], self.goal_cells[done], self.carrying[done])
+            obs[done] = self._observe_envs(done)
         return StepResult(obs, rewards, terminated, truncated, final_obs)
 
     def _check_actions(self, actions) -> np.ndarray:
@@ -245,13 +292,15 @@ class Engine:
             raise ValueError(f"actions: values must be in 0..{N_ACTIONS - 1}, got {a.min()}..{a.max()}")
         return a
 
-    def _count(self, delivered: np.ndarray, rewards: np.ndarray) -> None:
+    def _count(self, events, rewards: np.ndarray) -> None:
         # per-robot running sums (in-place adds are cheaper than per-step row sums); an add of
         # all zeros is skipped, as a count_nonzero costs a third of a float64 += bool
         tally = self._tally
         tally["team_reward"] += rewards
-        if np.count_nonzero(delivered):
-            tally["deliveries"] += delivered
+        if events.terminated is not None:  # cleaning: tiles, not deliveries
+            tally["cleaned"] += events.cleaned
+        elif np.count_nonzero(events.delivered):
+            tally["deliveries"] += events.delivered
         if np.count_nonzero(self.last_collided):
             tally["collisions"] += self.last_collided
         if np.count_nonzero(self.last_bumped):
@@ -278,7 +327,18 @@ class Engine:
 
 
 def _check_config(config: WorldConfig, n_envs, layout: Layout) -> None:
+    if config.task not in TASKS:
+        raise ValueError(f"unknown task {config.task!r}; choose one of {', '.join(TASKS)}")
+    if config.max_steps is None and config.task == "delivery":
+        raise ValueError("max_steps must be a positive integer for the delivery task (its episodes never end otherwise)")
     for name, value in (("n_envs", n_envs), ("n_robots", config.n_robots), ("max_steps", config.max_steps)):
+        if value is None and name == "max_steps":
+            continue
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
             raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    for name, value in (("n_envs", n_envs), ("n_robots", config.n_robots)):
+        if value > 100_000:
+            raise ValueError(f"{name} must be at most 100000, got {value!r}")
+    if not isinstance(config.solver_features, (bool, np.bool_)):
+        raise ValueError(f"solver_features must be True or False, got {config.solver_features!r}")
     layout.check_robot_count(int(config.n_robots))

@@ -22,8 +22,10 @@ class WarehouseParallelEnv(ParallelEnv):
     Actions: Discrete(5), 0 stay, 1 up, 2 down, 3 left, 4 right. Every agent must get an action
     each step: a missing or unknown agent, or an action outside the space, raises ValueError
     (silently defaulting to "stay" would hide a misspelt agent name in a trainer).
-    Episodes end by truncation after `max_steps` steps (a time limit, never a termination for
-    the delivery task); then `agents` is empty and the last infos carry "episode" statistics.
+    Delivery episodes end by truncation after `max_steps` steps (a time limit, never a
+    termination); cleaning episodes terminate when every tile is clean and are truncated when
+    the team's lives run out (or at `max_steps`, unless it is None); then `agents` is empty and
+    the last infos carry "episode" statistics.
     The engine runs without auto-reset, so observations, render() and state() after the last
     step all show the true final state.
     """
@@ -36,16 +38,18 @@ class WarehouseParallelEnv(ParallelEnv):
     }
 
     def __init__(self, n_robots=4, layout="classic", max_steps=100, task="delivery",
-                 solver_features=False, render_mode=None, seed=None):
+                 solver_features=False, render_mode=None, seed=None, map_pool=0):
         if render_mode is not None and render_mode not in RENDER_MODES:
             raise ValueError(f"unknown render_mode {render_mode!r}; choose one of {list(RENDER_MODES)} or None")
-        if isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer)) or max_steps < 1:
-            raise ValueError(f"max_steps must be a positive integer, got {max_steps!r}")
+        if max_steps is not None and (isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer))
+                                      or max_steps < 1):
+            raise ValueError(f"max_steps must be a positive integer (or None for cleaning), got {max_steps!r}")
         self.render_mode = render_mode
-        self.max_steps = int(max_steps)
+        self.max_steps = None if max_steps is None else int(max_steps)
         config = WorldConfig(n_robots=n_robots, layout=layout, max_steps=self.max_steps,
-                             task=task, solver_features=solver_features)
+                             task=task, solver_features=solver_features, map_pool=map_pool)
         self.engine = Engine(config, n_envs=1, seed=seed, auto_reset=False)
+        self._cleaning = task == "cleaning"
         self.possible_agents = [f"robot_{i}" for i in range(self.engine.n_robots)]
         self.agents = []
         self._index = {agent: i for i, agent in enumerate(self.possible_agents)}
@@ -90,8 +94,9 @@ class WarehouseParallelEnv(ParallelEnv):
         truncated = bool(result.truncated[0]) and not terminated
         # tolist()[0] rather than [0].tolist(): skips a numpy view per array, ~0.1 us each
         collided = self.engine.last_collided.tolist()[0]
-        delivered = self.engine.last_delivered.tolist()[0]
-        infos = {a: {"collided": c, "delivered": d} for a, c, d in zip(agents, collided, delivered)}
+        delivered = (self.engine.last_cleaned if self._cleaning else self.engine.last_delivered).tolist()[0]
+        done_key = "cleaned" if self._cleaning else "delivered"
+        infos = {a: {"collided": c, done_key: d} for a, c, d in zip(agents, collided, delivered)}
         if terminated or truncated:
             self._end_episode(infos)
         return (
@@ -142,14 +147,20 @@ class WarehouseParallelEnv(ParallelEnv):
 
     def _render_text(self) -> str:
         eng = self.engine
-        rows = [list(line) for line in eng.layout.to_text().splitlines()]
+        rows = [list(line.replace("*", ".")) for line in eng.env_layout(0).to_text().splitlines()]
+        for cell in eng.dirty_cells(0).tolist():
+            rows[cell // eng.layout.width][cell % eng.layout.width] = "*"
         carrying = eng.carrying[0].tolist()
         for i, (r, c) in enumerate(eng.positions[0].tolist()):
             rows[r][c] = ROBOT_CHARS[i] if i < len(ROBOT_CHARS) else "@"
         stats = eng.episode
         lines = ["".join(row) for row in rows]
-        lines.append(f"step {int(eng.t[0])}/{self.max_steps}  deliveries {int(stats['deliveries'][0])}"
-                     f"  collisions {int(stats['collisions'][0])}")
+        limit = "" if self.max_steps is None else f"/{self.max_steps}"
+        score = (f"cleaned {int(stats['cleaned'][0])}/{len(eng.layout.dirty_cells)}  lives {int(eng.task.lives[0])}"
+                 if self._cleaning else f"deliveries {int(stats['deliveries'][0])}")
+        lines.append(f"step {int(eng.t[0])}{limit}  {score}  collisions {int(stats['collisions'][0])}")
+        if self._cleaning:
+            return "\n".join(lines)
         held = [str(i) for i, held in enumerate(carrying) if held]
         lines.append("carrying a package: " + (" ".join(f"robot_{i}" for i in held) if held else "none"))
         return "\n".join(lines)
@@ -159,7 +170,7 @@ class WarehouseParallelEnv(ParallelEnv):
 
 
 def parallel_env(n_robots=4, layout="classic", max_steps=100, task="delivery",
-                 solver_features=False, render_mode=None):
+                 solver_features=False, render_mode=None, map_pool=0):
     """The PettingZoo ParallelEnv over one warehouse (see WarehouseParallelEnv)."""
     return WarehouseParallelEnv(n_robots=n_robots, layout=layout, max_steps=max_steps, task=task,
-                                solver_features=solver_features, render_mode=render_mode)
+                                solver_features=solver_features, render_mode=render_mode, map_pool=map_pool)

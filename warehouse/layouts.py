@@ -1,4 +1,4 @@
-"""Warehouse maps: a grid of shelves, floor, pickup and drop cells, parsed from text."""
+"""Warehouse maps: a grid of shelves, floor, pickup, drop and dirty cells, parsed from text."""
 from __future__ import annotations
 
 import re
@@ -8,8 +8,8 @@ from functools import lru_cache
 
 import numpy as np
 
-FLOOR, SHELF, PICKUP, DROP = 0, 1, 2, 3
-_CHAR_TO_CELL = {".": FLOOR, "#": SHELF, "P": PICKUP, "D": DROP}
+FLOOR, SHELF, PICKUP, DROP, DIRTY = 0, 1, 2, 3, 4
+_CHAR_TO_CELL = {".": FLOOR, "#": SHELF, "P": PICKUP, "D": DROP, "*": DIRTY}
 _CELL_TO_CHAR = {v: k for k, v in _CHAR_TO_CELL.items()}
 
 CLASSIC = """\
@@ -40,13 +40,16 @@ def _wide_map() -> str:
 
 @dataclass(frozen=True, eq=False)
 class Layout:
-    """An H x W grid of cell kinds (FLOOR, SHELF, PICKUP, DROP) with a name."""
+    """An H x W grid of cell kinds (FLOOR, SHELF, PICKUP, DROP, DIRTY) with a name.
+
+    A delivery map has pickup and drop cells; a cleaning map has dirty tiles instead."""
 
     grid: np.ndarray
     name: str = "custom"
     free_cells: np.ndarray = field(init=False, repr=False)
     pickup_cells: np.ndarray = field(init=False, repr=False)
     drop_cells: np.ndarray = field(init=False, repr=False)
+    dirty_cells: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self):
         grid = np.asarray(self.grid, dtype=np.int8)
@@ -56,6 +59,7 @@ class Layout:
         object.__setattr__(self, "free_cells", np.flatnonzero(flat != SHELF))
         object.__setattr__(self, "pickup_cells", np.flatnonzero(flat == PICKUP))
         object.__setattr__(self, "drop_cells", np.flatnonzero(flat == DROP))
+        object.__setattr__(self, "dirty_cells", np.flatnonzero(flat == DIRTY))
         _validate(self)
 
     @property
@@ -72,7 +76,7 @@ class Layout:
 
     @classmethod
     def from_text(cls, text: str, name: str = "custom") -> "Layout":
-        """Parse a map of '#' shelf, '.' floor, 'P' pickup and 'D' drop characters."""
+        """Parse a map of '#' shelf, '.' floor, 'P' pickup, 'D' drop and '*' dirty characters."""
         lines = [line.strip() for line in text.strip().splitlines() if line.strip()]
         if not lines:
             raise ValueError("layout: the map is empty")
@@ -81,7 +85,7 @@ class Layout:
             raise ValueError(f"layout: ragged rows (row widths {sorted(widths)}); every row must be as wide")
         unknown = sorted({ch for line in lines for ch in line} - set(_CHAR_TO_CELL))
         if unknown:
-            raise ValueError(f"layout: unknown characters {unknown}; use '#', '.', 'P', 'D'")
+            raise ValueError(f"layout: unknown characters {unknown}; use '#', '.', 'P', 'D', '*'")
         grid = np.array([[_CHAR_TO_CELL[ch] for ch in line] for line in lines], dtype=np.int8)
         return cls(grid, name)
 
@@ -103,11 +107,12 @@ def _validate(layout: Layout) -> None:
     if layout.grid.ndim != 2 or min(layout.grid.shape) < 2:
         raise ValueError(f"layout {layout.name!r}: the grid must be 2-D and at least 2x2")
     if not np.isin(layout.grid, list(_CELL_TO_CHAR)).all():
-        raise ValueError(f"layout {layout.name!r}: cells must be FLOOR, SHELF, PICKUP or DROP")
-    if len(layout.pickup_cells) == 0:
-        raise ValueError(f"layout {layout.name!r}: no pickup cell ('P')")
-    if len(layout.drop_cells) == 0:
-        raise ValueError(f"layout {layout.name!r}: no drop cell ('D')")
+        raise ValueError(f"layout {layout.name!r}: cells must be FLOOR, SHELF, PICKUP, DROP or DIRTY")
+    if len(layout.dirty_cells) == 0:  # a delivery map (a cleaning map needs neither P nor D)
+        if len(layout.pickup_cells) == 0:
+            raise ValueError(f"layout {layout.name!r}: no pickup cell ('P') (nor a dirty tile '*' for cleaning)")
+        if len(layout.drop_cells) == 0:
+            raise ValueError(f"layout {layout.name!r}: no drop cell ('D')")
     unreachable = _unreachable_cells(layout.grid)
     if unreachable:
         r, c = unreachable[0]
@@ -165,25 +170,101 @@ def random_layout(height: int = 12, width: int = 12, walls: int | None = None, s
     return Layout(grid, f"random-{height}x{width}-s{seed}")
 
 
+def cleaning_map(height: int = 12, width: int = 12, walls: int | None = None, dirty: int = 72,
+                 seed: int = 0, name: str | None = None) -> Layout:
+    """A seeded random cleaning map (the paper's kind: no border): `walls` shelves that never cut
+    the floor in two, and `dirty` dirty tiles on random free cells. Walls default to a quarter of
+    the area (36 on 12x12, 100 on 20x20)."""
+    for what, value, low in (("height", height, 3), ("width", width, 3)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not low <= value <= 256:
+            raise ValueError(f"cleaning map: {what} must be an integer in {low}..256, got {value!r}")
+    area = height * width
+    walls = area // 4 if walls is None else walls
+    if isinstance(walls, bool) or not isinstance(walls, (int, np.integer)) or not 0 <= walls <= area // 2:
+        raise ValueError(f"cleaning map: walls must be an integer in 0..{area // 2} for {height}x{width}, got {walls!r}")
+    room = area - walls - 1  # every robot needs a clean cell to start on: at least one stays clean
+    if isinstance(dirty, bool) or not isinstance(dirty, (int, np.integer)) or not 1 <= dirty <= room:
+        raise ValueError(f"cleaning map: dirty must be an integer in 1..{room} for {height}x{width} "
+                         f"with {walls} walls, got {dirty!r}")
+    rng = np.random.default_rng(seed)
+    grid = np.full((height, width), FLOOR, dtype=np.int8)
+    placed = 0
+    for cell in rng.permutation(area):
+        if placed == walls:
+            break
+        r, c = divmod(int(cell), width)
+        if _is_simple(grid, r, c):
+            grid[r, c] = SHELF
+            placed += 1
+    if placed < walls:  # never seen at a quarter of the area; at half it can happen
+        raise ValueError(f"cleaning map: could not place {walls} walls on {height}x{width} without cutting the floor")
+    free = np.flatnonzero(grid.ravel() == FLOOR)
+    grid.ravel()[rng.choice(free, int(dirty), replace=False)] = DIRTY
+    return Layout(grid, name or f"clean-{height}x{width}-w{walls}-d{dirty}-s{seed}")
+
+
+# The 8 cells round a cell, in order round the ring: consecutive ones are 4-neighbours.
+_RING = ((-1, 0), (-1, 1), (0, 1), (1, 1), (1, 0), (1, -1), (0, -1), (-1, -1))
+
+
+def _is_simple(grid: np.ndarray, r: int, c: int) -> bool:
+    """True if walling free cell (r, c) keeps the floor connected, judged from its 8 neighbours:
+    its free 4-neighbours must all lie in one run of free cells round the ring (then any path
+    through the cell can go round it instead). Sufficient, not necessary; O(1) per cell."""
+    if grid[r, c] == SHELF:
+        return False
+    h, w = grid.shape
+    free = [0 <= r + dr < h and 0 <= c + dc < w and grid[r + dr, c + dc] != SHELF for dr, dc in _RING]
+    if not any(free[0::2]):
+        return False  # a cell with no free 4-neighbour: leave it alone
+    if all(free):
+        return True
+    start = free.index(False)  # walk the ring from a blocked cell, numbering the runs of free cells
+    runs, run, previous = set(), 0, False
+    for k in range(1, 9):
+        i = (start + k) % 8
+        if free[i] and not previous:
+            run += 1
+        if free[i] and i % 2 == 0:
+            runs.add(run)
+        previous = free[i]
+    return len(runs) == 1
+
+
 _RANDOM_NAME = re.compile(r"^random(?:-(\d+)x(\d+))?(?:-s?(\d+))?$")
+_CLEANING_NAME = re.compile(r"^clean(?:-(\d+)x(\d+))?(?:-w(\d+))?(?:-d(\d+))?(?:-s?(\d+))?$")
 PRESETS = {"classic": CLASSIC, "wide": _wide_map()}
+PAPER12_SEED = 12  # the seed that fixes `paper12`: 12x12, 36 walls, 72 dirty tiles
+CLEANING_PRESETS = ("paper12",)
 
 
 def get_layout(spec: "str | Layout") -> Layout:
-    """A Layout from a preset name ('classic', 'wide'), 'random[-HxW][-sSEED]', or a Layout itself."""
+    """A Layout from a preset name ('classic', 'wide', 'paper12'), 'random[-HxW][-sSEED]' (a
+    delivery map), 'clean[-HxW][-wWALLS][-dDIRTY][-sSEED]' (a cleaning map), or a Layout itself."""
     if isinstance(spec, Layout):
         return spec
     if not isinstance(spec, str):
         raise ValueError(f"layout must be a preset name or a Layout, got {type(spec).__name__}")
-    if spec in PRESETS:
+    if spec in PRESETS or spec in CLEANING_PRESETS:
         return _preset(spec)
     match = _RANDOM_NAME.match(spec)
     if match:
         h, w, seed = match.groups()
         return random_layout(int(h or 12), int(w or 12), seed=int(seed or 0))
+    match = _CLEANING_NAME.match(spec)
+    if match:
+        h, w, walls, dirty, seed = match.groups()
+        return _cleaning_map_cached(int(h or 12), int(w or 12), None if walls is None else int(walls),
+                                    72 if dirty is None else int(dirty), int(seed or 0))
     raise ValueError(
-        f"unknown layout {spec!r}; choose one of {sorted(PRESETS)} or 'random[-HxW][-sSEED]' (e.g. 'random-32x32-s7')"
+        f"unknown layout {spec!r}; choose one of {sorted(PRESETS) + list(CLEANING_PRESETS)}, "
+        "'random[-HxW][-sSEED]' (e.g. 'random-32x32-s7') or 'clean[-HxW][-wWALLS][-dDIRTY][-sSEED]' (e.g. 'clean-20x20-s3')"
     )
+
+
+@lru_cache(maxsize=32)
+def _cleaning_map_cached(height: int, width: int, walls: int | None, dirty: int, seed: int) -> Layout:
+    return cleaning_map(height, width, walls, dirty, seed)
 
 
 _PRESET_CACHE: dict[str, Layout] = {}
@@ -191,5 +272,8 @@ _PRESET_CACHE: dict[str, Layout] = {}
 
 def _preset(name: str) -> Layout:
     if name not in _PRESET_CACHE:
-        _PRESET_CACHE[name] = Layout.from_text(PRESETS[name], name)
+        if name == "paper12":
+            _PRESET_CACHE[name] = cleaning_map(12, 12, walls=36, dirty=72, seed=PAPER12_SEED, name="paper12")
+        else:
+            _PRESET_CACHE[name] = Layout.from_text(PRESETS[name], name)
     return _PRESET_CACHE[name]

@@ -4,7 +4,6 @@ from __future__ import annotations
 import numpy as np
 
 from .layouts import Layout
-from .paths import distance_matrix, move_table
 
 N_NEIGHBOURS = 4
 BASE_SIZE = 5 + 2 * N_NEIGHBOURS  # own (2), goal (2), has_package (1), neighbours (8)
@@ -18,7 +17,9 @@ def observation_size(solver_features: bool) -> int:
 
 
 class Observer:
-    """Builds (E, N, D) float32 observations for one layout; tables are computed once."""
+    """Builds (E, N, D) float32 observations for one grid size; tables are computed once. The
+    task supplies slot 4 (its status) and the solver features (which moves lower the distance
+    to the goal), as only it knows what the goal is on each env's map."""
 
     def __init__(self, layout: Layout, solver_features: bool = False):
         h, w = layout.grid.shape
@@ -30,23 +31,21 @@ class Observer:
         self.scaled = np.stack([2 * rows / max(h - 1, 1) - 1, 2 * cols / max(w - 1, 1) - 1], -1).astype(np.float32)
         self.packed, self.manhattan, self.offset_pairs = _offset_tables(h, w)
         self._shapes: dict[tuple[int, int], _ShapeParts] = {}
-        if solver_features:
-            self.dist = distance_matrix(layout).ravel()
-            self.next_cells = move_table(layout)[:, 1:]
-            self.n_cells = h * w
 
-    def __call__(self, cells: np.ndarray, goals: np.ndarray, carrying: np.ndarray) -> np.ndarray:
-        """Observations for robots at flat `cells` with flat `goals`, all (E, N)."""
+    def __call__(self, cells: np.ndarray, goals: np.ndarray, status: np.ndarray,
+                 solver: np.ndarray | None = None) -> np.ndarray:
+        """Observations for robots at flat `cells` with flat `goals` and task `status`, all (E, N),
+        and, with solver features, the (E, N, 4) bool moves that lower the distance to the goal."""
         parts = self._shapes.get(cells.shape) or self._new_shape_parts(*cells.shape)
         obs = parts.blank.copy()
         # take(axis=0) gathers (row, col) pairs with less overhead than fancy indexing
         obs[..., 0:2] = self.scaled.take(cells, axis=0)
         obs[..., 2:4] = self.scaled.take(goals, axis=0)
-        obs[..., 4] = carrying
+        obs[..., 4] = status
         if parts.k:
             self._write_neighbours(cells, obs[..., 5 : 5 + 2 * parts.k], parts)
         if self.solver_features:
-            obs[..., BASE_SIZE:] = self.descent_moves(cells, goals)
+            obs[..., BASE_SIZE:] = solver
         return obs
 
     def _write_neighbours(self, cells: np.ndarray, out: np.ndarray, parts: "_ShapeParts") -> None:
@@ -75,13 +74,6 @@ class Observer:
             self._shapes.clear()
         parts = self._shapes[(e, n)] = _ShapeParts(e, n, self.size, self.manhattan)
         return parts
-
-    def descent_moves(self, cells: np.ndarray, goals: np.ndarray) -> np.ndarray:
-        """(E, N, 4): 1 where up/down/left/right lowers the BFS distance to the goal."""
-        base = goals * self.n_cells
-        here = self.dist[base + cells]
-        after = self.dist[base[..., None] + self.next_cells[cells]]
-        return (after < here[..., None]).astype(np.float32)
 
 
 class _ShapeParts:

@@ -31,17 +31,26 @@ def move_table(layout: Layout) -> np.ndarray:
 
 @lru_cache(maxsize=16)
 def distance_matrix(layout: Layout) -> np.ndarray:
-    """(cells, cells) int32: BFS steps between every pair of cells; UNREACHABLE for shelves.
+    """(cells, cells) int32: BFS steps between every pair of cells; UNREACHABLE for shelves."""
+    dist = distances_from(layout, np.arange(layout.n_cells))
+    dist.setflags(write=False)
+    return dist
+
+
+def distances_from(layout: Layout, sources) -> np.ndarray:
+    """(len(sources), cells) int32: BFS steps from each source cell to every cell; UNREACHABLE
+    for shelves (a shelf source reaches nothing).
 
     All sources expand together, one frontier step per iteration, so the cost is
-    diameter x cells^2 / 8 bytes of boolean work rather than a Python BFS per cell.
+    diameter x sources x cells of boolean work rather than a Python BFS per source.
     """
-    n = layout.n_cells
+    sources = np.asarray(sources, dtype=np.int64)
     neighbours = move_table(layout)[:, 1:]
     free = layout.grid.ravel() != SHELF
-    dist = np.full((n, n), UNREACHABLE, dtype=np.int32)
-    reached = np.zeros((n, n), dtype=bool)
-    reached[free, free.nonzero()[0]] = True
+    dist = np.full((len(sources), layout.n_cells), UNREACHABLE, dtype=np.int32)
+    reached = np.zeros(dist.shape, dtype=bool)
+    on_floor = free[sources]
+    reached[on_floor.nonzero()[0], sources[on_floor]] = True
     dist[reached] = 0
     frontier = reached.copy()
     step = 0
@@ -52,5 +61,4 @@ def distance_matrix(layout: Layout) -> np.ndarray:
         dist[grown] = step
         reached |= grown
         frontier = grown
-    dist.setflags(write=False)
     return dist

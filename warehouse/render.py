@@ -19,7 +19,7 @@ import weakref
 
 import numpy as np
 
-from .layouts import DROP, FLOOR, PICKUP, SHELF, Layout, get_layout
+from .layouts import DIRTY, DROP, FLOOR, PICKUP, SHELF, Layout, get_layout
 
 # Saturated colours, far from each other and from the pale floor / pickup / drop cells.
 ROBOT_COLOURS = np.array(
@@ -37,7 +37,8 @@ ROBOT_COLOURS = np.array(
     ],
     dtype=np.uint8,
 )
-CELL_COLOURS = {FLOOR: (238, 238, 232), SHELF: (70, 76, 92), PICKUP: (170, 225, 160), DROP: (250, 215, 130)}
+CELL_COLOURS = {FLOOR: (238, 238, 232), SHELF: (70, 76, 92), PICKUP: (170, 225, 160), DROP: (250, 215, 130),
+                DIRTY: (176, 142, 100)}
 GRID_LINE = (208, 208, 202)
 HUD_BACK, HUD_TEXT = (32, 32, 38), (245, 245, 245)
 PACKAGE_FILL, PACKAGE_EDGE = (196, 140, 72), (70, 45, 20)
@@ -49,6 +50,7 @@ _FONT_ROWS = {
     "3": "111 001 111 001 111", "4": "101 101 111 001 001", "5": "111 100 111 001 111",
     "6": "111 100 111 101 111", "7": "111 001 010 010 010", "8": "111 101 111 101 111",
     "9": "111 101 111 001 111", " ": "000 000 000 000 000", "-": "000 000 111 000 000",
+    "A": "010 101 111 101 101", "K": "101 101 110 101 101",
     "C": "111 100 100 100 111", "D": "110 101 101 101 110", "E": "111 100 110 100 111",
     "I": "111 010 010 010 111", "L": "100 100 100 100 111", "N": "111 101 101 101 101",
     "O": "010 101 101 101 010", "P": "111 101 111 100 100", "R": "110 101 110 101 101",
@@ -98,6 +100,9 @@ class Renderer:
         self._robots: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self.background = self._background()
         self.background.setflags(write=False)
+        self._floor_tile = np.empty((c, c, 3), dtype=np.uint8)  # a floor cell with its grid lines
+        self._floor_tile[:] = CELL_COLOURS[FLOOR]
+        self._floor_tile[0, :] = self._floor_tile[:, 0] = GRID_LINE
 
     # ----- geometry -----
     def cell_box(self, row: int, col: int) -> tuple[int, int, int, int]:
@@ -112,13 +117,17 @@ class Renderer:
         return y0 + lo, y0 + hi, x0 + lo, x0 + hi
 
     # ----- drawing -----
-    def draw(self, positions, goals, carrying, step=0, deliveries=0, collisions=0) -> np.ndarray:
-        """One (H, W, 3) uint8 frame of robots at (N, 2) (row, col) positions with their goals."""
+    def draw(self, positions, goals, carrying, step=0, deliveries=0, collisions=0, clean_cells=None) -> np.ndarray:
+        """One (H, W, 3) uint8 frame of robots at (N, 2) (row, col) positions with their goals.
+        On a cleaning map, `clean_cells` lists the flat cells of tiles already cleaned (drawn as
+        floor) and `deliveries` counts tiles cleaned."""
         pos = self._check_cells(positions, "positions")
         goal = self._check_cells(goals, "goals", len(pos))
         carry = _check_flags(carrying, len(pos))
         counts = [_check_count(v, name) for v, name in ((step, "step"), (deliveries, "deliveries"), (collisions, "collisions"))]
         frame = self.background.copy()
+        if clean_cells is not None:
+            self._draw_clean(frame, clean_cells)
         self._draw_hud(frame, *counts)
         # goals first, so that robots standing on someone's goal stay on top
         for i in range(len(pos)):
@@ -147,11 +156,21 @@ class Renderer:
             frame[ys + k, xs] = colour
             frame[ys, xs + k] = colour
 
+    def _draw_clean(self, frame: np.ndarray, clean_cells) -> None:
+        cells = np.asarray(clean_cells, dtype=np.int64).reshape(-1)
+        if not np.isin(cells, self.layout.dirty_cells).all():
+            raise ValueError("clean_cells: every cleaned cell must be a dirty tile of the layout")
+        floor = self._floor_tile
+        for r, c in zip(*np.divmod(cells, self.layout.width)):
+            y0, y1, x0, x1 = self.cell_box(r, c)
+            frame[y0:y1, x0:x1] = floor
+
     def _draw_hud(self, frame: np.ndarray, step: int, deliveries: int, collisions: int) -> None:
         room = self.shape[1] - 2 * self.hud_pad
-        mask = text_mask(f"STEP {step}  DELIVERED {deliveries}  COLLISIONS {collisions}", self.text_scale)
+        done, short = ("CLEANED", "K") if len(self.layout.dirty_cells) else ("DELIVERED", "D")
+        mask = text_mask(f"STEP {step}  {done} {deliveries}  COLLISIONS {collisions}", self.text_scale)
         if mask.shape[1] > room:  # narrow frames get the short form, then clip
-            mask = text_mask(f"T {step} D {deliveries} C {collisions}", self.text_scale)[:, :room]
+            mask = text_mask(f"T {step} {short} {deliveries} C {collisions}", self.text_scale)[:, :room]
         y, x = self.hud_pad, self.hud_pad
         frame[y : y + mask.shape[0], x : x + mask.shape[1]][mask] = HUD_TEXT
 
@@ -262,16 +281,20 @@ def render_env(engine, env: int = 0, renderer: Renderer | None = None) -> np.nda
     """One frame of env `env` of an Engine (a default Renderer per layout is made once and cached)."""
     if isinstance(env, bool) or not isinstance(env, (int, np.integer)) or not 0 <= env < engine.n_envs:
         raise ValueError(f"env: expected an index in 0..{engine.n_envs - 1}, got {env!r}")
+    layout = engine.env_layout(env)
     if renderer is None:
-        renderer = _RENDERERS.get(engine.layout)
+        renderer = _RENDERERS.get(layout)
         if renderer is None:
-            renderer = _RENDERERS[engine.layout] = Renderer(engine.layout)
-    elif not np.array_equal(renderer.layout.grid, engine.layout.grid):
-        raise ValueError(f"renderer: made for layout {renderer.layout.name!r}, but the engine runs {engine.layout.name!r}")
+            renderer = _RENDERERS[layout] = Renderer(layout)
+    elif not np.array_equal(renderer.layout.grid, layout.grid):
+        raise ValueError(f"renderer: made for layout {renderer.layout.name!r}, but the engine runs {layout.name!r}")
     stats = engine.episode
+    cleaning = len(layout.dirty_cells) > 0 and engine.task.name == "cleaning"
+    clean_cells = np.setdiff1d(layout.dirty_cells, engine.dirty_cells(env)) if cleaning else None
     return renderer.draw(
         engine.positions[env], engine.goals[env], engine.carrying[env],
-        step=int(engine.t[env]), deliveries=stats["deliveries"][env], collisions=stats["collisions"][env],
+        step=int(engine.t[env]), deliveries=stats["cleaned" if cleaning else "deliveries"][env],
+        collisions=stats["collisions"][env], clean_cells=clean_cells,
     )
 
 

@@ -1,11 +1,19 @@
-"""Task rules: what a robot is heading for, and what it earns when it gets there."""
+"""Task rules: what a robot is heading for, what it earns, and when an episode is over.
+
+Every task offers the same calls to the engine: `reset` (goals for new episodes), `advance` (one
+step's rewards and events), `status` (observation slot 4) and `descent` (the solver features:
+which moves bring a robot closer to its goal).
+"""
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
 
-from .layouts import Layout
+from .maps import FAR, MapPool
+from .paths import N_ACTIONS, distance_matrix, move_table
+
+_MOVES = np.arange(1, N_ACTIONS)  # up, down, left, right: the actions solver features judge
 
 
 @dataclass(frozen=True)
@@ -19,12 +27,25 @@ class Rewards:
     shared_delivery: bool = True
 
 
+@dataclass(frozen=True)
+class CleaningRewards:
+    """Reward table of the cleaning task (per robot, per step)."""
+
+    first_tile: float = 5.0  # the first tile of an episode; the k-th of T earns first_tile * growth ** (k / T)
+    growth: float = 4.0  # so the last tile earns nearly first_tile * growth (20)
+    idle: float = -0.5  # a robot-step that cleans nothing: a stay, a bump, a refused move, a clean cell
+    collision: float = 0.0  # added for a robot whose move another robot refused
+
+
 @dataclass
 class TaskEvents:
-    """What happened to each robot's task this step, (E, N) bool arrays."""
+    """What happened this step: (E, N) bool per robot; (E,) bool episode ends, or None."""
 
     picked: np.ndarray
     delivered: np.ndarray
+    cleaned: np.ndarray
+    terminated: np.ndarray | None = None  # the task is done (every tile clean)
+    exhausted: np.ndarray | None = None  # out of lives: a truncation
 
 
 class DeliveryTask:
@@ -32,8 +53,13 @@ class DeliveryTask:
 
     name = "delivery"
 
-    def __init__(self, layout: Layout, rewards: Rewards):
-        self.layout = layout
+    def __init__(self, pool: MapPool, rewards: Rewards, n_envs: int, n_robots: int):
+        self.layout = layout = pool.template
+        if not isinstance(rewards, Rewards):
+            raise ValueError(f"the delivery task takes delivery Rewards, got {type(rewards).__name__}")
+        if not len(layout.pickup_cells) or not len(layout.drop_cells):
+            raise ValueError(f"layout {layout.name!r} has no pickup and drop cells: a delivery map needs both "
+                             "(for a cleaning map use task='cleaning')")
         self.rewards = rewards
         # float32 scalars, so reward arithmetic stays float32 without casts
         self._step, self._collision = np.float32(rewards.step), np.float32(rewards.collision)
@@ -42,18 +68,31 @@ class DeliveryTask:
         # (collided * collision + step), so a gather gives the same float32 values
         self._base_reward = np.array([False, True]) * self._collision + self._step
 
-    def assign(self, rng: np.random.Generator, shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
-        """Fresh tasks: (goal cells at random pickups, carrying all False)."""
+    def reset(self, rng: np.random.Generator, envs, cells: np.ndarray, map_base) -> tuple[np.ndarray, np.ndarray]:
+        """Fresh tasks for robots at `cells` (count, N): (goal cells at random pickups, carrying all False)."""
+        shape = cells.shape
         goals = self.layout.pickup_cells[rng.integers(len(self.layout.pickup_cells), size=shape)]
         return goals, np.zeros(shape, dtype=bool)
 
-    def advance(self, rng, cells, goals, carrying, collided) -> tuple[np.ndarray, TaskEvents]:
+    def status(self, carrying: np.ndarray, envs=None) -> np.ndarray:
+        """Observation slot 4: whether each robot carries its package."""
+        return carrying if envs is None else carrying[envs]
+
+    def descent(self, cells: np.ndarray, goals: np.ndarray, map_base=0, envs=None) -> np.ndarray:
+        """(E, N, 4) bool: whether up/down/left/right lowers the BFS distance to the goal."""
+        dist = distance_matrix(self.layout).ravel()
+        n_cells = self.layout.n_cells
+        base = goals * n_cells
+        nxt = move_table(self.layout)[cells][..., 1:]
+        return dist[base[..., None] + nxt] < dist[base + cells][..., None]
+
+    def advance(self, rng, cells, goals, carrying, collided, map_base=0) -> tuple[np.ndarray, TaskEvents]:
         """Pick up and deliver where robots stand on their goals (goals, carrying updated in place);
         return each robot's reward for the step."""
         reward = self._base_reward[collided.view(np.uint8)]
         at_goal = cells == goals
         if not np.count_nonzero(at_goal):  # most steps: nobody picks up or delivers
-            return reward, TaskEvents(at_goal, at_goal)
+            return reward, TaskEvents(at_goal, at_goal, at_goal)
         picked = at_goal & ~carrying
         delivered = at_goal & carrying
         n_picked, n_delivered = np.count_nonzero(picked), np.count_nonzero(delivered)
@@ -70,11 +109,105 @@ class DeliveryTask:
         if n_delivered:
             shared = delivered.sum(axis=1, keepdims=True) if self.rewards.shared_delivery else delivered
             reward += self._delivery * shared
-        return reward, TaskEvents(picked, delivered)
+        return reward, TaskEvents(picked, delivered, np.zeros_like(picked))
 
 
-def make_task(name: str, layout: Layout, rewards: Rewards) -> DeliveryTask:
-    """The task object for a task name."""
-    if name == "delivery":
-        return DeliveryTask(layout, rewards)
-    raise ValueError(f"unknown task {name!r}; choose 'delivery'")
+class CleaningTask:
+    """The paper's task: clean every dirty tile. A robot stepping onto a dirty tile cleans it and
+    earns first_tile * growth ** (cleaned_before / T) (robots cleaning in the same step count in
+    robot order); every robot-step that cleans nothing costs `idle` and one of the team's lives.
+    The team starts with (1.5 + 0.5 * (N - 1)) * H * W lives; the episode terminates when every
+    tile is clean and is truncated when the lives run out. Each robot's goal is its nearest dirty
+    tile by BFS (ties: the first tile in cell order), and observation slot 4 is the share of
+    tiles still dirty."""
+
+    name = "cleaning"
+    LIVES_FIRST, LIVES_MORE = 1.5, 0.5  # per grid cell: the first robot, each further one
+
+    def __init__(self, pool: MapPool, rewards: CleaningRewards, n_envs: int, n_robots: int):
+        if not isinstance(rewards, CleaningRewards):
+            raise ValueError(f"the cleaning task takes CleaningRewards, got {type(rewards).__name__}")
+        if not pool.n_tiles:
+            raise ValueError(f"layout {pool.template.name!r} has no dirty tiles ('*'): the cleaning task needs a "
+                             "cleaning map, e.g. 'paper12' or 'clean-20x20'")
+        if n_robots > pool.spawn_cells.shape[1]:
+            raise ValueError(f"layout {pool.template.name!r}: {n_robots} robots do not fit on its "
+                             f"{pool.spawn_cells.shape[1]} clean cells")
+        self.pool, self.rewards = pool, rewards
+        self.n_tiles = pool.n_tiles
+        area = pool.template.n_cells
+        self.start_lives = int(round((self.LIVES_FIRST + self.LIVES_MORE * (n_robots - 1)) * area))
+        self.dirty = np.ones((n_envs, self.n_tiles), dtype=bool)
+        self.cleaned = np.zeros(n_envs, dtype=np.int64)
+        self.lives = np.full(n_envs, self.start_lives, dtype=np.int64)
+        self.tile_cells = np.zeros((n_envs, self.n_tiles), dtype=np.int64)  # each env's map's tiles
+        # reward of the k-th tile cleaned, k = 0..T-1, computed once in float64
+        self._tile_reward = (rewards.first_tile * rewards.growth ** (np.arange(self.n_tiles) / self.n_tiles)
+                             ).astype(np.float32)
+        self._idle, self._collision = np.float32(rewards.idle), np.float32(rewards.collision)
+
+    def reset(self, rng, envs, cells: np.ndarray, map_base) -> tuple[np.ndarray, np.ndarray]:
+        """Every tile dirty again and the lives full in `envs`; goals: each robot's nearest tile."""
+        self.dirty[envs] = True
+        self.cleaned[envs] = 0
+        self.lives[envs] = self.start_lives
+        maps = np.asarray(map_base).reshape(-1) // self.pool.n_cells
+        self.tile_cells[envs] = self.pool.tile_cells[maps]
+        goals, _ = self._nearest(cells, map_base, self.dirty[envs], self.tile_cells[envs])
+        return goals, np.zeros(cells.shape, dtype=bool)
+
+    def advance(self, rng, cells, goals, carrying, collided, map_base=0) -> tuple[np.ndarray, TaskEvents]:
+        """Clean the dirty tiles robots stand on, pay and charge lives; goals updated in place."""
+        dist = self.pool.tile_distance[map_base + cells]  # (E, N, T): each robot's distance to each tile
+        on_dirty = (dist == 0) & self.dirty[:, None, :]
+        cleaned = on_dirty.any(axis=2)
+        reward = np.full(cells.shape, self._idle, dtype=np.float32)
+        if np.count_nonzero(cleaned):
+            before = self.cleaned[:, None] + np.cumsum(cleaned, axis=1) - cleaned  # tiles cleaned before each
+            reward[cleaned] = self._tile_reward[before[cleaned]]
+            self.dirty &= ~on_dirty.any(axis=1)
+            self.cleaned += cleaned.sum(axis=1)
+        if self._collision:
+            reward += self._collision * collided
+        self.lives -= (~cleaned).sum(axis=1)
+        goals[...] = self._nearest(cells, map_base, self.dirty, self.tile_cells, dist)[0]
+        terminated = self.cleaned >= self.n_tiles
+        none = np.zeros_like(cleaned)
+        return reward, TaskEvents(none, none, cleaned, terminated, (self.lives <= 0) & ~terminated)
+
+    def _nearest(self, cells, map_base, dirty, tile_cells, dist=None) -> tuple[np.ndarray, np.ndarray]:
+        """Goal cell (a robot's own cell once all is clean) and BFS distance of each robot's nearest dirty tile."""
+        if dist is None:
+            dist = self.pool.tile_distance[map_base + cells]
+        masked = np.where(dirty[:, None, :], dist, FAR)
+        tile = masked.argmin(axis=2)
+        nearest = np.take_along_axis(masked, tile[..., None], axis=2)[..., 0]
+        goals = np.take_along_axis(tile_cells, tile, axis=1)
+        return np.where(nearest < FAR, goals, cells), nearest
+
+    def status(self, carrying: np.ndarray, envs=None) -> np.ndarray:
+        """Observation slot 4: the share of the env's tiles still dirty, for every robot."""
+        share = 1.0 - self.cleaned / self.n_tiles
+        share = share if envs is None else share[envs]
+        return np.broadcast_to(share[:, None], (len(share), carrying.shape[1]))
+
+    def descent(self, cells: np.ndarray, goals: np.ndarray, map_base=0, envs=None) -> np.ndarray:
+        """(E, N, 4) bool: whether up/down/left/right lowers the BFS distance to the nearest dirty tile."""
+        base = np.asarray(map_base)  # 0, or (E, 1) offsets of each env's map
+        dirty = self.dirty if envs is None else self.dirty[envs]
+        here_flat = base + cells
+        nxt = self.pool.move_target[here_flat[..., None] * N_ACTIONS + _MOVES] + base[..., None]
+        here = np.where(dirty[:, None, :], self.pool.tile_distance[here_flat], FAR).min(axis=2)
+        there = np.where(dirty[:, None, None, :], self.pool.tile_distance[nxt], FAR).min(axis=3)
+        return there < here[..., None]
+
+
+TASKS = {"delivery": (DeliveryTask, Rewards), "cleaning": (CleaningTask, CleaningRewards)}
+
+
+def make_task(name: str, pool: MapPool, rewards, n_envs: int, n_robots: int):
+    """The task object for a task name (`rewards` None: that task's default reward table)."""
+    if name not in TASKS:
+        raise ValueError(f"unknown task {name!r}; choose one of {', '.join(TASKS)}")
+    task_class, reward_class = TASKS[name]
+    return task_class(pool, reward_class() if rewards is None else rewards, n_envs, n_robots)
