@@ -18,7 +18,7 @@ from torch import nn
 
 from warehouse.observe import observation_size
 
-from .networks import ARCHS, make_network
+from .networks import ARCHS, MAX_CENTRAL_ROBOTS, make_network
 
 FORMAT_VERSION = 1
 MAX_CHECKPOINT_BYTES = 64 * 1024 * 1024  # ~400 independent robots' networks; far above any shipped model
@@ -217,8 +217,10 @@ def _check_metadata(metadata) -> None:
     if arch not in ARCHS:
         raise CheckpointError(f"unknown architecture {arch!r} in checkpoint; this code knows {', '.join(ARCHS)}")
     n_robots = metadata["n_robots"]
-    if arch == "independent" and (n_robots is None or n_robots < 1):
-        raise CheckpointError(f"an 'independent' checkpoint needs a positive n_robots, found {n_robots!r}")
+    if arch != "shared" and (n_robots is None or n_robots < 1):
+        raise CheckpointError(f"an {arch!r} checkpoint needs a positive n_robots, found {n_robots!r}")
+    if arch == "central" and n_robots > MAX_CENTRAL_ROBOTS:
+        raise CheckpointError(f"a 'central' checkpoint serves at most {MAX_CENTRAL_ROBOTS} robots, found {n_robots}")
     if arch == "shared" and n_robots is not None:
         raise CheckpointError(f"a 'shared' checkpoint serves any robot count: n_robots must be None, found {n_robots!r}")
     for key in ("obs_size", "hidden"):

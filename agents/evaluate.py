@@ -23,10 +23,33 @@ def run_episodes(policy: Policy, config: WorldConfig, episodes: int, seed: int =
     for batch, start in enumerate(range(0, episodes, MAX_BATCH)):
         n_envs = min(MAX_BATCH, episodes - start)
         engine = Engine(config, n_envs=n_envs, seed=seed + 1000 * batch)
-        for _ in range(config.max_steps):
-            engine.step(policy.act(engine))
-        chunks.append(engine.pop_finished())
+        if config.max_steps is not None and config.task == "delivery":  # every episode ends at max_steps
+            for _ in range(config.max_steps):
+                engine.step(policy.act(engine))
+            chunks.append(engine.pop_finished())
+        else:
+            chunks.append(_first_episodes(policy, engine))
     return {name: np.concatenate([c[name] for c in chunks]) for name in chunks[0]}
+
+
+def _first_episodes(policy: Policy, engine: Engine, max_steps: int = 1_000_000) -> dict[str, np.ndarray]:
+    """Statistics of each env's first episode, for episodes of any length (cleaning). Taking the
+    first episode of every env, not the first episodes to end, keeps long episodes in the sample."""
+    first: dict[str, np.ndarray] = {}
+    pending = np.ones(engine.n_envs, dtype=bool)
+    for _ in range(max_steps):
+        result = engine.step(policy.act(engine))
+        ended = np.flatnonzero(result.terminated | result.truncated)
+        if not len(ended):
+            continue
+        finished = engine.pop_finished()  # in env order, for the envs that ended this step
+        take = pending[ended]
+        for name, values in finished.items():
+            first.setdefault(name, np.zeros(engine.n_envs))[ended[take]] = values[take]
+        pending[ended] = False
+        if not pending.any():
+            return first
+    raise RuntimeError(f"some episodes did not end within {max_steps} steps")
 
 
 def summarise(stats: dict[str, np.ndarray], policy_name: str) -> dict:

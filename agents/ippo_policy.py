@@ -41,7 +41,8 @@ class IPPOPolicy:
         with torch.inference_mode():
             logits, _ = self.model(obs)
             actions, _ = sample_actions(logits, self.deterministic, self.generator)
-        return actions.cpu().numpy().astype(np.int64, copy=False)
+            moves = self.model.robot_actions(actions)
+        return moves.cpu().numpy().astype(np.int64, copy=False)
 
 
 def load_ippo_policy(path, seed: int | None = 0, deterministic: bool = False) -> IPPOPolicy:

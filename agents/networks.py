@@ -1,4 +1,18 @@
-"""Actor-critic stacks: independent (one network per robot, run as one batched op) and shared."""
+"""Actor-critic stacks for the four learner architectures (the paper's names in brackets):
+
+- independent: one network per robot on its own observation (fully decentralised; IPPO);
+- shared: one network for every robot, each robot's own observation in, its move out
+  ("learning centralised");
+- team-obs: one network per robot whose input also holds every other robot's position and goal
+  ("learning decentralised");
+- central: one network sees every robot's observation and picks the joint action out of 5^N
+  (fully centralised; N <= 3).
+
+Every model maps observations (B, N, D) to logits (B, L, A) and values (B, L) for its L learners:
+L = N robots (A = 5 moves) for the first three, L = 1 team learner (A = 5^N joint moves) for
+central. `robot_actions` turns the learners' actions back into each robot's move and
+`learner_rewards` turns the robots' rewards into each learner's.
+"""
 from __future__ import annotations
 
 import math
@@ -9,7 +23,8 @@ from torch import nn
 from warehouse.paths import N_ACTIONS
 
 HIDDEN = 128
-ARCHS = ("independent", "shared")
+ARCHS = ("independent", "shared", "team-obs", "central")
+MAX_CENTRAL_ROBOTS = 3  # 5^3 = 125 joint actions; 5^4 = 625 would be a poor softmax to explore
 HIDDEN_GAIN, POLICY_GAIN, VALUE_GAIN = math.sqrt(2), 0.01, 1.0
 
 
@@ -51,32 +66,142 @@ def _mlp(n_in: int, n_out: int, head_gain: float, hidden: int) -> nn.Sequential:
                          _linear(hidden, n_out, head_gain))
 
 
-class IndependentActorCritic(nn.Module):
+class PerRobotMoves:
+    """Mixin of the architectures whose learners are the robots themselves."""
+
+    per_robot = True
+
+    @staticmethod
+    def robot_actions(actions: torch.Tensor) -> torch.Tensor:
+        """Learners' actions (B, L) -> each robot's move (B, N): the same thing here."""
+        return actions
+
+    @staticmethod
+    def learner_rewards(rewards: torch.Tensor) -> torch.Tensor:
+        """Robots' rewards (B, N) -> each learner's: its own robot's reward."""
+        return rewards
+
+
+def _check_obs(model: nn.Module, obs: torch.Tensor) -> None:
+    if obs.dim() != 3 or obs.shape[1] != model.n_robots or obs.shape[2] != model.obs_size:
+        raise ValueError(f"this model takes observations of shape (batch, {model.n_robots}, {model.obs_size}), "
+                         f"got {tuple(obs.shape)}")
+
+
+class IndependentActorCritic(PerRobotMoves, nn.Module):
     """One actor (obs -> 128 -> 128 -> 5 logits) and one critic (obs -> 128 -> 128 -> 1) per robot;
     the robots' weights are stacked, so all robots run in one batched matmul per layer."""
 
     arch = "independent"
+    independent_learners = True  # each robot's loss, advantages and gradient norm are its own
 
     def __init__(self, n_robots: int, obs_size: int, hidden: int = HIDDEN):
         super().__init__()
         self.n_robots, self.obs_size, self.hidden = n_robots, obs_size, hidden
-        self.actor = _stacked_mlp(n_robots, obs_size, N_ACTIONS, POLICY_GAIN, hidden)
-        self.critic = _stacked_mlp(n_robots, obs_size, 1, VALUE_GAIN, hidden)
+        n_in = self.input_size
+        self.actor = _stacked_mlp(n_robots, n_in, N_ACTIONS, POLICY_GAIN, hidden)
+        self.critic = _stacked_mlp(n_robots, n_in, 1, VALUE_GAIN, hidden)
+
+    @property
+    def input_size(self) -> int:
+        """Numbers each robot's network reads."""
+        return self.obs_size
+
+    def inputs(self, obs: torch.Tensor) -> torch.Tensor:
+        """What each robot's network reads: its own observation."""
+        return obs
 
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """obs (B, N, D) -> action logits (B, N, 5) and values (B, N)."""
-        if obs.dim() != 3 or obs.shape[1] != self.n_robots or obs.shape[2] != self.obs_size:
-            raise ValueError(f"this model takes observations of shape (batch, {self.n_robots}, {self.obs_size}), "
-                             f"got {tuple(obs.shape)}")
-        x = obs.transpose(0, 1)  # robots first: (N, B, D)
+        _check_obs(self, obs)
+        x = self.inputs(obs).transpose(0, 1)  # robots first: (N, B, D)
         return self.actor(x).transpose(0, 1), self.critic(x).squeeze(-1).transpose(0, 1)
 
 
-class SharedActorCritic(nn.Module):
+def team_observation(obs: torch.Tensor) -> torch.Tensor:
+    """(B, N, D) -> (B, N, D + 4(N-1)): each robot's observation, then the (row, col) position
+    and goal (observation slots 0-3) of every other robot, in robot order."""
+    n = obs.shape[1]
+    others = torch.tensor([[j for j in range(n) if j != i] for i in range(n)], dtype=torch.long,
+                          device=obs.device).reshape(n, max(n - 1, 0))
+    where = obs[..., :4][:, others]  # (B, N, N-1, 4)
+    return torch.cat([obs, where.reshape(obs.shape[0], n, 4 * (n - 1))], dim=-1)
+
+
+class TeamObsActorCritic(IndependentActorCritic):
+    """Independent networks, one per robot, each also told where every other robot is and is going."""
+
+    arch = "team-obs"
+
+    @property
+    def input_size(self) -> int:
+        """Own observation plus 4 numbers per other robot."""
+        return self.obs_size + 4 * (self.n_robots - 1)
+
+    def inputs(self, obs: torch.Tensor) -> torch.Tensor:
+        """Own observation plus every other robot's position and goal."""
+        return team_observation(obs)
+
+
+class CentralActorCritic(nn.Module):
+    """One actor over the joint action (5^N logits) and one critic of the team's return, both
+    reading every robot's observation at once. The joint action is sum_i a_i * 5^i."""
+
+    arch = "central"
+    per_robot = False
+    independent_learners = False
+
+    def __init__(self, n_robots: int, obs_size: int, hidden: int = HIDDEN):
+        super().__init__()
+        check_arch("central", n_robots)
+        self.n_robots, self.obs_size, self.hidden = n_robots, obs_size, hidden
+        self.n_joint = N_ACTIONS ** n_robots
+        self.actor = _mlp(n_robots * obs_size, self.n_joint, POLICY_GAIN, hidden)
+        self.critic = _mlp(n_robots * obs_size, 1, VALUE_GAIN, hidden)
+
+    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """obs (B, N, D) -> joint-action logits (B, 1, 5^N) and team values (B, 1)."""
+        _check_obs(self, obs)
+        x = obs.reshape(obs.shape[0], 1, -1)
+        return self.actor(x), self.critic(x).squeeze(-1)
+
+    def robot_actions(self, joint: torch.Tensor) -> torch.Tensor:
+        """Joint actions (B, 1) -> each robot's move (B, N)."""
+        return decode_joint(joint[..., 0], self.n_robots)
+
+    @staticmethod
+    def learner_rewards(rewards: torch.Tensor) -> torch.Tensor:
+        """Robots' rewards (B, N) -> the team learner's (B, 1): their sum."""
+        return rewards.sum(dim=-1, keepdim=True)
+
+
+def encode_joint(actions: torch.Tensor) -> torch.Tensor:
+    """Per-robot moves (..., N) -> joint action index sum_i a_i * 5^i (...)."""
+    place = N_ACTIONS ** torch.arange(actions.shape[-1], device=actions.device)
+    return (actions * place).sum(-1)
+
+
+def decode_joint(joint: torch.Tensor, n_robots: int) -> torch.Tensor:
+    """Joint action indices (...) -> per-robot moves (..., N); the inverse of encode_joint."""
+    place = N_ACTIONS ** torch.arange(n_robots, device=joint.device)
+    return torch.div(joint.unsqueeze(-1), place, rounding_mode="floor") % N_ACTIONS
+
+
+def check_arch(arch: str, n_robots: int | None) -> None:
+    """Raise ValueError for an unknown architecture, or central above MAX_CENTRAL_ROBOTS robots."""
+    if arch not in ARCHS:
+        raise ValueError(f"unknown architecture {arch!r}; choose one of {', '.join(ARCHS)}")
+    if arch == "central" and n_robots is not None and n_robots > MAX_CENTRAL_ROBOTS:
+        raise ValueError(f"arch 'central' picks one joint action out of 5^N: allowed for at most "
+                         f"{MAX_CENTRAL_ROBOTS} robots, got {n_robots} (5^{n_robots} = {N_ACTIONS ** n_robots:,} choices)")
+
+
+class SharedActorCritic(PerRobotMoves, nn.Module):
     """One actor and one critic for every robot (parameter sharing): any robot count."""
 
     arch = "shared"
     n_robots = None
+    independent_learners = False
 
     def __init__(self, obs_size: int, hidden: int = HIDDEN):
         super().__init__()
@@ -89,13 +214,16 @@ class SharedActorCritic(nn.Module):
         return self.actor(obs), self.critic(obs).squeeze(-1)
 
 
+_PER_ROBOT_COUNT = {"independent": IndependentActorCritic, "team-obs": TeamObsActorCritic,
+                    "central": CentralActorCritic}
+
+
 def make_network(arch: str, n_robots: int, obs_size: int, hidden: int = HIDDEN) -> nn.Module:
-    """The actor-critic stack of architecture `arch` ('independent' or 'shared')."""
-    if arch == "independent":
-        return IndependentActorCritic(n_robots, obs_size, hidden)
+    """The actor-critic stack of architecture `arch` (one of ARCHS)."""
+    check_arch(arch, n_robots)
     if arch == "shared":
         return SharedActorCritic(obs_size, hidden)
-    raise ValueError(f"unknown architecture {arch!r}; choose one of {', '.join(ARCHS)}")
+    return _PER_ROBOT_COUNT[arch](n_robots, obs_size, hidden)
 
 
 def sample_actions(logits: torch.Tensor, deterministic: bool = False,

@@ -1,4 +1,5 @@
-"""CLI `python -m agents.train`: train IPPO, show progress, write a checkpoint and a metrics CSV."""
+"""CLI `python -m agents.train`: train IPPO (or another learner architecture), show progress,
+write a checkpoint and a metrics CSV."""
 from __future__ import annotations
 
 import argparse
@@ -8,11 +9,22 @@ import sys
 from pathlib import Path
 
 from .networks import ARCHS
-from .trainer import TrainConfig, Trainer, TrainingDiverged
+from .trainer import PRESETS, TrainConfig, Trainer, TrainingDiverged
 
 CSV_FIELDS = ("update", "timesteps", "wall_time", "agent_steps_per_s", "episodes", "team_reward", "deliveries",
-              "collisions", "actor_loss", "critic_loss", "entropy", "approx_kl", "clip_fraction",
-              "explained_variance", "epochs_run")
+              "cleaned", "collisions", "episode_length", "actor_loss", "critic_loss", "entropy", "approx_kl",
+              "clip_fraction", "explained_variance", "epochs_run")
+# flags whose default comes from the preset: left unset, the preset's value (or TrainConfig's) holds
+PRESET_FLAGS = {"lr": "lr", "gamma": "gamma", "entropy_coef": "entropy_coef", "target_kl": "target_kl"}
+
+
+def _max_steps(text: str) -> int | None:
+    if text.strip().lower() == "none":
+        return None
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer or 'none', got {text!r}") from None
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -20,7 +32,15 @@ def build_parser() -> argparse.ArgumentParser:
     defaults = TrainConfig()
     p = argparse.ArgumentParser(prog="python -m agents.train", description=__doc__)
     p.add_argument("--robots", type=int, default=defaults.n_robots)
-    p.add_argument("--layout", default=defaults.layout, help="classic, wide, or random[-HxW][-sSEED]")
+    p.add_argument("--layout", default=defaults.layout,
+                   help="classic, wide, random[-HxW][-sSEED]; for cleaning: paper12, clean[-HxW][-sSEED]")
+    p.add_argument("--task", default=defaults.task, help="delivery or cleaning")
+    p.add_argument("--max-steps", type=_max_steps, default=defaults.max_steps,
+                   help="steps per episode, or 'none' (cleaning: episodes end when clean or out of lives)")
+    p.add_argument("--map-pool", type=int, default=defaults.map_pool,
+                   help="cleaning: draw each episode's map from this many random maps shaped like the layout")
+    p.add_argument("--preset", choices=sorted(PRESETS), default="default",
+                   help="named settings: default (ours) or paper (lr 1.5e-4, gamma 0.995, target_kl 0.0325, entropy 1e-4)")
     budget = p.add_mutually_exclusive_group()
     budget.add_argument("--timesteps", type=int, help=f"env steps to train for (default {defaults.total_timesteps:,})")
     budget.add_argument("--minutes", type=float, help="wall-clock minutes to train for")
@@ -30,8 +50,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--robot-counts", type=int, nargs="+", default=None,
                    help="shared arch: train on worlds of these robot counts at once (envs split between them)")
     p.add_argument("--envs", type=int, default=defaults.n_envs, help="warehouses stepped together")
-    p.add_argument("--lr", type=float, default=defaults.lr)
-    p.add_argument("--entropy-coef", type=float, default=defaults.entropy_coef)
+    p.add_argument("--lr", type=float, default=None, help=f"Adam learning rate (default {defaults.lr}, or the preset's)")
+    p.add_argument("--gamma", type=float, default=None, help=f"discount (default {defaults.gamma}, or the preset's)")
+    p.add_argument("--entropy-coef", type=float, default=None,
+                   help=f"entropy bonus weight (default {defaults.entropy_coef}, or the preset's)")
     p.add_argument("--target-kl", type=float, default=None, help="early-stop an update past this approx KL")
     p.add_argument("--anneal-lr", action="store_true", help="decay the learning rate linearly over the budget")
     p.add_argument("--init", default=None, help="start from this checkpoint's weights (fine-tuning)")
@@ -47,10 +69,12 @@ def config_from_args(args) -> TrainConfig:
     if args.minutes is not None:
         budget = {"total_timesteps": None, "time_budget_s": args.minutes * 60}
     counts = tuple(args.robot_counts) if args.robot_counts else None
-    return TrainConfig(n_robots=args.robots, robot_counts=counts, layout=args.layout, seed=args.seed, solver_features=args.solver_features,
-                       arch=args.arch, n_envs=args.envs, lr=args.lr, entropy_coef=args.entropy_coef,
-                       target_kl=args.target_kl, anneal_lr=args.anneal_lr, torch_threads=args.threads, init_checkpoint=args.init,
-                       **budget).validate()
+    tuned = {field: getattr(args, flag) for flag, field in PRESET_FLAGS.items() if getattr(args, flag) is not None}
+    return TrainConfig.preset(
+        args.preset, n_robots=args.robots, robot_counts=counts, layout=args.layout, task=args.task,
+        max_steps=args.max_steps, map_pool=args.map_pool, seed=args.seed, solver_features=args.solver_features,
+        arch=args.arch, n_envs=args.envs, anneal_lr=args.anneal_lr, torch_threads=args.threads,
+        init_checkpoint=args.init, **tuned, **budget).validate()
 
 
 def progress_line(record: dict, config: TrainConfig) -> str:
@@ -61,8 +85,11 @@ def progress_line(record: dict, config: TrainConfig) -> str:
         done = record["wall_time"] / config.time_budget_s
     done = min(done, 1.0)
     bar = "#" * int(done * 24) + "." * (24 - int(done * 24))
-    latest = "" if record["deliveries"] is None else (
-        f" | deliveries {record['deliveries']:.2f} collisions {record['collisions']:.2f}")
+    latest = ""
+    if record["episodes"]:
+        score = (f"cleaned {record['cleaned']:.1f} length {record['episode_length']:.0f}" if config.task == "cleaning"
+                 else f"deliveries {record['deliveries']:.2f}")
+        latest = f" | reward {record['team_reward']:.1f} {score} collisions {record['collisions']:.2f}"
     return (f"\r[{bar}] {done:4.0%} {record['timesteps']:,} steps {record['wall_time']:.0f}s "
             f"| {record['agent_steps_per_s']:,.0f} agent-steps/s{latest}")
 

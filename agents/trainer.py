@@ -1,4 +1,5 @@
-"""TrainConfig + Trainer: IPPO on the batched engine — rollouts, GAE, PPO updates, a metric stream."""
+"""TrainConfig + Trainer: PPO on the batched engine for any learner architecture (IPPO by
+default) — rollouts, GAE, PPO updates, a metric stream."""
 from __future__ import annotations
 
 import math
@@ -12,10 +13,17 @@ import torch
 
 from warehouse.engine import Engine, WorldConfig
 from warehouse.layouts import get_layout
+from warehouse.tasks import TASKS
 
 from . import ppo
 from .checkpoint import load_checkpoint, save_checkpoint
-from .networks import ARCHS, clip_grad_norm_per_robot, log_prob_and_entropy, make_network, sample_actions
+from .networks import ARCHS, check_arch, clip_grad_norm_per_robot, log_prob_and_entropy, make_network, sample_actions
+
+# Named settings: ours (the TrainConfig defaults) and the paper's (Yi et al.'s PPO settings).
+PRESETS = {
+    "default": {},
+    "paper": {"lr": 1.5e-4, "gamma": 0.995, "target_kl": 0.0325, "entropy_coef": 1e-4},
+}
 
 
 @dataclass
@@ -24,11 +32,12 @@ class TrainConfig:
 
     n_robots: int = 4  # robots in each warehouse
     robot_counts: tuple[int, ...] | None = None  # shared arch only: train on worlds of these robot counts at once
-    layout: str = "classic"  # map: classic, wide, or random[-HxW][-sSEED]
-    task: str = "delivery"  # task rules of the world
-    max_steps: int = 100  # steps per episode (a time limit, bootstrapped)
+    layout: str = "classic"  # map: classic, wide, random[-HxW][-sSEED]; cleaning: paper12, clean[-HxW][-sSEED]
+    task: str = "delivery"  # task rules of the world: delivery or cleaning
+    max_steps: int | None = 100  # steps per episode (a time limit, bootstrapped); None: none (cleaning)
+    map_pool: int = 0  # cleaning: each episode on one of this many random maps shaped like the layout
     solver_features: bool = False  # append the 4 BFS "this move gets closer" bits to observations
-    arch: str = "independent"  # independent (one network per robot) or shared (one for all)
+    arch: str = "independent"  # independent, shared (one for all), team-obs (sees the others), central (joint)
     n_envs: int = 64  # warehouses stepped together
     rollout_steps: int = 100  # steps per env between updates
     epochs: int = 4  # passes over each rollout
@@ -51,7 +60,11 @@ class TrainConfig:
     def validate(self) -> "TrainConfig":
         """Raise ValueError naming the first field that is out of range."""
         _check_int(self, "n_robots", 1, 1000)
-        _check_int(self, "max_steps", 1, 100_000)
+        if self.task not in TASKS:
+            raise ValueError(f"task must be one of {', '.join(TASKS)}, got {self.task!r}")
+        if self.max_steps is not None or self.task == "delivery":
+            _check_int(self, "max_steps", 1, 100_000)
+        _check_int(self, "map_pool", 0, 100_000)
         _check_int(self, "n_envs", 1, 4096)
         _check_int(self, "rollout_steps", 1, 10_000)
         _check_int(self, "epochs", 1, 100)
@@ -63,6 +76,7 @@ class TrainConfig:
             _check_float(self, "target_kl", 0.0, 10.0, low_open=True)
         if self.arch not in ARCHS:
             raise ValueError(f"arch must be one of {', '.join(ARCHS)}, got {self.arch!r}")
+        check_arch(self.arch, self.n_robots)
         if self.total_timesteps is not None:
             _check_int(self, "total_timesteps", 1, 10**10)
         if self.time_budget_s is not None:
@@ -84,6 +98,13 @@ class TrainConfig:
             raise ValueError(f"n_envs ({self.n_envs}) must be at least the number of robot_counts ({len(counts)})")
         for n in counts:
             get_layout(self.layout).check_robot_count(int(n))
+
+    @classmethod
+    def preset(cls, name: str, **overrides) -> "TrainConfig":
+        """A config with the named preset's settings (see PRESETS), then `overrides` on top."""
+        if name not in PRESETS:
+            raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}")
+        return cls(**{**PRESETS[name], **overrides})
 
     def world_robot_counts(self) -> list[int]:
         """The robot count of each world trained on (one world unless robot_counts is set)."""
@@ -110,14 +131,15 @@ class TrainingDiverged(RuntimeError):
 
 class Rollout:
     """One world (an engine of E envs x N robots), its current observation, and preallocated
-    (steps, envs, robots, ...) storage of its rollout."""
+    storage of its rollout: observations (steps, envs, robots, D), and the rest (steps, envs,
+    learners): a learner is a robot, except for the central model, one learner for the team."""
 
-    def __init__(self, engine: Engine, steps: int):
+    def __init__(self, engine: Engine, steps: int, learners: int):
         self.engine = engine
         self.current_obs = torch.from_numpy(engine.observe())
         envs, robots, obs_size = engine.n_envs, engine.n_robots, engine.obs_size
-        shape = (steps, envs, robots)
-        self.obs = torch.zeros(*shape, obs_size)
+        self.obs = torch.zeros(steps, envs, robots, obs_size)
+        shape = (steps, envs, learners)
         self.actions = torch.zeros(shape, dtype=torch.long)
         self.logp = torch.zeros(shape)
         self.values = torch.zeros(shape)
@@ -128,7 +150,7 @@ class Rollout:
 
 
 class Trainer:
-    """Independent (or shared) PPO for every robot of a batched warehouse engine.
+    """PPO for the robots of a batched warehouse engine: independent (IPPO), shared, team-obs or central.
 
     Iterate `run()` for one metrics record per update; `stop()` ends the run between updates.
     """
@@ -136,11 +158,13 @@ class Trainer:
     def __init__(self, config: TrainConfig | None = None):
         self.config = cfg = (config or TrainConfig()).validate()
         torch.set_num_threads(cfg.torch_threads or min(2, os.cpu_count() or 1))
-        self.rollouts = [Rollout(engine, cfg.rollout_steps) for engine in _make_engines(cfg)]
+        engines = _make_engines(cfg)
         self.generator = torch.Generator().manual_seed(cfg.seed)
         with torch.random.fork_rng():  # seeded init without touching the caller's global RNG
             torch.manual_seed(cfg.seed)
-            self.model = make_network(cfg.arch, cfg.n_robots, self.engine.obs_size)
+            self.model = make_network(cfg.arch, cfg.n_robots, engines[0].obs_size)
+        learners = (lambda engine: engine.n_robots) if self.model.per_robot else (lambda engine: 1)
+        self.rollouts = [Rollout(engine, cfg.rollout_steps, learners(engine)) for engine in engines]
         if cfg.init_checkpoint:
             self._load_initial_weights(cfg.init_checkpoint)
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.lr, eps=1e-5)
@@ -216,7 +240,7 @@ class Trainer:
         count = len(finished["deliveries"])
         mean = (lambda key: float(finished[key].mean())) if count else (lambda key: None)
         return {"episodes": count, "team_reward": mean("team_reward"), "deliveries": mean("deliveries"),
-                "collisions": mean("collisions")}
+                "cleaned": mean("cleaned"), "collisions": mean("collisions"), "episode_length": mean("length")}
 
     # ----- rollout -----
     def collect_rollout(self) -> None:
@@ -226,7 +250,7 @@ class Trainer:
 
     @torch.inference_mode()
     def _collect(self, buf: Rollout) -> None:
-        engine = buf.engine
+        engine, model = buf.engine, self.model
         for t in range(self.config.rollout_steps):
             buf.obs[t] = buf.current_obs
             logits, values = self.model(buf.current_obs)
@@ -235,8 +259,8 @@ class Trainer:
                                        "try a smaller learning rate")
             actions, logp = sample_actions(logits, generator=self.generator)
             buf.actions[t], buf.logp[t], buf.values[t] = actions, logp, values
-            result = engine.step(actions.numpy())
-            buf.rewards[t] = torch.from_numpy(result.rewards)
+            result = engine.step(model.robot_actions(actions).numpy())
+            buf.rewards[t] = model.learner_rewards(torch.from_numpy(result.rewards))
             buf.terminated[t, :, 0] = torch.from_numpy(result.terminated)
             ended = result.terminated | result.truncated
             buf.ended[t, :, 0] = torch.from_numpy(ended)
@@ -290,7 +314,8 @@ class Trainer:
         """One gradient step on a minibatch (samples x robots); returns its loss terms."""
         cfg = self.config
         # each independent learner normalises its own advantages; a shared one pools all robots
-        dims = 0 if cfg.arch == "independent" else None
+        independent = self.model.independent_learners
+        dims = 0 if independent else None
         advantages = (advantages - advantages.mean(dims, keepdim=dims is not None)) / (
             advantages.std(dims, keepdim=dims is not None) + 1e-8)
         logits, values = self.model(obs)
@@ -298,7 +323,7 @@ class Trainer:
         terms = ppo.ppo_loss(new_logp, old_logp, advantages, values, returns, entropy,
                              cfg.clip, cfg.value_coef, cfg.entropy_coef)
         # the mean over robots x samples, times N, is the sum of each robot's own PPO loss
-        loss = terms.total * (cfg.n_robots if cfg.arch == "independent" else 1)
+        loss = terms.total * (cfg.n_robots if independent else 1)
         if not torch.isfinite(loss):
             raise TrainingDiverged(f"non-finite loss ({loss.item()}) at update {self.updates + 1}; "
                                    "try a smaller learning rate")
@@ -328,7 +353,8 @@ def _make_engines(cfg: TrainConfig) -> list[Engine]:
     counts = cfg.world_robot_counts()
     envs = [cfg.n_envs // len(counts) + (i < cfg.n_envs % len(counts)) for i in range(len(counts))]
     return [Engine(WorldConfig(n_robots=n, layout=cfg.layout, max_steps=cfg.max_steps, task=cfg.task,
-                               solver_features=cfg.solver_features), n_envs=e, seed=cfg.seed + 7919 * i)
+                               solver_features=cfg.solver_features, map_pool=cfg.map_pool),
+                   n_envs=e, seed=cfg.seed + 7919 * i)
             for i, (n, e) in enumerate(zip(counts, envs))]
 
 

@@ -1,0 +1,300 @@
+"""The paper's experiments (Yi et al., "Reducing Time Steps Needed of Multi-Agent Reinforcement
+Methods in a Dynamic Navigation Environment") on our engine, with the cleaning task.
+
+    python -m benchmarks.paper architectures     # Figure 8: four learner architectures on paper12
+    python -m benchmarks.paper solver-features   # Figure 9: the same with and without solver features
+    python -m benchmarks.paper scaling           # Figures 10-11: random 12x12 vs 20x20 maps
+    python -m benchmarks.paper all
+
+Each writes a CSV of its curves and a PNG under --out (default results/paper) and prints a
+table. Every training run is also kept as its own CSV under --out/runs, so experiments that share
+runs (solver-features reuses architectures' runs without solver features) train them once; pass
+--fresh to retrain. --quick runs a small budget (a few minutes in all) to see it work.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from agents.evaluate import run_episodes
+from agents.networks import ARCHS
+from agents.policies import make_policy
+from agents.trainer import PRESETS, TrainConfig, Trainer
+from warehouse.engine import WorldConfig
+
+CURVE_FIELDS = ("timesteps", "team_reward", "episode_length", "episodes")
+FULL = {"timesteps": 500_000, "scaling_timesteps": 1_000_000, "seeds": (0, 1, 2)}
+QUICK = {"timesteps": 60_000, "scaling_timesteps": 100_000, "seeds": (0,)}
+SCALING_WORLDS = (("12x12", "clean-12x12"), ("20x20", "clean-20x20"))  # label, layout (a random map pool)
+MAP_POOL = 256  # random maps per pool: enough that no single map can be memorised
+SOLVER_EPISODES = 200
+SMOOTH_UPDATES = 5  # curves are a running mean over this many updates, as noisy as PPO is
+
+
+@dataclass(frozen=True)
+class Run:
+    """One training run of the cleaning task: what is trained, on which maps, for how long."""
+
+    arch: str
+    solver_features: bool
+    layout: str = "paper12"
+    map_pool: int = 0
+    robots: int = 2
+    seed: int = 0
+    timesteps: int = FULL["timesteps"]
+    preset: str = "default"
+
+    @property
+    def key(self) -> str:
+        """A file name that names every setting of the run."""
+        return (f"{self.arch}-sf{int(self.solver_features)}-{self.layout}-pool{self.map_pool}-r{self.robots}"
+                f"-s{self.seed}-t{self.timesteps}-{self.preset}")
+
+    def config(self, threads: int | None) -> TrainConfig:
+        """The TrainConfig of this run."""
+        return TrainConfig.preset(self.preset, task="cleaning", layout=self.layout, map_pool=self.map_pool,
+                                  max_steps=None, n_robots=self.robots, arch=self.arch,
+                                  solver_features=self.solver_features, seed=self.seed,
+                                  total_timesteps=self.timesteps, torch_threads=threads)
+
+
+def train_curve(run: Run, runs_dir: Path, fresh: bool = False, threads: int | None = None) -> list[dict]:
+    """The run's learning curve (one row per update; NaN where no episode ended), trained now or read back."""
+    path = runs_dir / f"{run.key}.csv"
+    if path.exists() and not fresh:
+        with open(path, newline="") as handle:
+            return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(handle)]
+    trainer, rows, start = Trainer(run.config(threads)), [], time.perf_counter()
+    for record in trainer.run():
+        rows.append({k: float("nan") if record[k] is None else float(record[k]) for k in CURVE_FIELDS})
+    log(f"  trained {run.key} in {time.perf_counter() - start:.0f} s")
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    _write_csv(path, rows, CURVE_FIELDS)
+    return rows
+
+
+def solver_average(layout: str, map_pool: int, robots: int, episodes: int = SOLVER_EPISODES) -> dict:
+    """Mean episode reward and length of the paper's solver (bfs) on these maps."""
+    config = WorldConfig(n_robots=robots, layout=layout, max_steps=None, task="cleaning", map_pool=map_pool)
+    stats = run_episodes(make_policy("bfs", seed=0), config, episodes, seed=12345)
+    return {"team_reward": float(stats["team_reward"].mean()), "episode_length": float(stats["length"].mean())}
+
+
+def mean_curve(curves: list[list[dict]], key: str) -> tuple[np.ndarray, np.ndarray]:
+    """Timesteps and the seeds' mean of `key`, each point the mean of the (up to) SMOOTH_UPDATES
+    updates ending there that saw episodes end. Runs of one config update at the same
+    timesteps, so they align row by row; points before any episode ended are dropped."""
+    n = min(len(c) for c in curves)
+    steps = np.array([row["timesteps"] for row in curves[0][:n]]) if n else np.zeros(0)
+    values = np.array([[row[key] for row in c[:n]] for c in curves]).reshape(len(curves), n)
+    seen = ~np.isnan(values)
+    totals = np.cumsum(np.where(seen, values, 0.0), axis=1).sum(axis=0)
+    counts = np.cumsum(seen, axis=1).sum(axis=0)
+    lag = lambda x: np.concatenate([np.zeros(SMOOTH_UPDATES), x])[:n]  # noqa: E731  (the sum SMOOTH_UPDATES back)
+    window_sum, window_count = totals - lag(totals), counts - lag(counts)
+    keep = window_count > 0
+    return steps[keep], window_sum[keep] / window_count[keep]
+
+
+def first_reach(steps: np.ndarray, values: np.ndarray, level: float, above: bool = True) -> int | None:
+    """Timesteps at which the curve first reaches `level` (from below, or from above if not `above`)."""
+    hit = values >= level if above else values <= level
+    return int(steps[np.argmax(hit)]) if hit.any() else None
+
+
+# ----- the experiments -----
+def architectures(args, solver_features: bool = False) -> dict:
+    """Figure 8 (Figure 9 with solver features): reward per episode vs timesteps for each architecture."""
+    solver = solver_average("paper12", 0, args.robots)
+    table, rows, curves = [], [], {}
+    for arch in args.archs:
+        runs = [Run(arch, solver_features, robots=args.robots, seed=s, timesteps=args.timesteps, preset=args.preset)
+                for s in args.seeds]
+        per_seed = [train_curve(run, args.runs_dir, args.fresh, args.threads) for run in runs]
+        rows += [{"arch": arch, "solver_features": solver_features, "seed": run.seed, **row}
+                 for run, curve in zip(runs, per_seed) for row in curve]
+        steps, reward = curves[arch] = mean_curve(per_seed, "team_reward")
+        table.append({"arch": arch, "final_reward": _tail_mean(reward), "timesteps_to_solver":
+                      first_reach(steps, reward, solver["team_reward"])})
+    return {"solver": solver, "table": table, "rows": rows, "curves": curves}
+
+
+def run_architectures(args) -> dict:
+    """Experiment 1: write architectures.csv/png and print the table."""
+    result = architectures(args, solver_features=False)
+    _write_csv(args.out / "architectures.csv", result["rows"], ("arch", "solver_features", "seed") + CURVE_FIELDS)
+    _plot(args.out / "architectures.png", {a: c for a, c in result["curves"].items()}, result["solver"]["team_reward"],
+          f"Architectures on paper12, {args.robots} robots (no solver features)", "reward per episode")
+    _print_table("architectures (reward per episode; solver %.1f)" % result["solver"]["team_reward"], result["table"])
+    return {"solver": result["solver"], "table": result["table"]}
+
+
+def run_solver_features(args) -> dict:
+    """Experiment 2: each architecture with and without solver features; timesteps to the solver."""
+    off, on = architectures(args, solver_features=False), architectures(args, solver_features=True)
+    table = [{"arch": a["arch"], "timesteps_to_solver_without": a["timesteps_to_solver"],
+              "timesteps_to_solver_with": b["timesteps_to_solver"], "final_reward_without": a["final_reward"],
+              "final_reward_with": b["final_reward"]} for a, b in zip(off["table"], on["table"])]
+    _write_csv(args.out / "solver_features.csv", off["rows"] + on["rows"],
+               ("arch", "solver_features", "seed") + CURVE_FIELDS)
+    curves = {**{f"{a}": c for a, c in off["curves"].items()}, **{f"{a} + SF": c for a, c in on["curves"].items()}}
+    _plot(args.out / "solver_features.png", curves, off["solver"]["team_reward"],
+          f"Solver features on paper12, {args.robots} robots", "reward per episode")
+    _print_table("solver features (timesteps to the solver's reward %.1f)" % off["solver"]["team_reward"], table)
+    return {"solver": off["solver"], "table": table}
+
+
+def run_scaling(args) -> dict:
+    """Experiment 3: `--scaling-arch` with solver features on random 12x12 and 20x20 map pools."""
+    rows, table, gaps = [], [], {"team_reward": {}, "episode_length": {}}
+    for label, layout in SCALING_WORLDS:
+        solver = solver_average(layout, MAP_POOL, args.robots)
+        runs = [Run(args.scaling_arch, True, layout, MAP_POOL, args.robots, s, args.scaling_timesteps, args.preset)
+                for s in args.seeds]
+        per_seed = [train_curve(run, args.runs_dir, args.fresh, args.threads) for run in runs]
+        for key in gaps:
+            steps, values = mean_curve(per_seed, key)
+            gaps[key][label] = (steps, values - solver[key])
+        rows += [{"world": label, "seed": run.seed, "solver_reward": solver["team_reward"],
+                  "solver_length": solver["episode_length"], **row} for run, curve in zip(runs, per_seed) for row in curve]
+        steps, reward_gap = gaps["team_reward"][label]
+        table.append({"world": label, "solver_reward": solver["team_reward"], "solver_length": solver["episode_length"],
+                      "final_reward_gap": _tail_mean(reward_gap),
+                      "final_length_gap": _tail_mean(gaps["episode_length"][label][1]),
+                      "timesteps_to_break_even": first_reach(steps, reward_gap, 0.0)})
+    small, large = (row["timesteps_to_break_even"] for row in table)
+    ratio = large / small if small and large else None
+    _write_csv(args.out / "scaling.csv", rows, ("world", "seed", "solver_reward", "solver_length") + CURVE_FIELDS)
+    _plot(args.out / "scaling_reward.png", gaps["team_reward"], 0.0,
+          f"{args.scaling_arch} + solver features: reward minus solver's", "reward - solver reward")
+    _plot(args.out / "scaling_length.png", gaps["episode_length"], 0.0,
+          f"{args.scaling_arch} + solver features: episode length minus solver's", "length - solver length")
+    _print_table(f"scaling ({args.scaling_arch}, solver features; break-even ratio 20x20/12x12: "
+                 f"{'n/a' if ratio is None else f'{ratio:.2f}'})", table)
+    return {"table": table, "break_even_ratio_20_over_12": ratio}
+
+
+EXPERIMENTS = {"architectures": run_architectures, "solver-features": run_solver_features, "scaling": run_scaling}
+
+
+# ----- output -----
+def log(text: str) -> None:
+    """Progress on stderr, so --json output stays one object on stdout."""
+    print(text, file=sys.stderr, flush=True)
+
+
+def _tail_mean(values: np.ndarray) -> float | None:
+    """Mean of the last fifth of a curve: where it ended, less noisily than its last point."""
+    return float(values[-max(1, len(values) // 5):].mean()) if len(values) else None
+
+
+def _write_csv(path: Path, rows: list[dict], fields: tuple) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=fields, extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def _plot(path: Path, curves: dict, level: float, title: str, ylabel: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.2), dpi=110)
+    colours = {}  # an architecture keeps its colour with and without solver features (dashed)
+    for label, (steps, values) in curves.items():
+        base = label.removesuffix(" + SF")
+        colours.setdefault(base, f"C{len(colours)}")
+        ax.plot(steps, values, label=label, color=colours[base], linestyle="--" if label != base else "-")
+    ax.axhline(level, color="black", linewidth=1, linestyle=":", label="solver (bfs)" if level else "solver level")
+    ax.set(title=title, xlabel="timesteps (env steps)", ylabel=ylabel)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def _print_table(title: str, rows: list[dict]) -> None:
+    log(f"\n{title}")
+    if not rows:
+        return
+    keys = list(rows[0])
+    cell = lambda v: "-" if v is None else (f"{v:,.1f}" if isinstance(v, float) else f"{v:,}" if isinstance(v, int) else str(v))  # noqa: E731
+    widths = [max(len(k), *(len(cell(r[k])) for r in rows)) for k in keys]
+    log("  ".join(k.ljust(w) for k, w in zip(keys, widths)))
+    for r in rows:
+        log("  ".join(cell(r[k]).ljust(w) for k, w in zip(keys, widths)))
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command-line flags of `python -m benchmarks.paper`."""
+    p = argparse.ArgumentParser(prog="python -m benchmarks.paper", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("experiment", choices=[*EXPERIMENTS, "all"])
+    p.add_argument("--quick", action="store_true", help="small budgets and one seed: minutes, to see it work")
+    p.add_argument("--timesteps", type=_positive_int, help=f"per run of experiments 1-2 (default {FULL['timesteps']:,})")
+    p.add_argument("--scaling-timesteps", type=_positive_int,
+                   help=f"per run of experiment 3 (default {FULL['scaling_timesteps']:,})")
+    p.add_argument("--seeds", type=int, nargs="+", help="training seeds (default 0 1 2; --quick: 0)")
+    p.add_argument("--archs", nargs="+", choices=ARCHS, default=list(ARCHS), help="architectures of experiments 1-2")
+    p.add_argument("--scaling-arch", choices=("shared", "independent"), default="shared")
+    p.add_argument("--robots", type=_positive_int, default=2)
+    p.add_argument("--preset", choices=sorted(PRESETS), default="default", help="training settings: ours or the paper's")
+    p.add_argument("--threads", type=_positive_int, default=None, help="torch threads per run")
+    p.add_argument("--out", type=Path, default=Path("results/paper"))
+    p.add_argument("--fresh", action="store_true", help="retrain runs even if their CSV exists")
+    p.add_argument("--json", action="store_true", help="print one JSON object of the tables")
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    budget = QUICK if args.quick else FULL
+    args.timesteps = args.timesteps or budget["timesteps"]
+    args.scaling_timesteps = args.scaling_timesteps or budget["scaling_timesteps"]
+    args.seeds = tuple(args.seeds) if args.seeds else budget["seeds"]
+    args.runs_dir = args.out / "runs"
+    names = list(EXPERIMENTS) if args.experiment == "all" else [args.experiment]
+    settings = {"robots": args.robots, "preset": args.preset, "seeds": list(args.seeds), "timesteps": args.timesteps,
+                "scaling_timesteps": args.scaling_timesteps, "cpus": os.cpu_count(),
+                "load_average": round(os.getloadavg()[0], 2)}
+    log(f"settings: {settings}")
+    try:
+        results = {name: EXPERIMENTS[name](args) for name in names}
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps({"settings": settings, **results}, default=_plain))
+    log(f"results in {args.out}/")
+    return 0
+
+
+def _plain(value):
+    return value.item() if isinstance(value, np.generic) else asdict(value) if hasattr(value, "__dataclass_fields__") else str(value)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
