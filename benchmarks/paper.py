@@ -113,7 +113,7 @@ def first_reach(steps: np.ndarray, values: np.ndarray, level: float, above: bool
 # ----- the experiments -----
 def architectures(args, solver_features: bool = False) -> dict:
     """Figure 8 (Figure 9 with solver features): reward per episode vs timesteps for each architecture."""
-    solver = solver_average("paper12", 0, args.robots)
+    solver = solver_average("paper12", 0, args.robots, args.solver_episodes)
     table, rows, curves = [], [], {}
     for arch in args.archs:
         runs = [Run(arch, solver_features, robots=args.robots, seed=s, timesteps=args.timesteps, preset=args.preset)
@@ -156,7 +156,7 @@ def run_scaling(args) -> dict:
     """Experiment 3: `--scaling-arch` with solver features on random 12x12 and 20x20 map pools."""
     rows, table, gaps = [], [], {"team_reward": {}, "episode_length": {}}
     for label, layout in SCALING_WORLDS:
-        solver = solver_average(layout, MAP_POOL, args.robots)
+        solver = solver_average(layout, MAP_POOL, args.robots, args.solver_episodes)
         runs = [Run(args.scaling_arch, True, layout, MAP_POOL, args.robots, s, args.scaling_timesteps, args.preset)
                 for s in args.seeds]
         per_seed = [train_curve(run, args.runs_dir, args.fresh, args.threads) for run in runs]
@@ -262,6 +262,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scaling-arch", choices=("shared", "independent"), default="shared")
     p.add_argument("--robots", type=_positive_int, default=2)
     p.add_argument("--preset", choices=sorted(PRESETS), default="default", help="training settings: ours or the paper's")
+    p.add_argument("--solver-episodes", type=_positive_int, default=SOLVER_EPISODES,
+                   help="episodes the solver's average is taken over")
     p.add_argument("--threads", type=_positive_int, default=None, help="torch threads per run")
     p.add_argument("--out", type=Path, default=Path("results/paper"))
     p.add_argument("--fresh", action="store_true", help="retrain runs even if their CSV exists")

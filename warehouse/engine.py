@@ -180,13 +180,15 @@ class Engine:
         return np.stack(np.divmod(self.goal_cells, self.layout.width), axis=-1)
 
     def set_positions(self, positions) -> None:
-        """Place robots at (E, N, 2) (row, col); rejects overlaps, shelves and cells off the grid."""
+        """Place robots at (E, N, 2) (row, col); rejects overlaps, shelves and cells off the grid.
+        In the cleaning task goals follow (each robot's nearest dirty tile from where it now is)."""
         cells = self._cells_from_rowcol(positions, "positions")
         overlap = [e for e in range(self.n_envs) if len(np.unique(cells[e])) < self.n_robots]
         if overlap:  # checked before anything changes: a refused placement leaves the world as it was
             raise ValueError(f"positions: two robots share a cell in env {overlap[0]}")
         self.cells = cells
         self.last_collided[:] = self.last_bumped[:] = self.last_delivered[:] = self.last_cleaned[:] = False
+        self.goal_cells = self.task.retarget(cells, self.goal_cells, self._map_base)
 
     def set_goals(self, goals, carrying=None) -> None:
         """Give robots goal cells (E, N, 2) and, optionally, whether each carries its package."""

@@ -60,6 +60,8 @@ class DeliveryTask:
         if not len(layout.pickup_cells) or not len(layout.drop_cells):
             raise ValueError(f"layout {layout.name!r} has no pickup and drop cells: a delivery map needs both "
                              "(for a cleaning map use task='cleaning')")
+        if pool.random:  # pool maps have no pickup or drop cells, and shelves where the template has none
+            raise ValueError("map_pool draws random cleaning maps: use it with task='cleaning', not 'delivery'")
         self.rewards = rewards
         # float32 scalars, so reward arithmetic stays float32 without casts
         self._step, self._collision = np.float32(rewards.step), np.float32(rewards.collision)
@@ -73,6 +75,11 @@ class DeliveryTask:
         shape = cells.shape
         goals = self.layout.pickup_cells[rng.integers(len(self.layout.pickup_cells), size=shape)]
         return goals, np.zeros(shape, dtype=bool)
+
+    @staticmethod
+    def retarget(cells: np.ndarray, goals: np.ndarray, map_base=0) -> np.ndarray:
+        """Goals after robots were placed by hand: a package stays where it was."""
+        return goals
 
     def status(self, carrying: np.ndarray, envs=None) -> np.ndarray:
         """Observation slot 4: whether each robot carries its package."""
@@ -174,6 +181,10 @@ class CleaningTask:
         terminated = self.cleaned >= self.n_tiles
         none = np.zeros_like(cleaned)
         return reward, TaskEvents(none, none, cleaned, terminated, (self.lives <= 0) & ~terminated)
+
+    def retarget(self, cells: np.ndarray, goals: np.ndarray, map_base=0) -> np.ndarray:
+        """Goals after robots were placed by hand: each robot's nearest dirty tile from its new cell."""
+        return self._nearest(cells, map_base, self.dirty, self.tile_cells)[0]
 
     def _nearest(self, cells, map_base, dirty, tile_cells, dist=None) -> tuple[np.ndarray, np.ndarray]:
         """Goal cell (a robot's own cell once all is clean) and BFS distance of each robot's nearest dirty tile."""

@@ -1,0 +1,74 @@
+"""benchmarks.paper: each experiment command, at a tiny budget, writes a CSV with rows, a PNG and a table."""
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from benchmarks import paper
+
+TINY = ["--timesteps", "19200", "--scaling-timesteps", "19200", "--seeds", "0", "--solver-episodes", "16",
+        "--threads", "1"]
+
+
+def read_rows(path):
+    with open(path, newline="") as handle:
+        return list(csv.DictReader(handle))
+
+
+@pytest.fixture(scope="module")
+def results(tmp_path_factory):
+    """Every experiment run once into one folder (solver-features reuses architectures' runs)."""
+    out = tmp_path_factory.mktemp("paper")
+    summaries = {}
+    for experiment in ("architectures", "solver-features", "scaling"):
+        code = paper.main([experiment, *TINY, "--out", str(out), "--json"])
+        assert code == 0
+        summaries[experiment] = out
+    return out
+
+
+@pytest.mark.parametrize("csv_name, pngs, key, values", [
+    ("architectures.csv", ["architectures.png"], "arch", {"independent", "shared", "team-obs", "central"}),
+    ("solver_features.csv", ["solver_features.png"], "solver_features", {"False", "True"}),
+    ("scaling.csv", ["scaling_reward.png", "scaling_length.png"], "world", {"12x12", "20x20"}),
+])
+def test_each_experiment_writes_its_curves_and_plots(results, csv_name, pngs, key, values):
+    rows = read_rows(results / csv_name)
+    assert rows and {row[key] for row in rows} == values
+    assert all(float(row["timesteps"]) > 0 for row in rows)
+    assert any(np.isfinite(float(row["team_reward"])) for row in rows)  # some episodes ended within the budget
+    for png in pngs:
+        assert (results / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_runs_are_cached_and_reused(results, capsys):
+    runs = sorted(p.name for p in (results / "runs").glob("*.csv"))
+    # 4 architectures x with/without solver features, plus 2 scaling worlds: solver-features trained only 4 more
+    assert len(runs) == 10
+    assert paper.main(["architectures", *TINY, "--out", str(results), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert "trained" not in capsys.readouterr().err  # nothing retrained
+    assert {row["arch"] for row in out["architectures"]["table"]} == {"independent", "shared", "team-obs", "central"}
+    assert out["architectures"]["solver"]["team_reward"] > 0
+
+
+def test_first_reach_and_mean_curve():
+    steps = np.array([10, 20, 30, 40])
+    assert paper.first_reach(steps, np.array([1.0, 3.0, 2.0, 5.0]), 2.5) == 20
+    assert paper.first_reach(steps, np.array([1.0, 1.0, 1.0, 1.0]), 2.5) is None
+    nan = float("nan")
+    curves = [[{"timesteps": t, "r": v} for t, v in zip(steps, values)] for values in ([nan, 2, 4, 6], [nan, 4, nan, 8])]
+    got_steps, got = paper.mean_curve(curves, "r")
+    assert got_steps.tolist() == [20, 30, 40]  # the first update, with no episode in either seed, is dropped
+    window = paper.SMOOTH_UPDATES
+    assert window >= 3
+    np.testing.assert_allclose(got, [(2 + 4) / 2, (2 + 4 + 4) / 3, (2 + 4 + 4 + 6 + 8) / 5])
+
+
+def test_bad_flags_are_refused(capsys):
+    with pytest.raises(SystemExit):
+        paper.main(["architectures", "--timesteps", "0"])
+    assert "positive integer" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        paper.main(["figure-12"])
