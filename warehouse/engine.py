@@ -13,6 +13,7 @@ from .paths import N_ACTIONS
 from .tasks import TASKS, CleaningRewards, Rewards, make_task
 
 _N_ACTIONS_U64 = np.uint64(N_ACTIONS)
+MAX_ENV_CELLS = 2**24  # envs x cells of one engine: ~440 MB of resolver scratch at most
 STAT_NAMES = ("deliveries", "cleaned", "collisions", "bumps", "team_reward", "length")
 
 
@@ -338,9 +339,9 @@ def _check_config(config: WorldConfig, n_envs, layout: Layout) -> None:
             continue
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
             raise ValueError(f"{name} must be a positive integer, got {value!r}")
-    for name, value in (("n_envs", n_envs), ("n_robots", config.n_robots)):
-        if value > 100_000:
-            raise ValueError(f"{name} must be at most 100000, got {value!r}")
+    if n_envs * layout.n_cells > MAX_ENV_CELLS:  # the move resolver keeps ~26 bytes per env x cell
+        raise ValueError(f"n_envs must be at most {MAX_ENV_CELLS // layout.n_cells:,} on a {layout.height}x{layout.width} "
+                         f"map (memory), got {n_envs:,}")
     if not isinstance(config.solver_features, (bool, np.bool_)):
         raise ValueError(f"solver_features must be True or False, got {config.solver_features!r}")
     layout.check_robot_count(int(config.n_robots))
