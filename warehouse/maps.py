@@ -11,6 +11,7 @@ import numpy as np
 from .layouts import SHELF, Layout, cleaning_map
 from .paths import N_ACTIONS, distances_from, move_table
 
+MAX_POOL_BYTES = 512 * 2**20  # the stacked tables of one pool
 FAR = np.iinfo(np.int16).max  # the distance to a tile that cannot be reached (never, in our maps)
 
 
@@ -24,6 +25,10 @@ class MapPool:
         if size and not len(template.dirty_cells):
             raise ValueError("map_pool draws random cleaning maps: it needs a cleaning layout "
                              "(with dirty tiles, e.g. 'paper12' or 'clean-20x20')")
+        per_map = template.n_cells * (len(template.dirty_cells) * 2 + N_ACTIONS * 9 + 1)  # bytes of tables
+        if size * per_map > MAX_POOL_BYTES:
+            raise ValueError(f"map_pool must be at most {MAX_POOL_BYTES // per_map:,} for {template.height}x"
+                             f"{template.width} maps with {len(template.dirty_cells)} dirty tiles (memory), got {size:,}")
         self.template = template
         self.size = max(1, int(size))
         self.random = bool(size)
