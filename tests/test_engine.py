@@ -270,3 +270,27 @@ def test_without_auto_reset_an_ended_env_keeps_its_final_state():
     assert np.array_equal(result.obs, engine.observe())  # not a fresh episode
     assert (engine.t == 3).all() and engine.pop_finished()["length"].size == 0
     assert (engine.reset()[:, :, 0:2] != result.obs[:, :, 0:2]).any()
+
+
+@pytest.mark.parametrize("make, message", [
+    (lambda: Engine(WorldConfig(), n_envs=10**6), r"n_envs must be at most 116,508 on a 12x12 map"),
+    (lambda: Engine(WorldConfig(), n_envs=2.5), "n_envs must be a positive integer"),
+    (lambda: Engine(WorldConfig(), seed=-1), "seed must be None or a non-negative integer, got -1"),
+    (lambda: Engine(WorldConfig(), seed="7"), "seed must be None or a non-negative integer, got '7'"),
+    (lambda: Engine(WorldConfig()).reset(seed=1.5), "seed must be None or a non-negative integer"),
+    (lambda: Engine(WorldConfig(solver_features="yes")), "solver_features must be True or False"),
+    (lambda: Engine(WorldConfig(n_robots=True)), "n_robots must be a positive integer"),
+    (lambda: Engine(WorldConfig(max_steps=None)), "max_steps must be a positive integer for the delivery task"),
+    (lambda: Engine(WorldConfig(layout=None)), "layout must be a preset name or a Layout"),
+])
+def test_bad_engine_arguments_name_the_field(make, message):
+    with pytest.raises(ValueError, match=message):
+        make()
+
+
+def test_a_refused_reset_seed_leaves_the_world_as_it_was():
+    engine = Engine(WorldConfig(), n_envs=2, seed=3)
+    before = engine.cells.copy()
+    with pytest.raises(ValueError):
+        engine.reset(seed=-5)
+    assert np.array_equal(engine.cells, before)

@@ -120,7 +120,7 @@ class Engine:
         _check_config(config, n_envs, self.layout)
         self.n_envs, self.n_robots = int(n_envs), int(config.n_robots)
         self.n_cells = self.layout.n_cells
-        self.rng = np.random.default_rng(seed)
+        self.rng = np.random.default_rng(_checked_seed(seed))
         # every env's map, stacked: flat by (map * cells + cell) * N_ACTIONS + action, where the
         # move leads and whether it bumps (a move that stays put), so both come from one index
         self.maps = MapPool(self.layout, config.map_pool, seed=None if seed is None else [int(seed), 1])
@@ -219,7 +219,7 @@ class Engine:
     def reset(self, seed: int | None = None) -> np.ndarray:
         """Start a new episode in every env (reseeding first if a seed is given); return obs."""
         if seed is not None:
-            self.rng = np.random.default_rng(seed)
+            self.rng = np.random.default_rng(_checked_seed(seed))
         self._finished.clear()
         self._reset_envs(np.ones(self.n_envs, dtype=bool))
         return self.observe()
@@ -327,6 +327,13 @@ class Engine:
                for name in STAT_NAMES}
         self._finished.clear()
         return out
+
+
+def _checked_seed(seed):
+    """`seed` if it is None or a non-negative integer; else a ValueError naming it."""
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
+        raise ValueError(f"seed must be None or a non-negative integer, got {seed!r}")
+    return seed
 
 
 def _check_config(config: WorldConfig, n_envs, layout: Layout) -> None:
