@@ -14,6 +14,7 @@ from .trainer import PRESETS, TrainConfig, Trainer, TrainingDiverged
 CSV_FIELDS = ("update", "timesteps", "wall_time", "agent_steps_per_s", "episodes", "team_reward", "deliveries",
               "cleaned", "collisions", "episode_length", "actor_loss", "critic_loss", "entropy", "approx_kl",
               "clip_fraction", "explained_variance", "epochs_run")
+TASK_DEFAULT = "task default"  # --max-steps left unset: the task's own episode limit
 # flags whose default comes from the preset: left unset, the preset's value (or TrainConfig's) holds
 PRESET_FLAGS = {"lr": "lr", "gamma": "gamma", "entropy_coef": "entropy_coef", "target_kl": "target_kl"}
 
@@ -35,8 +36,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--layout", default=defaults.layout,
                    help="classic, wide, random[-HxW][-sSEED]; for cleaning: paper12, clean[-HxW][-sSEED]")
     p.add_argument("--task", default=defaults.task, help="delivery or cleaning")
-    p.add_argument("--max-steps", type=_max_steps, default=defaults.max_steps,
-                   help="steps per episode, or 'none' (cleaning: episodes end when clean or out of lives)")
+    p.add_argument("--max-steps", type=_max_steps, default=TASK_DEFAULT,
+                   help=f"steps per episode, or 'none' (default: {defaults.max_steps} for delivery, none for "
+                        "cleaning, whose episodes end when all is clean or the lives run out)")
     p.add_argument("--map-pool", type=int, default=defaults.map_pool,
                    help="cleaning: draw each episode's map from this many random maps shaped like the layout")
     p.add_argument("--preset", choices=sorted(PRESETS), default="default",
@@ -69,10 +71,13 @@ def config_from_args(args) -> TrainConfig:
     if args.minutes is not None:
         budget = {"total_timesteps": None, "time_budget_s": args.minutes * 60}
     counts = tuple(args.robot_counts) if args.robot_counts else None
+    max_steps = args.max_steps
+    if max_steps == TASK_DEFAULT:
+        max_steps = None if args.task == "cleaning" else TrainConfig.max_steps
     tuned = {field: getattr(args, flag) for flag, field in PRESET_FLAGS.items() if getattr(args, flag) is not None}
     return TrainConfig.preset(
         args.preset, n_robots=args.robots, robot_counts=counts, layout=args.layout, task=args.task,
-        max_steps=args.max_steps, map_pool=args.map_pool, seed=args.seed, solver_features=args.solver_features,
+        max_steps=max_steps, map_pool=args.map_pool, seed=args.seed, solver_features=args.solver_features,
         arch=args.arch, n_envs=args.envs, anneal_lr=args.anneal_lr, torch_threads=args.threads,
         init_checkpoint=args.init, **tuned, **budget).validate()
 

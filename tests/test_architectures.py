@@ -149,6 +149,9 @@ def test_train_cli_takes_the_cleaning_task_without_a_step_limit():
                                       "--map-pool", "16", "--arch", "team-obs", "--robots", "3", "--out", "x.pt"])
     config = config_from_args(args)
     assert (config.task, config.max_steps, config.map_pool, config.arch) == ("cleaning", None, 16, "team-obs")
+    unset = config_from_args(build_parser().parse_args(["--task", "cleaning", "--layout", "paper12", "--out", "x.pt"]))
+    assert unset.max_steps is None  # the cleaning task's own end, unless asked otherwise
+    assert config_from_args(build_parser().parse_args(["--out", "x.pt"])).max_steps == 100
     with pytest.raises(SystemExit):
         build_parser().parse_args(["--max-steps", "forever", "--out", "x.pt"])
     with pytest.raises(ValueError, match="task must be one of delivery, cleaning"):
