@@ -14,18 +14,21 @@ from .trainer import PRESETS, TrainConfig, Trainer, TrainingDiverged
 CSV_FIELDS = ("update", "timesteps", "wall_time", "agent_steps_per_s", "episodes", "team_reward", "deliveries",
               "cleaned", "collisions", "episode_length", "actor_loss", "critic_loss", "entropy", "approx_kl",
               "clip_fraction", "explained_variance", "epochs_run")
-TASK_DEFAULT = "task default"  # --max-steps left unset: the task's own episode limit
+NO_LIMIT = -1  # what --max-steps none parses to (None is left for "not given": the task's default)
 # flags whose default comes from the preset: left unset, the preset's value (or TrainConfig's) holds
 PRESET_FLAGS = {"lr": "lr", "gamma": "gamma", "entropy_coef": "entropy_coef", "target_kl": "target_kl"}
 
 
-def _max_steps(text: str) -> int | None:
+def _max_steps(text: str) -> int:
     if text.strip().lower() == "none":
-        return None
+        return NO_LIMIT
     try:
-        return int(text)
+        value = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer or 'none', got {text!r}") from None
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer or 'none', got {text!r}")
+    return value
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -36,7 +39,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--layout", default=defaults.layout,
                    help="classic, wide, random[-HxW][-sSEED]; for cleaning: paper12, clean[-HxW][-sSEED]")
     p.add_argument("--task", default=defaults.task, help="delivery or cleaning")
-    p.add_argument("--max-steps", type=_max_steps, default=TASK_DEFAULT,
+    p.add_argument("--max-steps", type=_max_steps, default=None,
                    help=f"steps per episode, or 'none' (default: {defaults.max_steps} for delivery, none for "
                         "cleaning, whose episodes end when all is clean or the lives run out)")
     p.add_argument("--map-pool", type=int, default=defaults.map_pool,
@@ -72,8 +75,10 @@ def config_from_args(args) -> TrainConfig:
         budget = {"total_timesteps": None, "time_budget_s": args.minutes * 60}
     counts = tuple(args.robot_counts) if args.robot_counts else None
     max_steps = args.max_steps
-    if max_steps == TASK_DEFAULT:
+    if max_steps is None:
         max_steps = None if args.task == "cleaning" else TrainConfig.max_steps
+    elif max_steps == NO_LIMIT:
+        max_steps = None
     tuned = {field: getattr(args, flag) for flag, field in PRESET_FLAGS.items() if getattr(args, flag) is not None}
     return TrainConfig.preset(
         args.preset, n_robots=args.robots, robot_counts=counts, layout=args.layout, task=args.task,
