@@ -158,8 +158,7 @@ class Engine:
 
     def dirty_cells(self, env: int) -> np.ndarray:
         """Flat cells of the tiles still dirty in env `env` (none in the delivery task)."""
-        task = self.task
-        return task.tile_cells[env][task.dirty[env]] if hasattr(task, "dirty") else np.zeros(0, dtype=np.int64)
+        return self.task.dirty_cells(env)
 
     def targets(self, actions: np.ndarray) -> np.ndarray:
         """(E, N) the cell each robot's action leads to on its env's map (its own cell if blocked)."""

@@ -81,6 +81,11 @@ class DeliveryTask:
         """Goals after robots were placed by hand: a package stays where it was."""
         return goals
 
+    @staticmethod
+    def dirty_cells(env: int) -> np.ndarray:
+        """No dirty tiles in a warehouse."""
+        return np.zeros(0, dtype=np.int64)
+
     def status(self, carrying: np.ndarray, envs=None) -> np.ndarray:
         """Observation slot 4: whether each robot carries its package."""
         return carrying if envs is None else carrying[envs]
@@ -181,6 +186,10 @@ class CleaningTask:
         terminated = self.cleaned >= self.n_tiles
         none = np.zeros_like(cleaned)
         return reward, TaskEvents(none, none, cleaned, terminated, (self.lives <= 0) & ~terminated)
+
+    def dirty_cells(self, env: int) -> np.ndarray:
+        """Flat cells of env `env`'s tiles still dirty."""
+        return self.tile_cells[env][self.dirty[env]]
 
     def retarget(self, cells: np.ndarray, goals: np.ndarray, map_base=0) -> np.ndarray:
         """Goals after robots were placed by hand: each robot's nearest dirty tile from its new cell."""
