@@ -4,17 +4,24 @@
 analytics off and nothing fetched from outside. The pieces live in `appkit/`.
 """
 import os
+import tempfile
 
 os.environ.setdefault("GRADIO_ANALYTICS_ENABLED", "False")  # before gradio is imported
+# a cache folder of the app's own (not the /tmp/gradio every Gradio app shares): the sweep empties it
+os.environ.setdefault("GRADIO_TEMP_DIR", os.path.join(tempfile.gettempdir(), "warehouse-app-cache"))
 
+from appkit import settings  # noqa: E402
+from appkit.cache import sweep_in_background  # noqa: E402
 from appkit.ui import build_demo, launch_kwargs, warm_up_in_background  # noqa: E402
 
 demo = build_demo()
 
 
 def main() -> None:
+    """Serve the app until interrupted."""
     demo.launch(prevent_thread_lock=True, **launch_kwargs())
     warm_up_in_background()  # torch and the models load while the page is already served
+    sweep_in_background(demo, settings.CACHE_SWEEP_S, settings.CACHE_MAX_AGE_S)
     demo.block_thread()
 
 

@@ -189,6 +189,8 @@ def _describe_load_error(err: Exception) -> str:
         return (f"refused to load: the file's pickle asks to import and call code, which a checkpoint never "
                 f"does; it was not run ({unsafe})")
     detail = next((ln for ln in lines if "Unsupported" in ln or "failed" in ln), lines[0] if lines else "")
+    if "Weights only load failed" in detail:  # drop torch's hint to retry with weights_only=False: not for untrusted files
+        detail = "Weights only load failed."
     return (f"not a readable torch checkpoint (truncated, corrupt, or not made by save_checkpoint): "
             f"{type(err).__name__}: {detail}")
 

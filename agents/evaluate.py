@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
+import re
 import sys
 import time
 
@@ -75,16 +77,75 @@ def evaluate(policy: Policy, n_robots: int = 4, layout="classic", episodes: int 
     return summarise(run_episodes(policy, config, episodes, seed), policy.name)
 
 
-def _positive(limit: int):
+# the largest map the CLIs accept: building a random map and its BFS table (cells^2) grows fast (~7 s at 48x48,
+# ~1 min at 64x64, hours beyond), so the size in the name is checked before anything is built
+MAX_CELLS = 48 * 48
+_SIZE_IN_NAME = re.compile(r"-(\d+)x(\d+)")
+MAX_EPISODE_STEPS = 100_000_000  # episodes x steps of one evaluation: minutes, not days
+SEED_RANGE = (0, 2**32 - 1)
+
+
+def int_in(low: int, high: int):
+    """An argparse type: an integer from low to high, else a message naming the range."""
     def parse(text: str) -> int:
         try:
             value = int(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-        if not 1 <= value <= limit:
-            raise argparse.ArgumentTypeError(f"must be in 1..{limit}, got {value}")
+            raise argparse.ArgumentTypeError(f"expected an integer from {low:,} to {high:,}, got {text!r}") from None
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"must be from {low:,} to {high:,}, got {value:,}")
         return value
     return parse
+
+
+def float_in(low: float, high: float, low_open: bool = False):
+    """An argparse type: a finite number in [low, high] (or (low, high]), else a message naming the range."""
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        if not math.isfinite(value) or not (low < value if low_open else low <= value) or value > high:
+            raise argparse.ArgumentTypeError(f"must be a number in {'(' if low_open else '['}{low:g}, {high:g}], "
+                                             f"got {text!r}")
+        return value
+    return parse
+
+
+def check_map_size(parser: argparse.ArgumentParser, layout: str, flag: str = "--layout") -> None:
+    """parser.error if the size written in a map's name (random-HxW...) is over MAX_CELLS; nothing is built."""
+    size = _SIZE_IN_NAME.search(layout) if isinstance(layout, str) else None
+    if size and int(size[1]) * int(size[2]) > MAX_CELLS:
+        parser.error(f"argument {flag}: {layout!r} has {int(size[1]) * int(size[2]):,} cells; at most "
+                     f"{MAX_CELLS:,} (e.g. random-48x48) are accepted")
+
+
+def check_world(parser: argparse.ArgumentParser, layout: str, robot_counts) -> None:
+    """parser.error (exit 2, naming the flag) unless the layout exists, is not huge, and holds every robot count."""
+    from warehouse.layouts import get_layout
+
+    check_map_size(parser, layout)
+    try:
+        world = get_layout(layout)
+    except (ValueError, MemoryError) as err:
+        parser.error(f"argument --layout: {err if isinstance(err, ValueError) else 'map too large to build'}")
+    if world.n_cells > MAX_CELLS:
+        parser.error(f"argument --layout: {layout!r} has {world.n_cells:,} cells; at most {MAX_CELLS:,} "
+                     f"(e.g. random-48x48) are accepted")
+    for n in robot_counts:
+        try:
+            world.check_robot_count(n)
+        except ValueError as err:
+            parser.error(f"argument --robots: {err}")
+
+
+def check_budget(parser: argparse.ArgumentParser, episodes: int, steps: int, runs: int = 1) -> None:
+    """parser.error unless `runs` evaluations of episodes x steps stay within MAX_EPISODE_STEPS."""
+    total = episodes * steps * runs
+    if total > MAX_EPISODE_STEPS:
+        times = f" x {runs} evaluations" if runs > 1 else ""
+        parser.error(f"arguments --episodes x --steps: {episodes:,} x {steps:,}{times} = {total:,} steps; at most "
+                     f"{MAX_EPISODE_STEPS:,} in one run")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -92,22 +153,38 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m agents.evaluate", description=__doc__)
     p.add_argument("--policy", choices=POLICY_NAMES, default="pibt")
     p.add_argument("--checkpoint", help="model file for --policy ippo")
-    p.add_argument("--robots", type=_positive(1000), default=4)
+    p.add_argument("--robots", type=int_in(1, 1000), default=4)
     p.add_argument("--layout", default="classic", help="classic, wide, or random[-HxW][-sSEED]")
-    p.add_argument("--episodes", type=_positive(100_000), default=100)
-    p.add_argument("--steps", type=_positive(100_000), default=100, help="steps per episode")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--episodes", type=int_in(1, 100_000), default=100)
+    p.add_argument("--steps", type=int_in(1, 100_000), default=100, help="steps per episode")
+    p.add_argument("--seed", type=int_in(*SEED_RANGE), default=0)
     p.add_argument("--deterministic", action="store_true", help="learned policies take argmax actions")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     return p
 
 
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
+    """Run the CLI; 0 on success, 2 (with a one-line message naming the flag) on bad input."""
+    from .checkpoint import CheckpointError
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        if args.checkpoint is not None and args.policy != "ippo":
+            parser.error(f"argument --checkpoint: only --policy ippo reads a checkpoint, not --policy {args.policy}")
+        if args.policy == "ippo" and args.checkpoint is None:
+            parser.error("argument --checkpoint: --policy ippo needs a model file (--checkpoint PATH)")
+        check_world(parser, args.layout, [args.robots])
+        check_budget(parser, args.episodes, args.steps)
+    except SystemExit as refused:  # parser.error has said why on stderr; main returns the exit code
+        return refused.code
     try:
         policy = make_policy(args.policy, seed=args.seed, checkpoint=args.checkpoint, deterministic=args.deterministic)
         start = time.perf_counter()
         result = evaluate(policy, args.robots, args.layout, args.episodes, args.steps, args.seed)
+    except CheckpointError as err:  # a bad or mismatched model file, said in one line
+        print(f"error: argument --checkpoint: {err}", file=sys.stderr)
+        return 2
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -5,9 +5,12 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import os
 import sys
 from pathlib import Path
 
+from .checkpoint import CheckpointError
+from .evaluate import float_in
 from .networks import ARCHS
 from .trainer import PRESETS, TrainConfig, Trainer, TrainingDiverged
 
@@ -15,6 +18,13 @@ CSV_FIELDS = ("update", "timesteps", "wall_time", "agent_steps_per_s", "episodes
               "cleaned", "collisions", "episode_length", "actor_loss", "critic_loss", "entropy", "approx_kl",
               "clip_fraction", "explained_variance", "epochs_run")
 NO_LIMIT = -1  # what --max-steps none parses to (None is left for "not given": the task's default)
+# TrainConfig fields as the flags that set them, so an error names what the user typed
+FIELD_FLAGS = {"n_robots": "--robots", "robot_counts": "--robot-counts", "layout": "--layout", "task": "--task",
+               "max_steps": "--max-steps", "map_pool": "--map-pool", "arch": "--arch", "n_envs": "--envs",
+               "lr": "--lr", "gamma": "--gamma", "entropy_coef": "--entropy-coef", "target_kl": "--target-kl",
+               "total_timesteps": "--timesteps", "time_budget_s": "--minutes", "torch_threads": "--threads",
+               "seed": "--seed", "init_checkpoint": "--init"}
+MAX_MINUTES = 7 * 24 * 60
 # flags whose default comes from the preset: left unset, the preset's value (or TrainConfig's) holds
 PRESET_FLAGS = {"lr": "lr", "gamma": "gamma", "entropy_coef": "entropy_coef", "target_kl": "target_kl"}
 
@@ -48,7 +58,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="named settings: default (ours) or paper (lr 1.5e-4, gamma 0.995, target_kl 0.0325, entropy 1e-4)")
     budget = p.add_mutually_exclusive_group()
     budget.add_argument("--timesteps", type=int, help=f"env steps to train for (default {defaults.total_timesteps:,})")
-    budget.add_argument("--minutes", type=float, help="wall-clock minutes to train for")
+    budget.add_argument("--minutes", type=float_in(0.0, MAX_MINUTES, low_open=True), help="wall-clock minutes to train for")
     p.add_argument("--seed", type=int, default=defaults.seed)
     p.add_argument("--solver-features", action="store_true", help="append the 4 BFS direction bits to observations")
     p.add_argument("--arch", choices=ARCHS, default=defaults.arch)
@@ -125,14 +135,41 @@ def train(config: TrainConfig, out: Path, show_progress: bool = True) -> tuple[d
     return record, trainer.save(out)
 
 
+def check_out(path: Path) -> None:
+    """ValueError naming --out unless a checkpoint (and its CSV) can be written at `path`; made before
+    training, so a bad path costs nothing. Creates the parent folder."""
+    if path.is_dir():
+        raise ValueError(f"argument --out: {path} is a folder; give a file path such as {path / 'model.pt'}")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ValueError(f"argument --out: cannot create the folder {path.parent} ({err.strerror})") from None
+    if not os.access(path.parent, os.W_OK):
+        raise ValueError(f"argument --out: the folder {path.parent} is not writable")
+
+
+def flag_message(err: ValueError, args) -> str:
+    """The error as the CLI user should read it: naming the flag rather than the TrainConfig field."""
+    text = str(err)
+    if isinstance(err, CheckpointError) and args.init is not None and not text.startswith("argument"):
+        return f"argument --init: {text}"
+    field = text.split(" ", 1)[0]
+    return f"argument {FIELD_FLAGS[field]}: {text}" if field in FIELD_FLAGS else text
+
+
 def main(argv=None) -> int:
+    """Run the CLI; 0 on success, 2 on bad input (a one-line message naming the flag), 1 if training diverged."""
     args = build_parser().parse_args(argv)
     try:
         config = config_from_args(args)
+        check_out(Path(args.out))
         record, metadata = train(config, Path(args.out), show_progress=not args.json)
-    except (ValueError, TrainingDiverged) as err:
+    except ValueError as err:
+        print(f"error: {flag_message(err, args)}", file=sys.stderr)
+        return 2
+    except TrainingDiverged as err:
         print(f"error: {err}", file=sys.stderr)
-        return 2 if isinstance(err, ValueError) else 1
+        return 1
     summary = {"checkpoint": args.out, "csv": str(Path(args.out).with_suffix(".csv")),
                "timesteps": metadata["training_steps"], "last_record": record}
     if args.json:

@@ -1,6 +1,8 @@
 """Benchmark tab: every strategy on the same seeds; a bar chart with error bars and a table."""
 from __future__ import annotations
 
+import logging
+
 import gradio as gr
 import pandas as pd
 
@@ -9,13 +11,14 @@ from agents.evaluate import evaluate
 from . import inputs, settings, strategies
 from .session import get_session
 
+log = logging.getLogger(__name__)
+
 
 def run_all(robots: int, layout: str, episodes: int, steps: int, seed: int,
             session=None) -> tuple[list[dict], list[str]]:
     """Evaluate every strategy that exists (shipped and session models too) on the same seeds."""
     results, notes = [], []
-    labels = list(settings.STRATEGIES) + ([settings.SESSION_STRATEGY] if session and session.model_path else [])
-    for label in labels:
+    for label in strategies.labels(session):
         choice = strategies.resolve(label, robots, seed, session)
         if choice.policy is None:
             notes.append(choice.note)
@@ -25,7 +28,12 @@ def run_all(robots: int, layout: str, episodes: int, steps: int, seed: int,
             continue
         if label == "IPPO pretrained" and choice.note:
             notes.append(choice.note)
-        result = evaluate(choice.policy, robots, layout, episodes, steps, seed)
+        try:
+            result = evaluate(choice.policy, robots, layout, episodes, steps, seed)
+        except Exception as err:  # noqa: BLE001  (one strategy that fails, e.g. an odd uploaded model, is skipped)
+            log.exception("benchmark of %s failed", label)
+            notes.append(f"{label} failed and is left out ({type(err).__name__}: {err}).")
+            continue
         results.append({"strategy": label, **result})
     return results, notes
 

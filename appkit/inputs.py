@@ -1,25 +1,37 @@
-"""Checks of handler inputs: a bad value raises gr.Error naming the field, the range and the value."""
+"""Checks of handler inputs: a bad value raises gr.Error naming the field, the range and the value.
+
+The handlers get the raw values of the request (their events run with preprocess=False), so these
+checks, not Gradio's generic ones, are what a caller of the API sees.
+"""
 from __future__ import annotations
 
 import math
 
 import gradio as gr
 
+SHOWN_CHARS = 60  # a value is quoted in an error up to this length: a 1 MB string must not come back whole
+
+
+def shown(value) -> str:
+    """repr(value), cut short for an error message."""
+    text = repr(value)
+    return text if len(text) <= SHOWN_CHARS else f"{text[:SHOWN_CHARS]}… ({len(text)} characters)"
+
 
 def _number(value, name: str):
     if isinstance(value, bool) or value is None:
-        raise gr.Error(f"{name} must be a number, got {value!r}")
+        raise gr.Error(f"{name} must be a number, got {shown(value)}")
     if isinstance(value, str):
         try:
             value = float(value.strip())
         except ValueError:
-            raise gr.Error(f"{name} must be a number, got {value!r}") from None
+            raise gr.Error(f"{name} must be a number, got {shown(value)}") from None
     try:
         value = float(value)
-    except (TypeError, ValueError):
-        raise gr.Error(f"{name} must be a number, got {value!r}") from None
+    except (TypeError, ValueError, OverflowError):
+        raise gr.Error(f"{name} must be a number, got {shown(value)}") from None
     if not math.isfinite(value):
-        raise gr.Error(f"{name} must be a finite number, got {value!r}")
+        raise gr.Error(f"{name} must be a finite number, got {shown(value)}")
     return value
 
 
@@ -28,7 +40,7 @@ def integer(value, name: str, bounds: tuple[int, int]) -> int:
     low, high = bounds
     number = _number(value, name)
     if number != int(number):
-        raise gr.Error(f"{name} must be a whole number from {low} to {high}, got {value!r}")
+        raise gr.Error(f"{name} must be a whole number from {low} to {high}, got {shown(value)}")
     if not low <= number <= high:
         raise gr.Error(f"{name} must be from {low} to {high}, got {int(number)}")
     return int(number)
@@ -46,8 +58,8 @@ def real(value, name: str, bounds: tuple[float, float]) -> float:
 def choice(value, name: str, options) -> str:
     """`value` if it is one of `options`, else gr.Error listing them."""
     options = list(options)
-    if value not in options:
-        raise gr.Error(f"{name} must be one of {', '.join(map(repr, options))}; got {value!r}")
+    if not isinstance(value, str) or value not in options:
+        raise gr.Error(f"{name} must be one of {', '.join(map(repr, options))}; got {shown(value)}")
     return value
 
 
@@ -55,8 +67,8 @@ def flag(value, name: str) -> bool:
     """A checkbox value: a bool (or 0/1, 'true'/'false' from scripts)."""
     if isinstance(value, bool):
         return value
-    if value in (0, 1):
+    if isinstance(value, (int, float)) and value in (0, 1):
         return bool(value)
     if isinstance(value, str) and value.strip().lower() in ("true", "false"):
         return value.strip().lower() == "true"
-    raise gr.Error(f"{name} must be true or false, got {value!r}")
+    raise gr.Error(f"{name} must be true or false, got {shown(value)}")

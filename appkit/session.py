@@ -1,9 +1,11 @@
 """Per-browser-session state: one Session object in a gr.State, made lazily by the first handler that needs it.
 
-The Session holds this tab's last simulation (for the GIF), its training run and its trained model.
-A registry by Gradio session hash lets `demo.unload` find the Session of a closing tab and stop its
-training; the registry holds Sessions weakly, so a Session lives exactly as long as Gradio keeps its
-gr.State (the State's delete_callback removes its files).
+The Session holds this tab's last simulation (for the GIF), its training run, its trained model and
+the model it uploaded. A registry by Gradio session hash lets `demo.unload` find the Session of a
+closing tab, stop its runs and drop what it holds in memory; the registry holds Sessions weakly, so a
+Session lives exactly as long as Gradio keeps its gr.State. Its files go when Gradio deletes the State
+(delete_callback), and also when the Session is garbage-collected without that (Gradio drops the
+oldest sessions past `state_session_capacity` without calling back).
 """
 from __future__ import annotations
 
@@ -28,23 +30,34 @@ class Session:
         self.training = None  # the current or last run (appkit.training.TrainingRun)
         self.model_path: Path | None = None  # checkpoint of the last model trained here
         self.model_meta: dict | None = None
+        self.upload_path: Path | None = None  # this session's copy of the model it uploaded
+        self.upload_meta: dict | None = None
+        self.upload_name: str | None = None  # the file name the user gave it
+        self.last_gif: Path | None = None  # the one GIF kept on disk (Gradio serves its own copy)
         self._dir: Path | None = None
-        self._gifs = 0
+        self._files = 0
+        self._cleanup = None
         self.closed = False
 
     @property
     def dir(self) -> Path:
-        """This session's own temp folder (checkpoints, GIFs), made on first use."""
+        """This session's own temp folder (checkpoints, GIFs, uploads), made on first use."""
         with self.lock:
             if self._dir is None:
                 self._dir = Path(tempfile.mkdtemp(prefix="warehouse-session-"))
+                # the folder goes with the Session even if nobody calls close()
+                self._cleanup = weakref.finalize(self, shutil.rmtree, str(self._dir), True)
             return self._dir
 
-    def next_gif_path(self) -> Path:
+    def next_file(self, stem: str, suffix: str) -> Path:
+        """A new file name in this session's folder: `stem-N.suffix`."""
         with self.lock:
-            self._gifs += 1
-            number = self._gifs
-        return self.dir / f"episode-{number}.gif"
+            self._files += 1
+            number = self._files
+        return self.dir / f"{stem}-{number}{suffix}"
+
+    def next_gif_path(self) -> Path:
+        return self.next_file("episode", ".gif")
 
     def stop(self) -> None:
         """Stop this session's simulation and training (the training keeps its model)."""
@@ -53,12 +66,22 @@ class Session:
         if self.training is not None:
             self.training.stop()
 
+    def release(self) -> None:
+        """The tab closed: stop its runs and drop what they hold in memory; its model files stay (until
+        Gradio deletes the State) in case the same session reconnects."""
+        self.stop()
+        if self.training is not None and not self.training.active:
+            self.training.release()
+
     def close(self) -> None:
         """Stop everything and remove this session's files."""
         self.closed = True
         self.stop()
-        if self._dir is not None:
-            shutil.rmtree(self._dir, ignore_errors=True)
+        if self.training is not None and not self.training.active:
+            self.training.release()
+        self.recording = None
+        if self._cleanup is not None:
+            self._cleanup()  # removes the folder (once)
 
 
 def get_session(state, request=None) -> Session:
@@ -67,8 +90,9 @@ def get_session(state, request=None) -> Session:
         return state
     session_id = getattr(request, "session_hash", None) if request is not None else None
     with _REGISTRY_LOCK:
-        if session_id and session_id in _SESSIONS:
-            return _SESSIONS[session_id]
+        known = _SESSIONS.get(session_id) if session_id else None
+        if known is not None and not known.closed:  # a closed one has lost its files: start afresh
+            return known
         session = Session(session_id)
         if session_id:
             _SESSIONS[session_id] = session
@@ -83,11 +107,17 @@ def find_session(session_id: str | None) -> Session | None:
         return _SESSIONS.get(session_id)
 
 
+def live_sessions() -> int:
+    """How many Sessions with a Gradio session hash are alive in this process."""
+    with _REGISTRY_LOCK:
+        return len(_SESSIONS)
+
+
 def on_unload(request=None) -> None:
-    """demo.unload: the tab closed, so stop its training (the queue also cancels its generators)."""
+    """demo.unload: the tab closed, so stop its runs (the queue also cancels its generators)."""
     session = find_session(getattr(request, "session_hash", None))
     if session is not None:
-        session.stop()
+        session.release()
 
 
 def on_state_deleted(value) -> None:

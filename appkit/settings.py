@@ -27,7 +27,15 @@ MAX_TRAININGS = _env_int("WAREHOUSE_MAX_TRAININGS", 2)  # trainings running at o
 MAX_WAITING_TRAININGS = _env_int("WAREHOUSE_MAX_WAITING_TRAININGS", 6, low=0)  # in our line; beyond, Gradio's queue
 MAX_TRAIN_SECONDS = _env_int("WAREHOUSE_MAX_TRAIN_SECONDS", 600)  # the most one run may ask for
 MAX_TRAIN_TIMESTEPS = _env_int("WAREHOUSE_MAX_TRAIN_TIMESTEPS", 10_000_000)
-MAX_SIMULATIONS = _env_int("WAREHOUSE_MAX_SIMULATIONS", 8)  # simulations streaming at once
+MAX_SIMULATIONS = _env_int("WAREHOUSE_MAX_SIMULATIONS", 8)  # simulations streaming at once; more wait in line
+MAX_WAITING_SIMULATIONS = _env_int("WAREHOUSE_MAX_WAITING_SIMULATIONS", 8, low=0)  # in our line; beyond, Gradio's queue
+MAX_SIMULATION_SECONDS = _env_int("WAREHOUSE_MAX_SIMULATION_SECONDS", 300)  # one playback ends after this long
+# an uploaded model (shipped ones are < 2 MB); the model cache holds at most 8, so this also bounds its memory
+MAX_UPLOAD_BYTES = _env_int("WAREHOUSE_MAX_UPLOAD_BYTES", 8 * 1024 * 1024)
+MAX_SESSIONS = _env_int("WAREHOUSE_MAX_SESSIONS", 1000)  # sessions whose state the server keeps (oldest go first)
+CACHE_SWEEP_S = _env_int("WAREHOUSE_CACHE_SWEEP_SECONDS", 600)  # how often Gradio's cache is swept
+CACHE_MAX_AGE_S = _env_int("WAREHOUSE_CACHE_MAX_AGE_SECONDS", 1800)  # files older than this go at a sweep
+MAX_QUEUE = _env_int("WAREHOUSE_MAX_QUEUE", 64)  # requests waiting in Gradio's queue; beyond, "queue is full"
 # torch threads per training: trainings in parallel must not oversubscribe the cores (with 2 runs x 2
 # threads on 2 cores, OpenMP threads spin against each other and an update takes 50x longer)
 TRAIN_THREADS = _env_int("WAREHOUSE_TRAIN_THREADS", max(1, (os.cpu_count() or 1) // MAX_TRAININGS))
@@ -49,6 +57,7 @@ STRATEGIES = {  # label in the app -> policy
     "IPPO pretrained": "pretrained",
 }
 SESSION_STRATEGY = "IPPO (this session)"  # offered once this browser session has trained a model
+UPLOADED_STRATEGY = "IPPO (uploaded)"  # offered once this browser session has uploaded a model
 LAYOUTS = ("classic", "wide", "random")  # "random" is a 12x12 map made from the map seed
 ARCHS = {"independent IPPO": "independent", "shared": "shared"}
 BUDGET_KINDS = ("seconds", "timesteps")

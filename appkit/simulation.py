@@ -3,12 +3,16 @@
 The generator yields each rendered frame the moment its deadline comes (frame k at start + k / fps),
 so playback holds the chosen rate whatever one step costs, and the first frame (step 0) leaves
 before any policy has acted. The run records only the robots' states, not frames, so memory stays
-flat; the GIF is drawn from that record when asked for.
+flat; the GIF is drawn from that record when asked for. A server-wide line (`SLOTS`) caps how many
+simulations stream at once (the others see their place in line), a playback ends after
+MAX_SIMULATION_SECONDS, and a strategy that fails mid-episode ends that episode with a message.
 """
 from __future__ import annotations
 
+import logging
 import threading
 import time
+from pathlib import Path
 
 import gradio as gr
 import numpy as np
@@ -19,8 +23,11 @@ from warehouse.render import Renderer, frames_to_gif, render_env
 
 from . import inputs, settings, strategies
 from .session import get_session
+from .slots import Slots
 
 GIF_WIDTH = 360  # pixels; smaller than the live view so a GIF of 500 steps stays light
+SLOTS = Slots(settings.MAX_SIMULATIONS)
+log = logging.getLogger(__name__)
 
 
 class Recording:
@@ -35,6 +42,8 @@ class Recording:
         self.first_frame_s: float | None = None
         self.finished_s: float | None = None
         self.stopped_by_user = False
+        self.timed_out = False  # ran into the server's time limit per simulation
+        self.error: str | None = None  # why the strategy failed, if it did
         self._stop = threading.Event()
 
     def stop(self) -> None:
@@ -52,8 +61,21 @@ class Recording:
         self.states.append((engine.positions[0].copy(), engine.goals[0].copy(), engine.carrying[0].copy(),
                             int(engine.t[0]), int(stats["deliveries"][0]), int(stats["collisions"][0])))
 
+    @property
+    def stop_asked(self) -> bool:
+        return self._stop.is_set()
+
     def stopped_note(self) -> str:
         return f"Stopped at step {self.step} of {self.steps}."
+
+    def end_note(self, note: str) -> str:
+        """The note under the picture once the episode ended: why it ended early, if it did."""
+        if self.error is not None:
+            return f"The simulation stopped at step {self.step} of {self.steps}: {self.error}."
+        if self.timed_out:
+            return (f"Stopped at step {self.step} of {self.steps}: a simulation may play for at most "
+                    f"{settings.MAX_SIMULATION_SECONDS} s on this server.")
+        return self.stopped_note() if self.stopped_by_user else note
 
     @property
     def step(self) -> int:
@@ -73,7 +95,8 @@ class Recording:
         t = self.totals
         return pd.DataFrame([{
             "strategy": self.strategy, "robots": self.n_robots, "layout": self.layout, "seed": self.seed,
-            "steps": f"{self.step} / {self.steps}" + (" (stopped)" if self.stopped_by_user else ""),
+            "steps": f"{self.step} / {self.steps}" + (" (stopped)" if self.stopped_by_user or self.timed_out
+                                                      or self.error else ""),
             "deliveries": int(t["deliveries"]), "collisions": int(t["collisions"]), "bumps": int(t["bumps"]),
             "team reward": round(t["team_reward"], 2),
             "deliveries / 100 steps": round(100 * t["deliveries"] / max(self.step, 1), 2),
@@ -88,7 +111,7 @@ class Recording:
 
 def check_inputs(strategy, robots, layout, map_seed, steps, seed, fps, session) -> tuple:
     """Validated (strategy, robots, layout name, steps, seed, fps); gr.Error names a bad one."""
-    options = list(settings.STRATEGIES) + [settings.SESSION_STRATEGY]
+    options = [*settings.STRATEGIES, settings.SESSION_STRATEGY, settings.UPLOADED_STRATEGY]
     strategy = inputs.choice(strategy, "strategy", options)
     robots = inputs.integer(robots, "robots", settings.ROBOTS)
     layout = inputs.choice(layout, "layout", settings.LAYOUTS)
@@ -99,6 +122,9 @@ def check_inputs(strategy, robots, layout, map_seed, steps, seed, fps, session) 
     if strategy == settings.SESSION_STRATEGY and session.model_path is None:
         raise gr.Error(f"'{settings.SESSION_STRATEGY}' needs a model trained in this session: start one in the "
                        f"Training tab first")
+    if strategy == settings.UPLOADED_STRATEGY and session.upload_path is None:
+        raise gr.Error(f"'{settings.UPLOADED_STRATEGY}' needs a model uploaded in this session: upload a "
+                       f"checkpoint (.pt) first")
     return strategy, robots, settings.layout_name(layout, map_seed), steps, seed, fps
 
 
@@ -107,24 +133,57 @@ def simulate(strategy, robots, layout, map_seed, steps, seed, fps, state=None, r
     session = get_session(state, request)
     strategy, robots, layout, steps, seed, fps = check_inputs(strategy, robots, layout, map_seed, steps, seed, fps,
                                                               session)
-    choice = strategies.resolve(strategy, robots, seed, session)
-    engine = Engine(WorldConfig(n_robots=choice.n_robots, layout=layout, max_steps=steps,
-                                solver_features=choice.solver_features), n_envs=1, seed=seed, auto_reset=False)
     if session.recording is not None:
         session.recording.stop()  # an earlier run of this tab (e.g. from a script) ends here
-    rec = session.recording = Recording(strategy, choice.n_robots, layout, steps, seed, fps)
+    rec = session.recording = Recording(strategy, robots, layout, steps, seed, fps)
+    try:
+        said = False
+        for place in SLOTS.wait_turn(rec, lambda: rec.stop_asked, rec.wait):
+            said = True
+            yield (gr.skip(), gr.skip(), f"Waiting for a simulation slot: all {SLOTS.capacity} are in use on this "
+                   f"server and you are number {place} in line. Your episode starts by itself when one frees; Stop "
+                   f"leaves the line.", gr.skip(), session)
+        if not SLOTS.holds(rec):
+            rec.finished_s = time.perf_counter()
+            yield (gr.skip(), gr.skip(), "Stopped before it started (it was waiting for a simulation slot).", gr.skip(),
+                   gr.skip() if said else session)
+            return
+        yield from _play(rec, session, first_yield_has_state=not said)
+    finally:
+        SLOTS.release(rec)
+        if rec.finished_s is None:
+            rec.finished_s = time.perf_counter()
+
+
+def _play(rec: Recording, session, first_yield_has_state: bool):
+    """The episode itself, once it holds a simulation slot."""
+    try:
+        choice = strategies.resolve(rec.strategy, rec.n_robots, rec.seed, session)
+        engine = Engine(WorldConfig(n_robots=choice.n_robots, layout=rec.layout, max_steps=rec.steps,
+                                    solver_features=choice.solver_features), n_envs=1, seed=rec.seed, auto_reset=False)
+    except Exception as err:  # noqa: BLE001  (said to this user; the server goes on)
+        log.exception("simulation could not start")
+        raise gr.Error(f"The simulation could not start: {type(err).__name__}: {err}") from None
+    rec.n_robots = choice.n_robots
+    rec.started = time.perf_counter()
     rec.add(engine)
-    note = choice.note or f"{strategy}: {choice.n_robots} robots on {layout}, seed {seed}."
+    note = choice.note or f"{rec.strategy}: {choice.n_robots} robots on {rec.layout}, seed {rec.seed}."
     rec.first_frame_s = time.perf_counter() - rec.started
-    yield render_env(engine), rec.counters(), note, gr.skip(), session
+    yield render_env(engine), rec.counters(), note, gr.skip(), session if first_yield_has_state else gr.skip()
     if choice.policy is None:  # said why in the note; the world is shown, nothing moves
         rec.finished_s = time.perf_counter()
         yield gr.skip(), rec.counters(), note, rec.summary(), gr.skip()
         return
-    period = 1.0 / fps
+    period = 1.0 / rec.fps
     start = time.perf_counter()  # frame k is due at start + k * period
-    for k in range(1, steps + 1):
-        engine.step(choice.policy.act(engine))
+    deadline = start + settings.MAX_SIMULATION_SECONDS
+    for k in range(1, rec.steps + 1):
+        try:
+            engine.step(choice.policy.act(engine))
+        except Exception as err:  # noqa: BLE001  (e.g. a model that outputs NaN: this episode ends, said why)
+            log.exception("simulation step %d failed", k)
+            rec.error = f"the strategy failed ({type(err).__name__}: {err})"
+            break
         rec.add(engine)
         frame = render_env(engine)
         late = time.perf_counter() - (start + k * period)
@@ -134,9 +193,12 @@ def simulate(strategy, robots, layout, map_seed, steps, seed, fps, state=None, r
             break
         if rec.stopped_by_user:
             break
+        if time.perf_counter() > deadline:
+            rec.timed_out = True
+            break
         yield frame, rec.counters(), gr.skip(), gr.skip(), gr.skip()
     rec.finished_s = time.perf_counter()
-    yield gr.skip(), rec.counters(), rec.stopped_note() if rec.stopped_by_user else note, rec.summary(), gr.skip()
+    yield gr.skip(), rec.counters(), rec.end_note(note), rec.summary(), gr.skip()
 
 
 def stop(state=None, request: gr.Request = None):
@@ -156,9 +218,12 @@ def make_gif(state=None, request: gr.Request = None):
     session = get_session(state, request)
     rec = session.recording
     if rec is None or len(rec.states) < 2:
-        gr.Warning("Run a simulation first; the GIF is made from the last episode.")
-        return None
-    return frames_to_gif(list(rec.frames()), fps=min(rec.fps, 50), path=session.next_gif_path())
+        raise gr.Error("Run a simulation first: the GIF is made from the last episode.")
+    path = frames_to_gif(list(rec.frames()), fps=min(rec.fps, 50), path=session.next_gif_path())
+    previous, session.last_gif = session.last_gif, Path(path)
+    if previous is not None and previous != session.last_gif:
+        previous.unlink(missing_ok=True)  # Gradio served its own copy; one GIF per session on disk
+    return path
 
 
 def first_frame(robots, layout, map_seed, seed) -> np.ndarray:

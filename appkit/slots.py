@@ -1,11 +1,13 @@
-"""A first-come, first-served line for the server's few training slots (shared by every session)."""
+"""A first-come, first-served line for the server's few slots (trainings, simulations), shared by every session."""
 from __future__ import annotations
 
 import threading
+import time
 from collections import deque
+from typing import Callable, Iterator
 
 
-class TrainingSlots:
+class Slots:
     """At most `capacity` holders at once; the others wait in line in the order they asked.
 
     A free slot goes to a ticket among the first (free slots) of the line, so nobody waits behind a
@@ -54,6 +56,25 @@ class TrainingSlots:
             except ValueError:
                 pass
 
+    def holds(self, ticket) -> bool:
+        """True while `ticket` holds a slot."""
+        with self._lock:
+            return ticket in self._running
+
+    def wait_turn(self, ticket, stopped: Callable[[], bool], sleep: Callable[[float], object],
+                  every_s: float = 1.0) -> Iterator[int]:
+        """Join the line and wait for a slot, yielding the place in line about every `every_s` seconds
+        (a yield lets Gradio cancel the wait of a closed tab). Ends holding a slot, or when stopped()."""
+        self.join(ticket)
+        said = -float("inf")
+        while not self.try_acquire(ticket):
+            if stopped():
+                return
+            if time.perf_counter() - said >= every_s:
+                said = time.perf_counter()
+                yield self.position(ticket)
+            sleep(0.2)
+
     @property
     def running(self) -> int:
         with self._lock:
@@ -63,3 +84,6 @@ class TrainingSlots:
     def waiting(self) -> int:
         with self._lock:
             return len(self._line)
+
+
+TrainingSlots = Slots  # the name the training code (and its tests) first used

@@ -1,4 +1,5 @@
-"""Strategy labels -> policies: baselines, the shipped IPPO models (with fallbacks), this session's model.
+"""Strategy labels -> policies: baselines, the shipped IPPO models (with fallbacks), this session's trained
+and uploaded models.
 
 Also the bfs / pibt reference levels of the training charts, computed once per world and cached.
 torch is imported only when a learned policy is first needed (or by `warm_up` after the server starts),
@@ -19,7 +20,8 @@ from . import settings
 _MODEL_CACHE: "OrderedDict[tuple, tuple]" = OrderedDict()
 _MODEL_LOCK = threading.Lock()
 _MODEL_CACHE_SIZE = 8
-_REFERENCE_CACHE: dict[tuple, dict] = {}
+_REFERENCE_CACHE: "OrderedDict[tuple, dict]" = OrderedDict()
+_REFERENCE_CACHE_SIZE = 256  # worlds (random maps are one per seed): bounded, whatever callers ask for
 _REFERENCE_LOCK = threading.Lock()
 
 
@@ -99,15 +101,18 @@ def pretrained(n_robots: int, seed: int) -> Choice:
                                   f"or train one in the Training tab and pick '{settings.SESSION_STRATEGY}'.")
 
 
-def session_model(session, n_robots: int, seed: int) -> Choice:
-    """This session's trained model; an independent model runs with the robot count it was trained for."""
-    if session.model_path is None:
-        return Choice(None, n_robots, f"No model has been trained in this session yet: train one in the Training "
-                                      f"tab, then pick '{settings.SESSION_STRATEGY}'.")
-    model, meta = load_model(session.model_path)
+def _learned(path: Path, label: str, n_robots: int, seed: int, missing: str) -> Choice:
+    """A session's own model (trained or uploaded); an independent model runs with the robot count it was made for."""
+    from agents.checkpoint import CheckpointError
+
+    if path is None:
+        return Choice(None, n_robots, missing)
+    try:
+        model, meta = load_model(path)
+    except CheckpointError as err:  # e.g. the session's files were removed when it closed
+        return Choice(None, n_robots, f"{label}: the model could not be read ({err}).")
     trained_for = meta["n_robots"]
-    note = (f"{settings.SESSION_STRATEGY}: {meta['arch']} model, {meta['training_steps']:,} training steps "
-            f"on {meta['layout']}.")
+    note = f"{label}: {meta['arch']} model, {meta['training_steps']:,} training steps on {meta['layout']}."
     if trained_for is not None and trained_for != n_robots:
         note += (f" It has one network per robot for {trained_for} robots, so this episode runs {trained_for} "
                  f"robots instead of {n_robots}.")
@@ -115,10 +120,36 @@ def session_model(session, n_robots: int, seed: int) -> Choice:
     return Choice(_ippo(model, meta, seed), n_robots, note)
 
 
+def session_model(session, n_robots: int, seed: int) -> Choice:
+    """This session's trained model."""
+    return _learned(session.model_path, settings.SESSION_STRATEGY, n_robots, seed,
+                    f"No model has been trained in this session yet: train one in the Training tab, then pick "
+                    f"'{settings.SESSION_STRATEGY}'.")
+
+
+def uploaded_model(session, n_robots: int, seed: int) -> Choice:
+    """The model this session uploaded."""
+    return _learned(session.upload_path, settings.UPLOADED_STRATEGY, n_robots, seed,
+                    f"No model has been uploaded in this session: upload a checkpoint (.pt) first, then pick "
+                    f"'{settings.UPLOADED_STRATEGY}'.")
+
+
+def labels(session=None) -> list[str]:
+    """The strategy labels this session can pick: every built-in one, plus its own models."""
+    extra = []
+    if session is not None and session.model_path is not None:
+        extra.append(settings.SESSION_STRATEGY)
+    if session is not None and session.upload_path is not None:
+        extra.append(settings.UPLOADED_STRATEGY)
+    return [*settings.STRATEGIES, *extra]
+
+
 def resolve(label: str, n_robots: int, seed: int, session) -> Choice:
     """The policy behind a strategy label of the Simulation tab."""
     if label == settings.SESSION_STRATEGY:
         return session_model(session, n_robots, seed)
+    if label == settings.UPLOADED_STRATEGY:
+        return uploaded_model(session, n_robots, seed)
     name = settings.STRATEGIES[label]
     if name == "pretrained":
         return pretrained(n_robots, seed)
@@ -134,6 +165,9 @@ def reference_levels(n_robots: int, layout: str, steps: int = 100) -> dict[str, 
                 name: evaluate(make_policy(name, seed=settings.REFERENCE_SEED), n_robots, layout,
                                settings.REFERENCE_EPISODES, steps, seed=settings.REFERENCE_SEED)["deliveries_mean"]
                 for name in ("bfs", "pibt")}
+            while len(_REFERENCE_CACHE) > _REFERENCE_CACHE_SIZE:
+                _REFERENCE_CACHE.popitem(last=False)
+        _REFERENCE_CACHE.move_to_end(key)
         return dict(_REFERENCE_CACHE[key])
 
 

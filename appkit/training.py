@@ -3,11 +3,16 @@
 The trainer runs inside the generator, one PPO update per `next()`; each update yields the charts.
 Stop asks the trainer to end after the update in progress, and the model is saved either way (also
 when the stream is cancelled or the tab closes). A server-wide line (`SLOTS`) caps how many
-sessions train at once; the others see their place in line until a slot frees.
+sessions train at once; the others see their place in line until a slot frees. A trainer that fails
+(raises, or reports non-finite numbers) ends only its own run, with a message, and the session keeps
+the last good model: the weights after the last update that finished, copied after every update.
 """
 from __future__ import annotations
 
+import dataclasses
 import itertools
+import logging
+import math
 import threading
 import time
 
@@ -16,7 +21,7 @@ import pandas as pd
 
 from warehouse.render import render_env
 
-from . import inputs, settings, strategies
+from . import inputs, memory, settings, strategies
 from .session import get_session
 from .slots import TrainingSlots
 
@@ -27,6 +32,8 @@ CHARTS = {  # chart -> column of the update records it plots
     "collisions": "collisions per episode", "team_reward": "team reward per episode",
     "deliveries": "deliveries per episode",
 }
+WATCHED = ("actor_loss", "critic_loss", "entropy", "approx_kl")  # a non-finite one means the run diverged
+log = logging.getLogger(__name__)
 _RUN_NUMBERS = itertools.count(1)
 RUN_DEFAULTS: dict = {}  # TrainConfig fields set for every run of the app (none: TrainConfig's own defaults)
 
@@ -45,7 +52,12 @@ class TrainingRun:
         self.active = True
         self.stop_requested = False
         self.saved = False
-        self.error: str | None = None
+        self.error: str | None = None  # why the trainer failed, if it did
+        self.save_error: str | None = None  # why the model could not be saved, if so
+        self.snapshot: dict | None = None  # the weights after the last update that finished
+        self.snapshot_steps = 0
+        self.snapshot_updates = 0
+        self.timesteps = 0
         self._wake = threading.Event()
 
     def stop(self) -> None:
@@ -57,8 +69,29 @@ class TrainingRun:
     def wait(self, seconds: float) -> None:
         self._wake.wait(seconds)
 
+    def keep(self, trainer) -> None:
+        """Copy the weights after an update that finished (the last good model, if a later one fails)."""
+        self.snapshot = {k: v.detach().clone() for k, v in trainer.model.state_dict().items()}
+        self.snapshot_steps, self.snapshot_updates = trainer.timesteps, trainer.updates
+
+    def save_snapshot(self, path) -> dict:
+        """Write the last good weights as a checkpoint (atomically); returns its metadata."""
+        from agents.checkpoint import save_checkpoint
+
+        model, cfg = self.trainer.model, self.trainer.config
+        model.load_state_dict(self.snapshot)
+        return save_checkpoint(path, model, layout=cfg.layout, solver_features=cfg.solver_features,
+                               training_steps=self.snapshot_steps, train_config=dataclasses.asdict(cfg))
+
+    def release(self) -> None:
+        """Drop the trainer (its worlds, buffers, optimizer) and the weight copy once the run is over."""
+        if self.trainer is not None:
+            self.timesteps = self.trainer.timesteps
+        self.trainer, self.snapshot = None, None
+
     def add(self, record: dict) -> None:
         self.last_record = record
+        self.timesteps = record["timesteps"]
         if record.get("deliveries") is None:
             return  # no episode ended in this update: nothing to plot
         self.rows.append({"seconds": record["wall_time"], "timesteps": record["timesteps"], "series": "IPPO",
@@ -129,21 +162,83 @@ def check_inputs(robots, layout, map_seed, arch, solver_features, budget_kind, b
 
 
 def _save(run: TrainingRun, session) -> None:
-    """Keep the run's model: write it to this session's folder and make it the session's model."""
+    """Keep the run's model as this session's model: the trainer's current one, or after a failure the
+    last good one (the weights after the last update that finished). Never raises: a save that fails
+    is said in the status and the session's previous model stays."""
+    from agents.trainer import TrainingDiverged
+
     trainer = run.trainer
-    if run.saved or trainer is None or trainer.updates == 0 or run.error is not None:
-        return
+    if run.saved or run.save_error is not None or trainer is None:
+        return  # kept already, failed already (said once), or never started
+    if run.error is None and trainer.updates == 0:
+        return  # stopped before the first update: nothing learned
+    if run.error is not None and run.snapshot is None:
+        return  # failed before any update finished: the previous model stays
     cfg = trainer.config
     path = session.dir / f"ippo-{cfg.arch}-{cfg.layout}-{cfg.n_robots}robots-run{run.number}.pt"
-    meta = trainer.save(path)
+    try:
+        meta = None
+        if run.error is None:
+            try:
+                meta = trainer.save(path)  # atomic: a crash here leaves no half file
+            except TrainingDiverged as err:  # the weights went non-finite in the last update
+                run.error = str(err)
+        if meta is None:
+            if run.snapshot is None:
+                return
+            meta = run.save_snapshot(path)
+    except Exception as err:  # noqa: BLE001  (a full disk, non-finite weights...: said, not raised)
+        log.exception("saving the model of training run %s failed", run.number)
+        run.save_error = f"{type(err).__name__}: {err}"
+        return
     previous = session.model_path
     session.model_path, session.model_meta, run.saved = path, meta, True
     if previous is not None and previous != path:
         previous.unlink(missing_ok=True)
 
 
-def _strategy_choices() -> list[str]:
-    return [*settings.STRATEGIES, settings.SESSION_STRATEGY]
+def _strategy_choices(session) -> list[str]:
+    return strategies.labels(session)
+
+
+def _run_trainer(run: TrainingRun, session):
+    """The trainer phase of a run (it holds a slot): yields the train outputs until the run ends."""
+    from agents.trainer import Trainer, TrainingDiverged
+
+    skip = gr.skip()
+    config = run.config
+    try:
+        run.references = strategies.reference_levels(config.n_robots, config.layout, config.max_steps)
+        trainer = run.trainer = Trainer(config)
+    except Exception as err:  # noqa: BLE001  (e.g. out of memory: this run ends, the server goes on)
+        log.exception("training run %s could not start", run.number)
+        run.error = f"the trainer could not start ({type(err).__name__}: {err})"
+        yield (_final_status(run), *run.charts(), skip, None, skip, skip, skip)
+        return
+    if run.stop_requested:
+        trainer.stop()
+    next_frame = time.perf_counter() + FRAME_EVERY_S
+    yield (run.status(), *run.charts(), render_env(trainer.engine), None, skip, skip, skip)
+    try:
+        for record in trainer.run():
+            bad = [key for key in WATCHED if not _finite(record.get(key))]
+            if bad:
+                raise TrainingDiverged(f"non-finite {', '.join(bad)} at update {record['update']}")
+            run.add(record)
+            run.keep(trainer)
+            frame = skip
+            if time.perf_counter() >= next_frame:
+                frame, next_frame = render_env(trainer.engine), time.perf_counter() + FRAME_EVERY_S
+            yield (run.status(), *run.charts(), frame, _plain(record), skip, skip, skip)
+    except TrainingDiverged as err:
+        run.error = str(err)
+    except Exception as err:  # noqa: BLE001  (a bug or a fault in the trainer ends this run only)
+        log.exception("training run %s failed", run.number)
+        run.error = f"the trainer failed ({type(err).__name__}: {err})"
+    _save(run, session)
+    yield (_final_status(run), *run.charts(), render_env(trainer.engine), _plain(run.last_record),
+           gr.Dropdown(choices=_strategy_choices(session)) if session.model_path else skip,
+           gr.DownloadButton(value=str(session.model_path), interactive=True) if run.saved else skip, skip)
 
 
 def train(robots, layout, map_seed, arch, solver_features, budget_kind, budget, lr, entropy, seed, state=None,
@@ -158,42 +253,17 @@ def train(robots, layout, map_seed, arch, solver_features, budget_kind, budget, 
         run = session.training = TrainingRun(config, budget_text)
     skip = gr.skip()
     empty = [None] * len(CHARTS)  # clears the charts of an earlier run
-    SLOTS.join(run)
     try:
         yield (f"Starting: {budget_text}…", *empty, skip, None, skip, skip, session)
-        said = 0.0
-        while not SLOTS.try_acquire(run):
-            if run.stop_requested:
-                yield ("Stopped before it started (it was waiting for a training slot).", *empty, skip, None, skip,
-                       skip, skip)
-                return
-            if time.perf_counter() - said >= 1.0:  # a yield a second: a closed tab cancels the wait there
-                said = time.perf_counter()
-                yield (f"Waiting for a training slot: all {SLOTS.capacity} are in use on this server and you are "
-                       f"number {SLOTS.position(run)} in line. Your run ({budget_text}) starts by itself when one "
-                       f"frees; Stop leaves the line.", *empty, skip, None, skip, skip, skip)
-            run.wait(0.2)
-        run.references = strategies.reference_levels(config.n_robots, config.layout, config.max_steps)
-        from agents.trainer import Trainer, TrainingDiverged
-
-        trainer = run.trainer = Trainer(config)
-        if run.stop_requested:
-            trainer.stop()
-        next_frame = time.perf_counter() + FRAME_EVERY_S
-        yield (run.status(), *run.charts(), render_env(trainer.engine), None, skip, skip, skip)
-        try:
-            for record in trainer.run():
-                run.add(record)
-                frame = skip
-                if time.perf_counter() >= next_frame:
-                    frame, next_frame = render_env(trainer.engine), time.perf_counter() + FRAME_EVERY_S
-                yield (run.status(), *run.charts(), frame, _plain(record), skip, skip, skip)
-        except TrainingDiverged as err:
-            run.error = str(err)
-        _save(run, session)
-        yield (_final_status(run, trainer), *run.charts(), render_env(trainer.engine), _plain(run.last_record),
-               gr.Dropdown(choices=_strategy_choices()) if session.model_path else skip,
-               gr.DownloadButton(value=str(session.model_path), interactive=True) if run.saved else skip, skip)
+        for place in SLOTS.wait_turn(run, lambda: run.stop_requested, run.wait):
+            yield (f"Waiting for a training slot: all {SLOTS.capacity} are in use on this server and you are "
+                   f"number {place} in line. Your run ({budget_text}) starts by itself when one frees; Stop "
+                   f"leaves the line.", *empty, skip, None, skip, skip, skip)
+        if not SLOTS.holds(run):
+            yield ("Stopped before it started (it was waiting for a training slot).", *empty, skip, None, skip,
+                   skip, skip)
+            return
+        yield from _run_trainer(run, session)
     finally:  # also on cancel or a closed tab: the model trained so far is kept
         run.stop()
         try:
@@ -201,13 +271,25 @@ def train(robots, layout, map_seed, arch, solver_features, budget_kind, budget, 
         finally:
             run.active = False
             SLOTS.release(run)
+            run.release()
+            memory.give_back()
 
 
-def _final_status(run: TrainingRun, trainer) -> str:
+def _final_status(run: TrainingRun) -> str:
     r = run.last_record or {}
     how = "Stopped by you" if run.stop_requested else "Done"
     if run.error is not None:
-        return f"Training stopped: {run.error}. The previous model of this session (if any) is kept."
+        text = f"Training stopped: {run.error}."
+        if run.saved:
+            return (f"{text} Kept the last good model of this run ({run.snapshot_steps:,} timesteps, "
+                    f"{run.snapshot_updates} updates): pick **{settings.SESSION_STRATEGY}** in the Simulation tab, "
+                    f"or Download model.")
+        if run.save_error is not None:
+            return f"{text} Its model could not be saved ({run.save_error}); this session's previous model is kept."
+        return f"{text} No update finished, so this session's previous model (if any) is kept."
+    if run.save_error is not None:
+        return (f"{how}, but the model could not be saved ({run.save_error}); this session's previous model (if any) "
+                f"is kept.")
     if not run.saved:
         return f"{how} before the first update finished; no model to keep."
     text = (f"{how} after {r.get('wall_time', 0):.1f} s of training ({r.get('timesteps', 0):,} timesteps, "
@@ -218,6 +300,10 @@ def _final_status(run: TrainingRun, trainer) -> str:
         refs = run.references
         text += f" Last episodes: {last:.2f} deliveries (bfs {refs['bfs']:.2f}, pibt {refs['pibt']:.2f})."
     return text
+
+
+def _finite(value) -> bool:
+    return value is None or (isinstance(value, (int, float)) and math.isfinite(value))
 
 
 def _plain(record: dict | None):

@@ -6,7 +6,7 @@ import threading
 
 import gradio as gr
 
-from . import benchmark, docs, settings, simulation, strategies, training
+from . import benchmark, docs, inputs, settings, simulation, strategies, training, upload
 from .session import on_state_deleted, on_unload
 
 SYSTEM_FONTS = ["ui-sans-serif", "system-ui", "-apple-system", "Segoe UI", "Roboto", "Helvetica Neue", "Arial",
@@ -34,8 +34,11 @@ def _unload(request: gr.Request):
 
 def _preview(robots, layout, map_seed, seed):
     try:
-        return simulation.first_frame(int(robots), layout, int(map_seed or 0), int(seed or 0))
-    except (TypeError, ValueError):
+        robots = inputs.integer(robots, "robots", settings.ROBOTS)
+        layout = inputs.choice(layout, "layout", settings.LAYOUTS)
+        return simulation.first_frame(robots, layout, inputs.integer(map_seed, "map seed", settings.SEED),
+                                      inputs.integer(seed, "seed", settings.SEED))
+    except gr.Error:
         return gr.skip()  # a half-typed number: keep the picture
 
 
@@ -63,6 +66,10 @@ def _simulation_tab(state):
             with gr.Row():
                 run = gr.Button("Run", variant="primary", elem_id="sim-run")
                 stop = gr.Button("Stop", variant="stop", elem_id="sim-stop")
+            model_file = gr.File(label=f"Upload a model (.pt, at most {settings.MAX_UPLOAD_BYTES // 2**20} MB) to "
+                                 f"play as '{settings.UPLOADED_STRATEGY}'", file_types=[".pt"], type="filepath",
+                                 elem_id="sim-upload", height=120)
+            upload_status = gr.Markdown("", elem_id="sim-upload-status")
         with gr.Column(scale=2):
             image = gr.Image(simulation.first_frame(4, "classic", 0, 0), format="png", label="Warehouse",
                              interactive=False, elem_id="sim-image", buttons=["fullscreen"], height=520)
@@ -72,13 +79,18 @@ def _simulation_tab(state):
     with gr.Row():
         make_gif = gr.Button("Make a GIF of the last episode", elem_id="sim-make-gif", scale=0)
         gif = gr.File(label="Episode GIF", elem_id="sim-gif", interactive=False)
+    # preprocess=False: the handlers check the raw values themselves, so a bad one gets an error naming
+    # its field (Gradio's own checks say "Value 40 is greater than maximum value 8." of no field)
     run_event = run.click(simulation.simulate, [strategy, robots, layout, map_seed, steps, seed, fps, state],
                           [image, counters, note, summary, state], api_name="simulate", show_progress="hidden",
-                          concurrency_limit=settings.MAX_SIMULATIONS, concurrency_id="simulate")
+                          preprocess=False, concurrency_id="simulate",
+                          concurrency_limit=settings.MAX_SIMULATIONS + settings.MAX_WAITING_SIMULATIONS)
     stop.click(simulation.stop, [state], [summary, note], cancels=[run_event], api_name="stop_simulation",
                show_progress="hidden", concurrency_limit=None)
     make_gif.click(simulation.make_gif, [state], [gif], api_name="make_gif", concurrency_limit=2,
                    concurrency_id="gif")
+    model_file.upload(upload.upload_model, [model_file, state], [upload_status, strategy, state],
+                      api_name="upload_model", preprocess=False, concurrency_limit=2, concurrency_id="upload")
     gr.on([layout.change, robots.release, map_seed.submit, seed.submit], _preview, [robots, layout, map_seed, seed],
           [image], api_visibility="private", show_progress="hidden", trigger_mode="always_last",
           concurrency_limit=None)
@@ -122,10 +134,10 @@ def _training_tab(state, strategy):
                                  interactive=False, elem_id="train-frame", height=300)
             with gr.Accordion("Latest update, raw metrics", open=False):
                 metrics = gr.JSON(label="Latest update", elem_id="train-metrics")
-    inputs = [robots, layout, map_seed, arch, solver, budget_kind, budget, lr, entropy, seed, state]
-    start.click(training.train, inputs, [status, *plots, frame, metrics, strategy, download, state], api_name="train",
+    fields = [robots, layout, map_seed, arch, solver, budget_kind, budget, lr, entropy, seed, state]
+    start.click(training.train, fields, [status, *plots, frame, metrics, strategy, download, state], api_name="train",
                 show_progress="hidden", concurrency_limit=settings.MAX_TRAININGS + settings.MAX_WAITING_TRAININGS,
-                concurrency_id="train")
+                concurrency_id="train", preprocess=False)
     stop.click(training.stop, [state], [status], api_name="stop_training", show_progress="hidden",
                concurrency_limit=None)
 
@@ -154,13 +166,16 @@ def _benchmark_tab(state):
                                 elem_id="bench-notes")
     table = gr.Dataframe(label="Mean and spread per strategy", interactive=False, elem_id="bench-table")
     run.click(benchmark.benchmark, [robots, layout, map_seed, episodes, steps, seed, state],
-              [chart, table, notes, state], api_name="benchmark", concurrency_limit=1, concurrency_id="benchmark")
+              [chart, table, notes, state], api_name="benchmark", concurrency_limit=1, concurrency_id="benchmark",
+              preprocess=False)
 
 
 def build_demo() -> gr.Blocks:
     """The whole app (not launched)."""
-    # every streamed frame is a small PNG in Gradio's cache: every 10 min, files over 30 min old go
-    with gr.Blocks(title="MARL Warehouse Coordinator", delete_cache=(600, 1800)) as demo:
+    # every streamed frame is a small PNG in Gradio's cache (so are GIFs, downloads and uploads): every
+    # CACHE_SWEEP_S, files older than CACHE_MAX_AGE_S go
+    with gr.Blocks(title="MARL Warehouse Coordinator",
+                   delete_cache=(settings.CACHE_SWEEP_S, settings.CACHE_MAX_AGE_S)) as demo:
         state = gr.State(None, delete_callback=on_state_deleted)
         gr.Markdown(INTRO, elem_id="intro")
         with gr.Tabs(elem_id="tabs"):
@@ -173,7 +188,7 @@ def build_demo() -> gr.Blocks:
             with gr.Tab("How it works", id="how", elem_id="tab-how"):
                 gr.Markdown(docs.how_it_works_markdown(), latex_delimiters=LATEX, elem_id="how-it-works")
         demo.unload(_unload)
-    demo.queue(default_concurrency_limit=2)
+    demo.queue(default_concurrency_limit=2, max_size=settings.MAX_QUEUE)
     return demo
 
 
@@ -181,7 +196,8 @@ def launch_kwargs(**overrides) -> dict:
     """Arguments of demo.launch: address from GRADIO_SERVER_NAME / _PORT, the theme, nothing external."""
     kwargs = dict(server_name=os.environ.get("GRADIO_SERVER_NAME", "127.0.0.1"),
                   server_port=int(os.environ.get("GRADIO_SERVER_PORT", "7860")),
-                  theme=theme(), css=CSS, footer_links=["api", "settings"], run_history=False, show_error=True)
+                  theme=theme(), css=CSS, footer_links=["api", "settings"], run_history=False, show_error=True,
+                  max_file_size=settings.MAX_UPLOAD_BYTES, state_session_capacity=settings.MAX_SESSIONS)
     kwargs.update(overrides)
     return kwargs
 

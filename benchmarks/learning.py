@@ -12,26 +12,34 @@ import os
 import sys
 from dataclasses import fields
 
-from agents.evaluate import evaluate
+from agents.evaluate import check_map_size, evaluate, float_in, int_in
 from agents.ippo_policy import IPPOPolicy
 from agents.policies import make_policy
-from agents.trainer import TrainConfig, Trainer
+from agents.trainer import TrainConfig, Trainer, TrainingDiverged
 
 
 def parse_overrides(pairs: list[str]) -> dict:
-    """TrainConfig overrides from KEY=VALUE strings, typed like the field's default."""
+    """TrainConfig overrides from KEY=VALUE strings, typed like the field's default (ValueError names a bad one)."""
     types = {f.name: type(f.default) for f in fields(TrainConfig)}
     out = {}
     for pair in pairs:
-        key, _, value = pair.partition("=")
+        key, sep, value = pair.partition("=")
+        if not sep:
+            raise ValueError(f"{pair!r} is not KEY=VALUE")
         if key not in types:
-            raise SystemExit(f"unknown TrainConfig field {key!r}")
-        if types[key] is bool:
-            out[key] = value.lower() in ("1", "true", "yes")
-        elif types[key] is type(None):  # optional numbers: an int if it reads as one
-            out[key] = int(value) if value.lstrip("-").isdigit() else float(value)
-        else:
-            out[key] = types[key](value)
+            raise ValueError(f"unknown TrainConfig field {key!r}; fields: {', '.join(types)}")
+        try:
+            if types[key] is bool:
+                if value.lower() not in ("1", "true", "yes", "0", "false", "no"):
+                    raise ValueError
+                out[key] = value.lower() in ("1", "true", "yes")
+            elif types[key] is type(None):  # optional numbers: an int if it reads as one
+                out[key] = int(value) if value.lstrip("-").isdigit() else float(value)
+            else:
+                out[key] = types[key](value)
+        except ValueError:
+            kind = "true or false" if types[key] is bool else f"a {types[key].__name__}"
+            raise ValueError(f"{key} must be {kind}, got {value!r}") from None
     return out
 
 
@@ -64,22 +72,41 @@ def first_time(rows: list[dict], level: float):
     return next((row["train_s"] for row in rows if row["deliveries"] > level), None)
 
 
-def main(argv=None) -> None:
+def build_parser() -> argparse.ArgumentParser:
+    """The command-line flags of `python -m benchmarks.learning`."""
     parser = argparse.ArgumentParser(prog="python -m benchmarks.learning", description=__doc__)
-    parser.add_argument("--seconds", type=float, default=60.0, help="training time budget")
-    parser.add_argument("--eval-every", type=float, default=10.0, help="training seconds between evaluations")
-    parser.add_argument("--episodes", type=int, default=100, help="evaluation episodes (sampled actions)")
-    parser.add_argument("--target", type=float, default=8.0, help="deliveries per episode to report the time of")
+    parser.add_argument("--seconds", type=float_in(0, 24 * 3600, low_open=True), default=60.0,
+                        help="training time budget")
+    parser.add_argument("--eval-every", type=float_in(0, 24 * 3600, low_open=True), default=10.0,
+                        help="training seconds between evaluations")
+    parser.add_argument("--episodes", type=int_in(1, 10_000), default=100, help="evaluation episodes (sampled actions)")
+    parser.add_argument("--target", type=float_in(0, 1e6), default=8.0,
+                        help="deliveries per episode to report the time of")
     parser.add_argument("--solver-features", action="store_true")
     parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="TrainConfig overrides")
     parser.add_argument("--json", action="store_true")
+    return parser
+
+
+def main(argv=None) -> int:
+    """Train, evaluate as it goes, print the times; exit 2 with a message naming the flag on bad input."""
+    parser = build_parser()
     args = parser.parse_args(argv)
-    config = TrainConfig(solver_features=args.solver_features, total_timesteps=None, time_budget_s=args.seconds,
-                         **parse_overrides(args.set))
+    try:
+        overrides = parse_overrides(args.set)
+        check_map_size(parser, overrides.get("layout"), flag="--set layout")
+        config = TrainConfig(solver_features=args.solver_features, total_timesteps=None, time_budget_s=args.seconds,
+                             **overrides).validate()
+    except ValueError as err:
+        parser.error(f"argument --set: {err}")
     load = os.getloadavg()[0]
     print(f"training {config.arch} IPPO, {config.n_robots} robots on {config.layout}, solver features "
           f"{config.solver_features}, {args.seconds:.0f} s (load {load:.2f})", file=sys.stderr)
-    rows, bfs = time_to_competence(config, args.seconds, args.eval_every, args.episodes, args.target)
+    try:
+        rows, bfs = time_to_competence(config, args.seconds, args.eval_every, args.episodes, args.target)
+    except (TrainingDiverged, ValueError) as err:  # e.g. --set lr=0.9: said in one line, no traceback
+        print(f"error: {err}", file=sys.stderr)
+        return 1
     summary = {"config": {k: getattr(config, k) for k in ("n_robots", "layout", "solver_features", "arch", "n_envs",
                                                           "rollout_steps", "epochs", "minibatches", "lr",
                                                           "entropy_coef", "seed")},
@@ -91,7 +118,8 @@ def main(argv=None) -> None:
     else:
         print(f"bfs delivers {bfs['deliveries_mean']:.2f}; beaten after {summary['seconds_to_beat_bfs']} s; "
               f"{args.target:g} deliveries after {summary[f'seconds_to_{args.target:g}_deliveries']} s")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -13,7 +13,7 @@ import sys
 import time
 from pathlib import Path
 
-from agents.evaluate import evaluate
+from agents.evaluate import SEED_RANGE, check_budget, check_world, evaluate, int_in
 from agents.policies import make_policy
 
 BASELINES = ("random", "greedy", "bfs", "pibt")
@@ -60,19 +60,28 @@ def markdown(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def main(argv=None) -> int:
+def build_parser() -> argparse.ArgumentParser:
+    """The command-line flags of `python -m benchmarks.quality`."""
     parser = argparse.ArgumentParser(prog="python -m benchmarks.quality", description=__doc__)
-    parser.add_argument("--robots", type=int, nargs="+", default=[2, 4, 6, 8], help="robot counts")
+    parser.add_argument("--robots", type=int_in(1, 1000), nargs="+", default=[2, 4, 6, 8], help="robot counts")
     parser.add_argument("--layout", default="classic")
-    parser.add_argument("--episodes", type=int, default=100)
-    parser.add_argument("--steps", type=int, default=100, help="steps per episode")
-    parser.add_argument("--seed", type=int, default=0, help="the same seeds for every strategy")
+    parser.add_argument("--episodes", type=int_in(1, 100_000), default=100)
+    parser.add_argument("--steps", type=int_in(1, 100_000), default=100, help="steps per episode")
+    parser.add_argument("--seed", type=int_in(*SEED_RANGE), default=0, help="the same seeds for every strategy")
     parser.add_argument("--checkpoints", type=Path, default=CHECKPOINT_DIR, help="folder of the shipped models")
     parser.add_argument("--deterministic", action="store_true", help="learned policies take argmax actions")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
+    return parser
+
+
+def main(argv=None) -> int:
+    """Print the table (or one JSON object); exit 2 with a message naming the flag on bad input."""
+    parser = build_parser()
     args = parser.parse_args(argv)
-    if args.episodes < 1 or args.steps < 1 or any(n < 1 for n in args.robots):
-        parser.error("--episodes, --steps and --robots must be positive")
+    check_world(parser, args.layout, args.robots)
+    check_budget(parser, args.episodes, args.steps, runs=len(args.robots) * (len(BASELINES) + 2))
+    if not args.checkpoints.is_dir():
+        parser.error(f"argument --checkpoints: {args.checkpoints} is not a folder")
     rows, notes = quality_rows(args.robots, args.layout, args.episodes, args.steps, args.seed, args.checkpoints,
                                args.deterministic)
     config = {"layout": args.layout, "episodes": args.episodes, "steps": args.steps, "seed": args.seed,

@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 import time
 
 import numpy as np
@@ -127,7 +128,8 @@ def scaling() -> list[dict]:
             for n, layout, envs in SCALING]
 
 
-def main(argv=None) -> None:
+def main(argv=None) -> int:
+    """Print the speed figures (or one JSON object); argparse exits 2 on an unknown flag."""
     parser = argparse.ArgumentParser(prog="python -m benchmarks.speed", description=__doc__)
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--skip-scaling", action="store_true", help="only the four contract figures")
@@ -149,7 +151,7 @@ def main(argv=None) -> None:
     result["load_average"] = [round(load_before, 2), round(os.getloadavg()[0], 2)]
     if args.json:
         print(json.dumps(result))
-        return
+        return 0
     for key, value in result.items():
         if key == "scaling":
             print("scaling (engine agent-steps/s):")
@@ -157,7 +159,8 @@ def main(argv=None) -> None:
                 print(f"  {row['robots']:>3} robots  {row['layout']:<18} {row['envs']:>4} envs  {row['agent_steps_per_s']:>12,}")
         else:
             print(f"{key}: {value}")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -1,7 +1,17 @@
-"""Fixtures shared by the test files that launch the app."""
+"""Fixtures and helpers shared by the test files that exercise the app (handlers, live server, clients)."""
+import os
+
+os.environ.setdefault("GRADIO_ANALYTICS_ENABLED", "False")  # before gradio is imported
+os.environ.setdefault("HF_HUB_OFFLINE", "1")  # gradio_client would otherwise ask the Hub about the app
+
+import contextlib
 import socket
+import time
+from pathlib import Path
 
 import pytest
+
+FAST_RUNS = dict(n_envs=8, rollout_steps=100, minibatches=2, epochs=1)  # ~0.05 s an update
 
 
 @pytest.fixture(scope="module")
@@ -10,3 +20,80 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def tiny_checkpoint(path: Path, arch: str = "independent", n_robots: int = 2) -> Path:
+    """A real (untrained) checkpoint file, made in a fraction of a second."""
+    from agents.trainer import TrainConfig, Trainer
+
+    Trainer(TrainConfig(n_robots=n_robots, arch=arch, n_envs=4, rollout_steps=10, minibatches=1, epochs=1)).save(path)
+    return path
+
+
+@pytest.fixture(scope="session")
+def shipped_dir(tmp_path_factory):
+    """A checkpoint folder like assets/checkpoints/ with an independent 2-robot model and a shared one."""
+    folder = tmp_path_factory.mktemp("checkpoints")
+    tiny_checkpoint(folder / "ippo-classic-2.pt")
+    tiny_checkpoint(folder / "shared-classic.pt", arch="shared")
+    return folder
+
+
+@contextlib.contextmanager
+def serve_app(checkpoint_dir: Path, port: int, training_slots: int = 2, **launch_overrides):
+    """The app served in this process (fast training runs, `training_slots` slots); yields its URL."""
+    from appkit import settings, training
+    from appkit.slots import TrainingSlots
+    from appkit.ui import build_demo, launch_kwargs
+
+    old = settings.CHECKPOINT_DIR, training.RUN_DEFAULTS, training.SLOTS
+    settings.CHECKPOINT_DIR, training.RUN_DEFAULTS = checkpoint_dir, FAST_RUNS
+    training.SLOTS = TrainingSlots(training_slots)
+    demo = build_demo()
+    try:
+        _, url, _ = demo.launch(prevent_thread_lock=True,
+                                **launch_kwargs(server_port=port, quiet=True, **launch_overrides))
+        yield url
+    finally:
+        demo.close()
+        settings.CHECKPOINT_DIR, training.RUN_DEFAULTS, training.SLOTS = old
+
+
+def client(url):
+    """A gradio_client session of its own (its own gr.State on the server)."""
+    from gradio_client import Client
+
+    return Client(url, verbose=False)
+
+
+def sim_args(**overrides) -> dict:
+    """Keyword arguments of a good /simulate request."""
+    args = dict(strategy="PIBT planner", robots=4, layout="classic", map_seed=0, steps=15, seed=0, fps=10)
+    return {**args, **overrides}
+
+
+def train_args(**overrides) -> dict:
+    """Keyword arguments of a good /train request."""
+    args = dict(robots=2, layout="classic", map_seed=0, arch="independent IPPO", solver_features=False,
+                budget_kind="seconds", budget=60, lr=2.5e-3, entropy=0.01, seed=0)
+    return {**args, **overrides}
+
+
+def read_records(job, count, timeout=30.0):
+    """Wait for `count` metric records of a train job; returns them."""
+    deadline = time.time() + timeout
+    records = []
+    while time.time() < deadline:
+        records = [o[5] for o in job.outputs() if isinstance(o[5], dict)]
+        if len(records) >= count:
+            return records
+        time.sleep(0.05)
+    raise AssertionError(f"only {len(records)} records after {timeout} s: {job.outputs()[-1:]}")
+
+
+def wait_done(job, timeout=30.0) -> None:
+    """Wait until a gradio_client job has finished (or fail)."""
+    deadline = time.time() + timeout
+    while not job.done() and time.time() < deadline:
+        time.sleep(0.05)
+    assert job.done(), f"job still running after {timeout} s: {job.outputs()[-1:]}"

@@ -1,9 +1,4 @@
-"""The Gradio app: handlers called directly, then the named API driven by gradio_client on a live server."""
-import os
-
-os.environ.setdefault("GRADIO_ANALYTICS_ENABLED", "False")  # before gradio is imported
-os.environ.setdefault("HF_HUB_OFFLINE", "1")  # gradio_client would otherwise ask the Hub about the app
-
+"""The Gradio app's handlers, called directly (the live server through gradio_client: test_app_client.py)."""
 import time
 import weakref
 from pathlib import Path
@@ -11,31 +6,15 @@ from pathlib import Path
 import gradio as gr
 import numpy as np
 import pytest
+from conftest import FAST_RUNS
 from PIL import Image
 
 from agents.checkpoint import load_checkpoint
 from agents.planner import PIBTPolicy
-from agents.trainer import TrainConfig, Trainer
 from appkit import benchmark, docs, session as session_mod, settings, simulation, strategies, training
 from appkit.session import Session, on_state_deleted, on_unload
 from appkit.slots import TrainingSlots
 from warehouse.engine import Engine, WorldConfig
-
-FAST_RUNS = dict(n_envs=8, rollout_steps=100, minibatches=2, epochs=1)  # ~0.05 s an update
-
-
-def tiny_checkpoint(path: Path, arch: str = "independent", n_robots: int = 2) -> Path:
-    Trainer(TrainConfig(n_robots=n_robots, arch=arch, n_envs=4, rollout_steps=10, minibatches=1, epochs=1)).save(path)
-    return path
-
-
-@pytest.fixture(scope="module")
-def shipped_dir(tmp_path_factory):
-    """A checkpoint folder like assets/checkpoints/ with an independent 2-robot model and a shared one."""
-    folder = tmp_path_factory.mktemp("checkpoints")
-    tiny_checkpoint(folder / "ippo-classic-2.pt")
-    tiny_checkpoint(folder / "shared-classic.pt", arch="shared")
-    return folder
 
 
 @pytest.fixture(autouse=True)
@@ -112,9 +91,17 @@ def test_gif_is_made_on_request_from_the_recorded_states():
     assert Path(path).parent == state.dir
 
 
-def test_make_gif_before_any_run_warns_instead_of_failing():
-    with pytest.warns(UserWarning, match="Run a simulation first"):
-        assert simulation.make_gif(Session()) is None
+def test_make_gif_before_any_run_is_a_clear_error():
+    with pytest.raises(gr.Error, match="Run a simulation first"):
+        simulation.make_gif(Session())
+
+
+def test_only_the_last_gif_of_a_session_stays_on_disk():
+    state = Session()
+    drain(sim(steps=10, fps=30, state=state))
+    first = simulation.make_gif(state)
+    second = simulation.make_gif(state)
+    assert second != first and Path(second).is_file() and not Path(first).exists()
 
 
 @pytest.mark.parametrize("strategy", ["Random", "Greedy", "BFS solver", "PIBT planner"])
@@ -205,7 +192,7 @@ def test_stop_ends_training_between_updates_and_keeps_the_model():
     rest = drain(gen)
     assert time.perf_counter() - start < 2.0
     assert rest[-1][0].startswith("Stopped by you") and state.model_path.is_file()
-    assert state.training.trainer.timesteps < 120 * 50_000
+    assert 0 < state.training.timesteps < 120 * 50_000 and state.training.trainer is None  # released
 
 
 def test_a_cancelled_stream_still_keeps_the_model():
@@ -374,140 +361,3 @@ def test_the_app_keeps_one_lazy_state_per_session_and_stops_training_on_unload()
     assert {"simulate", "train", "stop_simulation", "stop_training", "make_gif", "benchmark"} <= set(api)
     assert api["train"].concurrency_limit == settings.MAX_TRAININGS + settings.MAX_WAITING_TRAININGS
     assert api["stop_training"].concurrency_limit is None and api["stop_simulation"].concurrency_limit is None
-
-
-# ----------------------------------------------------------------- the live app through gradio_client
-
-
-@pytest.fixture(scope="module")
-def app_url(shipped_dir, free_port):
-    from appkit.ui import build_demo, launch_kwargs
-
-    old = settings.CHECKPOINT_DIR, training.RUN_DEFAULTS, training.SLOTS
-    # two training slots whatever WAREHOUSE_MAX_TRAININGS says: two clients train at once below
-    settings.CHECKPOINT_DIR, training.RUN_DEFAULTS, training.SLOTS = shipped_dir, FAST_RUNS, TrainingSlots(2)
-    demo = build_demo()
-    _, url, _ = demo.launch(prevent_thread_lock=True, **launch_kwargs(server_port=free_port, quiet=True))
-    yield url
-    demo.close()
-    settings.CHECKPOINT_DIR, training.RUN_DEFAULTS, training.SLOTS = old
-
-
-def client(url):
-    from gradio_client import Client
-
-    return Client(url, verbose=False)
-
-
-def sim_args(**overrides):
-    args = dict(strategy="PIBT planner", robots=4, layout="classic", map_seed=0, steps=15, seed=0, fps=10)
-    return {**args, **overrides}
-
-
-def train_args(**overrides):
-    args = dict(robots=2, layout="classic", map_seed=0, arch="independent IPPO", solver_features=False,
-                budget_kind="seconds", budget=60, lr=2.5e-3, entropy=0.01, seed=0)
-    return {**args, **overrides}
-
-
-def test_client_simulate_frames_arrive_one_by_one(app_url):
-    job = client(app_url).submit(**sim_args(), api_name="/simulate")
-    arrivals, images = [], []
-    for output in job:
-        arrivals.append(time.perf_counter())
-        if isinstance(output[0], str):
-            images.append(Path(output[0]).read_bytes())
-    assert len(images) == 16  # step 0 and each of the 15 steps, every one delivered
-    assert len(set(images)) >= 12  # they show the robots moving
-    gaps = np.diff(arrivals[: len(images)])
-    assert arrivals[len(images) - 1] - arrivals[0] > 1.0  # streamed at ~10 fps, not in one burst at the end
-    assert np.sum(gaps > 0.05) >= 5  # in many separate deliveries (the client may read two messages at once)
-    assert "step** 15 / 15" in job.outputs()[-1][1]
-
-
-def read_records(job, count, timeout=30.0):
-    """Wait for `count` metric records of a train job; returns them."""
-    deadline = time.time() + timeout
-    while time.time() < deadline:
-        records = [o[5] for o in job.outputs() if isinstance(o[5], dict)]
-        if len(records) >= count:
-            return records
-        time.sleep(0.05)
-    raise AssertionError(f"only {len(records)} records after {timeout} s: {job.outputs()[-1:]}")
-
-
-def test_client_train_streams_records_and_cancel_ends_it_keeping_the_model(app_url):
-    c = client(app_url)
-    job = c.submit(**train_args(), api_name="/train")
-    records = read_records(job, 3)
-    assert [r["update"] for r in records[:3]] == [1, 2, 3] and records[2]["timesteps"] == 3 * 800
-    job.cancel()
-    deadline = time.time() + 5
-    while job.status().code.name != "CANCELLED" and time.time() < deadline:
-        time.sleep(0.05)
-    assert job.status().code.name == "CANCELLED"
-    time.sleep(0.5)  # a message already on its way may still land
-    count = len(job.outputs())
-    time.sleep(1.0)
-    assert len(job.outputs()) == count  # nothing more streams: at ~0.05 s an update, 20 would have come
-    # the model trained so far is this client's session model
-    result = c.predict(**sim_args(strategy=settings.SESSION_STRATEGY, robots=2, steps=10, fps=30), api_name="/simulate")
-    assert "independent model" in result[2]
-
-
-def test_two_clients_train_at_once_without_sharing_anything(app_url):
-    a, b = client(app_url), client(app_url)
-    job_a = a.submit(**train_args(robots=2, arch="independent IPPO"), api_name="/train")
-    job_b = b.submit(**train_args(robots=3, arch="shared", seed=5), api_name="/train")
-    rec_a, rec_b = read_records(job_a, 3), read_records(job_b, 3)
-    assert "2 robots" in job_a.outputs()[0][0] and "3 robots" in job_b.outputs()[0][0]
-    a.predict(api_name="/stop_training")  # stops a's run only
-    deadline = time.time() + 10
-    while not job_a.done() and time.time() < deadline:
-        time.sleep(0.05)
-    assert job_a.done() and job_a.outputs()[-1][0].startswith("Stopped by you")
-    seen_b = len(read_records(job_b, 1))
-    assert not job_b.done() and len(read_records(job_b, seen_b + 2)) >= seen_b + 2  # b goes on
-    job_b.cancel()
-    # each session kept its own model
-    assert "runs 2 robots" in a.predict(**sim_args(strategy=settings.SESSION_STRATEGY, robots=5, steps=10, fps=30),
-                                        api_name="/simulate")[2]
-    assert "shared model" in b.predict(**sim_args(strategy=settings.SESSION_STRATEGY, robots=5, steps=10, fps=30),
-                                       api_name="/simulate")[2]
-
-
-def test_client_bad_inputs_get_clear_errors_and_the_app_still_serves(app_url):
-    from gradio_client.exceptions import AppError
-
-    c = client(app_url)
-    for kwargs, message in ((sim_args(strategy="Telepathy"), "strategy must be one of"),
-                            (sim_args(robots=40), "greater than maximum"),
-                            (sim_args(robots="many"), "Expected a `float`"),
-                            (sim_args(fps=0), "less than minimum")):
-        with pytest.raises(AppError, match=message):
-            c.predict(**kwargs, api_name="/simulate")
-    with pytest.raises(AppError, match="budget \\(seconds\\) must be from 1"):
-        c.predict(**train_args(budget=10**6), api_name="/train")
-    with pytest.raises(AppError, match="needs a model trained in this session"):
-        c.predict(**sim_args(strategy=settings.SESSION_STRATEGY), api_name="/simulate")
-    result = c.predict(**sim_args(steps=10, fps=30), api_name="/simulate")
-    assert "step** 10 / 10" in result[1] and result[3]["data"][0][0] == "PIBT planner"
-
-
-def test_client_benchmark_and_gif_endpoints(app_url):
-    c = client(app_url)
-    c.predict(**sim_args(steps=10, fps=30), api_name="/simulate")
-    with Image.open(c.predict(api_name="/make_gif")) as gif:
-        assert gif.n_frames > 5
-    _, table, notes = c.predict(2, "classic", 0, 2, 10, 0, api_name="/benchmark")
-    assert [row[0] for row in table["data"]][:4] == ["Random", "Greedy", "BFS solver", "PIBT planner"]
-
-
-def test_trainings_on_other_threads_do_not_block_a_simulation(app_url):
-    c = client(app_url)
-    job = c.submit(**train_args(budget=30), api_name="/train")
-    read_records(job, 1)
-    start = time.perf_counter()
-    first = next(iter(client(app_url).submit(**sim_args(steps=10, fps=30), api_name="/simulate")))
-    assert isinstance(first[0], str) and time.perf_counter() - start < 2.0
-    job.cancel()

@@ -118,8 +118,9 @@ def test_bytes_that_are_not_a_torch_file_are_refused(tmp_path, content):
     """Empty, text or random bytes: a CheckpointError, never a raw torch/pickle exception."""
     path = tmp_path / "junk.pt"
     path.write_bytes(content)
-    with pytest.raises(CheckpointError, match="empty|not a readable torch checkpoint"):
+    with pytest.raises(CheckpointError, match="empty|not a readable torch checkpoint") as refused:
         load_checkpoint(path)
+    assert "weights_only" not in str(refused.value)  # never advise loading an untrusted file unsafely
 
 
 def test_truncated_file_is_refused(tmp_path):
@@ -127,8 +128,9 @@ def test_truncated_file_is_refused(tmp_path):
     save(tmp_path / "m.pt")
     data = (tmp_path / "m.pt").read_bytes()
     (tmp_path / "half.pt").write_bytes(data[: len(data) // 2])
-    with pytest.raises(CheckpointError, match="truncated, corrupt"):
+    with pytest.raises(CheckpointError, match="truncated, corrupt") as refused:
         load_checkpoint(tmp_path / "half.pt")
+    assert "weights_only" not in str(refused.value)
 
 
 class RunsCode:

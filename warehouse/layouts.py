@@ -146,6 +146,8 @@ def random_layout(height: int = 12, width: int = 12, walls: int | None = None, s
     pickups in the top rows and drops in the bottom rows."""
     if height < 5 or width < 5:
         raise ValueError(f"random layout: size must be at least 5x5, got {height}x{width}")
+    if height * width > MAX_RANDOM_CELLS:  # each wall is checked by a BFS: the cost grows with cells^2
+        raise ValueError(f"random layout: at most {MAX_RANDOM_CELLS:,} cells (e.g. 48x48), got {height}x{width}")
     inner = (height - 2) * (width - 2)
     walls = int(0.15 * inner) if walls is None else int(walls)
     if not 0 <= walls <= inner // 2:
@@ -178,6 +180,8 @@ def cleaning_map(height: int = 12, width: int = 12, walls: int | None = None, di
     for what, value, low in (("height", height, 3), ("width", width, 3)):
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not low <= value <= 256:
             raise ValueError(f"cleaning map: {what} must be an integer in {low}..256, got {value!r}")
+    if height * width > MAX_CLEANING_CELLS:
+        raise ValueError(f"cleaning map: at most {MAX_CLEANING_CELLS:,} cells (e.g. 64x64), got {height}x{width}")
     area = height * width
     walls = area // 4 if walls is None else walls
     if isinstance(walls, bool) or not isinstance(walls, (int, np.integer)) or not 0 <= walls <= area // 2:
@@ -231,6 +235,8 @@ def _is_simple(grid: np.ndarray, r: int, c: int) -> bool:
     return len(runs) == 1
 
 
+MAX_RANDOM_CELLS = 48 * 48  # a random delivery map: ~7 s to build at 48x48, a minute at 64x64
+MAX_CLEANING_CELLS = 64 * 64  # a cleaning map builds in O(cells), but its BFS tables grow with cells x tiles
 _RANDOM_NAME = re.compile(r"^random(?:-(\d+)x(\d+))?(?:-s?(\d+))?$")
 _CLEANING_NAME = re.compile(r"^clean(?:-(\d+)x(\d+))?(?:-w(\d+))?(?:-d(\d+))?(?:-s?(\d+))?$")
 PRESETS = {"classic": CLASSIC, "wide": _wide_map()}

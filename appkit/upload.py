@@ -1,0 +1,89 @@
+"""Upload a model: an untrusted checkpoint file, checked before this session may play it as 'IPPO (uploaded)'.
+
+The file is size-capped (here and by Gradio's own upload limit), copied into the session's folder (so
+Gradio's cache sweep cannot pull it away mid-episode) and read by `agents.checkpoint.load_checkpoint`:
+weights_only loading (a pickle that asks to run code is refused, and nothing of it runs), metadata and
+every tensor shape checked. A refused file changes nothing: the session keeps its previous model.
+"""
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+
+import gradio as gr
+
+from . import inputs, settings, strategies
+from .session import get_session
+
+TORCH_ADVICE = " In PyTorch 2.6, we changed"  # where torch's refusal starts advising to load the file unsafely
+
+
+def _source(file) -> tuple[Path, str]:
+    """(path on the server, name the user gave it) of an uploaded file, whatever form the request used."""
+    if isinstance(file, dict):  # the raw FileData of an API request (the event skips Gradio's preprocess)
+        path, name = file.get("path"), file.get("orig_name")
+    elif isinstance(file, (str, os.PathLike)):
+        path, name = file, None
+    else:
+        path = name = None
+    if not isinstance(path, (str, os.PathLike)) or not str(path):
+        raise gr.Error(f"model file must be an uploaded checkpoint file (.pt), got {inputs.shown(file)}")
+    path = Path(path)
+    return path, name if isinstance(name, str) and name else path.name
+
+
+def _mb(size: int) -> str:
+    return f"{size / 2**20:.1f} MB"
+
+
+def check_size(path: Path, name: str) -> None:
+    """gr.Error if the file is missing, empty or over the upload limit."""
+    if not path.is_file():
+        raise gr.Error(f"model file {name!r} was not received (upload it again)")
+    size = path.stat().st_size
+    if size > settings.MAX_UPLOAD_BYTES:
+        raise gr.Error(f"model file {name!r} is {_mb(size)}, over this server's {_mb(settings.MAX_UPLOAD_BYTES)} "
+                       f"limit for an uploaded model")
+    if size == 0:
+        raise gr.Error(f"model file {name!r} is empty, not a checkpoint")
+
+
+def check_model(meta: dict, name: str) -> None:
+    """gr.Error if a readable model still cannot play in this app (an independent model's robot count)."""
+    low, high = settings.ROBOTS
+    n = meta["n_robots"]
+    if n is not None and not low <= n <= high:
+        raise gr.Error(f"model file {name!r} holds one network per robot for {n} robots; this app runs {low} to "
+                       f"{high} robots")
+
+
+def upload_model(file, state=None, request: gr.Request = None):
+    """Upload handler: (status, strategy choices, session); a bad file gets a gr.Error naming the problem."""
+    from agents.checkpoint import CheckpointError
+
+    session = get_session(state, request)
+    source, name = _source(file)
+    check_size(source, name)
+    copy = session.next_file("uploaded", ".pt")
+    shutil.copyfile(source, copy)
+    try:
+        check_size(copy, name)  # the upload may have changed between the check and the copy
+        _, meta = strategies.load_model(copy)
+        check_model(meta, name)
+    except CheckpointError as err:
+        copy.unlink(missing_ok=True)
+        detail = str(err).replace(str(copy), name)  # the user's file name, never the server's paths
+        detail = detail.split(TORCH_ADVICE)[0]  # torch goes on to suggest weights_only=False: never for an upload
+        raise gr.Error(f"The uploaded file is not a usable model: {detail}") from None
+    except gr.Error:
+        copy.unlink(missing_ok=True)
+        raise
+    previous = session.upload_path
+    session.upload_path, session.upload_meta, session.upload_name = copy, meta, name
+    if previous is not None and previous != copy:
+        previous.unlink(missing_ok=True)
+    robots = "any number of robots (shared)" if meta["n_robots"] is None else f"{meta['n_robots']} robots"
+    status = (f"Uploaded **{name}**: a {meta['arch']} model for {robots}, {meta['training_steps']:,} training steps on "
+              f"{meta['layout']}. Pick **{settings.UPLOADED_STRATEGY}** to watch it.")
+    return status, gr.Dropdown(choices=strategies.labels(session), value=settings.UPLOADED_STRATEGY), session

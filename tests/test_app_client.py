@@ -1,0 +1,118 @@
+"""The live app through gradio_client: streaming, sessions kept apart, cancel, the named endpoints."""
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import client, read_records, serve_app, sim_args, train_args, wait_done
+from PIL import Image
+
+from appkit import settings
+
+
+@pytest.fixture(scope="module")
+def app_url(shipped_dir, free_port):
+    # two training slots whatever WAREHOUSE_MAX_TRAININGS says: two clients train at once below
+    with serve_app(shipped_dir, free_port, training_slots=2) as url:
+        yield url
+
+
+def test_client_simulate_frames_arrive_one_by_one(app_url):
+    job = client(app_url).submit(**sim_args(), api_name="/simulate")
+    arrivals, images = [], []
+    for output in job:
+        arrivals.append(time.perf_counter())
+        if isinstance(output[0], str):
+            images.append(Path(output[0]).read_bytes())
+    assert len(images) == 16  # step 0 and each of the 15 steps, every one delivered
+    assert len(set(images)) >= 12  # they show the robots moving
+    gaps = np.diff(arrivals[: len(images)])
+    assert arrivals[len(images) - 1] - arrivals[0] > 1.0  # streamed at ~10 fps, not in one burst at the end
+    assert np.sum(gaps > 0.05) >= 5  # in many separate deliveries (the client may read two messages at once)
+    assert "step** 15 / 15" in job.outputs()[-1][1]
+
+
+def test_client_train_streams_records_and_cancel_ends_it_keeping_the_model(app_url):
+    c = client(app_url)
+    job = c.submit(**train_args(), api_name="/train")
+    records = read_records(job, 3)
+    assert [r["update"] for r in records[:3]] == [1, 2, 3] and records[2]["timesteps"] == 3 * 800
+    job.cancel()
+    deadline = time.time() + 5
+    while job.status().code.name != "CANCELLED" and time.time() < deadline:
+        time.sleep(0.05)
+    assert job.status().code.name == "CANCELLED"
+    time.sleep(0.5)  # a message already on its way may still land
+    count = len(job.outputs())
+    time.sleep(1.0)
+    assert len(job.outputs()) == count  # nothing more streams: at ~0.05 s an update, 20 would have come
+    # the model trained so far is this client's session model
+    result = c.predict(**sim_args(strategy=settings.SESSION_STRATEGY, robots=2, steps=10, fps=30), api_name="/simulate")
+    assert "independent model" in result[2]
+
+
+def test_two_clients_train_at_once_without_sharing_anything(app_url):
+    a, b = client(app_url), client(app_url)
+    job_a = a.submit(**train_args(robots=2, arch="independent IPPO"), api_name="/train")
+    job_b = b.submit(**train_args(robots=3, arch="shared", seed=5), api_name="/train")
+    rec_a, rec_b = read_records(job_a, 3), read_records(job_b, 3)
+    assert "2 robots" in job_a.outputs()[0][0] and "3 robots" in job_b.outputs()[0][0]
+    a.predict(api_name="/stop_training")  # stops a's run only
+    deadline = time.time() + 10
+    while not job_a.done() and time.time() < deadline:
+        time.sleep(0.05)
+    assert job_a.done() and job_a.outputs()[-1][0].startswith("Stopped by you")
+    seen_b = len(read_records(job_b, 1))
+    assert not job_b.done() and len(read_records(job_b, seen_b + 2)) >= seen_b + 2  # b goes on
+    job_b.cancel()
+    # each session kept its own model
+    assert "runs 2 robots" in a.predict(**sim_args(strategy=settings.SESSION_STRATEGY, robots=5, steps=10, fps=30),
+                                        api_name="/simulate")[2]
+    assert "shared model" in b.predict(**sim_args(strategy=settings.SESSION_STRATEGY, robots=5, steps=10, fps=30),
+                                       api_name="/simulate")[2]
+
+
+def test_client_benchmark_and_gif_endpoints(app_url):
+    c = client(app_url)
+    c.predict(**sim_args(steps=10, fps=30), api_name="/simulate")
+    with Image.open(c.predict(api_name="/make_gif")) as gif:
+        assert gif.n_frames > 5
+    _, table, notes = c.predict(2, "classic", 0, 2, 10, 0, api_name="/benchmark")
+    assert [row[0] for row in table["data"]][:4] == ["Random", "Greedy", "BFS solver", "PIBT planner"]
+
+
+def test_trainings_on_other_threads_do_not_block_a_simulation(app_url):
+    c = client(app_url)
+    job = c.submit(**train_args(budget=30), api_name="/train")
+    read_records(job, 1)
+    start = time.perf_counter()
+    first = next(iter(client(app_url).submit(**sim_args(steps=10, fps=30), api_name="/simulate")))
+    assert isinstance(first[0], str) and time.perf_counter() - start < 2.0
+    job.cancel()
+
+
+def test_a_trainer_failing_in_one_session_leaves_the_others_running(app_url, monkeypatch):
+    from agents.trainer import Trainer
+
+    real = Trainer.train_step
+
+    def step(self):  # the run with seed 13 breaks at its third update; every other run is untouched
+        if self.config.seed == 13 and self.updates == 2:
+            raise RuntimeError("injected fault")
+        return real(self)
+    monkeypatch.setattr(Trainer, "train_step", step)
+    healthy, broken = client(app_url), client(app_url)
+    job_ok = healthy.submit(**train_args(seed=1), api_name="/train")
+    read_records(job_ok, 1)
+    job_bad = broken.submit(**train_args(seed=13), api_name="/train")
+    wait_done(job_bad)
+    final = job_bad.outputs()[-1][0]
+    assert "the trainer failed (RuntimeError: injected fault)" in final and "(1,600 timesteps, 2 updates)" in final
+    seen = len(read_records(job_ok, 1))
+    assert not job_ok.done() and len(read_records(job_ok, seen + 3)) >= seen + 3  # the other run goes on
+    played = broken.predict(**sim_args(strategy=settings.SESSION_STRATEGY, robots=2, steps=10, fps=30),
+                            api_name="/simulate")
+    assert "1,600 training steps" in played[2]  # the broken session's last good model
+    healthy.predict(api_name="/stop_training")
+    wait_done(job_ok)
+    assert job_ok.outputs()[-1][0].startswith("Stopped by you")

@@ -1,0 +1,154 @@
+"""Bad input to every command line: exit code 2, one message naming the flag and what it allows, no traceback.
+
+Most rows call the CLI's main(argv) in this process (a subprocess costs a second or two for torch);
+a few run `python -m ...` for real, to check the exit code and stderr a shell user sees.
+"""
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from agents import evaluate, train
+from benchmarks import learning, quality, speed
+
+ROOT = Path(__file__).resolve().parents[1]
+CLIS = {"agents.evaluate": evaluate.main, "agents.train": train.main, "benchmarks.speed": speed.main,
+        "benchmarks.quality": quality.main, "benchmarks.learning": learning.main}
+OUT = ["--out", "/tmp/never-written/m.pt"]  # train needs --out; no row gets as far as writing it
+KNOWN_GAP = "agents/train.py (not this file's to change): see the engineer's report"
+
+ROWS = [
+    ("agents.evaluate", ["--robots", "0"], r"argument --robots: must be from 1 to 1,000, got 0"),
+    ("agents.evaluate", ["--robots", "10000"], r"argument --robots: must be from 1 to 1,000"),
+    ("agents.evaluate", ["--robots", "2.5"], r"argument --robots: expected an integer from 1 to 1,000, got '2.5'"),
+    ("agents.evaluate", ["--robots", "100"], r"argument --robots: layout 'classic': 100 robots do not fit"),
+    ("agents.evaluate", ["--steps", "-5"], r"argument --steps: must be from 1 to 100,000, got -5"),
+    ("agents.evaluate", ["--episodes", "0"], r"argument --episodes: must be from 1 to 100,000"),
+    ("agents.evaluate", ["--episodes", "100000", "--steps", "100000"],
+     r"--episodes x --steps: 100,000 x 100,000 = 10,000,000,000 steps; at most 100,000,000"),
+    ("agents.evaluate", ["--seed", "-1"], r"argument --seed: must be from 0 to 4,294,967,295, got -1"),
+    ("agents.evaluate", ["--seed", "nan"], r"argument --seed: expected an integer"),
+    ("agents.evaluate", ["--policy", "telepathy"], r"argument --policy: invalid choice: 'telepathy'"),
+    ("agents.evaluate", ["--layout", "moon"], r"argument --layout: unknown layout 'moon'"),
+    ("agents.evaluate", ["--layout", "random-200x200"], r"argument --layout: 'random-200x200' has 40,000 cells"),
+    ("agents.evaluate", ["--layout", "random-99999999x99999999"], r"argument --layout: .* at most 2,304"),
+    ("agents.evaluate", ["--policy", "ippo"], r"argument --checkpoint: --policy ippo needs a model file"),
+    ("agents.evaluate", ["--policy", "bfs", "--checkpoint", "m.pt"], r"argument --checkpoint: only --policy ippo"),
+    ("agents.evaluate", ["--policy", "ippo", "--checkpoint", "/nonexistent.pt"],
+     r"argument --checkpoint: /nonexistent.pt: no such checkpoint file"),
+    ("agents.evaluate", ["--policy", "ippo", "--checkpoint", "/etc/hostname"],
+     r"argument --checkpoint: /etc/hostname: not a readable torch checkpoint"),
+    ("agents.evaluate", ["--bogus"], r"unrecognized arguments: --bogus"),
+    ("agents.train", ["--robots", "0", *OUT], r"(--robots|n_robots)\b.*1\.\.1000, got 0"),
+    ("agents.train", ["--robots", "10000", *OUT], r"(--robots|n_robots)\b.*1\.\.1000, got 10000"),
+    ("agents.train", ["--robots", "x", *OUT], r"argument --robots: invalid int value: 'x'"),
+    ("agents.train", ["--layout", "moon", *OUT], r"unknown layout 'moon'"),
+    ("agents.train", ["--timesteps", "-5", *OUT], r"(--timesteps|total_timesteps)\b.*got -5"),
+    ("agents.train", ["--timesteps", "0", *OUT], r"(--timesteps|total_timesteps)\b.*got 0"),
+    ("agents.train", ["--minutes", "-1", *OUT], r"argument --minutes: must be a number in \(0, 10080\], got '-1'"),
+    ("agents.train", ["--minutes", "nan", *OUT], r"argument --minutes: must be a number in \(0, 10080\], got 'nan'"),
+    ("agents.train", ["--out", "/proc/none/m.pt", "--timesteps", "100"], r"argument --out: cannot create the folder"),
+    ("agents.train", ["--task", "cleaning", "--arch", "central", "--robots", "4", "--layout", "paper12", *OUT],
+     r"argument --arch: arch 'central' picks one joint action out of 5\^N: allowed for at most 3 robots, got 4"),
+    ("agents.train", ["--max-steps", "0", *OUT], r"argument --max-steps: expected a positive integer or 'none'"),
+    ("agents.train", ["--layout", "random-300x300", *OUT], r"random layout: at most 2,304 cells"),
+    ("agents.train", ["--timesteps", "10", "--minutes", "1", *OUT], r"--minutes: not allowed with argument --time"),
+    ("agents.train", ["--arch", "telepathic", *OUT], r"argument --arch: invalid choice: 'telepathic'"),
+    ("agents.train", ["--envs", "0", *OUT], r"(--envs|n_envs)\b.*1\.\.4096, got 0"),
+    ("agents.train", ["--envs", "100000", *OUT], r"(--envs|n_envs)\b.*1\.\.4096, got 100000"),
+    ("agents.train", ["--lr", "nan", *OUT], r"(--lr|lr)\b.*got nan"),
+    ("agents.train", ["--lr", "0", *OUT], r"(--lr|lr)\b.*\(0.0, 1.0\], got 0.0"),
+    ("agents.train", ["--entropy-coef", "-1", *OUT], r"(--entropy-coef|entropy_coef)\b.*got -1"),
+    ("agents.train", ["--target-kl", "0", *OUT], r"(--target-kl|target_kl)\b.*got 0"),
+    ("agents.train", ["--threads", "0", *OUT], r"(--threads|torch_threads)\b.*got 0"),
+    ("agents.train", ["--init", "/etc/hostname", "--timesteps", "100", *OUT], r"/etc/hostname: not a readable torch"),
+    ("agents.train", [], r"the following arguments are required: --out"),
+    ("agents.train", ["--seed", "-1", *OUT], r"(--seed|seed)\b.*non-negative integer, got -1"),
+    ("benchmarks.speed", ["--bogus"], r"unrecognized arguments: --bogus"),
+    ("benchmarks.speed", ["--json", "yes"], r"unrecognized arguments: yes"),
+    ("benchmarks.quality", ["--robots", "0"], r"argument --robots: must be from 1 to 1,000, got 0"),
+    ("benchmarks.quality", ["--robots", "2", "100"], r"argument --robots: layout 'classic': 100 robots do not fit"),
+    ("benchmarks.quality", ["--episodes", "-1"], r"argument --episodes: must be from 1 to 100,000, got -1"),
+    ("benchmarks.quality", ["--steps", "x"], r"argument --steps: expected an integer from 1 to 100,000, got 'x'"),
+    ("benchmarks.quality", ["--episodes", "100000", "--steps", "1000"], r"x 24 evaluations = 2,400,000,000 steps"),
+    ("benchmarks.quality", ["--seed", "-3"], r"argument --seed: must be from 0 to"),
+    ("benchmarks.quality", ["--layout", "moon"], r"argument --layout: unknown layout 'moon'"),
+    ("benchmarks.quality", ["--layout", "random-500x500"], r"argument --layout: 'random-500x500' has 250,000 cells"),
+    ("benchmarks.quality", ["--checkpoints", "/nonexistent"], r"argument --checkpoints: /nonexistent is not a folder"),
+    ("benchmarks.learning", ["--seconds", "0"], r"argument --seconds: must be a number in \(0, 86400\], got '0'"),
+    ("benchmarks.learning", ["--seconds", "nan"], r"argument --seconds: must be a number in \(0, 86400\]"),
+    ("benchmarks.learning", ["--seconds", "1e9"], r"argument --seconds: must be a number in \(0, 86400\]"),
+    ("benchmarks.learning", ["--eval-every", "-1"], r"argument --eval-every: must be a number in \(0"),
+    ("benchmarks.learning", ["--episodes", "0"], r"argument --episodes: must be from 1 to 10,000, got 0"),
+    ("benchmarks.learning", ["--target", "inf"], r"argument --target: must be a number in \[0, 1e\+06\]"),
+    ("benchmarks.learning", ["--set", "lr=abc"], r"argument --set: lr must be a float, got 'abc'"),
+    ("benchmarks.learning", ["--set", "lr=5"], r"argument --set: lr must be a number in \(0.0, 1.0\], got 5.0"),
+    ("benchmarks.learning", ["--set", "bogus=1"], r"argument --set: unknown TrainConfig field 'bogus'"),
+    ("benchmarks.learning", ["--set", "lr"], r"argument --set: 'lr' is not KEY=VALUE"),
+    ("benchmarks.learning", ["--set", "anneal_lr=maybe"], r"argument --set: anneal_lr must be true or false"),
+    ("benchmarks.learning", ["--set", "n_robots=500"], r"argument --set: layout 'classic': 500 robots do not fit"),
+    ("benchmarks.learning", ["--set", "layout=random-300x300"], r"argument --set layout: 'random-300x300' has 90,000"),
+]
+
+
+def run_main(cli: str, argv: list[str], capsys) -> tuple[int, str]:
+    """(exit code, stderr) of the CLI's main(argv); any other exception fails the test, as a traceback would."""
+    try:
+        code = CLIS[cli](argv)
+    except SystemExit as exit:
+        code = exit.code
+    return code, capsys.readouterr().err
+
+
+def _id(row) -> str:
+    cli, argv, _ = row
+    return f"{cli.split('.')[1]}:{' '.join(a for a in argv if a not in OUT)[:40] or '(none)'}"
+
+
+@pytest.mark.parametrize("cli, argv, message", ROWS, ids=[_id(row) for row in ROWS])
+def test_bad_input_exits_2_with_a_message_naming_the_flag(cli, argv, message, capsys):
+    code, err = run_main(cli, argv, capsys)
+    assert code == 2, err
+    last = err.strip().splitlines()[-1]  # argparse's usage lines, then the one line that says what is wrong
+    assert "error: " in last and re.search(message, last), err
+    assert "Traceback" not in err
+
+
+SHELL_ROWS = [  # run as a user would: the exit code and stderr of a real process
+    ("agents.evaluate", ["--robots", "0"], "argument --robots: must be from 1 to 1,000, got 0"),
+    ("agents.evaluate", ["--policy", "ippo", "--checkpoint", "/etc/hostname"], "not a readable torch checkpoint"),
+    ("agents.train", ["--lr", "nan", *OUT], "got nan"),
+    ("benchmarks.quality", ["--layout", "moon"], "argument --layout: unknown layout 'moon'"),
+    ("benchmarks.speed", ["--bogus"], "unrecognized arguments: --bogus"),
+    ("benchmarks.learning", ["--set", "lr=abc"], "argument --set: lr must be a float, got 'abc'"),
+]
+
+
+@pytest.mark.parametrize("cli, argv, message", SHELL_ROWS, ids=[f"{c.split('.')[1]}:{a[0]}" for c, a, _ in SHELL_ROWS])
+def test_bad_input_in_a_real_process_exits_2_without_a_traceback(cli, argv, message):
+    done = subprocess.run([sys.executable, "-m", cli, *argv], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2 and message in done.stderr and "Traceback" not in done.stderr, done.stderr
+    assert done.stdout == ""  # nothing half-printed before the refusal
+
+
+@pytest.mark.parametrize("out", ["/proc/no-such-folder/m.pt", "a-folder"])
+def test_train_refuses_an_out_path_it_cannot_write_before_training(out, tmp_path, capsys):
+    if out == "a-folder":
+        out = tmp_path / "a-folder"  # its CSV would go beside it, inside tmp_path
+        out.mkdir()
+    code, err = run_main("agents.train", ["--timesteps", "100", "--envs", "1", "--json", "--out", str(out)], capsys)
+    assert code == 2 and "--out" in err
+
+
+def test_good_input_still_works_after_the_checks(capsys):
+    """The checks refuse only what is wrong: a small evaluation and quality table run and print JSON."""
+    import json
+
+    assert evaluate.main(["--policy", "greedy", "--robots", "3", "--episodes", "2", "--steps", "10", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["episodes"] == 2
+    assert evaluate.main(["--layout", "random-48x48-s1", "--episodes", "1", "--steps", "5", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["policy"] == "pibt"
+    assert learning.parse_overrides(["lr=0.001", "anneal_lr=true", "target_kl=0.05"]) == {
+        "lr": 0.001, "anneal_lr": True, "target_kl": 0.05}
