@@ -66,13 +66,16 @@ def summarise(stats: dict[str, np.ndarray], policy_name: str) -> dict:
         "team_reward_mean": float(stats["team_reward"].mean()),
         "team_reward_std": float(stats["team_reward"].std()),
         "bumps_mean": float(stats["bumps"].mean()),
+        "cleaned_mean": float(stats["cleaned"].mean()),
+        "length_mean": float(stats["length"].mean()),
     }
 
 
-def evaluate(policy: Policy, n_robots: int = 4, layout="classic", episodes: int = 100, steps: int = 100,
-             seed: int = 0) -> dict:
-    """Mean and spread of deliveries, collisions and team reward of `policy` over `episodes`."""
-    config = WorldConfig(n_robots=n_robots, layout=layout, max_steps=steps,
+def evaluate(policy: Policy, n_robots: int = 4, layout="classic", episodes: int = 100, steps: int | None = 100,
+             seed: int = 0, task: str = "delivery", map_pool: int = 0) -> dict:
+    """Mean and spread of deliveries (tiles cleaned), collisions and team reward of `policy` over
+    `episodes`; `steps` None lets cleaning episodes run to their own end."""
+    config = WorldConfig(n_robots=n_robots, layout=layout, max_steps=steps, task=task, map_pool=map_pool,
                          solver_features=bool(getattr(policy, "solver_features", False)))
     return summarise(run_episodes(policy, config, episodes, seed), policy.name)
 
@@ -139,6 +142,16 @@ def check_world(parser: argparse.ArgumentParser, layout: str, robot_counts) -> N
             parser.error(f"argument --robots: {err}")
 
 
+def _longest_cleaning_episode(layout: str, n_robots: int) -> int:
+    """An upper bound on a cleaning episode's steps: each step either cleans a tile or uses a life."""
+    from warehouse.layouts import get_layout
+    from warehouse.tasks import CleaningTask
+
+    world = get_layout(layout)
+    lives = (CleaningTask.LIVES_FIRST + CleaningTask.LIVES_MORE * (n_robots - 1)) * world.n_cells
+    return int(lives) + len(world.dirty_cells)
+
+
 def check_budget(parser: argparse.ArgumentParser, episodes: int, steps: int, runs: int = 1) -> None:
     """parser.error unless `runs` evaluations of episodes x steps stay within MAX_EPISODE_STEPS."""
     total = episodes * steps * runs
@@ -154,9 +167,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--policy", choices=POLICY_NAMES, default="pibt")
     p.add_argument("--checkpoint", help="model file for --policy ippo")
     p.add_argument("--robots", type=int_in(1, 1000), default=4)
-    p.add_argument("--layout", default="classic", help="classic, wide, or random[-HxW][-sSEED]")
+    p.add_argument("--layout", default="classic",
+                   help="classic, wide, or random[-HxW][-sSEED]; for cleaning: paper12, clean[-HxW][-sSEED]")
+    p.add_argument("--task", choices=("delivery", "cleaning"), default="delivery")
+    p.add_argument("--map-pool", type=int_in(0, 100_000), default=0,
+                   help="cleaning: each episode on one of this many random maps shaped like the layout")
     p.add_argument("--episodes", type=int_in(1, 100_000), default=100)
-    p.add_argument("--steps", type=int_in(1, 100_000), default=100, help="steps per episode")
+    p.add_argument("--steps", type=int_in(1, 100_000), default=None,
+                   help="steps per episode (default: 100 for delivery; cleaning episodes run to their own end)")
     p.add_argument("--seed", type=int_in(*SEED_RANGE), default=0)
     p.add_argument("--deterministic", action="store_true", help="learned policies take argmax actions")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -175,13 +193,16 @@ def main(argv=None) -> int:
         if args.policy == "ippo" and args.checkpoint is None:
             parser.error("argument --checkpoint: --policy ippo needs a model file (--checkpoint PATH)")
         check_world(parser, args.layout, [args.robots])
-        check_budget(parser, args.episodes, args.steps)
+        if args.steps is None and args.task == "delivery":
+            args.steps = 100
+        check_budget(parser, args.episodes, args.steps or _longest_cleaning_episode(args.layout, args.robots))
     except SystemExit as refused:  # parser.error has said why on stderr; main returns the exit code
         return refused.code
     try:
         policy = make_policy(args.policy, seed=args.seed, checkpoint=args.checkpoint, deterministic=args.deterministic)
         start = time.perf_counter()
-        result = evaluate(policy, args.robots, args.layout, args.episodes, args.steps, args.seed)
+        result = evaluate(policy, args.robots, args.layout, args.episodes, args.steps, args.seed, args.task,
+                          args.map_pool)
     except CheckpointError as err:  # a bad or mismatched model file, said in one line
         print(f"error: argument --checkpoint: {err}", file=sys.stderr)
         return 2
@@ -192,9 +213,13 @@ def main(argv=None) -> int:
     if args.json:
         print(json.dumps(result))
     else:
-        print(f"{result['policy']}: {result['episodes']} episodes of {args.steps} steps, "
+        length = f"{args.steps} steps" if args.steps else f"{result['length_mean']:.1f} steps on average"
+        print(f"{result['policy']}: {result['episodes']} {args.task} episodes of {length}, "
               f"{args.robots} robots on {args.layout}")
-        print(f"  deliveries/episode {result['deliveries_mean']:.2f} ± {result['deliveries_std']:.2f}")
+        if args.task == "cleaning":
+            print(f"  tiles cleaned/episode {result['cleaned_mean']:.2f}")
+        else:
+            print(f"  deliveries/episode {result['deliveries_mean']:.2f} ± {result['deliveries_std']:.2f}")
         print(f"  collisions/episode {result['collisions_mean']:.2f} ± {result['collisions_std']:.2f}")
         print(f"  team reward/episode {result['team_reward_mean']:.2f}   ({result['seconds']} s)")
     return 0

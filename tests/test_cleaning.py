@@ -5,6 +5,7 @@ Expected values are worked by hand from the rules: the k-th tile (0-based) of T 
 5 * 4 ** (k / T); a robot-step that cleans nothing pays -0.5 and uses one of the team's
 (1.5 + 0.5 * (N - 1)) * H * W lives. Maps and map pools: tests/test_cleaning_maps.py.
 """
+import json
 from collections import deque
 
 import numpy as np
@@ -301,3 +302,26 @@ def test_thirty_six_robots_fill_paper12s_clean_cells():
     engine = Engine(WorldConfig(n_robots=36, layout="paper12", task="cleaning", max_steps=None), n_envs=1)
     dirty = set(engine.layout.dirty_cells.tolist())
     assert not dirty & set(engine.cells[0].tolist()) and len(set(engine.cells[0].tolist())) == 36
+
+
+def test_evaluate_cli_runs_cleaning_episodes_to_their_own_end(capsys):
+    from agents import evaluate
+
+    code = evaluate.main(["--policy", "bfs", "--task", "cleaning", "--layout", "paper12", "--robots", "1",
+                          "--episodes", "12", "--json"])
+    result = json.loads(capsys.readouterr().out)
+    assert code == 0 and result["episodes"] == 12  # one first episode per env, however long
+    assert result["cleaned_mean"] == 72.0 and result["deliveries_mean"] == 0.0
+    assert 72 <= result["length_mean"] < 216 + 72  # at least one step a tile; at most every life and tile
+
+
+def test_evaluate_cleaning_takes_each_envs_first_episode_not_the_first_to_end():
+    from agents.evaluate import run_episodes
+    from agents.policies import make_policy
+
+    config = WorldConfig(n_robots=2, layout="paper12", task="cleaning", max_steps=None)
+    stats = run_episodes(make_policy("random", seed=0), config, episodes=5, seed=0)
+    # random robots never clean it all: every episode runs until the 288 lives are spent; a step costs
+    # 2 lives less one per tile cleaned in it, so an episode lasts exactly ceil((288 + cleaned) / 2) steps
+    assert len(stats["length"]) == 5 and (stats["cleaned"] < 72).all()
+    np.testing.assert_array_equal(stats["length"], np.ceil((288 + stats["cleaned"]) / 2))
