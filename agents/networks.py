@@ -214,8 +214,8 @@ class SharedActorCritic(PerRobotMoves, nn.Module):
         return self.actor(obs), self.critic(obs).squeeze(-1)
 
 
-_PER_ROBOT_COUNT = {"independent": IndependentActorCritic, "team-obs": TeamObsActorCritic,
-                    "central": CentralActorCritic}
+_ARCHS_BY_ROBOT_COUNT = {"independent": IndependentActorCritic, "team-obs": TeamObsActorCritic,
+                         "central": CentralActorCritic}
 
 
 def make_network(arch: str, n_robots: int, obs_size: int, hidden: int = HIDDEN) -> nn.Module:
@@ -223,7 +223,7 @@ def make_network(arch: str, n_robots: int, obs_size: int, hidden: int = HIDDEN) 
     check_arch(arch, n_robots)
     if arch == "shared":
         return SharedActorCritic(obs_size, hidden)
-    return _PER_ROBOT_COUNT[arch](n_robots, obs_size, hidden)
+    return _ARCHS_BY_ROBOT_COUNT[arch](n_robots, obs_size, hidden)
 
 
 def sample_actions(logits: torch.Tensor, deterministic: bool = False,

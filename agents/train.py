@@ -26,7 +26,7 @@ FIELD_FLAGS = {"n_robots": "--robots", "robot_counts": "--robot-counts", "layout
                "seed": "--seed", "init_checkpoint": "--init"}
 MAX_MINUTES = 7 * 24 * 60
 # flags whose default comes from the preset: left unset, the preset's value (or TrainConfig's) holds
-PRESET_FLAGS = {"lr": "lr", "gamma": "gamma", "entropy_coef": "entropy_coef", "target_kl": "target_kl"}
+PRESET_FIELDS = ("lr", "gamma", "entropy_coef", "target_kl")
 
 
 def _max_steps(text: str) -> int:
@@ -89,7 +89,7 @@ def config_from_args(args) -> TrainConfig:
         max_steps = None if args.task == "cleaning" else TrainConfig.max_steps
     elif max_steps == NO_LIMIT:
         max_steps = None
-    tuned = {field: getattr(args, flag) for flag, field in PRESET_FLAGS.items() if getattr(args, flag) is not None}
+    tuned = {field: getattr(args, field) for field in PRESET_FIELDS if getattr(args, field) is not None}
     return TrainConfig.preset(
         args.preset, n_robots=args.robots, robot_counts=counts, layout=args.layout, task=args.task,
         max_steps=max_steps, map_pool=args.map_pool, seed=args.seed, solver_features=args.solver_features,

@@ -163,8 +163,8 @@ class Trainer:
         with torch.random.fork_rng():  # seeded init without touching the caller's global RNG
             torch.manual_seed(cfg.seed)
             self.model = make_network(cfg.arch, cfg.n_robots, engines[0].obs_size)
-        learners = (lambda engine: engine.n_robots) if self.model.per_robot else (lambda engine: 1)
-        self.rollouts = [Rollout(engine, cfg.rollout_steps, learners(engine)) for engine in engines]
+        per_robot = self.model.per_robot  # else one learner for the team (central)
+        self.rollouts = [Rollout(engine, cfg.rollout_steps, engine.n_robots if per_robot else 1) for engine in engines]
         if cfg.init_checkpoint:
             self._load_initial_weights(cfg.init_checkpoint)
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.lr, eps=1e-5)

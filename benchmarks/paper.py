@@ -19,7 +19,7 @@ import json
 import os
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -111,9 +111,8 @@ def first_reach(steps: np.ndarray, values: np.ndarray, level: float, above: bool
 
 
 # ----- the experiments -----
-def architectures(args, solver_features: bool = False) -> dict:
+def architectures(args, solver: dict, solver_features: bool = False) -> dict:
     """Figure 8 (Figure 9 with solver features): reward per episode vs timesteps for each architecture."""
-    solver = solver_average("paper12", 0, args.robots, args.solver_episodes)
     table, rows, curves = [], [], {}
     for arch in args.archs:
         runs = [Run(arch, solver_features, robots=args.robots, seed=s, timesteps=args.timesteps, preset=args.preset)
@@ -129,9 +128,9 @@ def architectures(args, solver_features: bool = False) -> dict:
 
 def run_architectures(args) -> dict:
     """Experiment 1: write architectures.csv/png and print the table."""
-    result = architectures(args, solver_features=False)
+    result = architectures(args, _paper12_solver(args), solver_features=False)
     _write_csv(args.out / "architectures.csv", result["rows"], ("arch", "solver_features", "seed") + CURVE_FIELDS)
-    _plot(args.out / "architectures.png", {a: c for a, c in result["curves"].items()}, result["solver"]["team_reward"],
+    _plot(args.out / "architectures.png", result["curves"], result["solver"]["team_reward"],
           f"Architectures on paper12, {args.robots} robots (no solver features)", "reward per episode")
     _print_table("architectures (reward per episode; solver %.1f)" % result["solver"]["team_reward"], result["table"])
     return {"solver": result["solver"], "table": result["table"]}
@@ -139,17 +138,22 @@ def run_architectures(args) -> dict:
 
 def run_solver_features(args) -> dict:
     """Experiment 2: each architecture with and without solver features; timesteps to the solver."""
-    off, on = architectures(args, solver_features=False), architectures(args, solver_features=True)
+    solver = _paper12_solver(args)
+    off, on = architectures(args, solver, solver_features=False), architectures(args, solver, solver_features=True)
     table = [{"arch": a["arch"], "timesteps_to_solver_without": a["timesteps_to_solver"],
               "timesteps_to_solver_with": b["timesteps_to_solver"], "final_reward_without": a["final_reward"],
               "final_reward_with": b["final_reward"]} for a, b in zip(off["table"], on["table"])]
     _write_csv(args.out / "solver_features.csv", off["rows"] + on["rows"],
                ("arch", "solver_features", "seed") + CURVE_FIELDS)
-    curves = {**{f"{a}": c for a, c in off["curves"].items()}, **{f"{a} + SF": c for a, c in on["curves"].items()}}
+    curves = {**off["curves"], **{f"{a} + SF": c for a, c in on["curves"].items()}}
     _plot(args.out / "solver_features.png", curves, off["solver"]["team_reward"],
           f"Solver features on paper12, {args.robots} robots", "reward per episode")
     _print_table("solver features (timesteps to the solver's reward %.1f)" % off["solver"]["team_reward"], table)
     return {"solver": off["solver"], "table": table}
+
+
+def _paper12_solver(args) -> dict:
+    return solver_average("paper12", 0, args.robots, args.solver_episodes)
 
 
 def run_scaling(args) -> dict:
@@ -289,13 +293,9 @@ def main(argv=None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     if args.json:
-        print(json.dumps({"settings": settings, **results}, default=_plain))
+        print(json.dumps({"settings": settings, **results}))
     log(f"results in {args.out}/")
     return 0
-
-
-def _plain(value):
-    return value.item() if isinstance(value, np.generic) else asdict(value) if hasattr(value, "__dataclass_fields__") else str(value)
 
 
 if __name__ == "__main__":

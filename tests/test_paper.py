@@ -20,11 +20,8 @@ def read_rows(path):
 def results(tmp_path_factory):
     """Every experiment run once into one folder (solver-features reuses architectures' runs)."""
     out = tmp_path_factory.mktemp("paper")
-    summaries = {}
     for experiment in ("architectures", "solver-features", "scaling"):
-        code = paper.main([experiment, *TINY, "--out", str(out), "--json"])
-        assert code == 0
-        summaries[experiment] = out
+        assert paper.main([experiment, *TINY, "--out", str(out), "--json"]) == 0
     return out
 
 
@@ -46,9 +43,11 @@ def test_runs_are_cached_and_reused(results, capsys):
     runs = sorted(p.name for p in (results / "runs").glob("*.csv"))
     # 4 architectures x with/without solver features, plus 2 scaling worlds: solver-features trained only 4 more
     assert len(runs) == 10
+    capsys.readouterr()  # what the fixture printed
     assert paper.main(["architectures", *TINY, "--out", str(results), "--json"]) == 0
-    out = json.loads(capsys.readouterr().out)
-    assert "trained" not in capsys.readouterr().err  # nothing retrained
+    printed = capsys.readouterr()
+    out = json.loads(printed.out)
+    assert "trained" not in printed.err and "architectures (reward" in printed.err  # nothing retrained
     assert {row["arch"] for row in out["architectures"]["table"]} == {"independent", "shared", "team-obs", "central"}
     assert out["architectures"]["solver"]["team_reward"] > 0
 

@@ -238,17 +238,13 @@ class Engine:
         for tally in self._tally.values():
             tally[envs] = 0
 
-    def observe(self) -> np.ndarray:
-        """(E, N, D) float32 observation of every robot."""
-        solver = self.descent() if self.observer.solver_features else None
-        return self.observer(self.cells, self.goal_cells, self.task.status(self.carrying), solver)
-
-    def _observe_envs(self, envs: np.ndarray) -> np.ndarray:
-        cells, goals = self.cells[envs], self.goal_cells[envs]
-        solver = None
-        if self.observer.solver_features:
-            base = self._map_base[envs] if self.maps.random else 0
-            solver = self.task.descent(cells, goals, base, envs)
+    def observe(self, envs: np.ndarray | None = None) -> np.ndarray:
+        """(E, N, D) float32 observation of every robot (of the envs selected by mask `envs`, if given)."""
+        cells, goals, base = self.cells, self.goal_cells, self._map_base
+        if envs is not None:
+            cells, goals = cells[envs], goals[envs]
+            base = base[envs] if self.maps.random else 0
+        solver = self.task.descent(cells, goals, base, envs) if self.observer.solver_features else None
         return self.observer(cells, goals, self.task.status(self.carrying, envs), solver)
 
     def step(self, actions) -> StepResult:
@@ -278,7 +274,7 @@ class Engine:
         if self.auto_reset and np.count_nonzero(done):
             final_obs = obs.copy()
             self._finish(done)
-            obs[done] = self._observe_envs(done)
+            obs[done] = self.observe(done)
         return StepResult(obs, rewards, terminated, truncated, final_obs)
 
     def _check_actions(self, actions) -> np.ndarray:
@@ -340,9 +336,10 @@ def _check_config(config: WorldConfig, n_envs, layout: Layout) -> None:
         raise ValueError(f"unknown task {config.task!r}; choose one of {', '.join(TASKS)}")
     if config.max_steps is None and config.task == "delivery":
         raise ValueError("max_steps must be a positive integer for the delivery task (its episodes never end otherwise)")
-    for name, value in (("n_envs", n_envs), ("n_robots", config.n_robots), ("max_steps", config.max_steps)):
-        if value is None and name == "max_steps":
-            continue
+    counts = [("n_envs", n_envs), ("n_robots", config.n_robots)]
+    if config.max_steps is not None:
+        counts.append(("max_steps", config.max_steps))
+    for name, value in counts:
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
             raise ValueError(f"{name} must be a positive integer, got {value!r}")
     if n_envs * layout.n_cells > MAX_ENV_CELLS:  # the move resolver keeps ~26 bytes per env x cell

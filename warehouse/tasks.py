@@ -7,6 +7,7 @@ which moves bring a robot closer to its goal).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -63,6 +64,7 @@ class DeliveryTask:
         if pool.random:  # pool maps have no pickup or drop cells, and shelves where the template has none
             raise ValueError("map_pool draws random cleaning maps: use it with task='cleaning', not 'delivery'")
         self.rewards = rewards
+        self._next_cells = move_table(layout)[:, 1:]  # (cells, 4): where up, down, left, right lead
         # float32 scalars, so reward arithmetic stays float32 without casts
         self._step, self._collision = np.float32(rewards.step), np.float32(rewards.collision)
         self._pickup, self._delivery = np.float32(rewards.pickup), np.float32(rewards.delivery)
@@ -92,11 +94,14 @@ class DeliveryTask:
 
     def descent(self, cells: np.ndarray, goals: np.ndarray, map_base=0, envs=None) -> np.ndarray:
         """(E, N, 4) bool: whether up/down/left/right lowers the BFS distance to the goal."""
-        dist = distance_matrix(self.layout).ravel()
-        n_cells = self.layout.n_cells
-        base = goals * n_cells
-        nxt = move_table(self.layout)[cells][..., 1:]
-        return dist[base[..., None] + nxt] < dist[base + cells][..., None]
+        dist = self._distances
+        base = goals * self.layout.n_cells
+        return dist[base[..., None] + self._next_cells[cells]] < dist[base + cells][..., None]
+
+    @cached_property
+    def _distances(self) -> np.ndarray:
+        """All-pairs BFS distances, flat by goal * cells + cell; made only if solver features are asked for."""
+        return distance_matrix(self.layout).ravel()
 
     def advance(self, rng, cells, goals, carrying, collided, map_base=0) -> tuple[np.ndarray, TaskEvents]:
         """Pick up and deliver where robots stand on their goals (goals, carrying updated in place);
