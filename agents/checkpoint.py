@@ -17,10 +17,12 @@ import torch
 from torch import nn
 
 from warehouse.observe import observation_size
+from warehouse.view import view_observation_size
 
 from .networks import ARCHS, MAX_CENTRAL_ROBOTS, make_network
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2 added the local view ("view", "view_channels")
+_V1_DEFAULTS = {"view": 0, "view_channels": None}  # what a version-1 file (no view) means
 MAX_CHECKPOINT_BYTES = 64 * 1024 * 1024  # ~400 independent robots' networks; far above any shipped model
 
 # key -> allowed types; bool is checked apart because bool is a subclass of int
@@ -32,6 +34,8 @@ _METADATA_TYPES = {
     "hidden": (int,),
     "layout": (str,),
     "solver_features": (bool,),
+    "view": (int,),
+    "view_channels": (list, type(None)),
     "training_steps": (int,),
     "train_config": (dict, type(None)),
     "saved_at": (str,),
@@ -43,7 +47,8 @@ class CheckpointError(ValueError):
 
 
 def save_checkpoint(path, model: nn.Module, *, layout, solver_features: bool, training_steps: int,
-                    train_config: dict | None = None, half: bool = False) -> dict:
+                    train_config: dict | None = None, half: bool = False, view: int = 0,
+                    view_channels=None) -> dict:
     """Write `model` and its metadata to `path` atomically (a crash leaves the old file intact); return the metadata.
     `half` stores the weights as float16 (half the file; loading turns them back into float32)."""
     metadata = {
@@ -54,6 +59,8 @@ def save_checkpoint(path, model: nn.Module, *, layout, solver_features: bool, tr
         "hidden": int(model.hidden),
         "layout": _layout_name(layout),
         "solver_features": bool(solver_features),
+        "view": int(view),
+        "view_channels": None if view_channels is None else list(view_channels),
         "training_steps": int(training_steps),
         "train_config": _plain(train_config, "train_config"),
         "saved_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
@@ -84,7 +91,8 @@ def compact_checkpoint(source, target) -> dict:
     """Rewrite the checkpoint at `source` to `target` with float16 weights (for shipping)."""
     model, meta = load_checkpoint(source)
     return save_checkpoint(target, model, layout=meta["layout"], solver_features=meta["solver_features"],
-                           training_steps=meta["training_steps"], train_config=meta["train_config"], half=True)
+                           training_steps=meta["training_steps"], train_config=meta["train_config"], half=True,
+                           view=meta["view"], view_channels=meta["view_channels"])
 
 
 def check_fits_world(metadata: dict, n_robots: int | None, obs_size: int | None, source: str = "checkpoint") -> None:
@@ -92,7 +100,7 @@ def check_fits_world(metadata: dict, n_robots: int | None, obs_size: int | None,
     if obs_size is not None and obs_size != metadata["obs_size"]:
         raise CheckpointError(
             f"{source}: checkpoint expects {metadata['obs_size']}-number observations "
-            f"(solver_features={metadata['solver_features']}), the world gives {obs_size}")
+            f"(solver_features={metadata['solver_features']}, view={metadata.get('view', 0)}), the world gives {obs_size}")
     if n_robots is not None and metadata["n_robots"] is not None and n_robots != metadata["n_robots"]:
         raise CheckpointError(
             f"{source}: checkpoint was trained for {metadata['n_robots']} robots, the world has {n_robots} "
@@ -202,8 +210,12 @@ def _check_metadata(metadata) -> None:
     if "format_version" not in metadata:
         raise CheckpointError("metadata has no 'format_version'")
     version = metadata["format_version"]
-    if version != FORMAT_VERSION or isinstance(version, bool):
-        raise CheckpointError(f"checkpoint format version {version!r}, this code reads version {FORMAT_VERSION}")
+    if version not in (1, FORMAT_VERSION) or isinstance(version, bool):
+        raise CheckpointError(f"checkpoint format version {version!r}, this code reads versions 1 and {FORMAT_VERSION}")
+    if version == 1:
+        if set(_V1_DEFAULTS) & set(metadata):
+            raise CheckpointError(f"a version-1 checkpoint has no {' or '.join(_V1_DEFAULTS)} (they came in version 2)")
+        metadata.update(_V1_DEFAULTS, format_version=FORMAT_VERSION)
     missing = [k for k in _METADATA_TYPES if k not in metadata]
     if missing:
         raise CheckpointError(f"metadata is missing keys: {', '.join(missing)}")
@@ -230,10 +242,15 @@ def _check_metadata(metadata) -> None:
             raise CheckpointError(f"metadata {key!r} must be positive, found {metadata[key]}")
     if metadata["training_steps"] < 0:
         raise CheckpointError(f"metadata 'training_steps' must be >= 0, found {metadata['training_steps']}")
-    expected = observation_size(metadata["solver_features"])
+    try:
+        expected = (view_observation_size(metadata["view"], metadata["view_channels"], metadata["solver_features"])
+                    if metadata["view"] else observation_size(metadata["solver_features"]))
+    except ValueError as err:
+        raise CheckpointError(f"metadata: {err}") from None
     if metadata["obs_size"] != expected:
+        view = f", view={metadata['view']}" if metadata["view"] else ""
         raise CheckpointError(f"metadata says obs_size {metadata['obs_size']} but solver_features="
-                              f"{metadata['solver_features']} means {expected}-number observations")
+                              f"{metadata['solver_features']}{view} means {expected}-number observations")
 
 
 def _build_model(metadata: dict, state_dict, source: str) -> nn.Module:

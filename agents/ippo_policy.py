@@ -7,6 +7,7 @@ from torch import nn
 
 from .checkpoint import check_fits_world, load_checkpoint
 from .networks import sample_actions
+from .shield import preference_order
 
 
 class IPPOPolicy:
@@ -24,6 +25,8 @@ class IPPOPolicy:
         self.model = model
         self.metadata = dict(metadata)
         self.solver_features = bool(metadata["solver_features"])
+        self.view = int(metadata.get("view", 0))
+        self.view_channels = metadata.get("view_channels")
         self.deterministic = bool(deterministic)
         self.device = next(model.parameters()).device
         self.generator = torch.Generator(device=self.device)
@@ -34,15 +37,27 @@ class IPPOPolicy:
 
     def act(self, engine) -> np.ndarray:
         """(n_envs, n_robots) int64 actions for the engine's current observations."""
-        meta = {"obs_size": self.model.obs_size, "n_robots": getattr(self.model, "n_robots", None),
-                "solver_features": self.solver_features}
-        check_fits_world(meta, engine.n_robots, engine.obs_size, source="ippo policy")
-        obs = torch.as_tensor(engine.observe(), dtype=torch.float32, device=self.device)
         with torch.inference_mode():
-            logits, _ = self.model(obs)
+            logits = self._logits(engine)
             actions, _ = sample_actions(logits, self.deterministic, self.generator)
             moves = self.model.robot_actions(actions)
         return moves.cpu().numpy().astype(np.int64, copy=False)
+
+    def preferences(self, engine) -> np.ndarray:
+        """(n_envs, n_robots, 5) each robot's moves best first, drawn from its softmax without
+        replacement (by probability if deterministic): what the collision shield orders by."""
+        if not getattr(self.model, "per_robot", False):
+            raise ValueError(f"the collision shield needs a per-robot policy; a {self.model.arch!r} model "
+                             "picks one joint move for the team")
+        with torch.inference_mode():
+            order = preference_order(self._logits(engine), self.deterministic, self.generator)
+        return order.cpu().numpy().astype(np.int64, copy=False)
+
+    def _logits(self, engine) -> torch.Tensor:
+        meta = {**self.metadata, "obs_size": self.model.obs_size, "n_robots": getattr(self.model, "n_robots", None)}
+        check_fits_world(meta, engine.n_robots, engine.obs_size, source="ippo policy")
+        obs = torch.as_tensor(engine.observe(), dtype=torch.float32, device=self.device)
+        return self.model(obs)[0]
 
 
 def load_ippo_policy(path, seed: int | None = 0, deterministic: bool = False) -> IPPOPolicy:

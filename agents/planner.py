@@ -15,36 +15,45 @@ from __future__ import annotations
 import numpy as np
 
 from warehouse.engine import Engine
-from warehouse.paths import distance_matrix, move_table
 
 BLOCKED_KEY = 1e9  # sorts moves into shelves (which would stay put) after every real candidate
 TIE_NOISE = 0.5  # below the gap of 1 between BFS distances: it only reorders equals
 
 
 class PIBTPolicy:
-    """Cooperative one-step planner; its plans never collide."""
+    """Cooperative one-step planner; its plans never collide. It runs on every map an engine
+    offers (map pools too): candidate cells and their distances come from the engine."""
 
     name = "pibt"
 
     def __init__(self, seed: int | None = 0):
-        self.rng = np.random.default_rng(seed)
+        # two streams: priorities, and ties between equally good moves; kept apart so that a
+        # shield that plans with another source of preferences draws the same priorities
+        priorities, ties = np.random.SeedSequence(seed).spawn(2)
+        self.rng, self.tie_rng = np.random.default_rng(priorities), np.random.default_rng(ties)
         self._key = None  # (engine id, n_envs, n_robots, layout id) the memory belongs to
         self.counter = np.zeros((0, 0), dtype=np.int64)
         self.prev_goals = np.zeros((0, 0), dtype=np.int64)
 
     def act(self, engine: Engine) -> np.ndarray:
-        """(E, N) int64 actions 0..4 that carry out one PIBT step in every env."""
+        """(E, N) int64 actions that carry out one PIBT step in every env."""
+        return self.plan(engine, self.preferences(engine))
+
+    def plan(self, engine: Engine, preferences: np.ndarray) -> np.ndarray:
+        """(E, N) int64 actions of one PIBT step in which each robot tries its actions in the order
+        `preferences` (E, N, 5) gives, best first: no two robots share a cell or swap."""
         self._remember(engine)
         priority = self.update_priorities(engine)
         order = np.argsort(-priority, axis=1, kind="stable").tolist()
-        candidates = self.candidates(engine).tolist()
+        options = engine.options()
+        candidates = np.take_along_axis(options, np.asarray(preferences, dtype=np.int64), axis=-1).tolist()
         cells = engine.cells.tolist()
         planned = []
         for e in range(engine.n_envs):
             plan, yielded = plan_env(cells[e], candidates[e], order[e])
             planned.append(plan)
             self._inherit(e, yielded)
-        return actions_for(self._moves, engine.cells, np.array(planned, dtype=np.int64))
+        return actions_for(options, np.array(planned, dtype=np.int64))
 
     def _inherit(self, env: int, yielded: list) -> None:
         # A pushed robot that could not get out of the way keeps the priority it inherited, so
@@ -60,11 +69,7 @@ class PIBTPolicy:
         key = (id(engine), engine.n_envs, engine.n_robots, id(engine.layout))
         if key == self._key:
             return
-        if engine.maps.random:
-            raise ValueError("pibt plans on one fixed map: it does not support worlds with a map pool (map_pool > 0)")
         self._key = key
-        self._moves = move_table(engine.layout)
-        self._dist = distance_matrix(engine.layout)
         self.counter = np.zeros((engine.n_envs, engine.n_robots), dtype=np.int64)
         self.prev_goals = engine.goal_cells.copy()
 
@@ -82,16 +87,20 @@ class PIBTPolicy:
         # robot is always the one to give way, e.g. two of them at a corner dead end.
         return self.counter + self.rng.random(self.counter.shape)
 
-    def candidates(self, engine: Engine) -> np.ndarray:
-        """(E, N, 5) cells each robot may take, best first: own cell and neighbours by BFS distance."""
-        cells = engine.cells
-        targets = self._moves[cells]  # (E, N, 5); column 0 is staying
-        key = self._dist[engine.goal_cells[..., None], targets].astype(np.float64)
-        key += self.rng.random(key.shape) * TIE_NOISE
-        blocked = targets == cells[..., None]
+    def preferences(self, engine: Engine) -> np.ndarray:
+        """(E, N, 5) actions best first: by the BFS distance to the goal of the cell each leads to,
+        ties at random, moves into a shelf last."""
+        targets = engine.options()  # (E, N, 5); column 0 is staying
+        key = engine.goal_distance(targets).astype(np.float64)
+        key += self.tie_rng.random(key.shape) * TIE_NOISE
+        blocked = targets == engine.cells[..., None]
         blocked[..., 0] = False
         key[blocked] = BLOCKED_KEY
-        return np.take_along_axis(targets, key.argsort(axis=-1), axis=-1)
+        return key.argsort(axis=-1)
+
+    def candidates(self, engine: Engine) -> np.ndarray:
+        """(E, N, 5) cells each robot may take, best first: own cell and neighbours by BFS distance."""
+        return np.take_along_axis(engine.options(), self.preferences(engine), axis=-1)
 
 
 def plan_env(cells: list, candidates: list, order: list) -> list:
@@ -130,7 +139,8 @@ def _pibt(robot, pusher_cell, cells, candidates, occupant, planned, reserved, ch
     return False
 
 
-def actions_for(moves: np.ndarray, cells: np.ndarray, planned: np.ndarray) -> np.ndarray:
-    """(E, N) int64 action leading from each cell to its planned next cell (0 when staying)."""
-    hits = moves[cells] == planned[..., None]  # staying matches column 0 first
+def actions_for(options: np.ndarray, planned: np.ndarray) -> np.ndarray:
+    """(E, N) int64 action leading to each robot's planned next cell, out of the cells its actions
+    lead to, `options` (E, N, 5) (0 when staying)."""
+    hits = options == planned[..., None]  # staying matches column 0 first
     return hits.argmax(axis=-1).astype(np.int64)

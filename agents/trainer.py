@@ -14,10 +14,13 @@ import torch
 from warehouse.engine import Engine, WorldConfig
 from warehouse.layouts import get_layout
 from warehouse.tasks import TASKS
+from warehouse.view import check_view
 
 from . import ppo
 from .checkpoint import load_checkpoint, save_checkpoint
 from .networks import ARCHS, check_arch, clip_grad_norm_per_robot, log_prob_and_entropy, make_network, sample_actions
+from .planner import PIBTPolicy
+from .shield import preference_order
 
 # Named settings: ours (the TrainConfig defaults) and the paper's (Yi et al.'s PPO settings).
 PRESETS = {
@@ -37,6 +40,10 @@ class TrainConfig:
     max_steps: int | None = 100  # steps per episode (a time limit, bootstrapped); None: none (cleaning)
     map_pool: int = 0  # cleaning: each episode on one of this many random maps shaped like the layout
     solver_features: bool = False  # append the 4 BFS "this move gets closer" bits to observations
+    view: int = 0  # 0: the 13-number observation; K (odd, 3..15): each robot sees a K x K window of the map
+    view_channels: tuple[str, ...] | None = None  # the view's planes (None: all; see warehouse.view.CHANNELS)
+    layouts: tuple[str, ...] | None = None  # shared arch only: train on all these maps at once (x robot_counts)
+    shield: bool = False  # the collision shield (PIBT over the sampled move orderings) is part of the world
     arch: str = "independent"  # independent, shared (one for all), team-obs (sees the others), central (joint)
     n_envs: int = 64  # warehouses stepped together
     rollout_steps: int = 100  # steps per env between updates
@@ -83,10 +90,33 @@ class TrainConfig:
             _check_float(self, "time_budget_s", 0.0, 7 * 24 * 3600.0, low_open=True)
         if self.torch_threads is not None:
             _check_int(self, "torch_threads", 1, 256)
+        check_view(self.view, self.view_channels)
+        if not isinstance(self.shield, (bool, np.bool_)):
+            raise ValueError(f"shield must be True or False, got {self.shield!r}")
+        if self.shield and self.arch == "central":
+            raise ValueError("shield needs per-robot moves to order: use it with independent, shared or team-obs, not central")
         if self.robot_counts is not None:
             self._check_robot_counts()
+        if self.layouts is not None:
+            self._check_layouts()
         get_layout(self.layout).check_robot_count(self.n_robots)
         return self
+
+    def _check_layouts(self) -> None:
+        layouts = self.layouts
+        if self.arch != "shared":
+            raise ValueError("layouts needs arch='shared' (one network that drives on every map)")
+        if isinstance(layouts, str) or not isinstance(layouts, (tuple, list)) or not layouts:
+            raise ValueError(f"layouts must be a non-empty list of layout names, got {layouts!r}")
+        sizes = {get_layout(name).grid.shape for name in layouts}
+        if len(sizes) > 1 and not self.view:
+            raise ValueError("layouts of different sizes need a view (view=K): the 13-number observation is "
+                             "scaled by the map's size")
+        if self.n_envs < len(self.worlds()):
+            raise ValueError(f"n_envs ({self.n_envs}) must be at least the number of worlds, layouts x robot_counts "
+                             f"({len(self.worlds())})")
+        for layout, n in self.worlds():
+            get_layout(layout).check_robot_count(n)
 
     def _check_robot_counts(self) -> None:
         counts = self.robot_counts
@@ -96,8 +126,9 @@ class TrainConfig:
             raise ValueError(f"robot_counts must be a non-empty list of positive integers, got {counts!r}")
         if self.n_envs < len(counts):
             raise ValueError(f"n_envs ({self.n_envs}) must be at least the number of robot_counts ({len(counts)})")
-        for n in counts:
-            get_layout(self.layout).check_robot_count(int(n))
+        for layout in self.layouts if isinstance(self.layouts, (tuple, list)) and self.layouts else [self.layout]:
+            for n in counts:
+                get_layout(layout).check_robot_count(int(n))
 
     @classmethod
     def preset(cls, name: str, **overrides) -> "TrainConfig":
@@ -107,8 +138,12 @@ class TrainConfig:
         return cls(**{**PRESETS[name], **overrides})
 
     def world_robot_counts(self) -> list[int]:
-        """The robot count of each world trained on (one world unless robot_counts is set)."""
+        """The robot counts trained on (one unless robot_counts is set)."""
         return [int(n) for n in self.robot_counts] if self.robot_counts else [self.n_robots]
+
+    def worlds(self) -> list[tuple[str, int]]:
+        """(layout, robot count) of each world trained on: every layout with every robot count."""
+        return [(layout, n) for layout in (self.layouts or [self.layout]) for n in self.world_robot_counts()]
 
 
 def _check_int(config, name: str, low: int, high: int) -> None:
@@ -134,8 +169,10 @@ class Rollout:
     storage of its rollout: observations (steps, envs, robots, D), and the rest (steps, envs,
     learners): a learner is a robot, except for the central model, one learner for the team."""
 
-    def __init__(self, engine: Engine, steps: int, learners: int):
+    def __init__(self, engine: Engine, steps: int, learners: int, shield_seed: int | None = None):
         self.engine = engine
+        # the collision shield of this world, if it has one (PIBT keeps per-engine memory)
+        self.shield = PIBTPolicy(shield_seed) if shield_seed is not None else None
         self.current_obs = torch.from_numpy(engine.observe())
         envs, robots, obs_size = engine.n_envs, engine.n_robots, engine.obs_size
         self.obs = torch.zeros(steps, envs, robots, obs_size)
@@ -164,7 +201,8 @@ class Trainer:
             torch.manual_seed(cfg.seed)
             self.model = make_network(cfg.arch, cfg.n_robots, engines[0].obs_size)
         per_robot = self.model.per_robot  # else one learner for the team (central)
-        self.rollouts = [Rollout(engine, cfg.rollout_steps, engine.n_robots if per_robot else 1) for engine in engines]
+        self.rollouts = [Rollout(engine, cfg.rollout_steps, engine.n_robots if per_robot else 1,
+                                 cfg.seed + 104729 * i if cfg.shield else None) for i, engine in enumerate(engines)]
         if cfg.init_checkpoint:
             self._load_initial_weights(cfg.init_checkpoint)
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.lr, eps=1e-5)
@@ -244,35 +282,52 @@ class Trainer:
 
     # ----- rollout -----
     def collect_rollout(self) -> None:
-        """Fill every world's rollout storage with `rollout_steps` steps of all its envs."""
-        for rollout in self.rollouts:
-            self._collect(rollout)
+        """Fill every world's rollout storage with `rollout_steps` steps of all its envs. A shared
+        network (the only one that trains on several worlds) acts for the robots of every world in
+        one forward pass."""
+        self._collect(self.rollouts)
 
     @torch.inference_mode()
-    def _collect(self, buf: Rollout) -> None:
-        engine, model = buf.engine, self.model
+    def _collect(self, bufs: list[Rollout]) -> None:
+        model = self.model
         for t in range(self.config.rollout_steps):
-            buf.obs[t] = buf.current_obs
-            logits, values = self.model(buf.current_obs)
-            if not torch.isfinite(logits).all():
-                raise TrainingDiverged(f"non-finite policy outputs at update {self.updates + 1}; "
-                                       "try a smaller learning rate")
+            outputs = self._act_all(bufs)
+            for buf, (logits, values) in zip(bufs, outputs):
+                self._step_world(buf, t, logits, values)
+        for buf, (_, last_values) in zip(bufs, _forward_worlds(model, [buf.current_obs for buf in bufs])):
+            keep = ~buf.ended[-1]
+            buf.next_values[-1] = torch.where(keep, last_values, buf.next_values[-1])
+
+    def _act_all(self, bufs: list[Rollout]) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        outputs = _forward_worlds(self.model, [buf.current_obs for buf in bufs])
+        if not all(torch.isfinite(logits).all() for logits, _ in outputs):
+            raise TrainingDiverged(f"non-finite policy outputs at update {self.updates + 1}; "
+                                   "try a smaller learning rate")
+        return outputs
+
+    def _step_world(self, buf: Rollout, t: int, logits: torch.Tensor, values: torch.Tensor) -> None:
+        engine, model = buf.engine, self.model
+        buf.obs[t] = buf.current_obs
+        if buf.shield is None:
             actions, logp = sample_actions(logits, generator=self.generator)
-            buf.actions[t], buf.logp[t], buf.values[t] = actions, logp, values
-            result = engine.step(model.robot_actions(actions).numpy())
-            buf.rewards[t] = model.learner_rewards(torch.from_numpy(result.rewards))
-            buf.terminated[t, :, 0] = torch.from_numpy(result.terminated)
-            ended = result.terminated | result.truncated
-            buf.ended[t, :, 0] = torch.from_numpy(ended)
-            buf.current_obs = torch.from_numpy(result.obs)
-            if ended.any():  # bootstrap an ended episode from its true last state, not the reset one
-                buf.next_values[t] = self.model(torch.from_numpy(result.final_obs))[1]
-            if t > 0:
-                keep = ~buf.ended[t - 1]
-                buf.next_values[t - 1] = torch.where(keep, values, buf.next_values[t - 1])
-        last_values = self.model(buf.current_obs)[1]
-        keep = ~buf.ended[-1]
-        buf.next_values[-1] = torch.where(keep, last_values, buf.next_values[-1])
+            moves = model.robot_actions(actions).numpy()
+        else:  # the learner is credited with its sampled move; the shield decides what happens
+            order = preference_order(logits, generator=self.generator)
+            actions = order[..., 0]
+            logp = torch.log_softmax(logits, dim=-1).gather(-1, actions.unsqueeze(-1)).squeeze(-1)
+            moves = buf.shield.plan(engine, order.numpy())
+        buf.actions[t], buf.logp[t], buf.values[t] = actions, logp, values
+        result = engine.step(moves)
+        buf.rewards[t] = model.learner_rewards(torch.from_numpy(result.rewards))
+        buf.terminated[t, :, 0] = torch.from_numpy(result.terminated)
+        ended = result.terminated | result.truncated
+        buf.ended[t, :, 0] = torch.from_numpy(ended)
+        buf.current_obs = torch.from_numpy(result.obs)
+        if ended.any():  # bootstrap an ended episode from its true last state, not the reset one
+            buf.next_values[t] = model(torch.from_numpy(result.final_obs))[1]
+        if t > 0:
+            keep = ~buf.ended[t - 1]
+            buf.next_values[t - 1] = torch.where(keep, values, buf.next_values[t - 1])
 
     # ----- update -----
     def update(self) -> dict:
@@ -345,17 +400,31 @@ class Trainer:
         self._check_weights_finite()
         cfg = self.config
         return save_checkpoint(path, self.model, layout=cfg.layout, solver_features=cfg.solver_features,
-                               training_steps=self.timesteps, train_config=asdict(cfg))
+                               training_steps=self.timesteps, train_config=asdict(cfg), view=cfg.view,
+                               view_channels=cfg.view_channels)
+
+
+def _forward_worlds(model, observations: list[torch.Tensor]) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    """(logits, values) of each world's (E, N, D) observations; several worlds (a shared network)
+    go through the network as one batch of robots."""
+    if len(observations) == 1:
+        return [model(observations[0])]
+    flat = torch.cat([obs.reshape(1, -1, obs.shape[-1]) for obs in observations], dim=1)
+    logits, values = model(flat)
+    sizes = [obs.shape[0] * obs.shape[1] for obs in observations]
+    return [(lg.reshape(*obs.shape[:2], -1), v.reshape(obs.shape[:2]))
+            for obs, lg, v in zip(observations, logits.split(sizes, dim=1), values.split(sizes, dim=1))]
 
 
 def _make_engines(cfg: TrainConfig) -> list[Engine]:
-    """One engine per robot count, the envs split between them as evenly as they go."""
-    counts = cfg.world_robot_counts()
-    envs = [cfg.n_envs // len(counts) + (i < cfg.n_envs % len(counts)) for i in range(len(counts))]
-    return [Engine(WorldConfig(n_robots=n, layout=cfg.layout, max_steps=cfg.max_steps, task=cfg.task,
-                               solver_features=cfg.solver_features, map_pool=cfg.map_pool),
+    """One engine per world (layout x robot count), the envs split between them as evenly as they go."""
+    worlds = cfg.worlds()
+    envs = [cfg.n_envs // len(worlds) + (i < cfg.n_envs % len(worlds)) for i in range(len(worlds))]
+    return [Engine(WorldConfig(n_robots=n, layout=layout, max_steps=cfg.max_steps, task=cfg.task,
+                               solver_features=cfg.solver_features, map_pool=cfg.map_pool, view=cfg.view,
+                               view_channels=cfg.view_channels),
                    n_envs=e, seed=cfg.seed + 7919 * i)
-            for i, (n, e) in enumerate(zip(counts, envs))]
+            for i, ((layout, n), e) in enumerate(zip(worlds, envs))]
 
 
 def config_field_help() -> dict[str, str]:

@@ -11,8 +11,10 @@ from .maps import MapPool
 from .observe import Observer
 from .paths import N_ACTIONS
 from .tasks import TASKS, CleaningRewards, Rewards, make_task
+from .view import ViewObserver, check_view
 
 _N_ACTIONS_U64 = np.uint64(N_ACTIONS)
+_ACTIONS = np.arange(N_ACTIONS)
 MAX_ENV_CELLS = 2**24  # envs x cells of one engine: ~440 MB of resolver scratch at most
 STAT_NAMES = ("deliveries", "cleaned", "collisions", "bumps", "team_reward", "length")
 
@@ -28,6 +30,8 @@ class WorldConfig:
     solver_features: bool = False
     rewards: "Rewards | CleaningRewards | None" = None  # None: the task's default table
     map_pool: int = 0  # cleaning: each episode draws one of this many random maps shaped like `layout`
+    view: int = 0  # 0: the 13-number observation; K (odd, 3..15): a K x K local view of the map (warehouse.view)
+    view_channels: "tuple[str, ...] | None" = None  # the view's planes (None: all of warehouse.view.CHANNELS)
 
 
 class StepResult(NamedTuple):
@@ -129,7 +133,10 @@ class Engine:
         self._map_base = np.zeros((self.n_envs, 1), dtype=np.int64) if self.maps.random else 0
         self.resolver = MoveResolver(self.n_envs, self.n_cells)
         self.task = make_task(config.task, self.maps, config.rewards, self.n_envs, self.n_robots)
-        self.observer = Observer(self.layout, config.solver_features)
+        if config.view:
+            self.observer = ViewObserver(self.maps, config.view, config.view_channels, config.solver_features)
+        else:
+            self.observer = Observer(self.layout, config.solver_features)
         self.obs_size = self.observer.size
         self.auto_reset = bool(auto_reset)
         # a numpy scalar compares faster than an int; no limit is a limit never reached
@@ -167,6 +174,14 @@ class Engine:
     def descent(self) -> np.ndarray:
         """(E, N, 4) bool: which of up/down/left/right brings each robot closer to its goal (BFS)."""
         return self.task.descent(self.cells, self.goal_cells, self._map_base)
+
+    def options(self) -> np.ndarray:
+        """(E, N, 5) the cell each action (stay, up, down, left, right) leads to, on each env's map."""
+        return self._move_target[((self.cells + self._map_base) * N_ACTIONS)[..., None] + _ACTIONS]
+
+    def goal_distance(self, query: np.ndarray) -> np.ndarray:
+        """(E, N, M) BFS steps from each robot's M `query` cells (on its env's map) to its goal."""
+        return self.task.goal_distance(query, self.goal_cells, self._map_base)
 
     # ----- state as (row, col) -----
     @property
@@ -245,7 +260,12 @@ class Engine:
             cells, goals = cells[envs], goals[envs]
             base = base[envs] if self.maps.random else 0
         solver = self.task.descent(cells, goals, base, envs) if self.observer.solver_features else None
-        return self.observer(cells, goals, self.task.status(self.carrying, envs), solver)
+        status = self.task.status(self.carrying, envs)
+        if not self.config.view:
+            return self.observer(cells, goals, status, solver)
+        carrying = self.carrying if envs is None else self.carrying[envs]
+        return self.observer(cells, goals, carrying, status, lambda query: self.task.goal_distance(query, goals, base, envs),
+                             base, solver)
 
     def step(self, actions) -> StepResult:
         """Advance every env one step with (E, N) int actions in 0..4."""
@@ -347,4 +367,5 @@ def _check_config(config: WorldConfig, n_envs, layout: Layout) -> None:
                          f"map (memory), got {n_envs:,}")
     if not isinstance(config.solver_features, (bool, np.bool_)):
         raise ValueError(f"solver_features must be True or False, got {config.solver_features!r}")
+    check_view(config.view, config.view_channels)
     layout.check_robot_count(int(config.n_robots))

@@ -38,7 +38,7 @@ class WarehouseParallelEnv(ParallelEnv):
     }
 
     def __init__(self, n_robots=4, layout="classic", max_steps=100, task="delivery",
-                 solver_features=False, render_mode=None, seed=None, map_pool=0):
+                 solver_features=False, render_mode=None, seed=None, map_pool=0, view=0, view_channels=None):
         if render_mode is not None and render_mode not in RENDER_MODES:
             raise ValueError(f"unknown render_mode {render_mode!r}; choose one of {list(RENDER_MODES)} or None")
         if max_steps is not None and (isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer))
@@ -47,7 +47,8 @@ class WarehouseParallelEnv(ParallelEnv):
         self.render_mode = render_mode
         self.max_steps = None if max_steps is None else int(max_steps)
         config = WorldConfig(n_robots=n_robots, layout=layout, max_steps=self.max_steps,
-                             task=task, solver_features=solver_features, map_pool=map_pool)
+                             task=task, solver_features=solver_features, map_pool=map_pool, view=view,
+                             view_channels=view_channels)
         self.engine = Engine(config, n_envs=1, seed=seed, auto_reset=False)
         self._cleaning = task == "cleaning"
         self.possible_agents = [f"robot_{i}" for i in range(self.engine.n_robots)]
@@ -59,7 +60,8 @@ class WarehouseParallelEnv(ParallelEnv):
 
     @functools.lru_cache(maxsize=None)
     def observation_space(self, agent):
-        """Box(-1, 1, (D,), float32): own and goal position, has_package, 4 neighbour offsets[, solver features]."""
+        """Box(-1, 1, (D,), float32): own and goal position, has_package, 4 neighbour offsets[, solver
+        features]; or, with `view`, the local view (warehouse.view)."""
         self._check_agent(agent)
         return spaces.Box(-1.0, 1.0, (self.engine.obs_size,), np.float32)
 
@@ -170,7 +172,9 @@ class WarehouseParallelEnv(ParallelEnv):
 
 
 def parallel_env(n_robots=4, layout="classic", max_steps=100, task="delivery",
-                 solver_features=False, render_mode=None, map_pool=0):
-    """The PettingZoo ParallelEnv over one warehouse (see WarehouseParallelEnv)."""
+                 solver_features=False, render_mode=None, map_pool=0, view=0, view_channels=None):
+    """The PettingZoo ParallelEnv over one warehouse (see WarehouseParallelEnv); `view=K` gives
+    each robot a K x K local view of the map instead of the 13 numbers."""
     return WarehouseParallelEnv(n_robots=n_robots, layout=layout, max_steps=max_steps, task=task,
-                                solver_features=solver_features, render_mode=render_mode, map_pool=map_pool)
+                                solver_features=solver_features, render_mode=render_mode, map_pool=map_pool,
+                                view=view, view_channels=view_channels)

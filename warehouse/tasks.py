@@ -1,8 +1,9 @@
 """Task rules: what a robot is heading for, what it earns, and when an episode is over.
 
 Every task offers the same calls to the engine: `reset` (goals for new episodes), `advance` (one
-step's rewards and events), `status` (observation slot 4) and `descent` (the solver features:
-which moves bring a robot closer to its goal).
+step's rewards and events), `status` (observation slot 4), `descent` (the solver features:
+which moves bring a robot closer to its goal) and `goal_distance` (BFS steps from any cells to
+each robot's goal: the planner's ordering and the view's distance field).
 """
 from __future__ import annotations
 
@@ -97,6 +98,10 @@ class DeliveryTask:
         dist = self._distances
         base = goals * self.layout.n_cells
         return dist[base[..., None] + self._next_cells[cells]] < dist[base + cells][..., None]
+
+    def goal_distance(self, query: np.ndarray, goals: np.ndarray, map_base=0, envs=None) -> np.ndarray:
+        """(E, N, M) BFS steps from each robot's goal to its M `query` cells (large for shelves)."""
+        return self._distances[(goals * self.layout.n_cells)[..., None] + query]
 
     @cached_property
     def _distances(self) -> np.ndarray:
@@ -225,6 +230,14 @@ class CleaningTask:
         here = np.where(dirty[:, None, :], self.pool.tile_distance[here_flat], FAR).min(axis=2)
         there = np.where(dirty[:, None, None, :], self.pool.tile_distance[nxt], FAR).min(axis=3)
         return there < here[..., None]
+
+    def goal_distance(self, query: np.ndarray, goals: np.ndarray, map_base=0, envs=None) -> np.ndarray:
+        """(E, N, M) BFS steps from each robot's M `query` cells to the nearest dirty tile (FAR for
+        shelves, and once every tile is clean)."""
+        base = np.asarray(map_base)
+        dirty = self.dirty if envs is None else self.dirty[envs]
+        dist = self.pool.tile_distance[(base[..., None] if base.ndim else base) + query]  # (E, N, M, T)
+        return np.where(dirty[:, None, None, :], dist, FAR).min(axis=3)
 
 
 TASKS = {"delivery": (DeliveryTask, Rewards), "cleaning": (CleaningTask, CleaningRewards)}

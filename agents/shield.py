@@ -1,0 +1,47 @@
+"""The collision shield (CS-PIBT, after Veerapaneni et al., "Improving Learnt Local MAPF Policies
+with Heuristic Search", ICAPS 2024): a learned policy orders each robot's five moves, best first,
+and PIBT (priorities as in `agents.planner`) resolves the conflicts, so robots never collide.
+
+Each robot's ordering is a draw without replacement from its policy's softmax (Gumbel top-k), so
+the first move is an ordinary sample of the policy and the rest follow the policy's own
+preferences; with `deterministic` the moves go by descending probability. In training the shield
+is part of the world the learner acts in: the learner is credited with the move it sampled
+(its log-probability), whatever the shield made of it.
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from warehouse.engine import Engine
+
+from .planner import PIBTPolicy
+
+
+def preference_order(logits: torch.Tensor, deterministic: bool = False,
+                     generator: torch.Generator | None = None) -> torch.Tensor:
+    """(..., 5) logits -> (..., 5) actions best first: sampled without replacement from
+    softmax(logits) by Gumbel top-k (by descending logit if deterministic)."""
+    if deterministic:
+        return logits.argsort(dim=-1, descending=True)
+    uniform = torch.rand(logits.shape, generator=generator, device=logits.device).clamp_(1e-20, 1.0)
+    return (logits - torch.log(-torch.log(uniform))).argsort(dim=-1, descending=True)
+
+
+class ShieldedPolicy:
+    """A policy's preferences resolved by PIBT: `learned.preferences(engine)` (E, N, 5) actions
+    best first (a learned policy's, or PIBT's own, which makes this PIBT exactly)."""
+
+    name = "shielded"
+
+    def __init__(self, learned, seed: int | None = 0):
+        self.learned = learned
+        self.planner = PIBTPolicy(seed)
+        # the world the learned policy needs (view, solver features) is the shielded one's too
+        for attr in ("solver_features", "view", "view_channels", "metadata"):
+            if hasattr(learned, attr):
+                setattr(self, attr, getattr(learned, attr))
+
+    def act(self, engine: Engine) -> np.ndarray:
+        """(E, N) int64 moves: PIBT over the learned orderings; no two robots share a cell or swap."""
+        return self.planner.plan(engine, self.learned.preferences(engine))

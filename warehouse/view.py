@@ -1,0 +1,138 @@
+"""The local view: an egocentric K x K window of the map around each robot, built for E x N robots
+at once (no loop over robots), so one learned policy can drive on any map and any fleet size.
+
+A robot's view observation is 4 numbers, then the solver features if asked for, then one K x K
+plane per channel (row-major, the robot in the centre):
+
+- scalars: task status (carrying its package; in cleaning the share of tiles still dirty), the
+  goal's offset (drow, dcol) / 16 and its BFS distance / 32, each clipped to [-1, 1];
+- `shelf`: 1 where the cell is a shelf or off the grid (cells off the grid count as shelves);
+- `robot`: 1 where another robot stands;
+- `carrying`: 1 where another robot stands that carries its package;
+- `field`: how much closer to the robot's goal each cell is than the robot's own cell, by BFS
+  distance, clipped to +-(K-1) and scaled to [-1, 1] (shelves -1): the walls and the shortest
+  way at once;
+- `intent`: how many other robots want to step into the cell next (each robot's first move that
+  lowers its BFS distance, up/down/left/right in that order), / 4 (a cell has 4 neighbours):
+  where a head-on or a pile-up is coming.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .maps import MapPool
+
+CHANNELS = ("shelf", "robot", "carrying", "field", "intent")
+N_SCALARS = 4  # status, goal drow, goal dcol, goal distance
+GOAL_OFFSET_SCALE = 16.0  # cells: a goal 16 or more rows away reads +-1
+GOAL_DISTANCE_SCALE = 32.0
+MAX_VIEW = 15
+_NEIGHBOUR_STEPS = ((-1, 0), (1, 0), (0, -1), (0, 1))  # up, down, left, right, as the actions
+
+
+def check_view(view, channels=None) -> tuple[str, ...]:
+    """The channel names in use; ValueError naming `view` or `view_channels` if either is wrong."""
+    if isinstance(view, bool) or not isinstance(view, (int, np.integer)) or not (
+            view == 0 or (3 <= view <= MAX_VIEW and view % 2 == 1)):
+        raise ValueError(f"view must be 0 (no view) or an odd window size in 3..{MAX_VIEW}, got {view!r}")
+    if channels is None:
+        return CHANNELS
+    if isinstance(channels, str) or not isinstance(channels, (tuple, list)) or not channels:
+        raise ValueError(f"view_channels must be a non-empty list of {', '.join(CHANNELS)}, got {channels!r}")
+    unknown = [c for c in channels if c not in CHANNELS]
+    if unknown or len(set(channels)) != len(channels):
+        raise ValueError(f"view_channels must be distinct names out of {', '.join(CHANNELS)}, got {list(channels)!r}")
+    return tuple(c for c in CHANNELS if c in channels)  # one order, whatever order they were given in
+
+
+def view_observation_size(view: int, channels=None, solver_features: bool = False) -> int:
+    """Length of one robot's view observation."""
+    return N_SCALARS + (4 if solver_features else 0) + len(check_view(view, channels)) * view * view
+
+
+class ViewObserver:
+    """Builds (E, N, D) float32 view observations on the maps of a pool; the window table (which
+    cell each window slot shows, from each cell) is made once per grid size."""
+
+    def __init__(self, pool: MapPool, view: int, channels=None, solver_features: bool = False):
+        self.channels = check_view(view, channels)
+        self.view, self.solver_features = int(view), bool(solver_features)
+        self.size = view_observation_size(view, self.channels, solver_features)
+        self.pool = pool
+        h, w = pool.template.grid.shape
+        self.width, self.n_cells = w, h * w
+        radius = view // 2
+        self.centre = (view * view) // 2
+        self.reach = 2 * radius  # the field's clip: the Manhattan radius of the window's corners
+        rows, cols = np.divmod(np.arange(h * w), w)
+        dr, dc = np.divmod(np.arange(view * view), view)
+        wr, wc = rows[:, None] + dr - radius, cols[:, None] + dc - radius
+        inside = (wr >= 0) & (wr < h) & (wc >= 0) & (wc < w)
+        self.off_grid = ~inside  # (cells, K*K)
+        self.window = np.where(inside, wr * w + wc, rows[:, None] * w + cols[:, None])  # off the grid: own cell
+        self.neighbour_slots = np.array([self.centre + r * view + c for r, c in _NEIGHBOUR_STEPS])
+
+    def __call__(self, cells, goals, carrying, status, goal_distance, map_base=0, solver=None) -> np.ndarray:
+        """View observations for robots at flat `cells` (E, N) heading for flat `goals`, with task
+        `status` (E, N) and `carrying` (E, N); `goal_distance(query)` gives (E, N, M) BFS steps
+        from each robot's query cells to its goal; `map_base` is 0 or (E, 1) map offsets."""
+        e, n = cells.shape
+        window = self.window[cells]  # (E, N, K*K) flat cells on each robot's own map
+        off = self.off_grid[cells]
+        blocked = off | self.pool.shelf[np.asarray(map_base)[..., None] + window]
+        dist = goal_distance(window).astype(np.int64)
+        own = dist[..., self.centre]
+        planes = {}
+        if "shelf" in self.channels:
+            planes["shelf"] = blocked
+        if {"robot", "carrying"} & set(self.channels):
+            code = self._gather_counts(cells, window, off, 1 + carrying.astype(np.int64), exclude_centre=True)
+            planes["robot"], planes["carrying"] = code > 0, code > 1
+        if "field" in self.channels:
+            field = np.clip(own[..., None] - dist, -self.reach, self.reach) * (1.0 / self.reach)
+            planes["field"] = np.where(blocked, -1.0, field)
+        if "intent" in self.channels:
+            planes["intent"] = self._intent(cells, window, off, dist, own, blocked)
+        obs = np.empty((e, n, self.size), dtype=np.float32)
+        obs[..., 0] = status
+        goal_rc = np.stack(np.divmod(goals, self.width), -1) - np.stack(np.divmod(cells, self.width), -1)
+        obs[..., 1:3] = np.clip(goal_rc * (1.0 / GOAL_OFFSET_SCALE), -1.0, 1.0)
+        obs[..., 3] = np.minimum(own * (1.0 / GOAL_DISTANCE_SCALE), 1.0)
+        start = N_SCALARS
+        if self.solver_features:
+            obs[..., start:start + 4] = solver
+            start += 4
+        k2 = self.view * self.view
+        for name in self.channels:
+            obs[..., start:start + k2] = planes[name]
+            start += k2
+        return obs
+
+    def _intent(self, cells, window, off, dist, own, blocked) -> np.ndarray:
+        """(E, N, K*K): how many other robots' first goal-ward move leads into each window cell."""
+        slots = self.neighbour_slots
+        lowers = (dist[..., slots] < own[..., None]) & ~blocked[..., slots]  # (E, N, 4)
+        wants = lowers.any(axis=-1)
+        first = lowers.argmax(axis=-1)
+        slot = slots[first]
+        target = np.take_along_axis(window, slot[..., None], axis=-1)[..., 0]
+        counts = self._gather_counts(np.where(wants, target, -1), window, off, np.ones_like(cells), exclude_centre=False)
+        # a robot's own wish is not another robot's: take it back out of its own view
+        own_wish = np.zeros(counts.shape, dtype=bool)
+        np.put_along_axis(own_wish, slot[..., None], wants[..., None], axis=-1)
+        return (counts - own_wish) * 0.25
+
+    def _gather_counts(self, cells, window, off, values, exclude_centre: bool) -> np.ndarray:
+        """Sum `values` (E, N) by the cell each robot names in `cells` (-1: none), per env, read
+        back at every robot's window cells (E, N, K*K); slots off the grid (`off`) read 0, and with
+        `exclude_centre` so does the robot's own cell (a robot is not its own neighbour)."""
+        e, n = cells.shape
+        stride = self.n_cells + 1  # one slot more per env: where "none" (-1) goes
+        flat = (np.arange(e)[:, None] * stride + np.where(cells < 0, self.n_cells, cells)).ravel()
+        grid = np.bincount(flat, weights=values.ravel(), minlength=e * stride).astype(np.int64)
+        grid[self.n_cells::stride] = 0
+        out = grid[np.arange(e)[:, None, None] * stride + window]
+        out[off] = 0
+        if exclude_centre:
+            out[..., self.centre] = 0
+        return out
