@@ -12,7 +12,7 @@ import numpy as np
 
 from warehouse.engine import Engine, WorldConfig
 
-from .policies import POLICY_NAMES, Policy, make_policy
+from .policies import LEARNED_POLICIES, POLICY_NAMES, Policy, make_policy, world_options
 
 MAX_BATCH = 256  # envs stepped together; more episodes run in several batches
 
@@ -76,7 +76,7 @@ def evaluate(policy: Policy, n_robots: int = 4, layout="classic", episodes: int 
     """Mean and spread of deliveries (tiles cleaned), collisions and team reward of `policy` over
     `episodes`; `steps` None lets cleaning episodes run to their own end."""
     config = WorldConfig(n_robots=n_robots, layout=layout, max_steps=steps, task=task, map_pool=map_pool,
-                         solver_features=bool(getattr(policy, "solver_features", False)))
+                         **world_options(policy))
     return summarise(run_episodes(policy, config, episodes, seed), policy.name)
 
 
@@ -188,8 +188,9 @@ def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        if args.checkpoint is not None and args.policy != "ippo":
-            parser.error(f"argument --checkpoint: only --policy ippo reads a checkpoint, not --policy {args.policy}")
+        if args.checkpoint is not None and args.policy not in LEARNED_POLICIES:
+            parser.error(f"argument --checkpoint: only --policy {', '.join(LEARNED_POLICIES)} read a checkpoint, "
+                         f"not --policy {args.policy}")
         if args.policy == "ippo" and args.checkpoint is None:
             parser.error("argument --checkpoint: --policy ippo needs a model file (--checkpoint PATH)")
         check_world(parser, args.layout, [args.robots])

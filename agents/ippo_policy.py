@@ -5,7 +5,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from .checkpoint import check_fits_world, load_checkpoint
+from .checkpoint import CheckpointError, check_fits_world, load_checkpoint
 from .networks import sample_actions
 from .shield import preference_order
 
@@ -64,3 +64,13 @@ def load_ippo_policy(path, seed: int | None = 0, deterministic: bool = False) ->
     """An IPPOPolicy from the checkpoint at `path` (CheckpointError if the file is unusable)."""
     model, metadata = load_checkpoint(path)
     return IPPOPolicy(model, metadata, seed=seed, deterministic=deterministic)
+
+
+def load_view_policy(path, seed: int | None = 0, deterministic: bool = False) -> IPPOPolicy:
+    """The policy `view`: a checkpoint of a model that sees the map (CheckpointError otherwise)."""
+    policy = load_ippo_policy(path, seed=seed, deterministic=deterministic)
+    if not policy.view:
+        raise CheckpointError(f"{path}: policy 'view' needs a model trained with a view (--view K); this one reads "
+                              "the 13-number observation (use --policy ippo)")
+    policy.name = "view"
+    return policy

@@ -1,13 +1,17 @@
 """The Policy interface and `make_policy(name, ...)`, the one factory for every strategy."""
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Protocol
 
 import numpy as np
 
 from warehouse.engine import Engine
 
-POLICY_NAMES = ("random", "greedy", "bfs", "pibt", "ippo")
+POLICY_NAMES = ("random", "greedy", "bfs", "pibt", "ippo", "view", "shielded")
+LEARNED_POLICIES = ("ippo", "view", "shielded")  # the ones that read a checkpoint
+# the shipped coordinator: one shared network on the 7 x 7 local view, for any map and fleet size
+VIEW_CHECKPOINT = Path(__file__).resolve().parent.parent / "assets" / "checkpoints" / "view.pt"
 
 
 class Policy(Protocol):
@@ -20,8 +24,17 @@ class Policy(Protocol):
         ...
 
 
+def world_options(policy) -> dict:
+    """The WorldConfig fields a policy needs of the world it acts in (its observation)."""
+    return {"solver_features": bool(getattr(policy, "solver_features", False)),
+            "view": int(getattr(policy, "view", 0)),
+            "view_channels": getattr(policy, "view_channels", None)}
+
+
 def make_policy(name: str, seed: int | None = 0, checkpoint: str | None = None, deterministic: bool = False) -> Policy:
-    """Build the policy called `name` (one of POLICY_NAMES); `ippo` needs a checkpoint path."""
+    """Build the policy called `name` (one of POLICY_NAMES); `ippo` needs a checkpoint path; `view`
+    (a model that sees the map) and `shielded` (its moves resolved by PIBT: no collisions) take one
+    too, the shipped view model by default."""
     from . import baselines
 
     if name == "random":
@@ -40,4 +53,10 @@ def make_policy(name: str, seed: int | None = 0, checkpoint: str | None = None, 
         from .ippo_policy import load_ippo_policy  # torch only when a learned policy is asked for
 
         return load_ippo_policy(checkpoint, seed=seed, deterministic=deterministic)
+    if name in ("view", "shielded"):
+        from .ippo_policy import load_view_policy
+        from .shield import ShieldedPolicy
+
+        learned = load_view_policy(checkpoint or VIEW_CHECKPOINT, seed=seed, deterministic=deterministic)
+        return learned if name == "view" else ShieldedPolicy(learned, seed)
     raise ValueError(f"unknown policy {name!r}; choose one of {', '.join(POLICY_NAMES)}")

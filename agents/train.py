@@ -23,7 +23,8 @@ FIELD_FLAGS = {"n_robots": "--robots", "robot_counts": "--robot-counts", "layout
                "max_steps": "--max-steps", "map_pool": "--map-pool", "arch": "--arch", "n_envs": "--envs",
                "lr": "--lr", "gamma": "--gamma", "entropy_coef": "--entropy-coef", "target_kl": "--target-kl",
                "total_timesteps": "--timesteps", "time_budget_s": "--minutes", "torch_threads": "--threads",
-               "seed": "--seed", "init_checkpoint": "--init"}
+               "seed": "--seed", "init_checkpoint": "--init", "view": "--view", "view_channels": "--view-channels",
+               "layouts": "--layouts", "shield": "--shield", "hidden": "--hidden"}
 MAX_MINUTES = 7 * 24 * 60
 # flags whose default comes from the preset: left unset, the preset's value (or TrainConfig's) holds
 PRESET_FIELDS = ("lr", "gamma", "entropy_coef", "target_kl")
@@ -64,6 +65,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--arch", choices=ARCHS, default=defaults.arch)
     p.add_argument("--robot-counts", type=int, nargs="+", default=None,
                    help="shared arch: train on worlds of these robot counts at once (envs split between them)")
+    p.add_argument("--layouts", nargs="+", default=None,
+                   help="shared arch with --view: train on all these maps at once (x --robot-counts)")
+    p.add_argument("--view", type=int, default=defaults.view,
+                   help="each robot sees a K x K window of the map (K odd, 3..15); 0: the 13-number observation")
+    p.add_argument("--view-channels", nargs="+", default=None,
+                   help="the view's planes (default all: shelf robot carrying field intent)")
+    p.add_argument("--shield", action="store_true",
+                   help="train through the collision shield (PIBT resolves the sampled move orderings)")
+    p.add_argument("--hidden", type=int, default=defaults.hidden, help="width of the networks' hidden layers")
     p.add_argument("--envs", type=int, default=defaults.n_envs, help="warehouses stepped together")
     p.add_argument("--lr", type=float, default=None, help=f"Adam learning rate (default {defaults.lr}, or the preset's)")
     p.add_argument("--gamma", type=float, default=None, help=f"discount (default {defaults.gamma}, or the preset's)")
@@ -94,7 +104,9 @@ def config_from_args(args) -> TrainConfig:
         args.preset, n_robots=args.robots, robot_counts=counts, layout=args.layout, task=args.task,
         max_steps=max_steps, map_pool=args.map_pool, seed=args.seed, solver_features=args.solver_features,
         arch=args.arch, n_envs=args.envs, anneal_lr=args.anneal_lr, torch_threads=args.threads,
-        init_checkpoint=args.init, **tuned, **budget).validate()
+        init_checkpoint=args.init, view=args.view, shield=args.shield, hidden=args.hidden,
+        view_channels=tuple(args.view_channels) if args.view_channels else None,
+        layouts=tuple(args.layouts) if args.layouts else None, **tuned, **budget).validate()
 
 
 def progress_line(record: dict, config: TrainConfig) -> str:

@@ -45,6 +45,7 @@ class TrainConfig:
     layouts: tuple[str, ...] | None = None  # shared arch only: train on all these maps at once (x robot_counts)
     shield: bool = False  # the collision shield (PIBT over the sampled move orderings) is part of the world
     arch: str = "independent"  # independent, shared (one for all), team-obs (sees the others), central (joint)
+    hidden: int = 128  # width of the networks' two hidden layers
     n_envs: int = 64  # warehouses stepped together
     rollout_steps: int = 100  # steps per env between updates
     epochs: int = 4  # passes over each rollout
@@ -61,7 +62,7 @@ class TrainConfig:
     seed: int = 0  # seeds the world, the networks and the sampling
     total_timesteps: int | None = 200_000  # budget in env steps (envs x steps); None for no cap
     time_budget_s: float | None = None  # budget in wall-clock seconds; None for no cap
-    torch_threads: int | None = None  # None: min(2, cpu count)
+    torch_threads: int | None = None  # None: min(2, cpu count), waiting passively (see agents/__init__.py)
     init_checkpoint: str | None = None  # start from this model's weights (same arch, robots, observation)
 
     def validate(self) -> "TrainConfig":
@@ -73,6 +74,7 @@ class TrainConfig:
             _check_int(self, "max_steps", 1, 100_000)
         _check_int(self, "map_pool", 0, 100_000)
         _check_int(self, "n_envs", 1, 4096)
+        _check_int(self, "hidden", 1, 4096)
         _check_int(self, "rollout_steps", 1, 10_000)
         _check_int(self, "epochs", 1, 100)
         _check_int(self, "minibatches", 1, self.n_envs * self.rollout_steps)
@@ -199,7 +201,7 @@ class Trainer:
         self.generator = torch.Generator().manual_seed(cfg.seed)
         with torch.random.fork_rng():  # seeded init without touching the caller's global RNG
             torch.manual_seed(cfg.seed)
-            self.model = make_network(cfg.arch, cfg.n_robots, engines[0].obs_size)
+            self.model = make_network(cfg.arch, cfg.n_robots, engines[0].obs_size, cfg.hidden)
         per_robot = self.model.per_robot  # else one learner for the team (central)
         self.rollouts = [Rollout(engine, cfg.rollout_steps, engine.n_robots if per_robot else 1,
                                  cfg.seed + 104729 * i if cfg.shield else None) for i, engine in enumerate(engines)]
@@ -395,13 +397,18 @@ class Trainer:
             raise TrainingDiverged(f"weights became non-finite at update {self.updates + 1}")
 
     # ----- saving -----
+    def world_metadata(self) -> dict:
+        """What a policy of this model needs of its world: solver features and the view."""
+        cfg = self.config
+        return {"solver_features": cfg.solver_features, "view": cfg.view,
+                "view_channels": None if cfg.view_channels is None else list(cfg.view_channels)}
+
     def save(self, path) -> dict:
         """Write a checkpoint of the current model (atomically); returns its metadata."""
         self._check_weights_finite()
         cfg = self.config
-        return save_checkpoint(path, self.model, layout=cfg.layout, solver_features=cfg.solver_features,
-                               training_steps=self.timesteps, train_config=asdict(cfg), view=cfg.view,
-                               view_channels=cfg.view_channels)
+        return save_checkpoint(path, self.model, layout=cfg.layout, training_steps=self.timesteps,
+                               train_config=asdict(cfg), **self.world_metadata())
 
 
 def _forward_worlds(model, observations: list[torch.Tensor]) -> list[tuple[torch.Tensor, torch.Tensor]]:

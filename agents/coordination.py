@@ -1,0 +1,110 @@
+"""Coordination over fleet sizes: deliveries per episode against robot count, for several
+policies on the same seeds, on three map families (the benchmark `benchmarks.coordination` and
+the app's Benchmark tab both draw this picture).
+
+- classic: the 12x12 map, 2-16 robots, 100-step episodes;
+- wide: the 20x20 warehouse, 4-48 robots, 200 steps;
+- unseen: 10 random 16x16 maps that no shipped model trained on, 8-32 robots, 200 steps (the
+  episodes of a point are split evenly between the maps).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from warehouse.engine import WorldConfig
+
+from .evaluate import run_episodes
+from .policies import world_options
+
+UNSEEN_SEEDS = tuple(range(1000, 1010))  # the shipped view model trains on random maps with seeds below 100
+
+
+@dataclass(frozen=True)
+class Family:
+    """A family of maps, the fleet sizes to try on them, and the episode length."""
+
+    name: str
+    layouts: tuple[str, ...]
+    robots: tuple[int, ...]
+    steps: int
+
+
+FAMILIES = {
+    "classic": Family("classic", ("classic",), (2, 4, 8, 12, 16), 100),
+    "wide": Family("wide", ("wide",), (4, 8, 16, 32, 48), 200),
+    "unseen": Family("unseen", tuple(f"random-16x16-s{s}" for s in UNSEEN_SEEDS), (8, 16, 24, 32), 200),
+}
+
+
+def fleet_curve(policies: dict[str, Callable[[], object]], family: Family, episodes: int = 100, seed: int = 0,
+                robots: tuple[int, ...] | None = None, progress: Callable[[dict], None] | None = None) -> list[dict]:
+    """One row per (robot count, policy): deliveries and collisions per episode, mean and spread,
+    over `episodes` episodes on the family's maps, every policy on the same seeds. `policies` maps
+    a name to a function making a fresh policy (so no policy carries memory from one point on)."""
+    if episodes < len(family.layouts):
+        raise ValueError(f"episodes must be at least {len(family.layouts)} for family {family.name!r} "
+                         f"(one per map), got {episodes}")
+    rows = []
+    for n in robots or family.robots:
+        for name, make in policies.items():
+            stats = _family_episodes(make(), family, n, episodes, seed)
+            rows.append(_row(family.name, n, name, stats))
+            if progress is not None:
+                progress(rows[-1])
+    return rows
+
+
+def _family_episodes(policy, family: Family, n_robots: int, episodes: int, seed: int) -> dict[str, np.ndarray]:
+    """Episode statistics of `policy` with `n_robots` robots, `episodes` split between the family's maps."""
+    share = [episodes // len(family.layouts) + (i < episodes % len(family.layouts)) for i in range(len(family.layouts))]
+    chunks = []
+    for i, (layout, count) in enumerate(zip(family.layouts, share)):
+        config = WorldConfig(n_robots=n_robots, layout=layout, max_steps=family.steps, **world_options(policy))
+        chunks.append(run_episodes(policy, config, count, seed=seed + 7 * i))
+    return {key: np.concatenate([c[key] for c in chunks]) for key in chunks[0]}
+
+
+def _row(family: str, n_robots: int, policy: str, stats: dict[str, np.ndarray]) -> dict:
+    deliveries = stats["deliveries"]
+    return {"family": family, "robots": n_robots, "policy": policy, "episodes": int(len(deliveries)),
+            "deliveries_mean": float(deliveries.mean()), "deliveries_std": float(deliveries.std()),
+            "deliveries_p10": float(np.percentile(deliveries, 10)), "deliveries_p90": float(np.percentile(deliveries, 90)),
+            "collisions_mean": float(stats["collisions"].mean()), "collisions_max": float(stats["collisions"].max())}
+
+
+def ratios(rows: list[dict], reference: str = "pibt") -> dict[tuple[str, int, str], float]:
+    """(family, robots, policy) -> the policy's mean deliveries over the reference policy's at that point."""
+    base = {(r["family"], r["robots"]): r["deliveries_mean"] for r in rows if r["policy"] == reference}
+    return {(r["family"], r["robots"], r["policy"]): r["deliveries_mean"] / base[(r["family"], r["robots"])]
+            for r in rows if base.get((r["family"], r["robots"]))}
+
+
+def plot_curves(rows: list[dict], title: str = "Deliveries per episode against fleet size"):
+    """A matplotlib Figure: one panel per family, a line per policy, a band from its 10th to 90th
+    percentile episode."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.figure import Figure
+
+    families = list(dict.fromkeys(r["family"] for r in rows))
+    fig = Figure(figsize=(4.2 * max(len(families), 1), 3.6), layout="constrained")
+    axes = fig.subplots(1, max(len(families), 1), squeeze=False)[0]
+    for ax, family in zip(axes, families):
+        mine = [r for r in rows if r["family"] == family]
+        for policy in dict.fromkeys(r["policy"] for r in mine):
+            line = sorted((r for r in mine if r["policy"] == policy), key=lambda r: r["robots"])
+            x = [r["robots"] for r in line]
+            ax.plot(x, [r["deliveries_mean"] for r in line], marker="o", label=policy)
+            ax.fill_between(x, [r["deliveries_p10"] for r in line], [r["deliveries_p90"] for r in line], alpha=0.15)
+        steps = FAMILIES[family].steps if family in FAMILIES else None
+        ax.set_title(f"{family}" + (f" ({steps} steps)" if steps else ""))
+        ax.set_xlabel("robots")
+        ax.set_ylabel("deliveries / episode")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.suptitle(title, fontsize=10)
+    return fig
