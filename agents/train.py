@@ -27,7 +27,7 @@ FIELD_FLAGS = {"n_robots": "--robots", "robot_counts": "--robot-counts", "layout
                "layouts": "--layouts", "shield": "--shield", "hidden": "--hidden"}
 MAX_MINUTES = 7 * 24 * 60
 # flags whose default comes from the preset: left unset, the preset's value (or TrainConfig's) holds
-PRESET_FIELDS = ("lr", "gamma", "entropy_coef", "target_kl")
+PRESET_FIELDS = ("lr", "gamma", "entropy_coef", "target_kl", "arch", "view", "hidden")
 
 
 def _max_steps(text: str) -> int:
@@ -56,24 +56,28 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--map-pool", type=int, default=defaults.map_pool,
                    help="cleaning: draw each episode's map from this many random maps shaped like the layout")
     p.add_argument("--preset", choices=sorted(PRESETS), default="default",
-                   help="named settings: default (ours) or paper (lr 1.5e-4, gamma 0.995, target_kl 0.0325, entropy 1e-4)")
+                   help="named settings: default (ours), paper (lr 1.5e-4, gamma 0.995, target_kl 0.0325, entropy 1e-4) "
+                        "or view (arch shared, view 7, hidden 64: the shipped coordinator)")
     budget = p.add_mutually_exclusive_group()
     budget.add_argument("--timesteps", type=int, help=f"env steps to train for (default {defaults.total_timesteps:,})")
     budget.add_argument("--minutes", type=float_in(0.0, MAX_MINUTES, low_open=True), help="wall-clock minutes to train for")
     p.add_argument("--seed", type=int, default=defaults.seed)
     p.add_argument("--solver-features", action="store_true", help="append the 4 BFS direction bits to observations")
-    p.add_argument("--arch", choices=ARCHS, default=defaults.arch)
+    p.add_argument("--arch", choices=ARCHS, default=None, help=f"learner architecture (default {defaults.arch}, "
+                                                                 "or the preset's)")
     p.add_argument("--robot-counts", type=int, nargs="+", default=None,
                    help="shared arch: train on worlds of these robot counts at once (envs split between them)")
     p.add_argument("--layouts", nargs="+", default=None,
                    help="shared arch with --view: train on all these maps at once (x --robot-counts)")
-    p.add_argument("--view", type=int, default=defaults.view,
-                   help="each robot sees a K x K window of the map (K odd, 3..15); 0: the 13-number observation")
+    p.add_argument("--view", type=int, default=None,
+                   help="each robot sees a K x K window of the map (K odd, 3..15); 0: the 13-number observation "
+                        "(default 0, or the preset's)")
     p.add_argument("--view-channels", nargs="+", default=None,
                    help="the view's planes (default all: shelf robot carrying field intent)")
     p.add_argument("--shield", action="store_true",
                    help="train through the collision shield (PIBT resolves the sampled move orderings)")
-    p.add_argument("--hidden", type=int, default=defaults.hidden, help="width of the networks' hidden layers")
+    p.add_argument("--hidden", type=int, default=None,
+                   help=f"width of the networks' hidden layers (default {defaults.hidden}, or the preset's)")
     p.add_argument("--envs", type=int, default=defaults.n_envs, help="warehouses stepped together")
     p.add_argument("--lr", type=float, default=None, help=f"Adam learning rate (default {defaults.lr}, or the preset's)")
     p.add_argument("--gamma", type=float, default=None, help=f"discount (default {defaults.gamma}, or the preset's)")
@@ -103,8 +107,8 @@ def config_from_args(args) -> TrainConfig:
     return TrainConfig.preset(
         args.preset, n_robots=args.robots, robot_counts=counts, layout=args.layout, task=args.task,
         max_steps=max_steps, map_pool=args.map_pool, seed=args.seed, solver_features=args.solver_features,
-        arch=args.arch, n_envs=args.envs, anneal_lr=args.anneal_lr, torch_threads=args.threads,
-        init_checkpoint=args.init, view=args.view, shield=args.shield, hidden=args.hidden,
+        n_envs=args.envs, anneal_lr=args.anneal_lr, torch_threads=args.threads,
+        init_checkpoint=args.init, shield=args.shield,
         view_channels=tuple(args.view_channels) if args.view_channels else None,
         layouts=tuple(args.layouts) if args.layouts else None, **tuned, **budget).validate()
 

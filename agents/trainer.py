@@ -22,10 +22,12 @@ from .networks import ARCHS, check_arch, clip_grad_norm_per_robot, log_prob_and_
 from .planner import PIBTPolicy
 from .shield import preference_order
 
-# Named settings: ours (the TrainConfig defaults) and the paper's (Yi et al.'s PPO settings).
+# Named settings: ours (the TrainConfig defaults), the paper's (Yi et al.'s PPO settings), and the
+# coordinator that sees the map (the shipped view.pt: one narrow shared network on a 7 x 7 view).
 PRESETS = {
     "default": {},
     "paper": {"lr": 1.5e-4, "gamma": 0.995, "target_kl": 0.0325, "entropy_coef": 1e-4},
+    "view": {"arch": "shared", "view": 7, "hidden": 64},
 }
 
 
@@ -450,7 +452,8 @@ def config_field_help() -> dict[str, str]:
 
 
 def benchmark_throughput(updates: int = 3, **overrides) -> float:
-    """End-to-end training agent-steps/s with the default config (median over updates after a warm-up)."""
+    """End-to-end training agent-steps/s with the default config and `overrides` (median over updates
+    after a warm-up)."""
     trainer = Trainer(TrainConfig(total_timesteps=None, **overrides))
     trainer.train_step()
     return float(np.median([trainer.train_step()["agent_steps_per_s"] for _ in range(updates)]))

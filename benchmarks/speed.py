@@ -27,9 +27,10 @@ def median_seconds(fn, repeats: int) -> float:
     return float(np.median(times))
 
 
-def engine_agent_steps_per_s(n_robots=4, layout="classic", n_envs=256, steps=200, repeats=5) -> float:
-    """Engine throughput with uniformly random actions (drawn beforehand), observations built."""
-    engine = Engine(WorldConfig(n_robots=n_robots, layout=layout), n_envs=n_envs, seed=0)
+def engine_agent_steps_per_s(n_robots=4, layout="classic", n_envs=256, steps=200, repeats=5, view=0) -> float:
+    """Engine throughput with uniformly random actions (drawn beforehand), observations built
+    (the 13 numbers, or the K x K view with `view=K`)."""
+    engine = Engine(WorldConfig(n_robots=n_robots, layout=layout, view=view), n_envs=n_envs, seed=0)
     pool = np.random.default_rng(0).integers(0, 5, size=(64, n_envs, n_robots))
 
     def run():
@@ -100,13 +101,26 @@ def planner_us_per_robot_step(n_robots=4, layout="classic", n_envs=64, steps=100
     return 1e6 * float(np.median(times)) / (steps * n_envs * n_robots)
 
 
-def train_agent_steps_per_s():
-    """End-to-end IPPO training throughput (arrives with the trainer; None until then)."""
-    try:
-        from agents.trainer import benchmark_throughput
-    except ImportError:
-        return None
-    return round(benchmark_throughput())
+def train_agent_steps_per_s(**overrides):
+    """End-to-end IPPO training throughput (TrainConfig defaults, or with `overrides`)."""
+    from agents.trainer import benchmark_throughput
+
+    return round(benchmark_throughput(**overrides))
+
+
+def view_training_figures() -> dict:
+    """Training agent-steps/s at 16 robots on classic: the 13-number shared network, the view
+    preset, and the view preset through the collision shield, alternated and reported as medians."""
+    from agents.trainer import PRESETS
+
+    runs = {"train_16_robots_13_numbers": dict(arch="shared", n_robots=16),
+            "train_16_robots_view": dict(PRESETS["view"], n_robots=16),
+            "train_16_robots_view_shield": dict(PRESETS["view"], n_robots=16, shield=True)}
+    measured = {name: [] for name in runs}
+    for _ in range(2):  # A, B, C, A, B, C: a noisy machine drifts, so alternate
+        for name, overrides in runs.items():
+            measured[name].append(train_agent_steps_per_s(updates=2, **overrides))
+    return {name: round(float(np.median(values))) for name, values in measured.items()}
 
 
 def _torch_threads():
@@ -138,7 +152,9 @@ def main(argv=None) -> int:
     result = {
         "env_agent_steps_per_s": round(engine_agent_steps_per_s()),
         "pettingzoo_agent_steps_per_s": round(pettingzoo_agent_steps_per_s()),
+        "view_env_agent_steps_per_s": round(engine_agent_steps_per_s(view=7)),
         "train_agent_steps_per_s": train_agent_steps_per_s(),
+        **view_training_figures(),
         "render_ms_per_frame": round(render_ms_per_frame(), 3),
         "pibt_us_per_robot_step": {f"{n}_robots": round(planner_us_per_robot_step(n), 2) for n in (4, 8)},
     }
@@ -146,7 +162,11 @@ def main(argv=None) -> int:
         result["scaling"] = scaling()
     result["settings"] = {"engine": "256 envs x 4 robots, classic, random actions, obs built",
                           "pettingzoo": "1 env x 4 robots, classic", "render": "classic, 4 robots, ~480 px",
+                          "view_env": "the same with the 7 x 7 view built",
                           "train": "TrainConfig defaults (64 envs x 100 steps, 4 robots, 4 epochs x 8 minibatches)",
+                          "train_16_robots": "64 envs x 100 steps of 16 robots on classic: shared 128-wide on 13 "
+                                             "numbers; the view preset (shared, 64 wide, 7 x 7 view); and it "
+                                             "through the shield",
                           "torch_threads": _torch_threads(), "cpus": os.cpu_count()}
     result["load_average"] = [round(load_before, 2), round(os.getloadavg()[0], 2)]
     if args.json:
