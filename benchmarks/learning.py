@@ -16,7 +16,7 @@ from agents.evaluate import check_map_size, evaluate, float_in, int_in
 from agents.ippo_policy import IPPOPolicy
 from agents.policies import make_policy
 from agents.shield import ShieldedPolicy
-from agents.trainer import TrainConfig, Trainer, TrainingDiverged
+from agents.trainer import PRESETS, TrainConfig, Trainer, TrainingDiverged
 
 
 def parse_overrides(pairs: list[str]) -> dict:
@@ -91,6 +91,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--target", type=float_in(0, 1e6), default=None,
                         help="deliveries per episode to report the time of (default: 0.9 x pibt's)")
     parser.add_argument("--solver-features", action="store_true")
+    parser.add_argument("--preset", choices=sorted(PRESETS), default="default",
+                        help="named TrainConfig settings (view: the coordinator that sees the map)")
     parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="TrainConfig overrides")
     parser.add_argument("--json", action="store_true")
     return parser
@@ -103,8 +105,8 @@ def main(argv=None) -> int:
     try:
         overrides = parse_overrides(args.set)
         check_map_size(parser, overrides.get("layout"), flag="--set layout")
-        config = TrainConfig(solver_features=args.solver_features, total_timesteps=None, time_budget_s=args.seconds,
-                             **overrides).validate()
+        config = TrainConfig.preset(args.preset, solver_features=args.solver_features, total_timesteps=None,
+                                    time_budget_s=args.seconds, **overrides).validate()
     except ValueError as err:
         parser.error(f"argument --set: {err}")
     load = os.getloadavg()[0]
