@@ -219,6 +219,9 @@ class Trainer:
         model, meta = load_checkpoint(path, n_robots=self.config.n_robots, obs_size=self.engine.obs_size)
         if meta["arch"] != self.config.arch:
             raise ValueError(f"init_checkpoint {path} holds a {meta['arch']} model, the run trains {self.config.arch}")
+        if meta["hidden"] != self.config.hidden:
+            raise ValueError(f"init_checkpoint {path} holds a {meta['hidden']}-wide network, the run trains "
+                             f"{self.config.hidden}-wide ones (hidden)")
         self.model.load_state_dict(model.state_dict())
 
     @property

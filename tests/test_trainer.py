@@ -181,3 +181,7 @@ def test_training_can_start_from_a_checkpoint(tmp_path):
         Trainer(TrainConfig(init_checkpoint=str(tmp_path / "a.pt"), arch="shared", **SMALL))
     with pytest.raises(ValueError, match="robots"):
         Trainer(TrainConfig(init_checkpoint=str(tmp_path / "a.pt"), n_robots=3, **SMALL))
+    with pytest.raises(ValueError, match="128-wide network, the run trains 64-wide"):
+        Trainer(TrainConfig(init_checkpoint=str(tmp_path / "a.pt"), **{**SMALL, "hidden": 64}))
+    with pytest.raises(ValueError, match="view=0"):  # a model of the 13 numbers cannot start a view run
+        Trainer(TrainConfig(init_checkpoint=str(tmp_path / "a.pt"), **{**SMALL, "view": 5}))
