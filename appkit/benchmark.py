@@ -1,4 +1,5 @@
-"""Benchmark tab: every strategy on the same seeds; a bar chart with error bars and a table."""
+"""Benchmark tab: every strategy (each learned per-robot one also through the collision shield) on the same
+seeds; a bar chart with error bars and a table. The tab's coordination section is `appkit.fleet`."""
 from __future__ import annotations
 
 import logging
@@ -16,7 +17,8 @@ log = logging.getLogger(__name__)
 
 def run_all(robots: int, layout: str, episodes: int, steps: int, seed: int,
             session=None) -> tuple[list[dict], list[str]]:
-    """Evaluate every strategy that exists (shipped and session models too) on the same seeds."""
+    """Evaluate every strategy that exists (shipped and session models too) on the same seeds; a learned
+    per-robot model also through the collision shield (its row is the label + SHIELD_SUFFIX)."""
     results, notes = [], []
     for label in strategies.labels(session):
         choice = strategies.resolve(label, robots, seed, session)
@@ -28,13 +30,18 @@ def run_all(robots: int, layout: str, episodes: int, steps: int, seed: int,
             continue
         if label == "IPPO pretrained" and choice.note:
             notes.append(choice.note)
-        try:
-            result = evaluate(choice.policy, robots, layout, episodes, steps, seed)
-        except Exception as err:  # noqa: BLE001  (one strategy that fails, e.g. an odd uploaded model, is skipped)
-            log.exception("benchmark of %s failed", label)
-            notes.append(f"{label} failed and is left out ({type(err).__name__}: {err}).")
-            continue
-        results.append({"strategy": label, **result})
+        variants = [(label, choice)]
+        if strategies.is_learned(label) and strategies.shieldable(choice.policy):
+            variants.append((label + settings.SHIELD_SUFFIX, strategies.resolve(label, robots, seed, session,
+                                                                                shield=True)))
+        for name, variant in variants:
+            try:
+                result = evaluate(variant.policy, robots, layout, episodes, steps, seed)
+            except Exception as err:  # noqa: BLE001  (one strategy that fails, e.g. an odd uploaded model, is skipped)
+                log.exception("benchmark of %s failed", name)
+                notes.append(f"{name} failed and is left out ({type(err).__name__}: {err}).")
+                continue
+            results.append({"strategy": name, "learned": strategies.is_learned(label), **result})
     return results, notes
 
 
@@ -48,19 +55,22 @@ def table(results: list[dict]) -> pd.DataFrame:
 
 
 def chart(results: list[dict]):
-    """A matplotlib figure: deliveries and collisions per episode, mean with a one-std error bar."""
+    """A matplotlib figure: deliveries and collisions per episode, mean with a one-std error bar; one
+    horizontal bar per strategy (long labels read across), the first strategy on top."""
     from matplotlib.figure import Figure  # not pyplot: no global figure registry to leak into
 
-    fig = Figure(figsize=(9, 3.4), layout="constrained")
+    fig = Figure(figsize=(9, 1.2 + 0.32 * max(len(results), 1)), layout="constrained")
     names = [r["strategy"] for r in results]
-    colours = ["#1f5fbf" if "IPPO" in n else "#8a8f99" for n in names]
-    for ax, key, label in zip(fig.subplots(1, 2), ("deliveries", "collisions"), ("deliveries", "collisions")):
+    colours = ["#1f5fbf" if r["learned"] else "#8a8f99" for r in results]
+    axes = fig.subplots(1, 2, sharey=True)
+    for ax, key in zip(axes, ("deliveries", "collisions")):
         means = [r[f"{key}_mean"] for r in results]
         stds = [r[f"{key}_std"] for r in results]
-        ax.bar(names, means, yerr=stds, capsize=4, color=colours)
-        ax.set_title(f"{label} per episode (mean ± std)", fontsize=10)
-        ax.tick_params(axis="x", labelrotation=25, labelsize=8)
-        ax.grid(axis="y", alpha=0.3)
+        ax.barh(names, means, xerr=stds, capsize=3, color=colours)
+        ax.set_title(f"{key} per episode (mean ± std)", fontsize=10)
+        ax.tick_params(axis="y", labelsize=8)
+        ax.grid(axis="x", alpha=0.3)
+    axes[0].invert_yaxis()  # shared: both panels list the strategies top to bottom in the table's order
     return fig
 
 
@@ -73,6 +83,7 @@ def benchmark(robots, layout, map_seed, episodes, steps, seed, state=None, reque
     episodes = inputs.integer(episodes, "episodes", settings.BENCH_EPISODES)
     steps = inputs.integer(steps, "episode length (steps)", settings.STEPS)
     seed = inputs.integer(seed, "seed", settings.SEED)
+    inputs.robots_fit(robots, layout)
     results, notes = run_all(robots, layout, episodes, steps, seed, session)
     title = f"{robots} robots on {layout}, {episodes} episodes of {steps} steps, seeds from {seed} (same for all)"
     text = "\n".join([f"**{title}.**", *(f"- {n}" for n in notes)])

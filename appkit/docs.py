@@ -50,6 +50,19 @@ the robot closer to its goal along the shortest path (a BFS distance), 1 or 0.
 follows the shortest path and ignores other robots (so robots jam). *PIBT planner* plans all robots'
 next step together with priorities (a strong hand-written coordinator, the bar to beat).
 *IPPO* is learned, below.
+
+**The learned coordinator and the collision shield.** The *Learned coordinator (sees the map)* does not
+read the 13 numbers: each robot sees a 7x7 window of the map around itself (shelves, other robots and
+whether they carry a package, how much closer each cell is to its goal along the shortest path, and
+where nearby robots mean to step next) plus its goal's offset and distance, and one network that every
+robot runs turns that into its move. Because
+nothing in that input depends on the map's size or the fleet's, the same model drives any layout with
+any number of robots. The **collision shield** (tick it next to the strategy) keeps the model's taste
+but not its mistakes: the model ranks each robot's five moves, best first, and the PIBT planner grants
+every robot the best move that conflicts with nobody, pushing lower-priority robots aside when needed,
+so no two robots ever collide. It applies to every learned model that picks a move per robot; in the
+Training tab, *train through the collision shield* makes the shield part of the world the robots learn
+in. The Benchmark tab plots deliveries against fleet size for both, next to PIBT.
 """
 
 

@@ -9,6 +9,8 @@ import math
 
 import gradio as gr
 
+from warehouse.layouts import get_layout
+
 SHOWN_CHARS = 60  # a value is quoted in an error up to this length: a 1 MB string must not come back whole
 
 
@@ -72,3 +74,11 @@ def flag(value, name: str) -> bool:
     if isinstance(value, str) and value.strip().lower() in ("true", "false"):
         return value.strip().lower() == "true"
     raise gr.Error(f"{name} must be true or false, got {shown(value)}")
+
+
+def robots_fit(robots: int, layout: str) -> None:
+    """gr.Error naming the robots field unless `robots` robots fit on distinct free cells of `layout`."""
+    try:
+        get_layout(layout).check_robot_count(robots)
+    except ValueError as err:
+        raise gr.Error(f"robots: {err}") from None

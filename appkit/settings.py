@@ -41,26 +41,40 @@ MAX_QUEUE = _env_int("WAREHOUSE_MAX_QUEUE", 64)  # requests waiting in Gradio's 
 TRAIN_THREADS = _env_int("WAREHOUSE_TRAIN_THREADS", max(1, (os.cpu_count() or 1) // MAX_TRAININGS))
 
 # ----- what the controls allow -----
-ROBOTS = (2, 8)
+ROBOTS = (2, 16)  # a layout too small for the count is refused (with the field named) when a run starts
 STEPS = (10, 500)
 FPS = (1, 30)
 SEED = (0, 2**31 - 1)
 BENCH_EPISODES = (1, 200)
+FLEET_EPISODES = (1, 20)  # the Benchmark tab's live fleet curve: a quick look, not the shipped figure
 LR = (1e-5, 0.05)
 ENTROPY = (0.0, 0.5)
 
+VIEW_STRATEGY = "Learned coordinator (sees the map)"  # the shipped view model: any layout, any robot count
 STRATEGIES = {  # label in the app -> policy
     "Random": "random",
     "Greedy": "greedy",
     "BFS solver": "bfs",
     "PIBT planner": "pibt",
-    "IPPO pretrained": "pretrained",
+    VIEW_STRATEGY: "view",
+    "IPPO pretrained": "pretrained",  # the 13-number models of ippo-classic-N.pt / shared-classic.pt
 }
+LEARNED = ("view", "pretrained")  # the policies of STRATEGIES that are learned models (the shield applies)
+DEFAULT_STRATEGY = VIEW_STRATEGY  # what the Simulation tab shows first
 SESSION_STRATEGY = "IPPO (this session)"  # offered once this browser session has trained a model
 UPLOADED_STRATEGY = "IPPO (uploaded)"  # offered once this browser session has uploaded a model
+SHIELD_LABEL = "Collision shield: PIBT resolves conflicts, so robots never collide"
+SHIELD_SUFFIX = " + shield"  # a strategy's label when it plays through the shield (benchmark rows, summaries)
 LAYOUTS = ("classic", "wide", "random")  # "random" is a 12x12 map made from the map seed
-ARCHS = {"independent IPPO": "independent", "shared": "shared"}
+VIEW_ARCH = "shared + view (sees the map)"
+ARCHS = {  # label -> the TrainConfig fields it sets ("preset": a name of agents.trainer.PRESETS, applied first)
+    "independent IPPO": {"arch": "independent"},
+    "shared": {"arch": "shared"},
+    VIEW_ARCH: {"preset": "view"},  # shared, 7x7 view, 64 wide: as the shipped view model was trained
+}
 BUDGET_KINDS = ("seconds", "timesteps")
+# the shipped coordination figure (benchmarks.coordination's PNG, copied here); read each time the page loads
+COORDINATION_PNG = ROOT / "assets" / "coordination.png"
 
 # bfs and pibt reference levels on the training charts: episodes evaluated, once per world
 REFERENCE_EPISODES = 20

@@ -33,9 +33,12 @@ log = logging.getLogger(__name__)
 class Recording:
     """One episode as a list of states (not frames), plus a stop switch the Stop button flips."""
 
-    def __init__(self, strategy: str, n_robots: int, layout: str, steps: int, seed: int, fps: float):
+    def __init__(self, strategy: str, n_robots: int, layout: str, steps: int, seed: int, fps: float,
+                 shield: bool = False):
         self.strategy, self.n_robots, self.layout = strategy, n_robots, layout
         self.steps, self.seed, self.fps = steps, seed, fps
+        self.shield = shield  # asked for; `shielded` says whether it applied
+        self.shielded = False
         self.states: list[tuple] = []  # (positions, goals, carrying, step, deliveries, collisions)
         self.totals = {"deliveries": 0.0, "collisions": 0.0, "bumps": 0.0, "team_reward": 0.0}
         self.started = time.perf_counter()
@@ -94,7 +97,8 @@ class Recording:
         span = end - self.started - (self.first_frame_s or 0.0)
         t = self.totals
         return pd.DataFrame([{
-            "strategy": self.strategy, "robots": self.n_robots, "layout": self.layout, "seed": self.seed,
+            "strategy": self.strategy + (settings.SHIELD_SUFFIX if self.shielded else ""), "robots": self.n_robots,
+            "layout": self.layout, "seed": self.seed,
             "steps": f"{self.step} / {self.steps}" + (" (stopped)" if self.stopped_by_user or self.timed_out
                                                       or self.error else ""),
             "deliveries": int(t["deliveries"]), "collisions": int(t["collisions"]), "bumps": int(t["bumps"]),
@@ -109,8 +113,8 @@ class Recording:
             yield renderer.draw(positions, goals, carrying, step=step, deliveries=deliveries, collisions=collisions)
 
 
-def check_inputs(strategy, robots, layout, map_seed, steps, seed, fps, session) -> tuple:
-    """Validated (strategy, robots, layout name, steps, seed, fps); gr.Error names a bad one."""
+def check_inputs(strategy, robots, layout, map_seed, steps, seed, fps, shield, session) -> tuple:
+    """Validated (strategy, robots, layout name, steps, seed, fps, shield); gr.Error names a bad one."""
     options = [*settings.STRATEGIES, settings.SESSION_STRATEGY, settings.UPLOADED_STRATEGY]
     strategy = inputs.choice(strategy, "strategy", options)
     robots = inputs.integer(robots, "robots", settings.ROBOTS)
@@ -119,23 +123,28 @@ def check_inputs(strategy, robots, layout, map_seed, steps, seed, fps, session) 
     steps = inputs.integer(steps, "episode length (steps)", settings.STEPS)
     seed = inputs.integer(seed, "seed", settings.SEED)
     fps = inputs.real(fps, "playback speed (frames per second)", settings.FPS)
+    shield = inputs.flag(shield, "collision shield")
+    layout = settings.layout_name(layout, map_seed)
+    inputs.robots_fit(robots, layout)
     if strategy == settings.SESSION_STRATEGY and session.model_path is None:
         raise gr.Error(f"'{settings.SESSION_STRATEGY}' needs a model trained in this session: start one in the "
                        f"Training tab first")
     if strategy == settings.UPLOADED_STRATEGY and session.upload_path is None:
         raise gr.Error(f"'{settings.UPLOADED_STRATEGY}' needs a model uploaded in this session: upload a "
                        f"checkpoint (.pt) first")
-    return strategy, robots, settings.layout_name(layout, map_seed), steps, seed, fps
+    return strategy, robots, layout, steps, seed, fps, shield
 
 
-def simulate(strategy, robots, layout, map_seed, steps, seed, fps, state=None, request: gr.Request = None):
-    """Stream one episode: yields (frame, counters, note, summary, session) per step."""
+def simulate(strategy, robots, layout, map_seed, steps, seed, fps, shield=False, state=None,
+             request: gr.Request = None):
+    """Stream one episode (through the collision shield if `shield` and the strategy is learned): yields
+    (frame, counters, note, summary, session) per step."""
     session = get_session(state, request)
-    strategy, robots, layout, steps, seed, fps = check_inputs(strategy, robots, layout, map_seed, steps, seed, fps,
-                                                              session)
+    strategy, robots, layout, steps, seed, fps, shield = check_inputs(strategy, robots, layout, map_seed, steps, seed,
+                                                                      fps, shield, session)
     if session.recording is not None:
         session.recording.stop()  # an earlier run of this tab (e.g. from a script) ends here
-    rec = session.recording = Recording(strategy, robots, layout, steps, seed, fps)
+    rec = session.recording = Recording(strategy, robots, layout, steps, seed, fps, shield)
     try:
         said = False
         for place in SLOTS.wait_turn(rec, lambda: rec.stop_asked, rec.wait):
@@ -158,13 +167,13 @@ def simulate(strategy, robots, layout, map_seed, steps, seed, fps, state=None, r
 def _play(rec: Recording, session, first_yield_has_state: bool):
     """The episode itself, once it holds a simulation slot."""
     try:
-        choice = strategies.resolve(rec.strategy, rec.n_robots, rec.seed, session)
-        engine = Engine(WorldConfig(n_robots=choice.n_robots, layout=rec.layout, max_steps=rec.steps,
-                                    solver_features=choice.solver_features), n_envs=1, seed=rec.seed, auto_reset=False)
+        choice = strategies.resolve(rec.strategy, rec.n_robots, rec.seed, session, shield=rec.shield)
+        engine = Engine(WorldConfig(n_robots=choice.n_robots, layout=rec.layout, max_steps=rec.steps, **choice.world),
+                        n_envs=1, seed=rec.seed, auto_reset=False)
     except Exception as err:  # noqa: BLE001  (said to this user; the server goes on)
         log.exception("simulation could not start")
         raise gr.Error(f"The simulation could not start: {type(err).__name__}: {err}") from None
-    rec.n_robots = choice.n_robots
+    rec.n_robots, rec.shielded = choice.n_robots, choice.shielded
     rec.started = time.perf_counter()
     rec.add(engine)
     note = choice.note or f"{rec.strategy}: {choice.n_robots} robots on {rec.layout}, seed {rec.seed}."

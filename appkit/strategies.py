@@ -1,5 +1,6 @@
-"""Strategy labels -> policies: baselines, the shipped IPPO models (with fallbacks), this session's trained
-and uploaded models.
+"""Strategy labels -> policies: baselines, the shipped learned coordinator (the view model), the shipped
+13-number IPPO models (with fallbacks), this session's trained and uploaded models, and the collision
+shield around any learned per-robot model.
 
 Also the bfs / pibt reference levels of the training charts, computed once per world and cached.
 torch is imported only when a learned policy is first needed (or by `warm_up` after the server starts),
@@ -9,11 +10,11 @@ from __future__ import annotations
 
 import threading
 from collections import OrderedDict
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from agents.evaluate import evaluate
-from agents.policies import make_policy
+from agents.policies import VIEW_CHECKPOINT, make_policy, world_options
 
 from . import settings
 
@@ -27,15 +28,22 @@ _REFERENCE_LOCK = threading.Lock()
 
 @dataclass
 class Choice:
-    """What a strategy choice resolved to: a policy (None if there is none), the robot count, a note."""
+    """What a strategy choice resolved to: a policy (None if there is none), the robot count, a note, and
+    whether the policy plays through the collision shield."""
 
     policy: object | None
     n_robots: int
     note: str = ""
+    shielded: bool = False
 
     @property
-    def solver_features(self) -> bool:
-        return bool(getattr(self.policy, "solver_features", False))
+    def world(self) -> dict:
+        """The WorldConfig fields the policy needs of its world (solver features, view): pass them on."""
+        return world_options(self.policy)
+
+
+SHIELD_NOTE = ("Collision shield on: the model ranks its moves and PIBT resolves the conflicts between robots, "
+               "so no two robots ever collide.")
 
 
 def independent_path(n_robots: int) -> Path:
@@ -44,6 +52,11 @@ def independent_path(n_robots: int) -> Path:
 
 def shared_path() -> Path:
     return Path(settings.CHECKPOINT_DIR) / "shared-classic.pt"
+
+
+def view_path() -> Path:
+    """The shipped view model (agents.policies.VIEW_CHECKPOINT's file, in the app's checkpoint folder)."""
+    return Path(settings.CHECKPOINT_DIR) / VIEW_CHECKPOINT.name
 
 
 def load_model(path: Path):
@@ -69,6 +82,36 @@ def _ippo(model, meta, seed):
     from agents.ippo_policy import IPPOPolicy
 
     return IPPOPolicy(model, meta, seed=seed)
+
+
+def _sees(meta: dict) -> str:
+    """What a view model's note says about where it plays ('' for a 13-number model)."""
+    view = int(meta.get("view") or 0)
+    if not view:
+        return ""
+    fleet = "any number of robots" if meta["n_robots"] is None else f"its {meta['n_robots']} robots"
+    return f"It sees a {view}x{view} window of the map around each robot, so it drives on any layout with {fleet}."
+
+
+def view_model(n_robots: int, seed: int) -> Choice:
+    """The shipped learned coordinator: one shared network on each robot's local view of the map."""
+    from agents.checkpoint import CheckpointError
+
+    path, label = view_path(), settings.VIEW_STRATEGY
+    advice = "Pick another strategy, or train one in the Training tab."
+    if not path.is_file():
+        return Choice(None, n_robots, f"{label}: its model {path.name} is not in {settings.CHECKPOINT_DIR}. {advice}")
+    try:
+        model, meta = load_model(path)
+    except CheckpointError as err:
+        return Choice(None, n_robots, f"{label}: {path.name} could not be read ({err}). {advice}")
+    if not meta.get("view"):
+        return Choice(None, n_robots, f"{label}: {path.name} reads the 13-number observation, not a view of the map. "
+                                      f"{advice}")
+    policy = _ippo(model, meta, seed)
+    policy.name = "view"
+    return Choice(policy, n_robots, f"{label}: one network that every robot runs, trained for "
+                                    f"{meta['training_steps']:,} steps. {_sees(meta)}")
 
 
 def pretrained(n_robots: int, seed: int) -> Choice:
@@ -112,7 +155,10 @@ def _learned(path: Path, label: str, n_robots: int, seed: int, missing: str) -> 
     except CheckpointError as err:  # e.g. the session's files were removed when it closed
         return Choice(None, n_robots, f"{label}: the model could not be read ({err}).")
     trained_for = meta["n_robots"]
-    note = f"{label}: {meta['arch']} model, {meta['training_steps']:,} training steps on {meta['layout']}."
+    view = f" + {meta['view']}x{meta['view']} view" if meta.get("view") else ""
+    note = f"{label}: {meta['arch']}{view} model, {meta['training_steps']:,} training steps on {meta['layout']}."
+    if meta.get("view"):
+        note += " " + _sees(meta)
     if trained_for is not None and trained_for != n_robots:
         note += (f" It has one network per robot for {trained_for} robots, so this episode runs {trained_for} "
                  f"robots instead of {n_robots}.")
@@ -144,16 +190,49 @@ def labels(session=None) -> list[str]:
     return [*settings.STRATEGIES, *extra]
 
 
-def resolve(label: str, n_robots: int, seed: int, session) -> Choice:
-    """The policy behind a strategy label of the Simulation tab."""
+def is_learned(label: str) -> bool:
+    """Whether a strategy label plays a learned model (the ones the collision shield applies to)."""
+    return label in (settings.SESSION_STRATEGY, settings.UPLOADED_STRATEGY) or \
+        settings.STRATEGIES.get(label) in settings.LEARNED
+
+
+def shieldable(policy) -> bool:
+    """Whether the shield can wrap `policy`: a learned model that ranks each robot's moves (not 'central')."""
+    return hasattr(policy, "preferences") and bool(getattr(getattr(policy, "model", None), "per_robot", False))
+
+
+def _with_note(choice: Choice, text: str) -> Choice:
+    return replace(choice, note=f"{choice.note} {text}".strip())
+
+
+def with_shield(choice: Choice, label: str, seed: int) -> Choice:
+    """`choice` played through the collision shield where it applies; said in the note where it does not."""
+    if choice.policy is None:
+        return choice  # the note already says why nothing plays
+    if not is_learned(label):
+        return _with_note(choice, f"The collision shield applies to learned strategies only; {label} plays as it is.")
+    if not shieldable(choice.policy):
+        return _with_note(choice, "The collision shield needs each robot's ranking of its moves; this central model "
+                                  "picks one joint move for the team, so it plays without the shield.")
+    from agents.shield import ShieldedPolicy
+
+    return Choice(ShieldedPolicy(choice.policy, seed), choice.n_robots, f"{choice.note} {SHIELD_NOTE}".strip(),
+                  shielded=True)
+
+
+def resolve(label: str, n_robots: int, seed: int, session, shield: bool = False) -> Choice:
+    """The policy behind a strategy label, through the collision shield if `shield` (learned ones only)."""
     if label == settings.SESSION_STRATEGY:
-        return session_model(session, n_robots, seed)
-    if label == settings.UPLOADED_STRATEGY:
-        return uploaded_model(session, n_robots, seed)
-    name = settings.STRATEGIES[label]
-    if name == "pretrained":
-        return pretrained(n_robots, seed)
-    return Choice(make_policy(name, seed=seed), n_robots)
+        choice = session_model(session, n_robots, seed)
+    elif label == settings.UPLOADED_STRATEGY:
+        choice = uploaded_model(session, n_robots, seed)
+    elif settings.STRATEGIES[label] == "pretrained":
+        choice = pretrained(n_robots, seed)
+    elif settings.STRATEGIES[label] == "view":
+        choice = view_model(n_robots, seed)
+    else:
+        choice = Choice(make_policy(settings.STRATEGIES[label], seed=seed), n_robots)
+    return with_shield(choice, label, seed) if shield else choice
 
 
 def reference_levels(n_robots: int, layout: str, steps: int = 100) -> dict[str, float]:
@@ -182,7 +261,8 @@ def warm_up() -> None:
     import agents.trainer  # noqa: F401
     from agents.checkpoint import CheckpointError
 
-    for path in [shared_path(), *(independent_path(n) for n in range(settings.ROBOTS[0], settings.ROBOTS[1] + 1))]:
+    robots = range(settings.ROBOTS[0], settings.ROBOTS[1] + 1)
+    for path in [view_path(), shared_path(), *(independent_path(n) for n in robots)]:
         if path.is_file():
             try:
                 load_model(path)

@@ -78,10 +78,10 @@ class TrainingRun:
         """Write the last good weights as a checkpoint (atomically); returns its metadata."""
         from agents.checkpoint import save_checkpoint
 
-        model, cfg = self.trainer.model, self.trainer.config
-        model.load_state_dict(self.snapshot)
-        return save_checkpoint(path, model, layout=cfg.layout, solver_features=cfg.solver_features,
-                               training_steps=self.snapshot_steps, train_config=dataclasses.asdict(cfg))
+        trainer = self.trainer
+        trainer.model.load_state_dict(self.snapshot)
+        return save_checkpoint(path, trainer.model, layout=trainer.config.layout, training_steps=self.snapshot_steps,
+                               train_config=dataclasses.asdict(trainer.config), **trainer.world_metadata())
 
     def release(self) -> None:
         """Drop the trainer (its worlds, buffers, optimizer) and the weight copy once the run is over."""
@@ -133,15 +133,18 @@ class TrainingRun:
         return text
 
 
-def check_inputs(robots, layout, map_seed, arch, solver_features, budget_kind, budget, lr, entropy, seed):
+def check_inputs(robots, layout, map_seed, arch, solver_features, budget_kind, budget, lr, entropy, seed,
+                 shield=False):
     """A validated TrainConfig and a one-line description of its budget; gr.Error names a bad value."""
     from agents.trainer import TrainConfig
 
     robots = inputs.integer(robots, "robots", settings.ROBOTS)
     layout = settings.layout_name(inputs.choice(layout, "layout", settings.LAYOUTS),
                                   inputs.integer(map_seed, "map seed", settings.SEED))
-    arch = settings.ARCHS[inputs.choice(arch, "architecture", settings.ARCHS)]
+    inputs.robots_fit(robots, layout)
+    arch_label = inputs.choice(arch, "architecture", settings.ARCHS)
     solver = inputs.flag(solver_features, "solver features")
+    shield = inputs.flag(shield, "train through the collision shield")
     kind = inputs.choice(budget_kind, "budget unit", settings.BUDGET_KINDS)
     if kind == "seconds":
         seconds = inputs.real(budget, "budget (seconds)", (1, settings.MAX_TRAIN_SECONDS))
@@ -149,16 +152,20 @@ def check_inputs(robots, layout, map_seed, arch, solver_features, budget_kind, b
     else:
         steps = inputs.integer(budget, "budget (timesteps)", (1, settings.MAX_TRAIN_TIMESTEPS))
         seconds, text = float(settings.MAX_TRAIN_SECONDS), f"{steps:,} timesteps budget"
-    config = TrainConfig(**{"torch_threads": settings.TRAIN_THREADS, **RUN_DEFAULTS}, n_robots=robots, layout=layout,
-                         arch=arch, solver_features=solver,
-                         lr=inputs.real(lr, "learning rate", settings.LR),
-                         entropy_coef=inputs.real(entropy, "entropy coefficient", settings.ENTROPY),
-                         seed=inputs.integer(seed, "seed", settings.SEED), total_timesteps=steps, time_budget_s=seconds)
+    arch_fields = dict(settings.ARCHS[arch_label])
+    preset = arch_fields.pop("preset", "default")
+    config = TrainConfig.preset(preset, **{"torch_threads": settings.TRAIN_THREADS, **RUN_DEFAULTS, **arch_fields},
+                                n_robots=robots, layout=layout, solver_features=solver, shield=shield,
+                                lr=inputs.real(lr, "learning rate", settings.LR),
+                                entropy_coef=inputs.real(entropy, "entropy coefficient", settings.ENTROPY),
+                                seed=inputs.integer(seed, "seed", settings.SEED), total_timesteps=steps,
+                                time_budget_s=seconds)
     try:
         config.validate()
     except ValueError as err:
         raise gr.Error(f"training settings: {err}") from None
-    return config, f"{arch} IPPO, {robots} robots on {layout}, {text}"
+    how = f"{config.arch}{' + view' if config.view else ''} IPPO{' through the shield' if shield else ''}"
+    return config, f"{how}, {robots} robots on {layout}, {text}"
 
 
 def _save(run: TrainingRun, session) -> None:
@@ -175,7 +182,8 @@ def _save(run: TrainingRun, session) -> None:
     if run.error is not None and run.snapshot is None:
         return  # failed before any update finished: the previous model stays
     cfg = trainer.config
-    path = session.dir / f"ippo-{cfg.arch}-{cfg.layout}-{cfg.n_robots}robots-run{run.number}.pt"
+    view = f"-view{cfg.view}" if cfg.view else ""
+    path = session.dir / f"ippo-{cfg.arch}{view}-{cfg.layout}-{cfg.n_robots}robots-run{run.number}.pt"
     try:
         meta = None
         if run.error is None:
@@ -241,12 +249,13 @@ def _run_trainer(run: TrainingRun, session):
            gr.DownloadButton(value=str(session.model_path), interactive=True) if run.saved else skip, skip)
 
 
-def train(robots, layout, map_seed, arch, solver_features, budget_kind, budget, lr, entropy, seed, state=None,
-          request: gr.Request = None):
-    """Stream a training run: yields (status, 3 charts, frame, latest record, strategy choices, download, session)."""
+def train(robots, layout, map_seed, arch, solver_features, budget_kind, budget, lr, entropy, seed, shield=False,
+          state=None, request: gr.Request = None):
+    """Stream a training run (through the collision shield if `shield`): yields (status, 3 charts, frame, latest
+    record, strategy choices, download, session)."""
     session = get_session(state, request)
     config, budget_text = check_inputs(robots, layout, map_seed, arch, solver_features, budget_kind, budget, lr,
-                                       entropy, seed)
+                                       entropy, seed, shield)
     with session.lock:
         if session.training is not None and session.training.active:
             raise gr.Error("This session is already training: press Stop first, or wait for it to finish.")

@@ -6,7 +6,9 @@ import threading
 
 import gradio as gr
 
-from . import benchmark, docs, inputs, settings, simulation, strategies, training, upload
+from agents.coordination import FAMILIES
+
+from . import benchmark, docs, fleet, inputs, settings, simulation, strategies, training, upload
 from .session import on_state_deleted, on_unload
 
 SYSTEM_FONTS = ["ui-sans-serif", "system-ui", "-apple-system", "Segoe UI", "Roboto", "Helvetica Neue", "Arial",
@@ -18,9 +20,11 @@ CSS = """
 """
 LATEX = [{"left": "$$", "right": "$$", "display": True}, {"left": "$", "right": "$", "display": False}]
 INTRO = """# MARL Warehouse Coordinator
-Robots in a grid warehouse fetch packages and deliver them. Watch a strategy work in **Simulation**,
+Robots in a grid warehouse fetch packages and deliver them. Watch a strategy work in **Simulation**
+(first the learned coordinator, which sees the map around each robot and drives any fleet on any map),
 teach a fleet to cooperate with IPPO in **Training** (live charts), compare every strategy in
 **Benchmark**, and read the rules and the maths in **How it works**."""
+SHIELD_INFO = "applies to learned strategies (the others ignore it)"
 
 
 def theme() -> gr.themes.Base:
@@ -42,6 +46,16 @@ def _preview(robots, layout, map_seed, seed):
         return gr.skip()  # a half-typed number: keep the picture
 
 
+def _shield_box(strategy):
+    """The shield checkbox follows the strategy: usable for learned ones, greyed out (and ignored) otherwise."""
+    try:
+        learned = strategies.is_learned(strategy)
+    except TypeError:  # an unhashable value from a script: the Run handler says what is wrong
+        learned = False
+    return gr.Checkbox(interactive=learned, info=SHIELD_INFO if learned else "not for this strategy: only learned "
+                       "strategies go through the shield")
+
+
 def _world_inputs(prefix: str, robots: int = 4):
     robots_ = gr.Slider(*settings.ROBOTS, value=robots, step=1, label="Robots", elem_id=f"{prefix}-robots")
     layout = gr.Dropdown(list(settings.LAYOUTS), value="classic", label="Layout", elem_id=f"{prefix}-layout",
@@ -54,9 +68,11 @@ def _world_inputs(prefix: str, robots: int = 4):
 def _simulation_tab(state):
     with gr.Row():
         with gr.Column(scale=1, min_width=280):
-            strategy = gr.Dropdown(list(settings.STRATEGIES), value="PIBT planner", label="Strategy",
+            strategy = gr.Dropdown(list(settings.STRATEGIES), value=settings.DEFAULT_STRATEGY, label="Strategy",
                                    elem_id="sim-strategy", allow_custom_value=True,
                                    info=f"'{settings.SESSION_STRATEGY}' appears once you train a model")
+            shield = gr.Checkbox(False, label=settings.SHIELD_LABEL, elem_id="sim-shield", info=SHIELD_INFO,
+                                 interactive=strategies.is_learned(settings.DEFAULT_STRATEGY))
             robots, layout, map_seed = _world_inputs("sim")
             steps = gr.Slider(*settings.STEPS, value=100, step=10, label="Episode length (steps)", elem_id="sim-steps")
             seed = gr.Number(0, precision=0, minimum=settings.SEED[0], maximum=settings.SEED[1], label="Seed",
@@ -81,7 +97,7 @@ def _simulation_tab(state):
         gif = gr.File(label="Episode GIF", elem_id="sim-gif", interactive=False)
     # preprocess=False: the handlers check the raw values themselves, so a bad one gets an error naming
     # its field (Gradio's own checks say "Value 40 is greater than maximum value 8." of no field)
-    run_event = run.click(simulation.simulate, [strategy, robots, layout, map_seed, steps, seed, fps, state],
+    run_event = run.click(simulation.simulate, [strategy, robots, layout, map_seed, steps, seed, fps, shield, state],
                           [image, counters, note, summary, state], api_name="simulate", show_progress="hidden",
                           preprocess=False, concurrency_id="simulate",
                           concurrency_limit=settings.MAX_SIMULATIONS + settings.MAX_WAITING_SIMULATIONS)
@@ -94,6 +110,8 @@ def _simulation_tab(state):
     gr.on([layout.change, robots.release, map_seed.submit, seed.submit], _preview, [robots, layout, map_seed, seed],
           [image], api_visibility="private", show_progress="hidden", trigger_mode="always_last",
           concurrency_limit=None)
+    strategy.change(_shield_box, [strategy], [shield], api_visibility="private", show_progress="hidden",
+                    concurrency_limit=None, queue=False)
     return strategy
 
 
@@ -102,9 +120,13 @@ def _training_tab(state, strategy):
         with gr.Column(scale=1, min_width=280):
             robots, layout, map_seed = _world_inputs("train")
             arch = gr.Radio(list(settings.ARCHS), value="independent IPPO", label="Architecture",
-                            elem_id="train-arch", info="one network per robot, or one shared by all")
+                            elem_id="train-arch", info="one network per robot, one shared by all, or one shared "
+                            "network that sees a window of the map around each robot (it drives any map and fleet)")
             solver = gr.Checkbox(False, label="Solver features (4 'this move gets closer' bits)",
                                  elem_id="train-solver")
+            train_shield = gr.Checkbox(False, label="Train through the collision shield (PIBT resolves the "
+                                       "sampled moves, so the robots learn in a world without collisions)",
+                                       elem_id="train-shield")
             with gr.Row():
                 budget_kind = gr.Radio(list(settings.BUDGET_KINDS), value="seconds", label="Budget in",
                                        elem_id="train-budget-kind")
@@ -134,7 +156,7 @@ def _training_tab(state, strategy):
                                  interactive=False, elem_id="train-frame", height=300)
             with gr.Accordion("Latest update, raw metrics", open=False):
                 metrics = gr.JSON(label="Latest update", elem_id="train-metrics")
-    fields = [robots, layout, map_seed, arch, solver, budget_kind, budget, lr, entropy, seed, state]
+    fields = [robots, layout, map_seed, arch, solver, budget_kind, budget, lr, entropy, seed, train_shield, state]
     start.click(training.train, fields, [status, *plots, frame, metrics, strategy, download, state], api_name="train",
                 show_progress="hidden", concurrency_limit=settings.MAX_TRAININGS + settings.MAX_WAITING_TRAININGS,
                 concurrency_id="train", preprocess=False)
@@ -168,6 +190,38 @@ def _benchmark_tab(state):
     run.click(benchmark.benchmark, [robots, layout, map_seed, episodes, steps, seed, state],
               [chart, table, notes, state], api_name="benchmark", concurrency_limit=1, concurrency_id="benchmark",
               preprocess=False)
+    return _coordination_section(state)
+
+
+def _coordination_section(state):
+    """The Benchmark tab's coordination over fleet sizes: the shipped figure and a live quick curve."""
+    gr.Markdown("## Coordination over fleet sizes\nDeliveries per episode as the fleet grows: where a strategy "
+                "stops coordinating, its curve bends down.", elem_id="fleet-intro")
+    picture = gr.Image(None, format="png", label="Shipped figure (benchmarks.coordination)", interactive=False,
+                       elem_id="fleet-shipped", buttons=["fullscreen"])
+    picture_note = gr.Markdown("", elem_id="fleet-shipped-note")
+    first = next(iter(FAMILIES))
+    with gr.Row():
+        with gr.Column(scale=1, min_width=280):
+            family = gr.Dropdown(list(FAMILIES), value=first, label="Map family", elem_id="fleet-family",
+                                 info="classic, wide, or unseen: random maps no shipped model trained on")
+            counts = gr.CheckboxGroup(list(FAMILIES[first].robots), value=list(FAMILIES[first].robots),
+                                      label="Robot counts", elem_id="fleet-robots")
+            episodes = gr.Slider(fleet.episodes_low(first), settings.FLEET_EPISODES[1], value=10, step=1,
+                                 label="Episodes per point", elem_id="fleet-episodes")
+            seed = gr.Number(0, precision=0, minimum=settings.SEED[0], maximum=settings.SEED[1], label="Seed",
+                             elem_id="fleet-seed")
+            run = gr.Button("Compute a quick fleet curve", variant="primary", elem_id="fleet-run")
+        with gr.Column(scale=2):
+            curve = gr.Plot(label="Deliveries per episode against robots (live)", elem_id="fleet-chart",
+                            format="png")
+            notes = gr.Markdown("", elem_id="fleet-notes")
+    table = gr.Dataframe(label="The live curve's points", interactive=False, elem_id="fleet-table")
+    family.change(fleet.family_controls, [family, episodes], [counts, episodes], api_visibility="private",
+                  show_progress="hidden", concurrency_limit=None, queue=False)
+    run.click(fleet.fleet_curve, [family, counts, episodes, seed, state], [curve, table, notes, state],
+              api_name="fleet_curve", concurrency_limit=1, concurrency_id="benchmark", preprocess=False)
+    return picture, picture_note
 
 
 def build_demo() -> gr.Blocks:
@@ -184,10 +238,13 @@ def build_demo() -> gr.Blocks:
             with gr.Tab("Training", id="training", elem_id="tab-training"):
                 _training_tab(state, strategy)
             with gr.Tab("Benchmark", id="benchmark", elem_id="tab-benchmark"):
-                _benchmark_tab(state)
+                picture, picture_note = _benchmark_tab(state)
             with gr.Tab("How it works", id="how", elem_id="tab-how"):
                 gr.Markdown(docs.how_it_works_markdown(), latex_delimiters=LATEX, elem_id="how-it-works")
         demo.unload(_unload)
+        # the shipped coordination figure is read on every page load: it may be replaced while the server runs
+        demo.load(fleet.shipped_picture, None, [picture, picture_note], api_visibility="private",
+                  show_progress="hidden", concurrency_limit=None)
     demo.queue(default_concurrency_limit=2, max_size=settings.MAX_QUEUE)
     return demo
 

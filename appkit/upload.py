@@ -84,6 +84,7 @@ def upload_model(file, state=None, request: gr.Request = None):
     if previous is not None and previous != copy:
         previous.unlink(missing_ok=True)
     robots = "any number of robots (shared)" if meta["n_robots"] is None else f"{meta['n_robots']} robots"
-    status = (f"Uploaded **{name}**: a {meta['arch']} model for {robots}, {meta['training_steps']:,} training steps on "
-              f"{meta['layout']}. Pick **{settings.UPLOADED_STRATEGY}** to watch it.")
+    view = f" that sees a {meta['view']}x{meta['view']} window of the map (any layout)" if meta.get("view") else ""
+    status = (f"Uploaded **{name}**: a {meta['arch']} model{view} for {robots}, {meta['training_steps']:,} training "
+              f"steps on {meta['layout']}. Pick **{settings.UPLOADED_STRATEGY}** to watch it.")
     return status, gr.Dropdown(choices=strategies.labels(session), value=settings.UPLOADED_STRATEGY), session

@@ -26,13 +26,33 @@ def drain(generator):
     return list(generator)
 
 
-def sim(strategy="PIBT planner", robots=4, layout="classic", map_seed=0, steps=20, seed=0, fps=30, state=None):
-    return simulation.simulate(strategy, robots, layout, map_seed, steps, seed, fps, state)
+@pytest.fixture(scope="session")
+def models_dir(shipped_dir, tmp_path_factory):
+    """The test models of shipped_dir plus the shipped view model (the learned coordinator)."""
+    import shutil
+
+    from agents.policies import VIEW_CHECKPOINT
+
+    folder = tmp_path_factory.mktemp("models")
+    for path in [*shipped_dir.glob("*.pt"), VIEW_CHECKPOINT]:
+        shutil.copyfile(path, folder / path.name)
+    return folder
+
+
+@pytest.fixture
+def with_models(monkeypatch, models_dir):
+    monkeypatch.setattr(settings, "CHECKPOINT_DIR", models_dir)
+    return models_dir
+
+
+def sim(strategy="PIBT planner", robots=4, layout="classic", map_seed=0, steps=20, seed=0, fps=30, shield=False,
+        state=None):
+    return simulation.simulate(strategy, robots, layout, map_seed, steps, seed, fps, shield, state)
 
 
 def train(state, robots=2, budget_kind="timesteps", budget=800, arch="independent IPPO", layout="classic", seed=0,
-          lr=2.5e-3, entropy=0.01, solver=False):
-    return training.train(robots, layout, 0, arch, solver, budget_kind, budget, lr, entropy, seed, state)
+          lr=2.5e-3, entropy=0.01, solver=False, shield=False):
+    return training.train(robots, layout, 0, arch, solver, budget_kind, budget, lr, entropy, seed, shield, state)
 
 
 # ----------------------------------------------------------------- Simulation handlers
@@ -135,10 +155,12 @@ def test_a_corrupt_independent_model_falls_back_to_the_shared_one(monkeypatch, t
 
 
 @pytest.mark.parametrize("field, value, message", [
-    ("strategy", "Telepathy", "strategy must be one of"), ("robots", 9, "robots must be from 2 to 8"),
+    ("strategy", "Telepathy", "strategy must be one of"), ("robots", 17, "robots must be from 2 to 16"),
     ("robots", 2.5, "robots must be a whole number"), ("layout", "moon", "layout must be one of"),
     ("steps", 0, "episode length"), ("seed", -1, "seed must be from 0"), ("fps", 31, "frames per second"),
     ("fps", "fast", "must be a number"), ("map_seed", float("nan"), "finite"),
+    ("shield", "maybe", "collision shield must be true or false"), ("shield", None, "collision shield must be"),
+    ("shield", [True], "collision shield must be"),
 ])
 def test_simulate_rejects_bad_inputs_with_a_clear_error(field, value, message):
     with pytest.raises(gr.Error, match=message):
@@ -235,12 +257,14 @@ def test_the_server_wide_cap_queues_a_second_training_with_its_place_in_line(mon
 
 
 @pytest.mark.parametrize("kwargs, message", [
-    (dict(robots=1), "robots must be from 2 to 8"), (dict(layout="moon"), "layout must be one of"),
+    (dict(robots=1), "robots must be from 2 to 16"), (dict(layout="moon"), "layout must be one of"),
     (dict(arch="telepathic"), "architecture must be one of"), (dict(budget_kind="days"), "budget unit"),
     (dict(budget_kind="seconds", budget=settings.MAX_TRAIN_SECONDS + 1), "budget \\(seconds\\) must be from 1"),
     (dict(budget=settings.MAX_TRAIN_TIMESTEPS + 1), "budget \\(timesteps\\)"), (dict(lr=0), "learning rate"),
     (dict(entropy=-1), "entropy coefficient"), (dict(solver="maybe"), "solver features must be true or false"),
     (dict(seed="abc"), "seed must be a number"),
+    (dict(shield="sometimes"), "train through the collision shield must be true or false"),
+    (dict(shield=2), "train through the collision shield must be true or false"),
 ])
 def test_train_rejects_bad_inputs_with_a_clear_error(kwargs, message):
     with pytest.raises(gr.Error, match=message):
@@ -263,8 +287,8 @@ def test_unload_stops_the_closing_tabs_training_only():
             self.session_hash = session_hash
 
     mine, other = Request("tab-a"), Request("tab-b")
-    gen_a = training.train(2, "classic", 0, "shared", False, "seconds", 60, 2.5e-3, 0.01, 0, None, mine)
-    gen_b = training.train(2, "classic", 0, "shared", False, "seconds", 60, 2.5e-3, 0.01, 0, None, other)
+    gen_a = training.train(2, "classic", 0, "shared", False, "seconds", 60, 2.5e-3, 0.01, 0, False, None, mine)
+    gen_b = training.train(2, "classic", 0, "shared", False, "seconds", 60, 2.5e-3, 0.01, 0, False, None, other)
     state_a, state_b = next(gen_a)[-1], next(gen_b)[-1]
     assert state_a is session_mod.find_session("tab-a") and state_a is not state_b
     on_unload(mine)
@@ -300,16 +324,19 @@ def test_training_slots_are_first_come_first_served():
 # ----------------------------------------------------------------- Benchmark and How it works
 
 
-def test_benchmark_runs_every_strategy_on_the_same_seeds(monkeypatch, shipped_dir):
-    monkeypatch.setattr(settings, "CHECKPOINT_DIR", shipped_dir)
+def test_benchmark_runs_every_strategy_on_the_same_seeds(with_models):
     fig, table, notes, _ = benchmark.benchmark(2, "classic", 0, 3, 20, 7, Session())
-    assert list(table["strategy"]) == ["Random", "Greedy", "BFS solver", "PIBT planner", "IPPO pretrained"]
+    view, shielded = settings.VIEW_STRATEGY, settings.VIEW_STRATEGY + " + shield"
+    assert list(table["strategy"]) == ["Random", "Greedy", "BFS solver", "PIBT planner", view, shielded,
+                                       "IPPO pretrained", "IPPO pretrained + shield"]
     assert table["episodes"].eq(3).all()
+    rows = table.set_index("strategy")
+    assert rows.loc[shielded, "collisions mean"] == 0 and rows.loc["IPPO pretrained + shield", "collisions mean"] == 0
     axes = fig.get_axes()
-    assert len(axes) == 2 and len(axes[0].patches) == 5  # a bar per strategy
+    assert len(axes) == 2 and len(axes[0].patches) == 8  # a bar per strategy
     from matplotlib.container import ErrorbarContainer
     errorbars = [c for c in axes[0].containers if isinstance(c, ErrorbarContainer)]
-    assert errorbars and len(errorbars[0].lines[2][0].get_segments()) == 5  # an error bar on every bar
+    assert errorbars and len(errorbars[0].lines[2][0].get_segments()) == 8  # an error bar on every bar
     pibt = table.set_index("strategy").loc["PIBT planner"]
     from agents.evaluate import evaluate
     assert pibt["deliveries mean"] == round(evaluate(PIBTPolicy(7), 2, "classic", 3, 20, 7)["deliveries_mean"], 2)
@@ -319,6 +346,8 @@ def test_benchmark_without_shipped_models_says_so(monkeypatch, tmp_path):
     monkeypatch.setattr(settings, "CHECKPOINT_DIR", tmp_path)
     _, table, notes, _ = benchmark.benchmark(4, "classic", 0, 2, 10, 0)
     assert "IPPO pretrained" not in list(table["strategy"]) and "No pretrained IPPO model" in notes
+    assert settings.VIEW_STRATEGY not in list(table["strategy"]) and "view.pt is not in" in notes
+    assert list(table["strategy"]) == ["Random", "Greedy", "BFS solver", "PIBT planner"]
 
 
 def test_quality_table_lists_every_strategy_and_the_shipped_models(shipped_dir, capsys):
@@ -345,7 +374,8 @@ def test_quality_table_lists_every_strategy_and_the_shipped_models(shipped_dir, 
 def test_how_it_works_states_the_rules_and_the_maths():
     text = docs.how_it_works_markdown()
     for needle in ("-0.3", "+2", "+0.5", "-0.01", "13 numbers", "4 nearest robots", "clip", "GAE",
-                   r"\hat A_t", "entropy", "bfs", "pibt"):
+                   r"\hat A_t", "entropy", "bfs", "pibt", "7x7 window", "collision shield", "any number of robots",
+                   "train through the collision shield"):
         assert needle in text, needle
 
 
@@ -358,6 +388,202 @@ def test_the_app_keeps_one_lazy_state_per_session_and_stops_training_on_unload()
     unload = [fn for fn in demo.fns.values() if any(t[1] == "unload" for t in fn.targets)]
     assert len(unload) == 1
     api = {fn.api_name: fn for fn in demo.fns.values() if fn.api_name}
-    assert {"simulate", "train", "stop_simulation", "stop_training", "make_gif", "benchmark"} <= set(api)
+    assert {"simulate", "train", "stop_simulation", "stop_training", "make_gif", "benchmark", "fleet_curve"} <= set(api)
     assert api["train"].concurrency_limit == settings.MAX_TRAININGS + settings.MAX_WAITING_TRAININGS
     assert api["stop_training"].concurrency_limit is None and api["stop_simulation"].concurrency_limit is None
+
+
+# ----------------------------------------------------------------- the learned coordinator, the shield, fleet curves
+
+
+def _component(demo, elem_id):
+    return next(b for b in demo.blocks.values() if getattr(b, "elem_id", None) == elem_id)
+
+
+def test_the_learned_coordinator_is_the_default_and_first_learned_strategy():
+    from appkit.ui import build_demo
+
+    demo = build_demo()
+    dropdown = _component(demo, "sim-strategy")
+    assert dropdown.value == settings.VIEW_STRATEGY == settings.DEFAULT_STRATEGY
+    learned = [label for label in strategies.labels() if strategies.is_learned(label)]
+    assert learned[0] == settings.VIEW_STRATEGY and "IPPO pretrained" in learned  # the old entry stays
+    assert settings.STRATEGIES[settings.VIEW_STRATEGY] == "view"
+    shield = _component(demo, "sim-shield")
+    assert isinstance(shield, gr.Checkbox) and shield.value is False and shield.label == settings.SHIELD_LABEL
+    assert _component(demo, "sim-robots").maximum == settings.ROBOTS[1] == 16
+
+
+@pytest.mark.parametrize("robots, layout, map_seed", [(16, "classic", 0), (12, "wide", 0), (3, "random", 11)])
+def test_the_learned_coordinator_plays_on_every_layout_with_any_robot_count(with_models, robots, layout, map_seed):
+    outputs = drain(sim(strategy=settings.DEFAULT_STRATEGY, robots=robots, layout=layout, map_seed=map_seed,
+                        steps=15))
+    assert "drives on any layout with any number of robots" in outputs[0][2]
+    assert "instead of" not in outputs[0][2]  # no "model is for N robots"
+    row = outputs[-1][3].iloc[0]
+    assert row["robots"] == robots and row["steps"] == "15 / 15" and row["strategy"] == settings.VIEW_STRATEGY
+    assert len(outputs) == 17  # step 0, 15 steps, the summary: it moved
+
+
+def test_the_shield_gives_zero_collisions_where_the_bare_model_collides(with_models):
+    from agents.shield import ShieldedPolicy
+
+    choice = strategies.resolve(settings.VIEW_STRATEGY, 16, 0, Session(), shield=True)
+    assert isinstance(choice.policy, ShieldedPolicy) and choice.shielded and choice.world["view"] == 7
+    bare, shielded = [], []
+    for seed in range(3):  # 16 robots on the 80 free cells of classic: crowded
+        bare.append(drain(sim(strategy=settings.VIEW_STRATEGY, robots=16, steps=60, seed=seed))[-1][3].iloc[0])
+        shielded.append(drain(sim(strategy=settings.VIEW_STRATEGY, robots=16, steps=60, seed=seed,
+                                  shield=True))[-1][3].iloc[0])
+    assert all(row["collisions"] == 0 and row["bumps"] == 0 for row in shielded)
+    assert all(row["strategy"] == settings.VIEW_STRATEGY + " + shield" for row in shielded)
+    assert sum(row["collisions"] for row in bare) > 0  # the bare model does collide in this crowd
+    assert sum(row["deliveries"] for row in shielded) > 0  # and the shielded robots still work
+
+
+def test_the_shield_note_says_when_it_does_not_apply(with_models, tmp_path):
+    from conftest import tiny_checkpoint
+
+    from appkit import upload
+
+    note = next(sim(strategy="PIBT planner", shield=True))[2]
+    assert "applies to learned strategies only; PIBT planner plays as it is" in note
+    assert isinstance(strategies.resolve("PIBT planner", 4, 0, Session(), shield=True).policy, PIBTPolicy)
+    state = Session()
+    upload.upload_model(str(tiny_checkpoint(tmp_path / "central.pt", arch="central", n_robots=2)), state)
+    outputs = drain(sim(strategy=settings.UPLOADED_STRATEGY, robots=2, steps=10, shield=True, state=state))
+    assert "central model picks one joint move for the team, so it plays without the shield" in outputs[0][2]
+    assert outputs[-1][3].iloc[0]["strategy"] == settings.UPLOADED_STRATEGY  # no "+ shield": it did not apply
+
+
+def test_the_shield_box_is_usable_for_learned_strategies_only():
+    from appkit.ui import _shield_box
+
+    assert _shield_box(settings.VIEW_STRATEGY).interactive is True
+    assert _shield_box(settings.SESSION_STRATEGY).interactive is True
+    assert _shield_box("PIBT planner").interactive is False
+    assert _shield_box(["not", "a", "label"]).interactive is False  # a script's odd value: no crash
+
+
+def test_robots_that_do_not_fit_the_layout_are_refused_naming_the_field(monkeypatch):
+    monkeypatch.setattr(settings, "ROBOTS", (2, 500))
+    with pytest.raises(gr.Error, match="robots: layout 'classic': 90 robots do not fit"):
+        next(sim(robots=90))
+    with pytest.raises(gr.Error, match="robots: layout 'classic'"):
+        next(train(Session(), robots=90))
+
+
+def test_training_the_view_arch_gives_a_session_model_that_plays_any_layout_and_fleet(with_models):
+    state = Session()
+    outputs = drain(train(state, robots=3, arch=settings.VIEW_ARCH, budget=1600, shield=True))
+    assert outputs[0][0].startswith("Starting: shared + view IPPO through the shield, 3 robots")
+    records = [o[5] for o in outputs if isinstance(o[5], dict)]
+    assert outputs[-1][0].startswith("Done") and [r["update"] for r in records[:2]] == [1, 2]
+    meta = state.model_meta
+    from agents.trainer import PRESETS
+
+    assert PRESETS["view"] == {"arch": "shared", "view": 7, "hidden": 64}  # what the architecture choice trains
+    assert meta["view"] == 7 and meta["arch"] == "shared" and meta["hidden"] == 64 and meta["n_robots"] is None
+    assert meta["train_config"]["shield"] is True and meta["train_config"]["view"] == 7
+    _, on_disk = load_checkpoint(state.model_path)
+    assert on_disk["view"] == 7 and on_disk["obs_size"] == meta["obs_size"]
+    # another layout, another fleet size, with and without the shield
+    for shield in (False, True):
+        played = drain(sim(strategy=settings.SESSION_STRATEGY, robots=9, layout="wide", steps=12, shield=shield,
+                           state=state))
+        assert "shared + 7x7 view model" in played[0][2] and "any number of robots" in played[0][2]
+        row = played[-1][3].iloc[0]
+        assert row["robots"] == 9 and row["layout"] == "wide" and row["steps"] == "12 / 12"
+        assert row["strategy"] == settings.SESSION_STRATEGY + (" + shield" if shield else "")
+        if shield:
+            assert row["collisions"] == 0
+
+
+def test_the_live_fleet_curve_comes_from_real_evaluations(with_models):
+    from agents.coordination import FAMILIES, fleet_curve
+
+    from appkit import fleet
+
+    outputs = drain(fleet.fleet_curve("classic", [8, 2], 3, 5, Session()))
+    assert len(outputs) == 2  # one update per fleet size
+    fig, table, notes, _ = outputs[-1]
+    assert "2 of 2 fleet sizes done" in notes and "classic: 3 episodes per point" in notes
+    curves = ["BFS solver", "PIBT planner", settings.VIEW_STRATEGY, settings.VIEW_STRATEGY + " + shield"]
+    assert list(table["robots"]) == [2] * 4 + [8] * 4 and list(table["strategy"]) == curves * 2
+    expected = fleet_curve({"pibt": lambda: PIBTPolicy(5)}, FAMILIES["classic"], 3, 5, robots=(2, 8))
+    pibt = table[table["strategy"] == "PIBT planner"]
+    assert list(pibt["deliveries mean"]) == [round(r["deliveries_mean"], 2) for r in expected]
+    assert pibt["vs PIBT planner"].eq(1.0).all()
+    assert table[table["strategy"] == curves[3]]["collisions mean"].eq(0).all()
+    lines = {line.get_label(): line for line in fig.get_axes()[0].get_lines()}
+    assert set(lines) == set(curves)
+    assert list(lines["PIBT planner"].get_xdata()) == [2, 8]
+    assert list(lines["PIBT planner"].get_ydata()) == pytest.approx([r["deliveries_mean"] for r in expected])
+
+
+def test_the_live_fleet_curve_draws_the_sessions_own_view_model_too(with_models):
+    from appkit import fleet
+
+    state = Session()
+    drain(train(state, robots=2, arch=settings.VIEW_ARCH, budget=800))
+    table = drain(fleet.fleet_curve("classic", [4], 1, 0, state))[-1][1]
+    assert settings.SESSION_STRATEGY in list(table["strategy"])
+
+
+@pytest.mark.parametrize("args, message", [
+    (("moon", [2], 3, 0), "map family must be one of"),
+    (("classic", [5], 3, 0), "robot counts must be among 2, 4, 8, 12, 16 for the classic family, got 5"),
+    (("classic", [], 3, 0), "robot counts must be one or more of"),
+    (("classic", "lots", 3, 0), "robot counts must be a number"),
+    (("classic", [2], 21, 0), "episodes must be from 1 to 20"),
+    (("classic", [2], 0, 0), "episodes must be from 1 to 20"),
+    (("unseen", [8], 3, 0), "episodes must be at least 10 for the unseen family"),
+    (("classic", [2], 3, -4), "seed must be from 0"),
+])
+def test_the_live_fleet_curve_rejects_bad_inputs_naming_the_field(args, message):
+    from appkit import fleet
+
+    with pytest.raises(gr.Error, match=message):
+        next(fleet.fleet_curve(*args, Session()))
+
+
+def test_the_family_choice_sets_its_robot_counts_and_fewest_episodes():
+    from appkit import fleet
+
+    counts, episodes = fleet.family_controls("unseen", 3)
+    assert [value for _, value in counts.choices] == [8, 16, 24, 32] and counts.value == [8, 16, 24, 32]
+    assert episodes.minimum == 10 and episodes.value == 10
+    assert fleet.family_controls("wide", 15)[1].value == 15
+
+
+def test_the_shipped_coordination_figure_is_read_when_asked_and_its_absence_said(monkeypatch, tmp_path):
+    from appkit import fleet
+
+    path = tmp_path / "coordination.png"
+    monkeypatch.setattr(settings, "COORDINATION_PNG", path)
+    picture, note = fleet.shipped_picture()
+    assert picture is None and "coordination.png) is not there yet" in note
+    Image.new("RGB", (40, 20), (200, 10, 10)).save(path)  # copied in while the server runs
+    picture, note = fleet.shipped_picture()
+    assert picture.size == (40, 20) and picture.getpixel((0, 0)) == (200, 10, 10)
+    assert "classic" in note and "wide" in note and "unseen" in note
+    path.write_bytes(b"half a png")
+    picture, note = fleet.shipped_picture()
+    assert picture is None and "could not be read" in note
+
+
+def test_an_uploaded_view_model_plays_any_fleet_through_the_shield(tmp_path):
+    import shutil
+
+    from agents.policies import VIEW_CHECKPOINT
+    from appkit import upload
+
+    state = Session()
+    file = shutil.copyfile(VIEW_CHECKPOINT, tmp_path / "mine.pt")
+    status, dropdown, _ = upload.upload_model(str(file), state)
+    assert "sees a 7x7 window of the map" in status and dropdown.value == settings.UPLOADED_STRATEGY
+    outputs = drain(sim(strategy=settings.UPLOADED_STRATEGY, robots=14, layout="wide", steps=20, shield=True,
+                        state=state))
+    row = outputs[-1][3].iloc[0]
+    assert row["strategy"] == settings.UPLOADED_STRATEGY + " + shield" and row["robots"] == 14
+    assert row["collisions"] == 0 and "Collision shield on" in outputs[0][2]

@@ -11,9 +11,16 @@ from appkit import settings
 
 
 @pytest.fixture(scope="module")
-def app_url(shipped_dir, free_port):
+def app_url(shipped_dir, free_port, tmp_path_factory):
+    import shutil
+
+    from agents.policies import VIEW_CHECKPOINT
+
+    models = tmp_path_factory.mktemp("client-models")  # the test models and the shipped view model
+    for path in [*shipped_dir.glob("*.pt"), VIEW_CHECKPOINT]:
+        shutil.copyfile(path, models / path.name)
     # two training slots whatever WAREHOUSE_MAX_TRAININGS says: two clients train at once below
-    with serve_app(shipped_dir, free_port, training_slots=2) as url:
+    with serve_app(models, free_port, training_slots=2) as url:
         yield url
 
 
@@ -116,3 +123,35 @@ def test_a_trainer_failing_in_one_session_leaves_the_others_running(app_url, mon
     healthy.predict(api_name="/stop_training")
     wait_done(job_ok)
     assert job_ok.outputs()[-1][0].startswith("Stopped by you")
+
+
+def test_client_shield_flag_of_simulate_and_train(app_url):
+    from gradio_client.exceptions import AppError
+
+    c = client(app_url)
+    view = settings.VIEW_STRATEGY
+    played = c.predict(**sim_args(strategy=view, robots=16, steps=30, fps=30, shield=True), api_name="/simulate")
+    row = dict(zip(played[3]["headers"], played[3]["data"][0]))
+    assert row["strategy"] == view + " + shield" and row["collisions"] == 0 and row["robots"] == 16
+    assert "Collision shield on" in played[2]
+    with pytest.raises(AppError, match="collision shield must be true or false"):
+        c.predict(**sim_args(strategy=view, shield="maybe"), api_name="/simulate")
+    with pytest.raises(AppError, match="train through the collision shield must be true or false"):
+        c.predict(**train_args(shield="maybe"), api_name="/train")
+    # a view model trained here through the shield plays a bigger fleet on another map
+    job = c.submit(**train_args(robots=3, arch=settings.VIEW_ARCH, budget_kind="timesteps", budget=800, shield=True),
+                   api_name="/train")
+    wait_done(job)
+    assert job.outputs()[-1][0].startswith("Done")
+    played = c.predict(**sim_args(strategy=settings.SESSION_STRATEGY, robots=10, layout="wide", steps=10, fps=30),
+                       api_name="/simulate")
+    assert "7x7 view model" in played[2] and dict(zip(played[3]["headers"], played[3]["data"][0]))["robots"] == 10
+
+
+def test_client_fleet_curve_endpoint(app_url):
+    result = client(app_url).predict(family="classic", robots=[2, 4], episodes=2, seed=0, api_name="/fleet_curve")
+    plot, table, notes = result
+    assert "2 of 2 fleet sizes done" in notes and plot  # the figure, served as a picture
+    rows = [dict(zip(table["headers"], r)) for r in table["data"]]
+    assert [r["robots"] for r in rows] == [2] * 4 + [4] * 4
+    assert {r["strategy"] for r in rows} >= {"PIBT planner", settings.VIEW_STRATEGY + " + shield"}

@@ -24,12 +24,12 @@ def fast_runs(monkeypatch):
     monkeypatch.setattr(training, "RUN_DEFAULTS", FAST_RUNS)
 
 
-def train(state, budget=800, budget_kind="timesteps", seed=0):
-    return training.train(2, "classic", 0, "independent IPPO", False, budget_kind, budget, 2.5e-3, 0.01, seed, state)
+def train(state, budget=800, budget_kind="timesteps", seed=0, arch="independent IPPO"):
+    return training.train(2, "classic", 0, arch, False, budget_kind, budget, 2.5e-3, 0.01, seed, False, state)
 
 
-def sim(state, steps=20, fps=30, strategy="PIBT planner", seed=0):
-    return simulation.simulate(strategy, 4, "classic", 0, steps, seed, fps, state)
+def sim(state, steps=20, fps=30, strategy="PIBT planner", seed=0, robots=4, layout="classic"):
+    return simulation.simulate(strategy, robots, layout, 0, steps, seed, fps, False, state)
 
 
 def weights(model) -> dict:
@@ -88,6 +88,18 @@ def test_a_failing_trainer_ends_the_run_with_a_message_and_keeps_the_last_good_m
     assert not state.training.active and training.SLOTS.running == 0  # the slot is free again
     played = list(sim(state, strategy=settings.SESSION_STRATEGY, steps=10))
     assert "1,600 training steps" in played[0][2] and played[-1][3].iloc[0]["steps"] == "10 / 10"
+
+
+def test_the_last_good_view_model_keeps_its_view_and_plays_on_another_map(monkeypatch):
+    seen = fail_at(monkeypatch, 3, injected_error)
+    state = Session()
+    final = list(train(state, budget=8000, arch=settings.VIEW_ARCH))[-1][0]
+    assert "Kept the last good model of this run (1,600 timesteps, 2 updates)" in final
+    model, meta = load_checkpoint(state.model_path)  # written by save_snapshot, not Trainer.save
+    assert meta["view"] == 7 and meta["hidden"] == 64 and meta["n_robots"] is None
+    assert same_weights(model, seen["weights"])
+    played = list(sim(state, strategy=settings.SESSION_STRATEGY, steps=10, robots=7, layout="wide"))
+    assert "7x7 view" in played[0][2] and played[-1][3].iloc[0]["robots"] == 7
 
 
 def test_a_failure_in_the_first_update_keeps_the_sessions_previous_model(monkeypatch):

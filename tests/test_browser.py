@@ -25,17 +25,21 @@ if not shutil.which(CHROMIUM):
 
 @pytest.fixture(scope="module")
 def app_url(tmp_path_factory, free_port):
+    from agents.policies import VIEW_CHECKPOINT
     from appkit import settings
     from appkit.ui import build_demo, launch_kwargs, warm_up_in_background
 
-    old_dir = settings.CHECKPOINT_DIR
-    settings.CHECKPOINT_DIR = tmp_path_factory.mktemp("no-checkpoints")  # the app must cope with none
+    old_dir, old_png = settings.CHECKPOINT_DIR, settings.COORDINATION_PNG
+    # only the view model: the app must cope without the 13-number models (and without the coordination figure)
+    settings.CHECKPOINT_DIR = tmp_path_factory.mktemp("only-view")
+    shutil.copyfile(VIEW_CHECKPOINT, settings.CHECKPOINT_DIR / VIEW_CHECKPOINT.name)
+    settings.COORDINATION_PNG = settings.CHECKPOINT_DIR / "no-such-figure.png"
     demo = build_demo()
     _, url, _ = demo.launch(prevent_thread_lock=True, **launch_kwargs(server_port=free_port, quiet=True))
     warm_up_in_background().join(timeout=60)  # as `python app.py` does in its first seconds of serving
     yield url.rstrip("/")
     demo.close()
-    settings.CHECKPOINT_DIR = old_dir
+    settings.CHECKPOINT_DIR, settings.COORDINATION_PNG = old_dir, old_png
 
 
 @pytest.fixture(scope="module")
@@ -116,7 +120,38 @@ def test_run_streams_frames_into_the_image_at_the_asked_fps(page):
     assert latency < 1.0  # the goal is 0.5 s; slack for a loaded test machine
     # ... and the browser painted them as they came (one may be overtaken by the next before it loads)
     assert len(set(sources)) >= 30 and fps > 10
-    assert "PIBT planner" in page.inner_text("#sim-summary")
+    assert "Learned coordinator (sees the map)" in page.inner_text("#sim-summary")  # the default strategy
+
+
+def test_the_shield_box_follows_the_strategy_and_ends_collisions(page):
+    shield = page.locator("#sim-shield input[type=checkbox]")
+    assert page.input_value("#sim-strategy input") == "Learned coordinator (sees the map)" and shield.is_enabled()
+    page.click("#sim-strategy input")
+    page.locator("ul[role=listbox] li", has_text="PIBT planner").click()
+    page.wait_for_function("document.querySelector('#sim-shield input[type=checkbox]').disabled", timeout=5_000)
+    page.click("#sim-strategy input")
+    page.locator("ul[role=listbox] li", has_text="Learned coordinator").click()
+    page.wait_for_function("!document.querySelector('#sim-shield input[type=checkbox]').disabled", timeout=5_000)
+    shield.check()
+    set_number(page, "sim-robots", 16)
+    set_number(page, "sim-fps", 30)
+    set_number(page, "sim-steps", 30)
+    page.click("#sim-run")
+    page.wait_for_function("document.querySelector('#sim-summary').innerText.includes('30 / 30')", timeout=20_000)
+    summary = page.inner_text("#sim-summary")
+    assert "+ shield" in summary and "Collision shield on" in page.inner_text("#sim-note")
+
+
+def test_benchmark_tab_says_the_figure_is_missing_and_draws_a_live_curve(page):
+    page.click("#tab-benchmark-button")
+    page.wait_for_function("document.querySelector('#fleet-shipped-note').innerText.includes('not there yet')",
+                           timeout=10_000)
+    set_number(page, "fleet-episodes", 2)
+    page.click("#fleet-run")
+    page.wait_for_function("document.querySelector('#fleet-notes').innerText.includes('fleet sizes done')",
+                           timeout=60_000)
+    assert page.locator("#fleet-chart img").count() == 1
+    assert "PIBT planner" in page.inner_text("#fleet-table")
 
 
 def test_stop_halts_the_stream(page):

@@ -132,9 +132,9 @@ def blows_up(folder):
 
 # ----------------------------------------------------------------- the table
 
-SIMULATE = [("robots", 0, "robots must be from 2 to 8, got 0"), ("robots", 1, "robots must be from 2 to 8"),
-            ("robots", 9, "robots must be from 2 to 8, got 9"), ("robots", 10_000, "robots must be from 2 to 8"),
-            ("robots", -1, "robots must be from 2 to 8"), ("robots", 2.5, "robots must be a whole number from 2"),
+SIMULATE = [("robots", 0, "robots must be from 2 to 16, got 0"), ("robots", 1, "robots must be from 2 to 16"),
+            ("robots", 17, "robots must be from 2 to 16, got 17"), ("robots", 10_000, "robots must be from 2 to 16"),
+            ("robots", -1, "robots must be from 2 to 16"), ("robots", 2.5, "robots must be a whole number from 2"),
             ("robots", "many", "robots must be a number, got 'many'"), ("robots", None, "robots must be a number"),
             ("robots", [4], r"robots must be a number, got \[4\]"), ("robots", "nan", "robots must be a finite"),
             ("robots", True, "robots must be a number, got True"),
@@ -159,8 +159,12 @@ SIMULATE = [("robots", 0, "robots must be from 2 to 8, got 0"), ("robots", 1, "r
             ("fps", 31, r"frames per second\) must be from 1"),
             ("fps", 1e9, r"frames per second\) must be from 1 to 30"),
             ("fps", "fast", r"frames per second\) must be a"),
-            ("fps", "inf", r"frames per second\) must be a finite number")]
-TRAIN = [("robots", 0, "robots must be from 2 to 8, got 0"), ("robots", 10_000, "robots must be from 2 to 8"),
+            ("fps", "inf", r"frames per second\) must be a finite number"),
+            ("shield", "maybe", "collision shield must be true or false, got 'maybe'"),
+            ("shield", 2, "collision shield must be true or false, got 2"),
+            ("shield", None, "collision shield must be true or false"),
+            ("shield", [True], "collision shield must be true or false")]
+TRAIN = [("robots", 0, "robots must be from 2 to 16, got 0"), ("robots", 10_000, "robots must be from 2 to 16"),
          ("robots", 2.5, "robots must be a whole number"), ("robots", None, "robots must be a number"),
          ("layout", "moon", "layout must be one of"), ("arch", "telepathic", "architecture must be one of"),
          ("arch", None, "architecture must be one of"), ("solver_features", "maybe", "solver features must be true or"),
@@ -173,18 +177,29 @@ TRAIN = [("robots", 0, "robots must be from 2 to 8, got 0"), ("robots", 10_000, 
          ("lr", 1.0, "learning rate must be from 1e-05 to 0.05, got 1"), ("lr", -1, "learning rate must be from"),
          ("lr", "1e-3x", "learning rate must be a number"), ("entropy", -1, "entropy coefficient must be from 0 to"),
          ("entropy", 100, "entropy coefficient must be from 0 to 0.5"), ("seed", -1, "seed must be from 0"),
-         ("seed", "abc", "seed must be a number")]
-BENCHMARK = [("robots", 1, "robots must be from 2 to 8"), ("robots", 10_000, "robots must be from 2 to 8"),
+         ("seed", "abc", "seed must be a number"),
+         ("shield", "maybe", "train through the collision shield must be true or false"),
+         ("shield", 7, "train through the collision shield must be true or false, got 7")]
+BENCHMARK = [("robots", 1, "robots must be from 2 to 16"), ("robots", 10_000, "robots must be from 2 to 16"),
              ("layout", "moon", "layout must be one of"), ("map_seed", "x", "map seed must be a number"),
              ("episodes", 0, "episodes must be from 1 to 200, got 0"), ("episodes", 10**6, "episodes must be from 1"),
              ("episodes", 2.5, "episodes must be a whole number"), ("steps", 0, r"episode length \(steps\)"),
              ("steps", 10**7, r"episode length \(steps\) must be from 10 to 500"), ("seed", -1, "seed must be from 0")]
 BENCH_ARGS = dict(robots=2, layout="classic", map_seed=0, episodes=1, steps=10, seed=0)
+FLEET = [("family", "moon", "map family must be one of 'classic', 'wide', 'unseen'"),
+         ("family", None, "map family must be one of"),
+         ("robots", [], "robot counts must be one or more of 2, 4, 8, 12, 16"),
+         ("robots", [3], "robot counts must be among 2, 4, 8, 12, 16 for the classic family, got 3"),
+         ("robots", [2, 10_000], "robot counts must be from 2 to 16, got 10000"),
+         ("robots", ["many"], "robot counts must be a number"), ("robots", None, "robot counts must be one or more"),
+         ("episodes", 0, "episodes must be from 1 to 20, got 0"), ("episodes", 10**6, "episodes must be from 1 to 20"),
+         ("episodes", 1.5, "episodes must be a whole number"), ("seed", -1, "seed must be from 0")]
+FLEET_ARGS = dict(family="classic", robots=[2], episodes=1, seed=0)
 
 TABLE = (
     [Bad("simulate", sim_args(**{field: value}), message, f"{field}={value!r}") for field, value, message in SIMULATE]
-    + [Bad("simulate", Raw('["PIBT planner", NaN, "classic", 0, 10, 0, 30]'), "robots must be a finite number"),
-       Bad("simulate", Raw('["PIBT planner", 4, "classic", 0, 10, 0, Infinity]'),
+    + [Bad("simulate", Raw('["PIBT planner", NaN, "classic", 0, 10, 0, 30, false]'), "robots must be a finite number"),
+       Bad("simulate", Raw('["PIBT planner", 4, "classic", 0, 10, 0, Infinity, false]'),
            r"frames per second\) must be a finite number, got inf"),
        Bad("simulate", Raw('["PIBT planner", 4]'), "didn't receive enough input values"),
        Bad("simulate", Raw('"junk"'), "Input should be a valid list")]
@@ -193,10 +208,14 @@ TABLE = (
            rf"budget \(timesteps\) must be from 1 to {settings.MAX_TRAIN_TIMESTEPS}", "timesteps=10**12"),
        Bad("train", train_args(budget_kind="timesteps", budget=2.5), r"budget \(timesteps\) must be a whole number",
            "timesteps=2.5"),
-       Bad("train", Raw('[2, "classic", 0, "independent IPPO", false, "seconds", 5, NaN, 0.01, 0]'),
+       Bad("train", Raw('[2, "classic", 0, "independent IPPO", false, "seconds", 5, NaN, 0.01, 0, false]'),
            "learning rate must be a finite number, got nan")]
     + [Bad("benchmark", {**BENCH_ARGS, field: value}, message, f"{field}={value!r}")
        for field, value, message in BENCHMARK]
+    + [Bad("fleet_curve", {**FLEET_ARGS, field: value}, message, f"{field}={value!r}")
+       for field, value, message in FLEET]
+    + [Bad("fleet_curve", {**FLEET_ARGS, "family": "unseen", "robots": [8], "episodes": 3},
+           "episodes must be at least 10 for the unseen family", "unseen-with-3-episodes")]
     + [Bad("make_gif", (), "Run a simulation first: the GIF is made from the last episode", "before-any-run"),
        Bad("stop_simulation", (), None, "nothing-running"), Bad("stop_simulation", (1, "extra"), None, "extra-args"),
        Bad("stop_training", (), None, "nothing-running"), Bad("stop_training", ("extra",), None, "extra-args")]
@@ -214,7 +233,7 @@ TABLE = (
        Bad("upload_model", upload(write("text.pt", b"hello, not a model")), "text.pt: not a readable torch", "text"),
        Bad("upload_model", upload(write("empty.pt", b"")), "model file 'empty.pt' is empty", "empty"),
        Bad("upload_model", upload(lambda folder: model_file(folder, n_robots=50)),
-           "holds one network per robot for 50 robots; this app runs 2 to 8", "a-50-robot-model"),
+           "holds one network per robot for 50 robots; this app runs 2 to 16", "a-50-robot-model"),
        Bad("upload_model", upload(write("big.pt", os.urandom(UPLOAD_CAP + 1))),
            r"model file 'big.pt' is 0.6 MB, over this server's 0.6 MB limit", "over-the-apps-size-limit")]
 )
@@ -272,6 +291,10 @@ def good_request(c, endpoint: str, folder: Path) -> None:
     if endpoint == "benchmark":
         _, table, _ = c.predict(*BENCH_ARGS.values(), api_name="/benchmark")
         assert [row[0] for row in table["data"]][:4] == ["Random", "Greedy", "BFS solver", "PIBT planner"]
+    if endpoint == "fleet_curve":
+        _, table, notes = c.predict(**FLEET_ARGS, api_name="/fleet_curve")
+        assert "1 of 1 fleet sizes done" in notes and [row[1] for row in table["data"]][:2] == ["BFS solver",
+                                                                                             "PIBT planner"]
     if endpoint == "upload_model":
         from gradio_client import handle_file
 

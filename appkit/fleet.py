@@ -1,0 +1,147 @@
+"""Benchmark tab, coordination over fleet sizes: the shipped figure (benchmarks.coordination's PNG, read each
+time the page loads) and a quick fleet curve computed live with `agents.coordination`, the same evaluation
+with fewer episodes: deliveries per episode against robot count, every strategy on the same seeds.
+"""
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import gradio as gr
+import pandas as pd
+
+from agents.coordination import FAMILIES, fleet_curve as coordination_curve, plot_curves, ratios
+
+from . import inputs, settings, strategies
+from .session import get_session
+
+log = logging.getLogger(__name__)
+REFERENCE = "PIBT planner"  # the ratio column compares with this strategy
+# the curves drawn: baselines, and the shipped learned coordinator as it is and through the shield
+CURVES = (("BFS solver", False), (REFERENCE, False), (settings.VIEW_STRATEGY, False), (settings.VIEW_STRATEGY, True))
+SESSION_MODELS = (settings.SESSION_STRATEGY, settings.UPLOADED_STRATEGY)  # drawn too if they drive any fleet size
+
+
+def families_text() -> str:
+    """The three families in words, from agents.coordination.FAMILIES."""
+    parts = []
+    for family in FAMILIES.values():
+        maps = f"{len(family.layouts)} random maps no shipped model trained on" if len(family.layouts) > 1 \
+            else f"the {family.layouts[0]} map"
+        parts.append(f"**{family.name}** ({maps}, {family.robots[0]} to {family.robots[-1]} robots, "
+                     f"{family.steps}-step episodes)")
+    return "; ".join(parts)
+
+
+def shipped_picture() -> tuple:
+    """(picture or None, note): the shipped coordination figure, read from disk now (it may be replaced
+    while the server runs); a missing or unreadable file is said in the note."""
+    from PIL import Image
+
+    path = Path(settings.COORDINATION_PNG)
+    later = "Compute a quick curve below; the full figure comes from `python -m benchmarks.coordination`."
+    if not path.is_file():
+        return None, f"The shipped coordination figure ({path.name}) is not there yet. {later}"
+    try:
+        with Image.open(path) as image:
+            picture = image.convert("RGB")
+    except Exception as err:  # noqa: BLE001  (a half-copied or odd file: said, the page goes on)
+        log.warning("coordination figure %s could not be read: %s", path, err)
+        return None, f"The shipped coordination figure ({path.name}) could not be read ({type(err).__name__}). {later}"
+    return picture, (f"The shipped figure: deliveries per episode against fleet size on {families_text()}; every "
+                     f"strategy on the same seeds, bands from the 10th to the 90th percentile episode.")
+
+
+def episodes_low(family: str) -> int:
+    """The fewest episodes a point of this family can have: one per map."""
+    return max(settings.FLEET_EPISODES[0], len(FAMILIES[family].layouts))
+
+
+def family_controls(family, episodes):
+    """When the family changes: its robot counts (all ticked) and the episode slider's lower end."""
+    try:
+        family = inputs.choice(family, "map family", FAMILIES)
+    except gr.Error:
+        return gr.skip(), gr.skip()
+    low = episodes_low(family)
+    try:
+        value = max(low, inputs.integer(episodes, "episodes", settings.FLEET_EPISODES))
+    except gr.Error:
+        value = low
+    counts = list(FAMILIES[family].robots)
+    return gr.CheckboxGroup(choices=counts, value=counts), gr.Slider(minimum=low, value=value)
+
+
+def check_inputs(family, robots, episodes, seed) -> tuple[str, tuple[int, ...], int, int]:
+    """Validated (family, robot counts, episodes, seed); gr.Error names a bad one."""
+    family = inputs.choice(family, "map family", FAMILIES)
+    allowed = FAMILIES[family].robots
+    if isinstance(robots, (int, float, str)) and not isinstance(robots, bool):
+        robots = [robots]  # one count from a script
+    if not isinstance(robots, (list, tuple)) or not robots:
+        raise gr.Error(f"robot counts must be one or more of {', '.join(map(str, allowed))} for the {family} "
+                       f"family, got {inputs.shown(robots)}")
+    counts = set()
+    for value in robots:
+        number = inputs.integer(value, "robot counts", (min(allowed), max(allowed)))
+        if number not in allowed:
+            raise gr.Error(f"robot counts must be among {', '.join(map(str, allowed))} for the {family} family, "
+                           f"got {number}")
+        counts.add(number)
+    episodes = inputs.integer(episodes, "episodes", settings.FLEET_EPISODES)
+    if episodes < episodes_low(family):
+        raise gr.Error(f"episodes must be at least {episodes_low(family)} for the {family} family (one per map), "
+                       f"got {episodes}")
+    return family, tuple(sorted(counts)), episodes, inputs.integer(seed, "seed", settings.SEED)
+
+
+def curve_makers(seed: int, session) -> tuple[dict, list[str]]:
+    """{curve label: function making a fresh policy} and notes on the curves left out."""
+    wanted = list(CURVES)
+    for label in SESSION_MODELS:  # the session's own model, when one network drives every fleet size
+        meta = session.model_meta if label == settings.SESSION_STRATEGY else session.upload_meta
+        if meta is not None and meta["n_robots"] is None:
+            wanted.append((label, False))
+    makers, notes = {}, []
+    for label, shield in wanted:
+        probe = strategies.resolve(label, 2, seed, session, shield=shield)
+        if probe.policy is None:
+            notes.append(probe.note)
+            continue
+        if shield and not probe.shielded:
+            continue  # the shield does not apply to this model (said in the Simulation tab)
+        makers[label + (settings.SHIELD_SUFFIX if shield else "")] = (
+            lambda label=label, shield=shield: strategies.resolve(label, 2, seed, session, shield=shield).policy)
+    return makers, list(dict.fromkeys(notes))
+
+
+def table(rows: list[dict]) -> pd.DataFrame:
+    """One line per (robot count, strategy), with the ratio of its deliveries to PIBT's."""
+    ratio = ratios(rows, reference=REFERENCE)
+    return pd.DataFrame([{
+        "robots": r["robots"], "strategy": r["policy"], "episodes": r["episodes"],
+        "deliveries mean": round(r["deliveries_mean"], 2), "deliveries p10": round(r["deliveries_p10"], 1),
+        "deliveries p90": round(r["deliveries_p90"], 1), "collisions mean": round(r["collisions_mean"], 1),
+        f"vs {REFERENCE}": (round(ratio[(r["family"], r["robots"], r["policy"])], 2)
+                            if (r["family"], r["robots"], r["policy"]) in ratio else None),
+    } for r in rows])
+
+
+def fleet_curve(family, robots, episodes, seed, state=None, request: gr.Request = None):
+    """The 'Compute a quick fleet curve' button: yields (figure, table, notes, session) after each robot count."""
+    session = get_session(state, request)
+    family, counts, episodes, seed = check_inputs(family, robots, episodes, seed)
+    makers, notes = curve_makers(seed, session)
+    title = (f"{family}: {episodes} episodes per point, seeds from {seed} (the same for every strategy); "
+             f"live, so noisier than the shipped figure")
+    short = f"Live: {episodes} episodes per point, seeds from {seed}"
+    rows: list[dict] = []
+    for done, n in enumerate(counts, start=1):
+        try:
+            rows += coordination_curve(makers, FAMILIES[family], episodes, seed, robots=(n,))
+        except Exception as err:  # noqa: BLE001  (said to this user; the server goes on)
+            log.exception("fleet curve on %s with %d robots failed", family, n)
+            raise gr.Error(f"The fleet curve stopped at {n} robots: {type(err).__name__}: {err}") from None
+        progress = f"{done} of {len(counts)} fleet sizes" + (" done." if done == len(counts) else "; computing…")
+        text = "\n".join([f"**{title}.** {progress}", *(f"- {note}" for note in notes)])
+        yield plot_curves(rows, title=short), table(rows), text, session if done == 1 else gr.skip()
