@@ -141,7 +141,9 @@ def test_the_paper_preset_sets_the_papers_settings_and_flags_override_it():
     tuned = config_from_args(build_parser().parse_args(["--preset", "paper", "--gamma", "0.9", "--out", "x.pt"]))
     assert tuned.gamma == 0.9 and tuned.lr == 1.5e-4
     ours = config_from_args(build_parser().parse_args(["--out", "x.pt"]))
-    assert ours.lr == TrainConfig().lr and set(PRESETS) == {"default", "paper"}
+    assert ours.lr == TrainConfig().lr and set(PRESETS) == {"default", "paper", "view"}
+    view = config_from_args(build_parser().parse_args(["--preset", "view", "--arch", "shared", "--out", "x.pt"]))
+    assert (view.arch, view.view, view.hidden, view.lr) == ("shared", 7, 64, TrainConfig().lr)
 
 
 def test_train_cli_takes_the_cleaning_task_without_a_step_limit():
