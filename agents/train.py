@@ -24,7 +24,8 @@ FIELD_FLAGS = {"n_robots": "--robots", "robot_counts": "--robot-counts", "layout
                "lr": "--lr", "gamma": "--gamma", "entropy_coef": "--entropy-coef", "target_kl": "--target-kl",
                "total_timesteps": "--timesteps", "time_budget_s": "--minutes", "torch_threads": "--threads",
                "seed": "--seed", "init_checkpoint": "--init", "view": "--view", "view_channels": "--view-channels",
-               "layouts": "--layouts", "shield": "--shield", "hidden": "--hidden"}
+               "layouts": "--layouts", "shield": "--shield", "hidden": "--hidden",
+               "shared_delivery": "--own-deliveries"}
 MAX_MINUTES = 7 * 24 * 60
 # flags whose default comes from the preset: left unset, the preset's value (or TrainConfig's) holds
 PRESET_FIELDS = ("lr", "gamma", "entropy_coef", "target_kl", "arch", "view", "hidden")
@@ -76,6 +77,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the view's planes (default all: shelf robot carrying field intent)")
     p.add_argument("--shield", action="store_true",
                    help="train through the collision shield (PIBT resolves the sampled move orderings)")
+    p.add_argument("--own-deliveries", action="store_true",
+                   help="delivery: only the robot that delivers earns the delivery reward (default: every robot)")
     p.add_argument("--hidden", type=int, default=None,
                    help=f"width of the networks' hidden layers (default {defaults.hidden}, or the preset's)")
     p.add_argument("--envs", type=int, default=defaults.n_envs, help="warehouses stepped together")
@@ -108,7 +111,7 @@ def config_from_args(args) -> TrainConfig:
         args.preset, n_robots=args.robots, robot_counts=counts, layout=args.layout, task=args.task,
         max_steps=max_steps, map_pool=args.map_pool, seed=args.seed, solver_features=args.solver_features,
         n_envs=args.envs, anneal_lr=args.anneal_lr, torch_threads=args.threads,
-        init_checkpoint=args.init, shield=args.shield,
+        init_checkpoint=args.init, shield=args.shield, shared_delivery=not args.own_deliveries,
         view_channels=tuple(args.view_channels) if args.view_channels else None,
         layouts=tuple(args.layouts) if args.layouts else None, **tuned, **budget).validate()
 

@@ -13,7 +13,7 @@ import torch
 
 from warehouse.engine import Engine, WorldConfig
 from warehouse.layouts import get_layout
-from warehouse.tasks import TASKS
+from warehouse.tasks import TASKS, Rewards
 from warehouse.view import check_view
 
 from . import ppo
@@ -46,6 +46,7 @@ class TrainConfig:
     view_channels: tuple[str, ...] | None = None  # the view's planes (None: all; see warehouse.view.CHANNELS)
     layouts: tuple[str, ...] | None = None  # shared arch only: train on all these maps at once (x robot_counts)
     shield: bool = False  # the collision shield (PIBT over the sampled move orderings) is part of the world
+    shared_delivery: bool = True  # delivery: every robot earns each delivery; False: only the robot that delivers
     arch: str = "independent"  # independent, shared (one for all), team-obs (sees the others), central (joint)
     hidden: int = 128  # width of the networks' two hidden layers
     n_envs: int = 64  # warehouses stepped together
@@ -95,8 +96,9 @@ class TrainConfig:
         if self.torch_threads is not None:
             _check_int(self, "torch_threads", 1, 256)
         check_view(self.view, self.view_channels)
-        if not isinstance(self.shield, (bool, np.bool_)):
-            raise ValueError(f"shield must be True or False, got {self.shield!r}")
+        for name in ("shield", "shared_delivery"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise ValueError(f"{name} must be True or False, got {getattr(self, name)!r}")
         if self.shield and self.arch == "central":
             raise ValueError("shield needs per-robot moves to order: use it with independent, shared or team-obs, not central")
         if self.robot_counts is not None:
@@ -432,9 +434,10 @@ def _make_engines(cfg: TrainConfig) -> list[Engine]:
     """One engine per world (layout x robot count), the envs split between them as evenly as they go."""
     worlds = cfg.worlds()
     envs = [cfg.n_envs // len(worlds) + (i < cfg.n_envs % len(worlds)) for i in range(len(worlds))]
+    rewards = None if cfg.shared_delivery or cfg.task != "delivery" else Rewards(shared_delivery=False)
     return [Engine(WorldConfig(n_robots=n, layout=layout, max_steps=cfg.max_steps, task=cfg.task,
                                solver_features=cfg.solver_features, map_pool=cfg.map_pool, view=cfg.view,
-                               view_channels=cfg.view_channels),
+                               view_channels=cfg.view_channels, rewards=rewards),
                    n_envs=e, seed=cfg.seed + 7919 * i)
             for i, ((layout, n), e) in enumerate(zip(worlds, envs))]
 
