@@ -84,7 +84,7 @@ def test_the_shipped_view_model_drives_any_map():
     (dict(arch="shared", view=5, layouts=()), "layouts must be a non-empty list"),
     (dict(arch="shared", view=5, layouts=("classic",), robot_counts=(2, 99)), "99 robots do not fit"),
     (dict(arch="shared", view=5, layouts=("classic", "wide"), robot_counts=(2, 3), n_envs=3), "number of worlds"),
-    (dict(hidden=0), "hidden must be"),
+    (dict(hidden=0), "hidden must be"), (dict(shared_delivery=1), "shared_delivery must be True or False"),
 ])
 def test_bad_view_training_settings_name_the_field(bad, message):
     with pytest.raises(ValueError, match=message):
@@ -106,3 +106,9 @@ def test_train_cli_view_preset_and_flags(tmp_path, capsys):
     assert json.loads(capsys.readouterr().out)["collisions_mean"] == 0
     assert train_cli.main(["--view", "4", "--out", str(tmp_path / "x.pt")]) == 2
     assert "argument --view: view must be 0" in capsys.readouterr().err
+
+
+def test_own_deliveries_pay_only_the_robot_that_delivers():
+    trainer = Trainer(TrainConfig(n_robots=3, n_envs=2, shared_delivery=False, total_timesteps=None))
+    assert trainer.engine.task.rewards.shared_delivery is False
+    assert Trainer(TrainConfig(n_robots=3, n_envs=2)).engine.task.rewards.shared_delivery is True
