@@ -1,6 +1,7 @@
-"""Coordination benchmark: deliveries per episode against fleet size for bfs, pibt, the view
-policy and the view policy with the collision shield, on classic (2-16 robots), wide (4-48) and
-10 random 16x16 maps no model trained on (8-32), the same seeds for every policy.
+"""Coordination benchmark: deliveries per episode against fleet size for bfs, pibt, today's
+13-number shared model, the view policy and the view policy with the collision shield, on
+classic (2-16 robots), wide (4-48) and 10 random 16x16 maps no model trained on (8-32), the same
+seeds for every policy.
 
 Writes `coordination.csv` and `coordination.png` under --out and prints a table with each
 policy's ratio to pibt; `--json` prints one object instead. Learned policies sample their moves
@@ -20,17 +21,23 @@ from agents.coordination import FAMILIES, fleet_curve, plot_curves, ratios
 from agents.evaluate import SEED_RANGE, int_in
 from agents.policies import VIEW_CHECKPOINT, make_policy
 
-POLICIES = ("bfs", "pibt", "view", "shielded")
+POLICIES = ("bfs", "pibt", "shared-classic", "view", "shielded")
+# today's 13-number model, trained on classic with 2-8 robots: the line the view policy must rise above
+SHARED_CLASSIC = VIEW_CHECKPOINT.parent / "shared-classic.pt"
 CSV_FIELDS = ("family", "robots", "policy", "episodes", "deliveries_mean", "deliveries_std", "deliveries_p10",
               "deliveries_p90", "collisions_mean", "collisions_max", "ratio_to_pibt")
 
 
-def policy_makers(names, checkpoint: str, seed: int, deterministic: bool) -> dict:
-    """name -> a function making that policy afresh (learned ones from `checkpoint`)."""
-    learned = {"view", "shielded", "ippo"}
-    return {name: (lambda name=name: make_policy(name, seed=seed, checkpoint=checkpoint if name in learned else None,
-                                                 deterministic=deterministic and name in learned))
-            for name in names}
+def policy_makers(names, checkpoint: str | None, seed: int, deterministic: bool) -> dict:
+    """name -> a function making that policy afresh (learned ones from `checkpoint`, None: the
+    shipped one; 'shared-classic' from today's 13-number model)."""
+    def make(name):
+        if name == "shared-classic":
+            return make_policy("ippo", seed=seed, checkpoint=str(SHARED_CLASSIC), deterministic=deterministic)
+        learned = name in ("view", "shielded", "ippo")
+        return make_policy(name, seed=seed, checkpoint=checkpoint if learned else None,
+                           deterministic=deterministic and learned)
+    return {name: (lambda name=name: make(name)) for name in names}
 
 
 def run(families, names, episodes: int, seed: int, checkpoint: str, deterministic: bool, quiet: bool) -> list[dict]:
@@ -86,10 +93,12 @@ def build_parser() -> argparse.ArgumentParser:
     """The command-line flags of `python -m benchmarks.coordination`."""
     p = argparse.ArgumentParser(prog="python -m benchmarks.coordination", description=__doc__)
     p.add_argument("--families", nargs="+", choices=sorted(FAMILIES), default=list(FAMILIES))
-    p.add_argument("--policies", nargs="+", choices=POLICIES + ("ippo",), default=list(POLICIES))
+    p.add_argument("--policies", nargs="+", choices=POLICIES + ("ippo",), default=list(POLICIES),
+                   help="ippo: the --checkpoint model as it is")
     p.add_argument("--episodes", type=int_in(1, 10_000), default=100, help="episodes per point")
     p.add_argument("--seed", type=int_in(*SEED_RANGE), default=0)
-    p.add_argument("--checkpoint", default=str(VIEW_CHECKPOINT), help="the learned policies' model")
+    p.add_argument("--checkpoint", default=None,
+                   help="the learned policies' model (default: the shipped one of each: view.pt, view-shield.pt)")
     p.add_argument("--deterministic", action="store_true", help="learned policies take their most likely moves")
     p.add_argument("--out", default="results/coordination", help="folder for coordination.csv and .png")
     p.add_argument("--json", action="store_true")
@@ -118,7 +127,7 @@ def main(argv=None) -> int:
         return 2
     csv_path, png_path = write(rows, Path(args.out))
     summary = {"rows": rows, "csv": str(csv_path), "png": str(png_path), "episodes": args.episodes,
-               "seed": args.seed, "deterministic": args.deterministic, "checkpoint": args.checkpoint,
+               "seed": args.seed, "deterministic": args.deterministic, "checkpoint": args.checkpoint or "shipped",
                "seconds": round(time.perf_counter() - start, 1),
                "load_average": [round(load, 2), round(os.getloadavg()[0], 2)]}
     if args.json:
