@@ -10,8 +10,10 @@ from warehouse.engine import Engine
 
 POLICY_NAMES = ("random", "greedy", "bfs", "pibt", "ippo", "view", "shielded")
 LEARNED_POLICIES = ("ippo", "view", "shielded")  # the ones that read a checkpoint
-# the shipped coordinator: one shared network on the 7 x 7 local view, for any map and fleet size
+# the shipped coordinator: one shared network on the 7 x 7 local view, for any map and fleet size;
+# trained as it plays: on its own (view.pt) and through the collision shield (view-shield.pt)
 VIEW_CHECKPOINT = Path(__file__).resolve().parent.parent / "assets" / "checkpoints" / "view.pt"
+SHIELD_CHECKPOINT = VIEW_CHECKPOINT.with_name("view-shield.pt")
 
 
 class Policy(Protocol):
@@ -34,7 +36,7 @@ def world_options(policy) -> dict:
 def make_policy(name: str, seed: int | None = 0, checkpoint: str | None = None, deterministic: bool = False) -> Policy:
     """Build the policy called `name` (one of POLICY_NAMES); `ippo` needs a checkpoint path; `view`
     (a model that sees the map) and `shielded` (its moves resolved by PIBT: no collisions) take one
-    too, the shipped view model by default."""
+    too, by default the shipped view model trained that way (view.pt, view-shield.pt)."""
     from . import baselines
 
     if name == "random":
@@ -57,6 +59,7 @@ def make_policy(name: str, seed: int | None = 0, checkpoint: str | None = None, 
         from .ippo_policy import load_view_policy
         from .shield import ShieldedPolicy
 
-        learned = load_view_policy(checkpoint or VIEW_CHECKPOINT, seed=seed, deterministic=deterministic)
+        shipped = VIEW_CHECKPOINT if name == "view" else SHIELD_CHECKPOINT
+        learned = load_view_policy(checkpoint or shipped, seed=seed, deterministic=deterministic)
         return learned if name == "view" else ShieldedPolicy(learned, seed)
     raise ValueError(f"unknown policy {name!r}; choose one of {', '.join(POLICY_NAMES)}")

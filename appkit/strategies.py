@@ -14,7 +14,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from agents.evaluate import evaluate
-from agents.policies import VIEW_CHECKPOINT, make_policy, world_options
+from agents.policies import SHIELD_CHECKPOINT, VIEW_CHECKPOINT, make_policy, world_options
 
 from . import settings
 
@@ -54,9 +54,10 @@ def shared_path() -> Path:
     return Path(settings.CHECKPOINT_DIR) / "shared-classic.pt"
 
 
-def view_path() -> Path:
-    """The shipped view model (agents.policies.VIEW_CHECKPOINT's file, in the app's checkpoint folder)."""
-    return Path(settings.CHECKPOINT_DIR) / VIEW_CHECKPOINT.name
+def view_path(shield: bool = False) -> Path:
+    """The shipped view model, trained on its own or through the shield (agents.policies' VIEW_CHECKPOINT
+    and SHIELD_CHECKPOINT files, in the app's checkpoint folder)."""
+    return Path(settings.CHECKPOINT_DIR) / (SHIELD_CHECKPOINT if shield else VIEW_CHECKPOINT).name
 
 
 def load_model(path: Path):
@@ -93,11 +94,12 @@ def _sees(meta: dict) -> str:
     return f"It sees a {view}x{view} window of the map around each robot, so it drives on any layout with {fleet}."
 
 
-def view_model(n_robots: int, seed: int) -> Choice:
-    """The shipped learned coordinator: one shared network on each robot's local view of the map."""
+def view_model(n_robots: int, seed: int, shield: bool = False) -> Choice:
+    """The shipped learned coordinator: one shared network on each robot's local view of the map (the
+    one trained through the shield, when it is to play behind it)."""
     from agents.checkpoint import CheckpointError
 
-    path, label = view_path(), settings.VIEW_STRATEGY
+    path, label = view_path(shield), settings.VIEW_STRATEGY
     advice = "Pick another strategy, or train one in the Training tab."
     if not path.is_file():
         return Choice(None, n_robots, f"{label}: its model {path.name} is not in {settings.CHECKPOINT_DIR}. {advice}")
@@ -229,7 +231,7 @@ def resolve(label: str, n_robots: int, seed: int, session, shield: bool = False)
     elif settings.STRATEGIES[label] == "pretrained":
         choice = pretrained(n_robots, seed)
     elif settings.STRATEGIES[label] == "view":
-        choice = view_model(n_robots, seed)
+        choice = view_model(n_robots, seed, shield)
     else:
         choice = Choice(make_policy(settings.STRATEGIES[label], seed=seed), n_robots)
     return with_shield(choice, label, seed) if shield else choice
@@ -262,7 +264,7 @@ def warm_up() -> None:
     from agents.checkpoint import CheckpointError
 
     robots = range(settings.ROBOTS[0], settings.ROBOTS[1] + 1)
-    for path in [view_path(), shared_path(), *(independent_path(n) for n in robots)]:
+    for path in [view_path(), view_path(shield=True), shared_path(), *(independent_path(n) for n in robots)]:
         if path.is_file():
             try:
                 load_model(path)

@@ -28,13 +28,14 @@ def drain(generator):
 
 @pytest.fixture(scope="session")
 def models_dir(shipped_dir, tmp_path_factory):
-    """The test models of shipped_dir plus the shipped view model (the learned coordinator)."""
+    """The test models of shipped_dir plus the shipped view models (the learned coordinator, on its own and
+    trained through the shield)."""
     import shutil
 
-    from agents.policies import VIEW_CHECKPOINT
+    from agents.policies import SHIELD_CHECKPOINT, VIEW_CHECKPOINT
 
     folder = tmp_path_factory.mktemp("models")
-    for path in [*shipped_dir.glob("*.pt"), VIEW_CHECKPOINT]:
+    for path in [*shipped_dir.glob("*.pt"), VIEW_CHECKPOINT, SHIELD_CHECKPOINT]:
         shutil.copyfile(path, folder / path.name)
     return folder
 
