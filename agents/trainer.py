@@ -132,9 +132,9 @@ class TrainConfig:
             raise ValueError(f"robot_counts must be a non-empty list of positive integers, got {counts!r}")
         if self.n_envs < len(counts):
             raise ValueError(f"n_envs ({self.n_envs}) must be at least the number of robot_counts ({len(counts)})")
-        for layout in self.layouts if isinstance(self.layouts, (tuple, list)) and self.layouts else [self.layout]:
+        if self.layouts is None:  # else every (layout, count) pair is checked with the layouts
             for n in counts:
-                get_layout(layout).check_robot_count(int(n))
+                get_layout(self.layout).check_robot_count(int(n))
 
     @classmethod
     def preset(cls, name: str, **overrides) -> "TrainConfig":
