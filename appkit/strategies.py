@@ -100,6 +100,8 @@ def view_model(n_robots: int, seed: int, shield: bool = False) -> Choice:
     from agents.checkpoint import CheckpointError
 
     path, label = view_path(shield), settings.VIEW_STRATEGY
+    if shield and not path.is_file():
+        path = view_path()  # the model trained on its own is collision-free behind the shield too, if weaker
     advice = "Pick another strategy, or train one in the Training tab."
     if not path.is_file():
         return Choice(None, n_robots, f"{label}: its model {path.name} is not in {settings.CHECKPOINT_DIR}. {advice}")

@@ -39,6 +39,17 @@ def shipped_dir(tmp_path_factory):
     return folder
 
 
+def copy_view_models(folder: Path) -> Path:
+    """Copy the shipped view models (trained on their own and through the shield) into `folder`."""
+    import shutil
+
+    from agents.policies import SHIELD_CHECKPOINT, VIEW_CHECKPOINT
+
+    for path in (VIEW_CHECKPOINT, SHIELD_CHECKPOINT):
+        shutil.copyfile(path, folder / path.name)
+    return folder
+
+
 @contextlib.contextmanager
 def serve_app(checkpoint_dir: Path, port: int, training_slots: int = 2, **launch_overrides):
     """The app served in this process (fast training runs, `training_slots` slots); yields its URL."""

@@ -6,7 +6,7 @@ from pathlib import Path
 import gradio as gr
 import numpy as np
 import pytest
-from conftest import FAST_RUNS
+from conftest import FAST_RUNS, copy_view_models
 from PIL import Image
 
 from agents.checkpoint import load_checkpoint
@@ -32,10 +32,8 @@ def models_dir(shipped_dir, tmp_path_factory):
     trained through the shield)."""
     import shutil
 
-    from agents.policies import SHIELD_CHECKPOINT, VIEW_CHECKPOINT
-
-    folder = tmp_path_factory.mktemp("models")
-    for path in [*shipped_dir.glob("*.pt"), VIEW_CHECKPOINT, SHIELD_CHECKPOINT]:
+    folder = copy_view_models(tmp_path_factory.mktemp("models"))
+    for path in shipped_dir.glob("*.pt"):
         shutil.copyfile(path, folder / path.name)
     return folder
 
@@ -588,3 +586,17 @@ def test_an_uploaded_view_model_plays_any_fleet_through_the_shield(tmp_path):
     row = outputs[-1][3].iloc[0]
     assert row["strategy"] == settings.UPLOADED_STRATEGY + " + shield" and row["robots"] == 14
     assert row["collisions"] == 0 and "Collision shield on" in outputs[0][2]
+
+
+def test_the_shield_plays_the_shield_trained_model_or_falls_back_to_the_plain_one(monkeypatch, tmp_path):
+    from agents.policies import SHIELD_CHECKPOINT, VIEW_CHECKPOINT
+    from agents.shield import ShieldedPolicy
+
+    monkeypatch.setattr(settings, "CHECKPOINT_DIR", copy_view_models(tmp_path))
+    shielded = strategies.resolve(settings.VIEW_STRATEGY, 6, 0, None, shield=True)
+    assert isinstance(shielded.policy, ShieldedPolicy)
+    trained_through = strategies.load_model(tmp_path / SHIELD_CHECKPOINT.name)[0]
+    assert shielded.policy.learned.model is trained_through
+    (tmp_path / SHIELD_CHECKPOINT.name).unlink()
+    fallback = strategies.resolve(settings.VIEW_STRATEGY, 6, 0, None, shield=True)
+    assert fallback.policy.learned.model is strategies.load_model(tmp_path / VIEW_CHECKPOINT.name)[0]

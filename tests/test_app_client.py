@@ -4,7 +4,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import client, read_records, serve_app, sim_args, train_args, wait_done
+from conftest import client, copy_view_models, read_records, serve_app, sim_args, train_args, wait_done
 from PIL import Image
 
 from appkit import settings
@@ -14,10 +14,8 @@ from appkit import settings
 def app_url(shipped_dir, free_port, tmp_path_factory):
     import shutil
 
-    from agents.policies import VIEW_CHECKPOINT
-
-    models = tmp_path_factory.mktemp("client-models")  # the test models and the shipped view model
-    for path in [*shipped_dir.glob("*.pt"), VIEW_CHECKPOINT]:
+    models = copy_view_models(tmp_path_factory.mktemp("client-models"))  # the test models and the view models
+    for path in shipped_dir.glob("*.pt"):
         shutil.copyfile(path, models / path.name)
     # two training slots whatever WAREHOUSE_MAX_TRAININGS says: two clients train at once below
     with serve_app(models, free_port, training_slots=2) as url:

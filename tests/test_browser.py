@@ -12,6 +12,7 @@ import shutil
 import time
 
 import pytest
+from conftest import copy_view_models
 
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
@@ -25,14 +26,12 @@ if not shutil.which(CHROMIUM):
 
 @pytest.fixture(scope="module")
 def app_url(tmp_path_factory, free_port):
-    from agents.policies import VIEW_CHECKPOINT
     from appkit import settings
     from appkit.ui import build_demo, launch_kwargs, warm_up_in_background
 
     old_dir, old_png = settings.CHECKPOINT_DIR, settings.COORDINATION_PNG
-    # only the view model: the app must cope without the 13-number models (and without the coordination figure)
-    settings.CHECKPOINT_DIR = tmp_path_factory.mktemp("only-view")
-    shutil.copyfile(VIEW_CHECKPOINT, settings.CHECKPOINT_DIR / VIEW_CHECKPOINT.name)
+    # only the view models: the app must cope without the 13-number models (and without the coordination figure)
+    settings.CHECKPOINT_DIR = copy_view_models(tmp_path_factory.mktemp("only-view"))
     settings.COORDINATION_PNG = settings.CHECKPOINT_DIR / "no-such-figure.png"
     demo = build_demo()
     _, url, _ = demo.launch(prevent_thread_lock=True, **launch_kwargs(server_port=free_port, quiet=True))
