@@ -98,10 +98,6 @@ class PIBTPolicy:
         key[blocked] = BLOCKED_KEY
         return key.argsort(axis=-1)
 
-    def candidates(self, engine: Engine) -> np.ndarray:
-        """(E, N, 5) cells each robot may take, best first: own cell and neighbours by BFS distance."""
-        return np.take_along_axis(engine.options(), self.preferences(engine), axis=-1)
-
 
 def plan_env(cells: list, candidates: list, order: list) -> list:
     """Next cell of every robot of one env by PIBT over robots in `order` (highest priority

@@ -37,10 +37,19 @@ class ShieldedPolicy:
     def __init__(self, learned, seed: int | None = 0):
         self.learned = learned
         self.planner = PIBTPolicy(seed)
-        # the world the learned policy needs (view, solver features) is the shielded one's too
-        for attr in ("solver_features", "view", "view_channels", "metadata"):
-            if hasattr(learned, attr):
-                setattr(self, attr, getattr(learned, attr))
+
+    # the world the learned policy needs (its observation) is the shielded policy's too
+    @property
+    def solver_features(self) -> bool:
+        return bool(getattr(self.learned, "solver_features", False))
+
+    @property
+    def view(self) -> int:
+        return int(getattr(self.learned, "view", 0))
+
+    @property
+    def view_channels(self):
+        return getattr(self.learned, "view_channels", None)
 
     def act(self, engine: Engine) -> np.ndarray:
         """(E, N) int64 moves: PIBT over the learned orderings; no two robots share a cell or swap."""

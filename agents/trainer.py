@@ -323,7 +323,7 @@ class Trainer:
         else:  # the learner is credited with its sampled move; the shield decides what happens
             order = preference_order(logits, generator=self.generator)
             actions = order[..., 0]
-            logp = torch.log_softmax(logits, dim=-1).gather(-1, actions.unsqueeze(-1)).squeeze(-1)
+            logp = log_prob_and_entropy(logits, actions)[0]
             moves = buf.shield.plan(engine, order.numpy())
         buf.actions[t], buf.logp[t], buf.values[t] = actions, logp, values
         result = engine.step(moves)

@@ -95,9 +95,7 @@ class DeliveryTask:
 
     def descent(self, cells: np.ndarray, goals: np.ndarray, map_base=0, envs=None) -> np.ndarray:
         """(E, N, 4) bool: whether up/down/left/right lowers the BFS distance to the goal."""
-        dist = self._distances
-        base = goals * self.layout.n_cells
-        return dist[base[..., None] + self._next_cells[cells]] < dist[base + cells][..., None]
+        return descent_of(self, self._next_cells[cells], cells, goals, map_base, envs)
 
     def goal_distance(self, query: np.ndarray, goals: np.ndarray, map_base=0, envs=None) -> np.ndarray:
         """(E, N, M) BFS steps from each robot's goal to its M `query` cells (large for shelves)."""
@@ -224,12 +222,8 @@ class CleaningTask:
     def descent(self, cells: np.ndarray, goals: np.ndarray, map_base=0, envs=None) -> np.ndarray:
         """(E, N, 4) bool: whether up/down/left/right lowers the BFS distance to the nearest dirty tile."""
         base = np.asarray(map_base)  # 0, or (E, 1) offsets of each env's map
-        dirty = self.dirty if envs is None else self.dirty[envs]
-        here_flat = base + cells
-        nxt = self.pool.move_target[here_flat[..., None] * N_ACTIONS + _MOVES] + base[..., None]
-        here = np.where(dirty[:, None, :], self.pool.tile_distance[here_flat], FAR).min(axis=2)
-        there = np.where(dirty[:, None, None, :], self.pool.tile_distance[nxt], FAR).min(axis=3)
-        return there < here[..., None]
+        nxt = self.pool.move_target[(base + cells)[..., None] * N_ACTIONS + _MOVES]  # cells of each env's own map
+        return descent_of(self, nxt, cells, goals, map_base, envs)
 
     def goal_distance(self, query: np.ndarray, goals: np.ndarray, map_base=0, envs=None) -> np.ndarray:
         """(E, N, M) BFS steps from each robot's M `query` cells to the nearest dirty tile (FAR for
@@ -238,6 +232,13 @@ class CleaningTask:
         dirty = self.dirty if envs is None else self.dirty[envs]
         dist = self.pool.tile_distance[(base[..., None] if base.ndim else base) + query]  # (E, N, M, T)
         return np.where(dirty[:, None, None, :], dist, FAR).min(axis=3)
+
+
+def descent_of(task, next_cells: np.ndarray, cells: np.ndarray, goals: np.ndarray, map_base=0, envs=None) -> np.ndarray:
+    """(E, N, 4) bool: which of the cells up/down/left/right lead to, `next_cells` (E, N, 4), are closer
+    to each robot's goal than its own cell, by the task's `goal_distance` (the solver features)."""
+    here = task.goal_distance(cells[..., None], goals, map_base, envs)
+    return task.goal_distance(next_cells, goals, map_base, envs) < here
 
 
 TASKS = {"delivery": (DeliveryTask, Rewards), "cleaning": (CleaningTask, CleaningRewards)}
