@@ -96,3 +96,26 @@ def test_pibt_plans_on_map_pools():
         engine.step(actions)
         assert not engine.last_collided.any() and not engine.last_bumped.any()
     assert engine.episode["cleaned"].min() > 20  # every env makes headway on its own map
+
+
+def test_shield_follows_the_learned_ordering_where_nothing_conflicts():
+    """A lone robot does what its ordering puts first (a shield that planned by PIBT's own
+    distances instead would pass every test above, and fail this one)."""
+
+    class Handed:  # hands the shield the ordering the test drew
+        def preferences(self, engine):
+            return self.now
+
+    engine = Engine(WorldConfig(n_robots=1, layout="wide", max_steps=50), n_envs=8, seed=4)
+    handed, draws = Handed(), RandomOrderings(1)
+    shield = ShieldedPolicy(handed, seed=0)
+    followed = 0
+    for _ in range(30):
+        handed.now = draws.preferences(engine)
+        first = handed.now[..., 0]
+        actions = shield.act(engine)
+        real = (engine.targets(first) != engine.cells) | (first == 0)  # a real move, or staying
+        np.testing.assert_array_equal(actions[real], first[real])
+        followed += int(real.sum())
+        engine.step(actions)
+    assert followed > 100
