@@ -32,6 +32,7 @@ def sweep(folder: Path, max_age_s: float, kept: set[str], now: float | None = No
     now = time.time() if now is None else now
     removed = 0
     for root, dirs, files in os.walk(folder, topdown=False):
+        emptied = False
         for name in files:
             path = Path(root) / name
             try:
@@ -39,11 +40,16 @@ def sweep(folder: Path, max_age_s: float, kept: set[str], now: float | None = No
                     continue
                 path.unlink()
                 removed += 1
+                emptied = True
             except OSError:  # gone already, or being replaced: the next sweep sees it
                 continue
         if Path(root) != Path(folder):
             try:
-                os.rmdir(root)  # only succeeds when empty
+                # A young empty folder is one Gradio has just made for a file it is about to write
+                # (removing it failed a streamed frame with FileNotFoundError): only folders this
+                # sweep emptied, or old ones, go.
+                if emptied or now - os.lstat(root).st_mtime > max_age_s:
+                    os.rmdir(root)  # only succeeds when empty
             except OSError:
                 pass
     return removed

@@ -259,3 +259,18 @@ def test_the_cache_sweep_removes_old_files_and_spares_the_pages_own(tmp_path):
     assert sweep(tmp_path, max_age_s=50, kept={str(page_picture.resolve())}) == 1
     assert not old_frame.exists() and not old_frame.parent.exists()  # its emptied folder goes too
     assert page_picture.exists() and young_frame.exists()
+
+
+def test_the_cache_sweep_spares_a_folder_gradio_has_just_made(tmp_path):
+    """Gradio makes a frame's folder, then writes the frame into it: a sweep in between must not
+    take the empty folder (that failed a streamed frame with FileNotFoundError); an old one goes."""
+    import os
+
+    from appkit.cache import sweep
+
+    fresh, stale = tmp_path / "fresh", tmp_path / "stale"
+    fresh.mkdir()
+    stale.mkdir()
+    os.utime(stale, (time.time() - 100, time.time() - 100))
+    assert sweep(tmp_path, max_age_s=50, kept=set()) == 0
+    assert fresh.is_dir() and not stale.exists()
