@@ -9,7 +9,9 @@ from __future__ import annotations
 import dataclasses
 import io
 import os
+import re
 import tempfile
+import zipfile
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -19,11 +21,23 @@ from torch import nn
 from warehouse.observe import observation_size
 from warehouse.view import view_observation_size
 
-from .networks import ARCHS, MAX_CENTRAL_ROBOTS, make_network
+from .networks import ARCHS, MAX_CENTRAL_ROBOTS, make_network, parameter_count
 
 FORMAT_VERSION = 2  # 2 added the local view ("view", "view_channels")
 _V1_DEFAULTS = {"view": 0, "view_channels": None}  # what a version-1 file (no view) means
 MAX_CHECKPOINT_BYTES = 64 * 1024 * 1024  # ~400 independent robots' networks; far above any shipped model
+# Bounds on what a file's metadata may ask for, checked before anything is built (a 1.5 KB file saying
+# 300,000 robots once held a server for a minute): one network per robot up to a fulfilment-centre fleet
+MAX_MODEL_ROBOTS = 1024
+MAX_HIDDEN = 1024
+MAX_TRAINING_STEPS = 2**62
+_SMALLEST_WEIGHT_BYTES = 2  # float16: a file holds at least this many bytes per parameter
+_WEIGHT_DTYPES = (torch.float16, torch.bfloat16, torch.float32, torch.float64)
+# the members torch.save writes (one folder; its name is the file's stem); nothing else is read
+_TORCH_MEMBER = re.compile(r"[^/]{1,255}/(data\.pkl|\.format_version|\.storage_alignment|byteorder|version|"
+                           r"\.data/serialization_id|data/[0-9]{1,9})")
+_ZIP_MAGIC = b"PK\x03\x04"
+_SHOWN_CHARS = 80  # a value from a file quoted in an error is cut here (a key list once made a 2.9 MB message)
 
 # key -> allowed types; bool is checked apart because bool is a subclass of int
 _METADATA_TYPES = {
@@ -72,19 +86,36 @@ def save_checkpoint(path, model: nn.Module, *, layout, solver_features: bool, tr
 
 
 def load_checkpoint(path, n_robots: int | None = None, obs_size: int | None = None) -> tuple[nn.Module, dict]:
-    """The model (in eval mode) and metadata stored at `path`; CheckpointError if anything does not fit."""
-    payload = _read_payload(Path(path))
+    """The model (in eval mode) and metadata stored at `path`; CheckpointError if anything does not fit.
+
+    The file is untrusted: its zip directory is read before torch sees it, its metadata is bounded and
+    checked against the file's size by arithmetic before any network is built, and whatever else a
+    hostile file makes torch raise comes out as a CheckpointError too."""
+    data = _read_bytes(Path(path))
+    try:
+        return _load(data, str(path), n_robots, obs_size)
+    except CheckpointError:
+        raise
+    except Exception as err:  # noqa: BLE001  (overflows, sparse tensors, C++ errors: a refusal, never a traceback)
+        raise CheckpointError(f"{path}: not a usable checkpoint ({type(err).__name__}: "
+                              f"{_short(_first_line(err))})") from None
+
+
+def _load(data: bytes, source: str, n_robots, obs_size) -> tuple[nn.Module, dict]:
+    if data.startswith(_ZIP_MAGIC):
+        _check_archive(data, source)
+    payload = _unpickle(data, source)
     if not isinstance(payload, dict) or set(payload) != {"metadata", "state_dict"}:
-        found = sorted(map(str, payload)) if isinstance(payload, dict) else type(payload).__name__
-        raise CheckpointError(f"{path}: expected a dict with 'metadata' and 'state_dict', found {found}")
+        found = _few(payload) if isinstance(payload, dict) else type(payload).__name__
+        raise CheckpointError(f"{source}: expected a dict with 'metadata' and 'state_dict', found {found}")
     metadata, state_dict = payload["metadata"], payload["state_dict"]
     try:
         _check_metadata(metadata)
+        _check_file_holds_the_weights(metadata, len(data))
     except CheckpointError as err:
-        raise CheckpointError(f"{path}: {err}") from None
-    check_fits_world(metadata, n_robots, obs_size, source=str(path))
-    model = _build_model(metadata, state_dict, str(path))
-    return model.eval(), metadata
+        raise CheckpointError(f"{source}: {err}") from None
+    check_fits_world(metadata, n_robots, obs_size, source=source)
+    return _build_model(metadata, state_dict, source).eval(), metadata
 
 
 def compact_checkpoint(source, target) -> dict:
@@ -169,7 +200,7 @@ def _fsync_dir(directory: Path) -> None:
         os.close(fd)
 
 
-def _read_payload(path: Path):
+def _read_bytes(path: Path) -> bytes:
     if not path.exists():
         raise CheckpointError(f"{path}: no such checkpoint file")
     if not path.is_file():
@@ -183,10 +214,52 @@ def _read_payload(path: Path):
         raise CheckpointError(f"{path}: file is over the {MAX_CHECKPOINT_BYTES}-byte checkpoint limit")
     if not data:
         raise CheckpointError(f"{path}: file is empty, not a torch checkpoint")
+    return data
+
+
+def _check_archive(data: bytes, source: str) -> None:
+    """Refuse a zip that torch.save did not write: compressed members (a 7 MB file once unpacked to
+    7 GB in torch.load), members torch never writes, or sizes that add up to more than the file."""
+    try:
+        with zipfile.ZipFile(io.BytesIO(data)) as archive:
+            members = archive.infolist()
+    except (zipfile.BadZipFile, zipfile.LargeZipFile, ValueError, EOFError) as err:
+        raise CheckpointError(f"{source}: not a readable torch checkpoint (truncated, corrupt, or not made by "
+                              f"save_checkpoint): {_short(_first_line(err))}") from None
+    for member in members:
+        name = _short(repr(member.filename))
+        if not _TORCH_MEMBER.fullmatch(member.filename):
+            raise CheckpointError(f"{source}: the archive holds {name}, which torch.save never writes")
+        if member.compress_type != zipfile.ZIP_STORED or member.file_size != member.compress_size:
+            raise CheckpointError(f"{source}: archive member {name} is compressed; torch.save stores members "
+                                  f"as they are, and a compressed one can unpack to far more than the file")
+    if len({m.filename.split("/", 1)[0] for m in members}) > 1:
+        raise CheckpointError(f"{source}: the archive holds more than one top folder; torch.save writes one")
+    if sum(m.file_size for m in members) > len(data):
+        raise CheckpointError(f"{source}: the archive's members add up to more bytes than the file holds")
+
+
+def _unpickle(data: bytes, source: str):
     try:
         return torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
     except Exception as err:  # bad bytes raise many types (RuntimeError, UnpicklingError, EOFError, KeyError...)
-        raise CheckpointError(f"{path}: {_describe_load_error(err)}") from None
+        raise CheckpointError(f"{source}: {_describe_load_error(err)}") from None
+
+
+def _first_line(err: BaseException) -> str:
+    return next((ln.strip() for ln in str(err).splitlines() if ln.strip()), "")
+
+
+def _short(text: str) -> str:
+    """`text` cut to a length fit for an error message (values quoted from a file can be megabytes)."""
+    return text if len(text) <= _SHOWN_CHARS else text[:_SHOWN_CHARS - 3] + "..."
+
+
+def _few(keys, shown: int = 8) -> str:
+    """The first few of `keys`, then how many more: a file's key list can be millions long."""
+    keys = sorted(map(str, keys))
+    head = ", ".join(_short(k) for k in keys[:shown])
+    return head + (f" and {len(keys) - shown} more" if len(keys) > shown else "") if keys else "none"
 
 
 def _describe_load_error(err: Exception) -> str:
@@ -221,15 +294,17 @@ def _check_metadata(metadata) -> None:
         raise CheckpointError(f"metadata is missing keys: {', '.join(missing)}")
     extra = sorted(set(metadata) - set(_METADATA_TYPES))
     if extra:
-        raise CheckpointError(f"metadata has unknown keys: {', '.join(map(str, extra))}")
+        raise CheckpointError(f"metadata has unknown keys: {_few(extra)}")
     for key, types in _METADATA_TYPES.items():
         value = metadata[key]
         if (isinstance(value, bool) and bool not in types) or not isinstance(value, types):
             names = " or ".join("None" if t is type(None) else t.__name__ for t in types)
-            raise CheckpointError(f"metadata {key!r} must be {names}, found {type(value).__name__} {value!r}")
+            raise CheckpointError(f"metadata {key!r} must be {names}, found {type(value).__name__} {_short(repr(value))}")
     arch = metadata["arch"]
     if arch not in ARCHS:
-        raise CheckpointError(f"unknown architecture {arch!r} in checkpoint; this code knows {', '.join(ARCHS)}")
+        raise CheckpointError(f"unknown architecture {_short(repr(arch))} in checkpoint; this code knows "
+                              f"{', '.join(ARCHS)}")
+    _check_bounds(metadata)
     n_robots = metadata["n_robots"]
     if arch != "shared" and (n_robots is None or n_robots < 1):
         raise CheckpointError(f"an {arch!r} checkpoint needs a positive n_robots, found {n_robots!r}")
@@ -237,11 +312,6 @@ def _check_metadata(metadata) -> None:
         raise CheckpointError(f"a 'central' checkpoint serves at most {MAX_CENTRAL_ROBOTS} robots, found {n_robots}")
     if arch == "shared" and n_robots is not None:
         raise CheckpointError(f"a 'shared' checkpoint serves any robot count: n_robots must be None, found {n_robots!r}")
-    for key in ("obs_size", "hidden"):
-        if metadata[key] < 1:
-            raise CheckpointError(f"metadata {key!r} must be positive, found {metadata[key]}")
-    if metadata["training_steps"] < 0:
-        raise CheckpointError(f"metadata 'training_steps' must be >= 0, found {metadata['training_steps']}")
     try:
         expected = (view_observation_size(metadata["view"], metadata["view_channels"], metadata["solver_features"])
                     if metadata["view"] else observation_size(metadata["solver_features"]))
@@ -251,6 +321,39 @@ def _check_metadata(metadata) -> None:
         view = f", view={metadata['view']}" if metadata["view"] else ""
         raise CheckpointError(f"metadata says obs_size {metadata['obs_size']} but solver_features="
                               f"{metadata['solver_features']}{view} means {expected}-number observations")
+
+
+_BOUNDS = {"n_robots": (1, MAX_MODEL_ROBOTS), "obs_size": (1, None), "hidden": (1, MAX_HIDDEN),
+           "view": (0, None), "training_steps": (0, MAX_TRAINING_STEPS)}  # view and obs_size: checked exactly later
+_LAYOUT_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+-]{0,63}")  # what layouts are called; no markup, no spaces
+_SAVED_AT = re.compile(r"[0-9T:.+-]{10,40}")
+
+
+def _check_bounds(metadata: dict) -> None:
+    """Every number within what a real model can be, every string of the form it has when we write it."""
+    for key, (low, high) in _BOUNDS.items():
+        value = metadata[key]
+        if value is None:
+            continue
+        if value < low or (high is not None and value > high):
+            limit = f"{low}..{high}" if high is not None else f">= {low}"
+            raise CheckpointError(f"metadata {key!r} must be {limit}, found {_short(str(value))}")
+    if not _LAYOUT_NAME.fullmatch(metadata["layout"]):
+        raise CheckpointError(f"metadata 'layout' must be a layout name (letters, digits, '-', '_', '.', '+'; "
+                              f"at most 64), found {_short(repr(metadata['layout']))}")
+    if not _SAVED_AT.fullmatch(metadata["saved_at"]):
+        raise CheckpointError(f"metadata 'saved_at' must be an ISO date, found {_short(repr(metadata['saved_at']))}")
+    channels = metadata["view_channels"]
+    if channels is not None and not all(isinstance(c, str) for c in channels):
+        raise CheckpointError("metadata 'view_channels' must be a list of channel names")
+
+
+def _check_file_holds_the_weights(metadata: dict, file_bytes: int) -> None:
+    """The network the metadata describes, counted by arithmetic, must fit in the file that claims it."""
+    count = parameter_count(metadata["arch"], metadata["n_robots"], metadata["obs_size"], metadata["hidden"])
+    if count * _SMALLEST_WEIGHT_BYTES > file_bytes:
+        raise CheckpointError(f"metadata describes a {metadata['arch']} network of {count:,} weights, which "
+                              f"cannot be in a file of {file_bytes:,} bytes")
 
 
 def _build_model(metadata: dict, state_dict, source: str) -> nn.Module:
@@ -263,21 +366,30 @@ def _build_model(metadata: dict, state_dict, source: str) -> nn.Module:
     missing, unexpected = sorted(set(expected) - set(state_dict)), sorted(set(state_dict) - set(expected), key=str)
     if missing or unexpected:
         raise CheckpointError(f"{source}: state_dict does not match a {metadata['arch']} network: "
-                              f"missing {missing or 'none'}, unexpected {unexpected or 'none'}")
-    for key, shape in expected.items():
-        tensor = state_dict[key]
-        if not isinstance(tensor, torch.Tensor) or not tensor.is_floating_point():
-            kind = f"{tensor.dtype} tensor" if isinstance(tensor, torch.Tensor) else type(tensor).__name__
-            raise CheckpointError(f"{source}: {key} must be a float tensor, found {kind}")
-        if tensor.shape != shape:
-            raise CheckpointError(f"{source}: tensor {key} has shape {tuple(tensor.shape)} in the checkpoint, "
-                                  f"the model for its metadata needs {tuple(shape)}")
-        if not bool(torch.isfinite(tensor).all()):
-            bad = int((~torch.isfinite(tensor)).sum())
-            raise CheckpointError(f"{source}: tensor {key} holds {bad} non-finite values (NaN or inf)")
+                              f"missing {_few(missing)}, unexpected {_few(unexpected)}")
+    weights = {key: _checked_tensor(state_dict[key], key, shape, source) for key, shape in expected.items()}
     model = make_network(*args)
-    model.load_state_dict(state_dict)
+    model.load_state_dict(weights)
     return model
+
+
+def _checked_tensor(tensor, key: str, shape, source: str) -> torch.Tensor:
+    """`tensor` as float32 after checking its kind, shape and values (finite as float32, which the model uses:
+    1e300 is finite in float64 and inf once loaded)."""
+    if not isinstance(tensor, torch.Tensor) or tensor.layout != torch.strided or tensor.dtype not in _WEIGHT_DTYPES:
+        kind = type(tensor).__name__
+        if isinstance(tensor, torch.Tensor):
+            kind = f"{tensor.dtype} tensor" + ("" if tensor.layout == torch.strided else f" ({tensor.layout})")
+        raise CheckpointError(f"{source}: {key} must be a float tensor (dense), found {kind}")
+    if tensor.shape != shape:
+        raise CheckpointError(f"{source}: tensor {key} has shape {tuple(tensor.shape)} in the checkpoint, "
+                              f"the model for its metadata needs {tuple(shape)}")
+    weights = tensor.to(torch.float32)
+    if not bool(torch.isfinite(weights).all()):
+        bad = int((~torch.isfinite(weights)).sum())
+        raise CheckpointError(f"{source}: tensor {key} holds {bad} non-finite values as float32 "
+                              f"(NaN, inf, or beyond +-3.4e38)")
+    return weights
 
 
 __all__ = ["FORMAT_VERSION", "MAX_CHECKPOINT_BYTES", "CheckpointError", "save_checkpoint", "load_checkpoint",

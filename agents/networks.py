@@ -218,6 +218,23 @@ _ARCHS_BY_ROBOT_COUNT = {"independent": IndependentActorCritic, "team-obs": Team
                          "central": CentralActorCritic}
 
 
+def _mlp_parameters(n_in: int, n_out: int, hidden: int) -> int:
+    return (n_in + 1) * hidden + (hidden + 1) * hidden + (hidden + 1) * n_out
+
+
+def parameter_count(arch: str, n_robots: int | None, obs_size: int, hidden: int = HIDDEN) -> int:
+    """How many numbers `make_network(arch, n_robots, obs_size, hidden)` holds, by arithmetic: a model
+    file's metadata can be checked against its size before anything is built (tests hold it to numel)."""
+    check_arch(arch, n_robots)
+    if arch == "shared":
+        return _mlp_parameters(obs_size, N_ACTIONS, hidden) + _mlp_parameters(obs_size, 1, hidden)
+    if arch == "central":
+        n_in = n_robots * obs_size
+        return _mlp_parameters(n_in, N_ACTIONS ** n_robots, hidden) + _mlp_parameters(n_in, 1, hidden)
+    n_in = obs_size + (4 * (n_robots - 1) if arch == "team-obs" else 0)  # as TeamObsActorCritic.input_size
+    return n_robots * (_mlp_parameters(n_in, N_ACTIONS, hidden) + _mlp_parameters(n_in, 1, hidden))
+
+
 def make_network(arch: str, n_robots: int, obs_size: int, hidden: int = HIDDEN) -> nn.Module:
     """The actor-critic stack of architecture `arch` (one of ARCHS)."""
     check_arch(arch, n_robots)

@@ -160,7 +160,7 @@ def test_pickle_that_runs_code_is_refused_and_not_run(tmp_path, writer):
 def test_payload_without_metadata_and_state_dict_is_refused(tmp_path):
     """A torch file of another shape (e.g. a bare state dict) names what it expected and found."""
     write_payload(tmp_path / "bare.pt", model_for().state_dict())
-    with pytest.raises(CheckpointError, match=r"expected a dict with 'metadata' and 'state_dict', found \['actor"):
+    with pytest.raises(CheckpointError, match=r"expected a dict with 'metadata' and 'state_dict', found actor.0.bias, "):
         load_checkpoint(tmp_path / "bare.pt")
 
 
@@ -210,7 +210,7 @@ def test_unknown_metadata_keys_are_named(tmp_path):
     ("n_robots", True, "'n_robots' must be int or None, found bool"),
     ("solver_features", 1, "'solver_features' must be bool, found int"),
     ("train_config", [1], "'train_config' must be dict or None, found list"),
-    ("hidden", 0, "'hidden' must be positive"),
+    ("hidden", 0, "'hidden' must be 1..1024"),
 ])
 def test_metadata_of_the_wrong_type_is_named(tmp_path, key, value, expected):
     """A value of the wrong type names the key, the wanted type and what was found."""
@@ -239,7 +239,7 @@ def test_missing_and_unexpected_state_dict_keys_are_named(tmp_path):
     """Keys a fresh network for the metadata would not have, or lacks, are listed."""
     def rename(p):
         p["state_dict"]["actor.9.weight"] = p["state_dict"].pop("actor.0.weight")
-    with pytest.raises(CheckpointError, match=r"missing \['actor.0.weight'\], unexpected \['actor.9.weight'\]"):
+    with pytest.raises(CheckpointError, match=r"missing actor.0.weight, unexpected actor.9.weight"):
         load_checkpoint(tampered(tmp_path, rename))
 
 
@@ -269,7 +269,7 @@ def test_non_finite_weights_are_refused(tmp_path, value):
 def test_non_float_tensor_is_refused(tmp_path):
     """Integer weights are not a trained network."""
     bad = tampered(tmp_path, lambda p: p["state_dict"].update({"actor.0.bias": torch.zeros(4, 1, 16, dtype=torch.int64)}))
-    with pytest.raises(CheckpointError, match="actor.0.bias must be a float tensor, found torch.int64"):
+    with pytest.raises(CheckpointError, match=r"actor.0.bias must be a float tensor \(dense\), found torch.int64"):
         load_checkpoint(bad)
 
 

@@ -6,7 +6,7 @@ import torch
 from torch import nn
 
 from agents.networks import (IndependentActorCritic, SharedActorCritic, StackedLinear, clip_grad_norm_per_robot,
-                             log_prob_and_entropy, make_network, sample_actions)
+                             log_prob_and_entropy, make_network, parameter_count, sample_actions)
 
 N_ROBOTS, OBS, HIDDEN = 3, 13, 16
 
@@ -231,3 +231,12 @@ def test_log_prob_and_entropy_match_torch_categorical():
     dist = torch.distributions.Categorical(logits=logits)
     torch.testing.assert_close(logp, dist.log_prob(actions))
     torch.testing.assert_close(entropy, dist.entropy())
+
+
+@pytest.mark.parametrize("arch,n_robots,obs_size,hidden", [
+    ("independent", 1, 13, 8), ("independent", 3, 17, 32), ("team-obs", 4, 13, 16), ("team-obs", 1, 9, 4),
+    ("central", 2, 13, 8), ("central", 3, 5, 12), ("shared", None, 13, 64), ("shared", None, 250, 7)])
+def test_parameter_count_by_arithmetic_equals_the_built_network(arch, n_robots, obs_size, hidden):
+    # a model file's metadata is checked against this before anything is built: it must be exact
+    model = make_network(arch, n_robots, obs_size, hidden)
+    assert parameter_count(arch, n_robots, obs_size, hidden) == sum(p.numel() for p in model.parameters())
