@@ -271,6 +271,31 @@ def test_without_auto_reset_an_ended_env_keeps_its_final_state():
     assert (engine.t == 3).all() and engine.pop_finished()["length"].size == 0
     assert (engine.reset()[:, :, 0:2] != result.obs[:, :, 0:2]).any()
 
+def test_without_auto_reset_a_step_after_the_end_is_refused_until_reset():
+    engine = Engine(WorldConfig(n_robots=2, max_steps=3), n_envs=2, seed=0, auto_reset=False)
+    for _ in range(3):
+        result = engine.step(np.ones((2, 2), dtype=int))
+    cells, t, episode = engine.cells.copy(), engine.t.copy(), engine.episode
+    result.truncated[:] = False  # the caller's copy of the flags: the engine keeps its own
+    with pytest.raises(RuntimeError, match=r"episode of 2 envs \(first: env 0\) has ended .*call reset\(\)"):
+        engine.step(np.ones((2, 2), dtype=int))
+    assert np.array_equal(engine.cells, cells) and np.array_equal(engine.t, t)  # still the final state
+    assert all(np.array_equal(engine.episode[k], v) for k, v in episode.items())
+    engine.reset()
+    assert not engine.step(np.ones((2, 2), dtype=int)).truncated.any() and (engine.t == 1).all()
+
+
+def test_without_auto_reset_one_ended_env_of_several_stops_the_batch():
+    # cleaning episodes end at different times: once any env has ended, step() is refused
+    engine = Engine(WorldConfig(n_robots=1, layout="paper12", task="cleaning", max_steps=None), n_envs=2, seed=7,
+                    auto_reset=False)
+    engine.task.lives[1] = 1  # env 1 runs out of lives at its first step
+    result = engine.step(np.zeros((2, 1), dtype=int))
+    assert result.truncated.tolist() == [False, True]
+    with pytest.raises(RuntimeError, match="episode of env 1 has ended"):
+        engine.step(np.zeros((2, 1), dtype=int))
+
+
 
 @pytest.mark.parametrize("make, message", [
     (lambda: Engine(WorldConfig(), n_envs=10**6), r"n_envs must be at most 116,508 on a 12x12 map"),

@@ -114,7 +114,9 @@ class Engine:
     """E independent warehouses with N robots each, stepped in lockstep.
 
     With `auto_reset` (the default) an env whose episode ends is recorded (see `pop_finished`)
-    and restarted at once; without it the env stays in its final state until `reset()`.
+    and restarted at once; without it the env stays in its final state until `reset()`, and a
+    `step()` before that raises RuntimeError (with several envs: once any one of them has ended,
+    as they step in lockstep; batches whose episodes end at different times want auto_reset).
     """
 
     def __init__(self, config: WorldConfig | None = None, n_envs: int = 1, seed: int | None = 0,
@@ -152,6 +154,7 @@ class Engine:
         self.last_delivered = np.zeros(shape, dtype=bool)
         self.last_cleaned = np.zeros(shape, dtype=bool)
         self._finished: list[dict[str, np.ndarray]] = []
+        self._ended: np.ndarray | None = None  # without auto_reset: the envs whose episode ended
         self.reset()
 
     @property
@@ -235,6 +238,7 @@ class Engine:
         if seed is not None:
             self.rng = np.random.default_rng(_checked_seed(seed))
         self._finished.clear()
+        self._ended = None
         self._reset_envs(np.ones(self.n_envs, dtype=bool))
         return self.observe()
 
@@ -268,7 +272,13 @@ class Engine:
                              base, solver)
 
     def step(self, actions) -> StepResult:
-        """Advance every env one step with (E, N) int actions in 0..4."""
+        """Advance every env one step with (E, N) int actions in 0..4.
+        Without auto_reset, RuntimeError once an episode has ended (until `reset()`)."""
+        if self._ended is not None:
+            ended = np.flatnonzero(self._ended).tolist()
+            which = f"env {ended[0]}" if len(ended) == 1 else f"{len(ended)} envs (first: env {ended[0]})"
+            raise RuntimeError(f"step: the episode of {which} has ended and this engine runs without auto_reset: "
+                               "call reset() before step()")
         actions = self._check_actions(actions)
         # (map, cell, action) as one index into the move tables
         move = (self.cells + self._map_base if self.maps.random else self.cells) * N_ACTIONS + actions
@@ -291,10 +301,13 @@ class Engine:
             done = truncated | terminated
         obs = self.observe()
         final_obs = obs
-        if self.auto_reset and np.count_nonzero(done):
-            final_obs = obs.copy()
-            self._finish(done)
-            obs[done] = self.observe(done)
+        if np.count_nonzero(done):
+            if self.auto_reset:
+                final_obs = obs.copy()
+                self._finish(done)
+                obs[done] = self.observe(done)
+            else:
+                self._ended = done.copy()  # not the caller's array: it may be result.truncated
         return StepResult(obs, rewards, terminated, truncated, final_obs)
 
     def _check_actions(self, actions) -> np.ndarray:
