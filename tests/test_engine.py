@@ -295,6 +295,19 @@ def test_without_auto_reset_one_ended_env_of_several_stops_the_batch():
     with pytest.raises(RuntimeError, match="episode of env 1 has ended"):
         engine.step(np.zeros((2, 1), dtype=int))
 
+def test_huge_uint64_actions_are_refused_showing_their_real_value():
+    engine = Engine(WorldConfig(n_robots=2), n_envs=1)
+    with pytest.raises(ValueError, match=r"0\.\.4, got 18446744073709551615 \(env 0, robot 1"):
+        engine.step(np.array([[0, 2**64 - 1]], dtype=np.uint64))
+    with pytest.raises(ValueError, match=r"got 9223372036854775808 \(env 0, robot 0"):
+        engine.step(np.array([[2**63, 0]], dtype=np.uint64))  # -2**63 as int64
+    assert engine.t[0] == 0
+    twin = Engine(WorldConfig(n_robots=2), n_envs=1)
+    engine.step(np.array([[1, 4]], dtype=np.uint64))  # in range: played as int64 actions are
+    twin.step(np.array([[1, 4]]))
+    assert np.array_equal(engine.cells, twin.cells)
+
+
 
 
 @pytest.mark.parametrize("make, message", [

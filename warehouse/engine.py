@@ -314,14 +314,19 @@ class Engine:
         a = actions if type(actions) is np.ndarray else np.asarray(actions)
         if a.shape != self._shape:
             raise ValueError(f"actions: expected shape {self._shape}, got {a.shape}")
+        given = a
         if a.dtype != np.int64:
             if a.dtype.kind not in "iu":
                 raise ValueError(f"actions: expected integers 0..{N_ACTIONS - 1}, got dtype {a.dtype}")
-            a = a.astype(np.int64)
+            if a.dtype != np.uint64:  # uint64 is range-checked as it is: as int64, a huge one turns negative
+                a = a.astype(np.int64)
         # as unsigned, negative actions become huge: one comparison checks both ends
-        if np.count_nonzero(a.view(np.uint64) >= _N_ACTIONS_U64):
-            raise ValueError(f"actions: values must be in 0..{N_ACTIONS - 1}, got {a.min()}..{a.max()}")
-        return a
+        bad = a.view(np.uint64) >= _N_ACTIONS_U64
+        if np.count_nonzero(bad):
+            env, robot = np.argwhere(bad)[0].tolist()
+            raise ValueError(f"actions: values must be in 0..{N_ACTIONS - 1}, got {given[env, robot]} "
+                             f"(env {env}, robot {robot}; all in {given.min()}..{given.max()})")
+        return a if a.dtype == np.int64 else a.astype(np.int64)
 
     def _count(self, events, rewards: np.ndarray) -> None:
         # per-robot running sums (in-place adds are cheaper than per-step row sums); an add of
