@@ -271,6 +271,7 @@ def test_without_auto_reset_an_ended_env_keeps_its_final_state():
     assert (engine.t == 3).all() and engine.pop_finished()["length"].size == 0
     assert (engine.reset()[:, :, 0:2] != result.obs[:, :, 0:2]).any()
 
+
 def test_without_auto_reset_a_step_after_the_end_is_refused_until_reset():
     engine = Engine(WorldConfig(n_robots=2, max_steps=3), n_envs=2, seed=0, auto_reset=False)
     for _ in range(3):
@@ -295,6 +296,7 @@ def test_without_auto_reset_one_ended_env_of_several_stops_the_batch():
     with pytest.raises(RuntimeError, match="episode of env 1 has ended"):
         engine.step(np.zeros((2, 1), dtype=int))
 
+
 def test_huge_uint64_actions_are_refused_showing_their_real_value():
     engine = Engine(WorldConfig(n_robots=2), n_envs=1)
     with pytest.raises(ValueError, match=r"0\.\.4, got 18446744073709551615 \(env 0, robot 1"):
@@ -308,8 +310,6 @@ def test_huge_uint64_actions_are_refused_showing_their_real_value():
     assert np.array_equal(engine.cells, twin.cells)
 
 
-
-
 @pytest.mark.parametrize("make, message", [
     (lambda: Engine(WorldConfig(), n_envs=10**6), r"n_envs must be at most 116,508 on a 12x12 map"),
     (lambda: Engine(WorldConfig(), n_envs=2.5), "n_envs must be a positive integer"),
@@ -320,10 +320,44 @@ def test_huge_uint64_actions_are_refused_showing_their_real_value():
     (lambda: Engine(WorldConfig(n_robots=True)), "n_robots must be a positive integer"),
     (lambda: Engine(WorldConfig(max_steps=None)), "max_steps must be a positive integer for the delivery task"),
     (lambda: Engine(WorldConfig(layout=None)), "layout must be a preset name or a Layout"),
+    # integers too big for an int64 (or to print: Python refuses an int of over 4,300 digits), huge
+    # floats, NaN and strings, in every integer field: one check, a short message naming the field
+    (lambda: Engine(WorldConfig(n_robots=10**400)), r"n_robots must be at most 80, the free cells of layout "
+                                                    r"'classic' \(more robots do not fit\), got an integer of 401 digits"),
+    (lambda: Engine(WorldConfig(n_robots=10**5000)), "n_robots must be at most 80.*an integer of 5,001 digits$"),
+    (lambda: Engine(WorldConfig(n_robots=-10**5000)), "n_robots must be a positive integer, got a negative integer"),
+    (lambda: Engine(WorldConfig(n_robots=np.uint64(2**64 - 1))), "n_robots must be at most 80.*18,446,744"),
+    (lambda: Engine(WorldConfig(n_robots=1e300)), "n_robots must be a positive integer, got 1e\\+300"),
+    (lambda: Engine(WorldConfig(n_robots=float("nan"))), "n_robots must be a positive integer, got nan"),
+    (lambda: Engine(WorldConfig(n_robots="4")), "n_robots must be a positive integer, got '4'"),
+    (lambda: Engine(WorldConfig(n_robots="9" * 10**5)), r"got '99999.*\.\.\. \(100,002 characters\)$"),
+    (lambda: Engine(WorldConfig(max_steps=10**400)), "max_steps must be at most 1,000,000,000, got an integer of 401"),
+    (lambda: Engine(WorldConfig(max_steps=np.uint64(2**64 - 1))), "max_steps must be at most 1,000,000,000"),
+    (lambda: Engine(WorldConfig(max_steps=float("inf"))), "max_steps must be a positive integer, got inf"),
+    (lambda: Engine(WorldConfig(max_steps="100")), "max_steps must be a positive integer, got '100'"),
+    (lambda: Engine(WorldConfig(), n_envs=np.int64(2**62)), "n_envs must be at most 116,508 on a 12x12 map"),
+    (lambda: Engine(WorldConfig(), n_envs=10**5000), "n_envs must be at most 116,508.*an integer of 5,001 digits"),
+    (lambda: Engine(WorldConfig(), n_envs=float("nan")), "n_envs must be a positive integer, got nan"),
+    (lambda: Engine(WorldConfig(view=10**5000)), r"view must be 0 \(no view\) or an odd window size in 3..15, got an"),
+    (lambda: Engine(WorldConfig(view=5.0)), r"view must be 0 \(no view\) or an odd window size in 3..15, got 5.0"),
+    (lambda: Engine(WorldConfig(task="cleaning", layout="paper12", map_pool=10**5000)),
+     "map_pool must be an integer in 0..100000, got an integer of 5,001 digits"),
+    (lambda: Engine(WorldConfig(map_pool=float("nan"))), "map_pool must be an integer in 0..100000, got nan"),
+    (lambda: Engine(WorldConfig(), seed=-10**5000), "seed must be None or a non-negative integer, got a negative"),
+    (lambda: Engine(WorldConfig(task=["delivery"])), r"unknown task \['delivery'\]"),
 ])
 def test_bad_engine_arguments_name_the_field(make, message):
-    with pytest.raises(ValueError, match=message):
+    with pytest.raises(ValueError, match=message) as refused:
         make()
+    assert len(str(refused.value)) < 250  # a value is quoted short, whatever its size
+
+
+def test_a_max_steps_past_int64_does_not_wrap_into_an_episode_of_one_step():
+    # np.uint64(2**64 - 1) became -1 as the engine's int64 limit: every step a truncation
+    with pytest.raises(ValueError, match="max_steps"):
+        Engine(WorldConfig(max_steps=np.uint64(2**64 - 1)))
+    engine = Engine(WorldConfig(max_steps=np.uint64(10**9)))
+    assert not engine.step(np.zeros((1, 4), dtype=int)).truncated.any()
 
 
 def test_a_refused_reset_seed_leaves_the_world_as_it_was():

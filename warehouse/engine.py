@@ -1,6 +1,7 @@
 """The batched world: E warehouses x N robots stepped together as numpy arrays."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -11,11 +12,14 @@ from .maps import MapPool
 from .observe import Observer
 from .paths import N_ACTIONS
 from .tasks import TASKS, CleaningRewards, Rewards, make_task
-from .view import ViewObserver, check_view
+from .view import MAX_VIEW, ViewObserver, check_view
 
 _N_ACTIONS_U64 = np.uint64(N_ACTIONS)
 _ACTIONS = np.arange(N_ACTIONS)
 MAX_ENV_CELLS = 2**24  # envs x cells of one engine: ~440 MB of resolver scratch at most
+MAX_EPISODE_STEPS = 10**9  # the longest time limit (None, for cleaning, is no limit at all)
+MAX_MAP_POOL = 100_000  # as warehouse.maps checks it (which also bounds a pool's memory)
+SHOWN_CHARS = 60  # a bad value is quoted in an error up to this length
 STAT_NAMES = ("deliveries", "cleaned", "collisions", "bumps", "team_reward", "length")
 
 
@@ -362,28 +366,66 @@ class Engine:
         return out
 
 
+def shown(value) -> str:
+    """`value` for an error message, kept short: repr cut at SHOWN_CHARS, an integer with thousands
+    separators, a huge one by its length (Python refuses to print an int of over 4,300 digits)."""
+    if isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_)):
+        number = int(value)
+        if abs(number) < 10**30:
+            return f"{number:,}"
+        digits = int(math.log10(abs(number)))  # a float estimate, put right below
+        digits += (abs(number) >= 10**(digits + 1)) - (abs(number) < 10**digits) + 1
+        return f"{'a negative' if number < 0 else 'an'} integer of {digits:,} digits"
+    text = repr(value)
+    return text if len(text) <= SHOWN_CHARS else f"{text[:SHOWN_CHARS]}... ({len(text):,} characters)"
+
+
+def check_int(name: str, value, low: int = 1, high: int | None = None, *, expected: str | None = None,
+              why: str = "") -> int:
+    """`value` as a Python int in low..high, or a ValueError naming `name`, what it must be and the value
+    (shown short). Bools, floats (even whole, huge or NaN ones), strings and the like are refused; numpy
+    integers of any width are compared as Python ints, so none wraps around. `expected` replaces every
+    message's "must be ..." (default: "a positive integer" / "a non-negative integer" / "an integer >= low",
+    and "at most HIGH" + `why` above the top)."""
+    if expected is None:
+        expected = {1: "a positive integer", 0: "a non-negative integer"}.get(low, f"an integer >= {low}")
+        above = f"at most {high:,}{why}" if high is not None else expected
+    else:
+        above = expected
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+        raise ValueError(f"{name} must be {expected}, got {shown(value)}")
+    number = int(value)
+    if number < low:
+        raise ValueError(f"{name} must be {expected}, got {shown(value)}")
+    if high is not None and number > high:
+        raise ValueError(f"{name} must be {above}, got {shown(value)}")
+    return number
+
+
 def _checked_seed(seed):
     """`seed` if it is None or a non-negative integer; else a ValueError naming it."""
-    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
-        raise ValueError(f"seed must be None or a non-negative integer, got {seed!r}")
+    if seed is not None:
+        check_int("seed", seed, 0, expected="None or a non-negative integer")
     return seed
 
 
 def _check_config(config: WorldConfig, n_envs, layout: Layout) -> None:
-    if config.task not in TASKS:
-        raise ValueError(f"unknown task {config.task!r}; choose one of {', '.join(TASKS)}")
+    """Every field of `config` (and n_envs), each integer through check_int: a ValueError naming the
+    first bad one."""
+    if not isinstance(config.task, str) or config.task not in TASKS:
+        raise ValueError(f"unknown task {shown(config.task)}; choose one of {', '.join(TASKS)}")
     if config.max_steps is None and config.task == "delivery":
         raise ValueError("max_steps must be a positive integer for the delivery task (its episodes never end otherwise)")
-    counts = [("n_envs", n_envs), ("n_robots", config.n_robots)]
+    n_envs = check_int("n_envs", n_envs, 1, MAX_ENV_CELLS // layout.n_cells,  # ~26 resolver bytes per env x cell
+                       why=f" on a {layout.height}x{layout.width} map (memory)")
+    free = len(layout.free_cells)
+    check_int("n_robots", config.n_robots, 1, free,
+              why=f", the free cells of layout {layout.name!r} (more robots do not fit)")
     if config.max_steps is not None:
-        counts.append(("max_steps", config.max_steps))
-    for name, value in counts:
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-            raise ValueError(f"{name} must be a positive integer, got {value!r}")
-    if n_envs * layout.n_cells > MAX_ENV_CELLS:  # the move resolver keeps ~26 bytes per env x cell
-        raise ValueError(f"n_envs must be at most {MAX_ENV_CELLS // layout.n_cells:,} on a {layout.height}x{layout.width} "
-                         f"map (memory), got {n_envs:,}")
+        check_int("max_steps", config.max_steps, 1, MAX_EPISODE_STEPS)
+    check_int("map_pool", config.map_pool, 0, MAX_MAP_POOL, expected=f"an integer in 0..{MAX_MAP_POOL}")
     if not isinstance(config.solver_features, (bool, np.bool_)):
-        raise ValueError(f"solver_features must be True or False, got {config.solver_features!r}")
+        raise ValueError(f"solver_features must be True or False, got {shown(config.solver_features)}")
+    check_int("view", config.view, 0, MAX_VIEW, expected=f"0 (no view) or an odd window size in 3..{MAX_VIEW}")
     check_view(config.view, config.view_channels)
     layout.check_robot_count(int(config.n_robots))
