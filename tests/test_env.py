@@ -216,16 +216,61 @@ def test_bad_render_mode_raises():
 
 
 # ----- bad input -----
-@pytest.mark.parametrize("bad", [5, -1, 1.5, "1", None, np.array([1, 2])])
+@pytest.mark.parametrize("bad", [5, -1, 1.5, "1", None, np.array([1, 2]), [1], [], (2,), {"up": 1},
+                                 True, False, np.True_, np.array(True), 2**64 - 1, 2**70, np.uint64(2**64 - 1),
+                                 np.array(7), np.float64(1.0)])
 def test_invalid_action_names_the_agent(bad):
     env = parallel_env()
     env.reset(seed=0)
     before = env.engine.positions.copy()
     actions = {"robot_0": 0, "robot_1": 1, "robot_2": bad, "robot_3": 0}
-    with pytest.raises(ValueError, match="robot_2"):
+    with pytest.raises(ValueError, match=r"invalid action .* for robot_2: an action must be an integer 0\.\.4"):
         env.step(actions)
     np.testing.assert_array_equal(env.engine.positions, before)  # nothing moved
     assert env.engine.t[0] == 0
+
+
+@pytest.mark.parametrize("bad", [True, np.True_])
+def test_a_bool_is_not_taken_as_an_action(bad):
+    # bool is an int subclass: True was played as 1 ("up")
+    env = parallel_env()
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"invalid action (np\.)?True_? for robot_1: .* 0\.\.4 .*not a bool"):
+        env.step({"robot_0": 0, "robot_1": bad, "robot_2": 0, "robot_3": 0})
+    assert env.engine.t[0] == 0
+
+
+def test_a_huge_action_is_shown_as_it_is():
+    env = parallel_env()
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="invalid action 18,446,744,073,709,551,615 for robot_3"):
+        env.step({**dict.fromkeys(AGENTS, 0), "robot_3": np.uint64(2**64 - 1)})
+
+
+@pytest.mark.parametrize("bad", [[0, 0, 0, 0], (0, 0, 0, 0), np.zeros(4, dtype=int), None, 3, "robot_0"])
+def test_actions_that_are_not_a_dict_get_a_clear_error(bad):
+    # a list of actions gave TypeError 'list indices must be integers or slices, not str'
+    env = parallel_env()
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"actions must be a dict of one action per agent \('robot_0': 0, \.\.\.\), "
+                                         r"where an action must be an integer 0\.\.4"):
+        env.step(bad)
+    assert env.engine.t[0] == 0
+
+
+def test_integer_actions_of_other_widths_and_int_subclasses_are_accepted():
+    import enum
+
+    class Move(enum.IntEnum):
+        UP = 1
+
+    env = parallel_env()
+    env.reset(seed=0)
+    twin = parallel_env()
+    twin.reset(seed=0)
+    env.step({"robot_0": np.uint8(1), "robot_1": np.int16(2), "robot_2": Move.UP, "robot_3": np.array(4, np.int32)})
+    twin.step({"robot_0": 1, "robot_1": 2, "robot_2": 1, "robot_3": 4})
+    np.testing.assert_array_equal(env.engine.positions, twin.engine.positions)
 
 
 def test_numpy_integer_actions_are_accepted():
@@ -253,3 +298,17 @@ def test_step_before_reset_raises():
 def test_bad_max_steps_raises():
     with pytest.raises(ValueError, match="max_steps"):
         parallel_env(max_steps=0)
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    (dict(max_steps=10**400), "max_steps must be at most 1,000,000,000, got an integer of 401 digits"),
+    (dict(max_steps="100"), "max_steps must be a positive integer, got '100'"),
+    (dict(max_steps=float("nan")), "max_steps must be a positive integer, got nan"),
+    (dict(n_robots=10**400), "n_robots must be at most 80, the free cells of layout 'classic'"),
+    (dict(n_robots=True), "n_robots must be a positive integer, got True"),
+    (dict(view=10**5000), r"view must be 0 \(no view\) or an odd window size in 3\.\.15, got an integer of 5,001"),
+])
+def test_bad_world_arguments_name_the_field(kwargs, message):
+    # the env leaves every world field to the engine's one check (max_steps=10**400 was an OverflowError)
+    with pytest.raises(ValueError, match=message):
+        parallel_env(**kwargs)

@@ -2,26 +2,32 @@
 from __future__ import annotations
 
 import functools
+from collections.abc import Mapping
 
 import gymnasium
 import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from .engine import Engine, WorldConfig
+from .engine import Engine, WorldConfig, shown
 from .paths import N_ACTIONS
 
 RENDER_MODES = ("rgb_array", "ansi")
 # Map characters for robots 0..35; more robots than that share '@'.
 ROBOT_CHARS = "0123456789abcdefghijklmnopqrstuvwxyz"
+# Action types sent straight to the engine (which checks the range); any other is checked per agent first.
+_PLAIN_ACTION_TYPES = frozenset({int, np.int64})
+ACTION_RULE = f"an action must be an integer 0..{N_ACTIONS - 1} (0 stay, 1 up, 2 down, 3 left, 4 right)"
 
 
 class WarehouseParallelEnv(ParallelEnv):
     """N robots in one warehouse; agents "robot_0".."robot_{N-1}" act simultaneously.
 
     Actions: Discrete(5), 0 stay, 1 up, 2 down, 3 left, 4 right. Every agent must get an action
-    each step: a missing or unknown agent, or an action outside the space, raises ValueError
-    (silently defaulting to "stay" would hide a misspelt agent name in a trainer).
+    each step, in a dict by agent name: a missing or unknown agent, or an action that is not an
+    integer in 0..4 (a Python or numpy integer, or a 0-d integer array; a bool is refused, though
+    Python counts it as an int), raises ValueError naming the agent (silently defaulting to "stay"
+    would hide a misspelt agent name in a trainer), and so do actions that are not a dict.
     Delivery episodes end by truncation after `max_steps` steps (a time limit, never a
     termination); cleaning episodes terminate when every tile is clean and are truncated when
     the team's lives run out (or at `max_steps`, unless it is None); then `agents` is empty and
@@ -41,15 +47,12 @@ class WarehouseParallelEnv(ParallelEnv):
                  solver_features=False, render_mode=None, seed=None, map_pool=0, view=0, view_channels=None):
         if render_mode is not None and render_mode not in RENDER_MODES:
             raise ValueError(f"unknown render_mode {render_mode!r}; choose one of {list(RENDER_MODES)} or None")
-        if max_steps is not None and (isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer))
-                                      or max_steps < 1):
-            raise ValueError(f"max_steps must be a positive integer (or None for cleaning), got {max_steps!r}")
         self.render_mode = render_mode
-        self.max_steps = None if max_steps is None else int(max_steps)
-        config = WorldConfig(n_robots=n_robots, layout=layout, max_steps=self.max_steps,
+        config = WorldConfig(n_robots=n_robots, layout=layout, max_steps=max_steps,
                              task=task, solver_features=solver_features, map_pool=map_pool, view=view,
                              view_channels=view_channels)
-        self.engine = Engine(config, n_envs=1, seed=seed, auto_reset=False)
+        self.engine = Engine(config, n_envs=1, seed=seed, auto_reset=False)  # checks every field
+        self.max_steps = None if max_steps is None else int(max_steps)
         self._cleaning = task == "cleaning"
         self.possible_agents = [f"robot_{i}" for i in range(self.engine.n_robots)]
         self.agents = []
@@ -87,9 +90,11 @@ class WarehouseParallelEnv(ParallelEnv):
             raise RuntimeError("the episode is over (or never started): call reset() before step()")
         agents = self.possible_agents
         values = self._action_values(actions)
+        if not _PLAIN_ACTION_TYPES.issuperset(map(type, values)):  # e.g. a bool, a list: checked one by one
+            values = self._checked_values(values)
         try:
             result = self.engine.step(np.array([values]))
-        except ValueError as error:  # the engine checks dtype and range; name the culprit here
+        except (ValueError, OverflowError) as error:  # the engine checks the range; name the culprit here
             raise self._action_error(values, error) from error
         self._obs = result.obs
         terminated = bool(result.terminated[0])
@@ -110,6 +115,9 @@ class WarehouseParallelEnv(ParallelEnv):
         )
 
     def _action_values(self, actions) -> list:
+        if type(actions) is not dict and not isinstance(actions, Mapping):
+            raise ValueError(f"step: actions must be a dict of one action per agent ({self.possible_agents[0]!r}: 0, ...), "
+                             f"where {ACTION_RULE}; got {type(actions).__name__} {shown(actions)}")
         try:
             values = [actions[agent] for agent in self.possible_agents]
         except KeyError:
@@ -120,10 +128,19 @@ class WarehouseParallelEnv(ParallelEnv):
             raise ValueError(f"step: actions for unknown agents {unknown}; agents are {self.possible_agents}")
         return values
 
-    def _action_error(self, values: list, error: ValueError) -> ValueError:
+    def _checked_values(self, values: list) -> list[int]:
+        """`values` as Python ints, or the ValueError of the first agent whose action is not one."""
         for agent, value in zip(self.possible_agents, values):
-            if not self.action_space(agent).contains(value):
-                return ValueError(f"step: invalid action {value!r} for {agent}; expected an int in 0..{N_ACTIONS - 1}")
+            problem = _action_problem(value)
+            if problem is not None:
+                raise ValueError(f"step: invalid action {shown(value)} for {agent}: {problem}")
+        return [int(value) for value in values]
+
+    def _action_error(self, values: list, error: Exception) -> ValueError:
+        for agent, value in zip(self.possible_agents, values):
+            problem = _action_problem(value)
+            if problem is not None:
+                return ValueError(f"step: invalid action {shown(value)} for {agent}: {problem}")
         return ValueError(f"step: invalid actions: {error}")
 
     def _end_episode(self, infos) -> None:
@@ -169,6 +186,17 @@ class WarehouseParallelEnv(ParallelEnv):
 
     def close(self) -> None:
         """Nothing to release: the world is plain numpy arrays."""
+
+
+def _action_problem(value) -> str | None:
+    """Why `value` is not an action, or None if it is one."""
+    if isinstance(value, (bool, np.bool_)):
+        return f"{ACTION_RULE}, not a bool"
+    if isinstance(value, np.ndarray) and value.shape == () and value.dtype.kind in "iu":
+        value = value.item()  # a 0-d integer array, as gymnasium's Discrete takes one
+    if not isinstance(value, (int, np.integer)) or not 0 <= value < N_ACTIONS:
+        return ACTION_RULE
+    return None
 
 
 def parallel_env(n_robots=4, layout="classic", max_steps=100, task="delivery",
