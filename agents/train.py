@@ -3,15 +3,19 @@ write a checkpoint and a metrics CSV."""
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import json
 import os
+import signal
 import sys
+import tempfile
+import threading
 from pathlib import Path
 
-from .checkpoint import CheckpointError
-from .evaluate import float_in
-from .networks import ARCHS
+from .checkpoint import MAX_CHECKPOINT_BYTES, CheckpointError
+from .evaluate import SEED_RANGE, float_in, int_in
+from .networks import ARCHS, parameter_count
 from .trainer import PRESETS, TrainConfig, Trainer, TrainingDiverged
 
 CSV_FIELDS = ("update", "timesteps", "wall_time", "agent_steps_per_s", "episodes", "team_reward", "deliveries",
@@ -27,6 +31,10 @@ FIELD_FLAGS = {"n_robots": "--robots", "robot_counts": "--robot-counts", "layout
                "layouts": "--layouts", "shield": "--shield", "hidden": "--hidden",
                "shared_delivery": "--own-deliveries"}
 MAX_MINUTES = 7 * 24 * 60
+MAX_TRAIN_MEMORY_BYTES = 4 * 1024**3  # the rollout and one update's tensors (estimated); the shipped view.pt's run: ~0.4 GiB
+CHECKPOINT_OVERHEAD_BYTES = 64 * 1024  # a checkpoint file beyond its float32 weights (measured ~6 KB: metadata, records)
+GIB = 1024**3
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)  # Ctrl-C and a kill stop a run the same way
 # flags whose default comes from the preset: left unset, the preset's value (or TrainConfig's) holds
 PRESET_FIELDS = ("lr", "gamma", "entropy_coef", "target_kl", "arch", "view", "hidden")
 
@@ -62,7 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
     budget = p.add_mutually_exclusive_group()
     budget.add_argument("--timesteps", type=int, help=f"env steps to train for (default {defaults.total_timesteps:,})")
     budget.add_argument("--minutes", type=float_in(0.0, MAX_MINUTES, low_open=True), help="wall-clock minutes to train for")
-    p.add_argument("--seed", type=int, default=defaults.seed)
+    p.add_argument("--seed", type=int_in(*SEED_RANGE), default=defaults.seed)
     p.add_argument("--solver-features", action="store_true", help="append the 4 BFS direction bits to observations")
     p.add_argument("--arch", choices=ARCHS, default=None, help=f"learner architecture (default {defaults.arch}, "
                                                                  "or the preset's)")
@@ -133,38 +141,189 @@ def progress_line(record: dict, config: TrainConfig) -> str:
             f"| {record['agent_steps_per_s']:,.0f} agent-steps/s{latest}")
 
 
-def train(config: TrainConfig, out: Path, show_progress: bool = True) -> tuple[dict | None, dict]:
-    """Run training to its budget (Ctrl-C stops early and keeps the model); save; return (last record, metadata)."""
-    trainer = Trainer(config)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    record = None
-    with open(out.with_suffix(".csv"), "w", newline="") as handle:
-        writer = csv.DictWriter(handle, fieldnames=CSV_FIELDS, extrasaction="ignore")
-        writer.writeheader()
+class Stopped(Exception):
+    """A signal stopped the run before its first update finished: nothing was written."""
+
+    def __init__(self, signum: int):
+        super().__init__(f"stopped by {signal.Signals(signum).name} before the first update finished")
+        self.signum = signum
+
+
+class _Stopper:
+    """The SIGINT/SIGTERM handler of a run: inside `interruptible` a signal stops the call at once; elsewhere
+    (writing a row, saving) it is only noted, and the run ends before the next update."""
+
+    def __init__(self):
+        self.signum, self.cut_short, self._armed = None, False, False
+
+    def __call__(self, signum, frame) -> None:
+        self.signum = self.signum or signum
+        if self._armed:
+            self._armed = False  # one interrupt: a second signal while it unwinds is only noted
+            raise KeyboardInterrupt
+
+    def interruptible(self, func, *args):
+        """func(*args), or None if a signal cut it short."""
+        self._armed = True
         try:
-            for record in trainer.run():
-                writer.writerow(record)
-                handle.flush()
-                if show_progress:
-                    print(progress_line(record, config), end="", file=sys.stderr, flush=True)
+            return func(*args)
         except KeyboardInterrupt:
-            print("\nstopped: saving the model trained so far", file=sys.stderr)
-    if show_progress:
+            self.cut_short = True
+            return None
+        finally:
+            self._armed = False
+
+
+@contextlib.contextmanager
+def _handling_stop_signals(handler):
+    """`handler` for STOP_SIGNALS while the block runs, the previous handlers after (main thread only)."""
+    if threading.current_thread() is not threading.main_thread():  # signal.signal works there only
+        yield
+        return
+    previous = {sig: signal.signal(sig, handler) for sig in STOP_SIGNALS}
+    try:
+        yield
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, signal.SIG_DFL if old is None else old)
+
+
+def train(trainer: Trainer, out: Path, stopper: _Stopper, show_progress: bool = True) -> tuple[dict, dict]:
+    """Train to the budget, then save the model and its metrics CSV; return (last record, metadata). A signal
+    (see _Stopper) stops early and keeps the model of the last complete update (Stopped, and nothing written,
+    if none completed). The CSV grows in a temp file beside its target; both files are replaced at the end."""
+    csv_path = out.with_suffix(".csv")
+    fd, tmp_csv = tempfile.mkstemp(dir=out.parent, prefix=f".{csv_path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", newline="") as handle:
+            record = _run(trainer, handle, stopper, show_progress)
+            handle.flush()
+            os.fsync(handle.fileno())
+        if record is None:
+            raise Stopped(stopper.signum)
+        metadata = trainer.save(out)  # atomic (save_checkpoint), then the CSV beside it
+        os.replace(tmp_csv, csv_path)
+    finally:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp_csv)
+    return record, metadata
+
+
+def _run(trainer: Trainer, handle, stopper: _Stopper, show_progress: bool) -> dict | None:
+    """Train until the budget is spent or a signal stops it, a CSV row per update; return the last complete
+    update's record (None if none completed), the model rewound to it if a signal cut the next one short."""
+    writer = csv.DictWriter(handle, fieldnames=CSV_FIELDS, extrasaction="ignore")
+    writer.writeheader()
+    updates, last, weights = trainer.run(), None, None
+    while stopper.signum is None:
+        record = stopper.interruptible(next, updates, None)
+        if record is None:
+            break
+        writer.writerow(record)
+        handle.flush()
+        last, weights = record, {k: v.detach().clone() for k, v in trainer.model.state_dict().items()}
+        if show_progress:
+            print(progress_line(record, trainer.config), end="", file=sys.stderr, flush=True)
+    if stopper.cut_short and last is not None:
+        trainer.model.load_state_dict(weights)
+        trainer.timesteps = last["timesteps"]
+    if show_progress or stopper.signum:
         print(file=sys.stderr)
-    return record, trainer.save(out)
+    if stopper.signum and last is not None:
+        print(f"stopped by {signal.Signals(stopper.signum).name}: saving the model of update {last['update']} "
+              f"({last['timesteps']:,} steps)", file=sys.stderr)
+    return last
 
 
 def check_out(path: Path) -> None:
     """ValueError naming --out unless a checkpoint (and its CSV) can be written at `path`; made before
     training, so a bad path costs nothing. Creates the parent folder."""
-    if path.is_dir():
-        raise ValueError(f"argument --out: {path} is a folder; give a file path such as {path / 'model.pt'}")
+    if path.suffix != ".pt":
+        raise ValueError(f"argument --out: {path} must end in .pt (a checkpoint; its metrics go to "
+                         f"{path.with_suffix('.csv').name} beside it)")
+    for target in (path, path.with_suffix(".csv")):
+        if target.is_dir():
+            raise ValueError(f"argument --out: {target} is a folder; give a file path such as {path.parent / 'model.pt'}")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise ValueError(f"argument --out: cannot create the folder {path.parent} ({err.strerror})") from None
-    if not os.access(path.parent, os.W_OK):
-        raise ValueError(f"argument --out: the folder {path.parent} is not writable")
+    _check_writable(path.parent)
+
+
+def _check_writable(folder: Path) -> None:
+    """ValueError naming --out unless a file can be made in `folder` (tried: os.access says yes to root on /proc)."""
+    try:
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=".write-test-"):
+            pass
+    except OSError as err:
+        raise ValueError(f"argument --out: cannot write in the folder {folder} ({err.strerror})") from None
+
+
+def check_resources(config: TrainConfig, flags: dict | None = FIELD_FLAGS) -> None:
+    """ValueError if the run would hold more than MAX_TRAIN_MEMORY_BYTES or its model could not be saved
+    (MAX_CHECKPOINT_BYTES): both estimated by arithmetic, before anything is built. The message names the
+    fields by `flags` (this CLI's flags; None: TrainConfig's field names)."""
+    robots = "robot_counts" if config.robot_counts else "n_robots"
+    need = training_memory(config)
+    if need > MAX_TRAIN_MEMORY_BYTES:
+        raise ValueError(f"{_named(flags, 'n_envs', robots)}: {config.n_envs:,} envs of {_robots_text(config)} robots, "
+                         f"{config.rollout_steps} steps a rollout, need about {need / GIB:.1f} GiB to train; at most "
+                         f"{MAX_TRAIN_MEMORY_BYTES / GIB:.0f} GiB (use fewer envs or robots)")
+    weights = _weight_bytes(config)
+    if weights + CHECKPOINT_OVERHEAD_BYTES > MAX_CHECKPOINT_BYTES:
+        raise ValueError(f"{_named(flags, 'n_robots', 'arch', 'hidden')}: {config.n_robots} robots with arch "
+                         f"{config.arch}, {config.hidden} wide, make {weights // 4:,} weights, a {weights / 2**20:.1f} "
+                         f"MiB checkpoint; at most {MAX_CHECKPOINT_BYTES / 2**20:.0f} MiB can be saved (use fewer "
+                         f"robots, smaller hidden layers or the shared arch)")
+
+
+def _named(flags: dict | None, *fields: str) -> str:
+    """'arguments --envs/--robots' for the fields (by `flags`), or 'n_envs/n_robots' without flags."""
+    return f"arguments {'/'.join(flags[f] for f in fields)}" if flags else "/".join(fields)
+
+
+def observation_numbers(config: TrainConfig) -> int:
+    """Numbers in one robot's observation under `config` (as the engine will build it)."""
+    from warehouse.observe import observation_size
+    from warehouse.view import view_observation_size
+
+    if config.view:
+        return view_observation_size(config.view, config.view_channels, config.solver_features)
+    return observation_size(config.solver_features)
+
+
+def training_memory(config: TrainConfig) -> int:
+    """Estimated peak bytes of a run (agents/trainer.py): per robot-step of a rollout, its stored observation and
+    24 bytes of action, log-prob, value, next value and reward, GAE's 8 and training_samples' pooled copy of
+    both; then the largest batch through the network (a minibatch, or one collection step): its gathered
+    samples, its input (team-obs builds a bigger one) and actor + critic activations with their gradients; and
+    five copies of the weights (the model, its gradients, Adam's two moments, the last update's kept copy)."""
+    obs = observation_numbers(config)
+    n_in = obs + 4 * (config.n_robots - 1) if config.arch == "team-obs" else obs
+    per_step = _robots_per_step(config)
+    robot_steps = config.rollout_steps * per_step
+    stored = 2 * (4 * obs + 24) + 8
+    through_network = (4 * obs + 24) + 8 * n_in + 32 * config.hidden
+    batch = max(robot_steps // config.minibatches, per_step)
+    return robot_steps * stored + batch * through_network + 5 * _weight_bytes(config)
+
+
+def _weight_bytes(config: TrainConfig) -> int:
+    """Bytes of the model's float32 weights (what a checkpoint stores), by arithmetic."""
+    return 4 * parameter_count(config.arch, config.n_robots, observation_numbers(config), config.hidden)
+
+
+def _robots_per_step(config: TrainConfig) -> int:
+    """Robots stepped together: each world's envs (split as the trainer splits them) times its robots."""
+    worlds = config.worlds()
+    envs = [config.n_envs // len(worlds) + (i < config.n_envs % len(worlds)) for i in range(len(worlds))]
+    return sum(e * n for e, (_, n) in zip(envs, worlds))
+
+
+def _robots_text(config: TrainConfig) -> str:
+    counts = config.world_robot_counts()
+    return f"{counts[0]:,}" if len(counts) == 1 else "/".join(map(str, counts))
 
 
 def flag_message(err: ValueError, args) -> str:
@@ -177,25 +336,43 @@ def flag_message(err: ValueError, args) -> str:
 
 
 def main(argv=None) -> int:
-    """Run the CLI; 0 on success, 2 on bad input (a one-line message naming the flag), 1 if training diverged."""
+    """Run the CLI; 0 on success (a signal after the first update keeps what was trained), 2 on bad input (a
+    one-line message naming the flag), 1 if training diverged, 128 + the signal's number if one stopped the run
+    before its first update finished (nothing written)."""
     args = build_parser().parse_args(argv)
+    stopper = _Stopper()
     try:
-        config = config_from_args(args)
-        check_out(Path(args.out))
-        record, metadata = train(config, Path(args.out), show_progress=not args.json)
+        with _handling_stop_signals(stopper):  # from here on, SIGINT and SIGTERM stop the run alike
+            trainer = stopper.interruptible(prepare, args)
+            if trainer is None:
+                raise Stopped(stopper.signum)
+            record, metadata = train(trainer, Path(args.out), stopper, show_progress=not args.json)
     except ValueError as err:
         print(f"error: {flag_message(err, args)}", file=sys.stderr)
         return 2
     except TrainingDiverged as err:
-        print(f"error: {err}", file=sys.stderr)
+        print(f"error: {err}; nothing written", file=sys.stderr)
         return 1
+    except Stopped as err:
+        print(f"error: {err}: nothing written, {args.out} and its CSV are as they were", file=sys.stderr)
+        return 128 + err.signum
     summary = {"checkpoint": args.out, "csv": str(Path(args.out).with_suffix(".csv")),
-               "timesteps": metadata["training_steps"], "last_record": record}
+               "timesteps": metadata["training_steps"], "last_record": record,
+               "stopped_by": signal.Signals(stopper.signum).name if stopper.signum else None}
     if args.json:
         print(json.dumps(summary))
     else:
         print(f"saved {args.out} after {metadata['training_steps']:,} steps; metrics in {summary['csv']}")
     return 0
+
+
+def prepare(args) -> Trainer:
+    """The Trainer of the parsed flags, after every check that can be made before training (ValueError naming
+    the flag): the config, the --out path, the memory and checkpoint size."""
+    config = config_from_args(args)
+    check_out(Path(args.out))
+    check_resources(config)
+    return Trainer(config)
 
 
 if __name__ == "__main__":

@@ -17,7 +17,6 @@ ROOT = Path(__file__).resolve().parents[1]
 CLIS = {"agents.evaluate": evaluate.main, "agents.train": train.main, "benchmarks.speed": speed.main,
         "benchmarks.quality": quality.main, "benchmarks.learning": learning.main}
 OUT = ["--out", "/tmp/never-written/m.pt"]  # train needs --out; no row gets as far as writing it
-KNOWN_GAP = "agents/train.py (not this file's to change): see the engineer's report"
 
 ROWS = [
     ("agents.evaluate", ["--robots", "0"], r"argument --robots: must be from 1 to 1,000, got 0"),
@@ -30,6 +29,7 @@ ROWS = [
      r"--episodes x --steps: 100,000 x 100,000 = 10,000,000,000 steps; at most 100,000,000"),
     ("agents.evaluate", ["--seed", "-1"], r"argument --seed: must be from 0 to 4,294,967,295, got -1"),
     ("agents.evaluate", ["--seed", "nan"], r"argument --seed: expected an integer"),
+    ("agents.evaluate", ["--seed", str(2**63)], r"argument --seed: must be from 0 to 4,294,967,295, got 9,223"),
     ("agents.evaluate", ["--policy", "telepathy"], r"argument --policy: invalid choice: 'telepathy'"),
     ("agents.evaluate", ["--layout", "moon"], r"argument --layout: unknown layout 'moon'"),
     ("agents.evaluate", ["--layout", "random-200x200"], r"argument --layout: 'random-200x200' has 40,000 cells"),
@@ -65,7 +65,10 @@ ROWS = [
     ("agents.train", ["--threads", "0", *OUT], r"(--threads|torch_threads)\b.*got 0"),
     ("agents.train", ["--init", "/etc/hostname", "--timesteps", "100", *OUT], r"/etc/hostname: not a readable torch"),
     ("agents.train", [], r"the following arguments are required: --out"),
-    ("agents.train", ["--seed", "-1", *OUT], r"(--seed|seed)\b.*non-negative integer, got -1"),
+    ("agents.train", ["--seed", "-1", *OUT], r"argument --seed: must be from 0 to 4,294,967,295, got -1"),
+    ("agents.train", ["--seed", str(2**64), *OUT], r"argument --seed: must be from 0 to 4,294,967,295, got 18,446"),
+    ("agents.train", ["--out", "/tmp/never-written/m.csv"], r"argument --out: .*m\.csv must end in \.pt"),
+    ("agents.train", ["--out", "/proc/m.pt", "--timesteps", "100"], r"argument --out: cannot write in the folder /proc"),
     ("benchmarks.speed", ["--bogus"], r"unrecognized arguments: --bogus"),
     ("benchmarks.speed", ["--json", "yes"], r"unrecognized arguments: yes"),
     ("benchmarks.quality", ["--robots", "0"], r"argument --robots: must be from 1 to 1,000, got 0"),
@@ -133,11 +136,11 @@ def test_bad_input_in_a_real_process_exits_2_without_a_traceback(cli, argv, mess
     assert done.stdout == ""  # nothing half-printed before the refusal
 
 
-@pytest.mark.parametrize("out", ["/proc/no-such-folder/m.pt", "a-folder"])
+@pytest.mark.parametrize("out", ["/proc/no-such-folder/m.pt", "/proc/m.pt", "a-folder.pt", "a-folder.csv"])
 def test_train_refuses_an_out_path_it_cannot_write_before_training(out, tmp_path, capsys):
-    if out == "a-folder":
-        out = tmp_path / "a-folder"  # its CSV would go beside it, inside tmp_path
-        out.mkdir()
+    if out.startswith("a-folder"):  # a folder where the checkpoint, or its CSV, would go
+        (tmp_path / out).mkdir()
+        out = tmp_path / "a-folder.pt"
     code, err = run_main("agents.train", ["--timesteps", "100", "--envs", "1", "--json", "--out", str(out)], capsys)
     assert code == 2 and "--out" in err
 
