@@ -85,6 +85,7 @@ def evaluate(policy: Policy, n_robots: int = 4, layout="classic", episodes: int 
 MAX_CELLS = 48 * 48
 _SIZE_IN_NAME = re.compile(r"-(\d+)x(\d+)")
 MAX_EPISODE_STEPS = 100_000_000  # episodes x steps of one evaluation: minutes, not days
+MAX_ROBOT_STEPS = 1_000_000_000  # episodes x steps x robots: ~25 min for pibt (0.66 M robot-steps/s on 2 cores)
 SEED_RANGE = (0, 2**32 - 1)
 
 
@@ -152,13 +153,17 @@ def _longest_cleaning_episode(layout: str, n_robots: int) -> int:
     return int(lives) + len(world.dirty_cells)
 
 
-def check_budget(parser: argparse.ArgumentParser, episodes: int, steps: int, runs: int = 1) -> None:
-    """parser.error unless `runs` evaluations of episodes x steps stay within MAX_EPISODE_STEPS."""
+def check_budget(parser: argparse.ArgumentParser, episodes: int, steps: int, runs: int = 1, robots: int = 1) -> None:
+    """parser.error unless `runs` evaluations of episodes x steps stay within MAX_EPISODE_STEPS, and of
+    episodes x steps x robots within MAX_ROBOT_STEPS."""
     total = episodes * steps * runs
+    times = f" x {runs} evaluations" if runs > 1 else ""
     if total > MAX_EPISODE_STEPS:
-        times = f" x {runs} evaluations" if runs > 1 else ""
         parser.error(f"arguments --episodes x --steps: {episodes:,} x {steps:,}{times} = {total:,} steps; at most "
                      f"{MAX_EPISODE_STEPS:,} in one run")
+    if total * robots > MAX_ROBOT_STEPS:
+        parser.error(f"arguments --episodes x --steps x --robots: {episodes:,} x {steps:,} x {robots:,}{times} = "
+                     f"{total * robots:,} robot-steps; at most {MAX_ROBOT_STEPS:,} in one run")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -196,7 +201,8 @@ def main(argv=None) -> int:
         check_world(parser, args.layout, [args.robots])
         if args.steps is None and args.task == "delivery":
             args.steps = 100
-        check_budget(parser, args.episodes, args.steps or _longest_cleaning_episode(args.layout, args.robots))
+        check_budget(parser, args.episodes, args.steps or _longest_cleaning_episode(args.layout, args.robots),
+                     robots=args.robots)
     except SystemExit as refused:  # parser.error has said why on stderr; main returns the exit code
         return refused.code
     try:

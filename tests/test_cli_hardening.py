@@ -208,3 +208,12 @@ def test_the_largest_seed_still_trains_and_evaluates(tmp_path, capsys):
     assert run_main(train.main, [*TINY, "--seed", top, "--out", str(tmp_path / "m.pt")], capsys)[0] == 0
     code, out, _ = run_main(evaluate.main, ["--seed", top, "--episodes", "2", "--steps", "5", "--json"], capsys)
     assert code == 0 and json.loads(out)["episodes"] == 2
+
+
+# 9. agents.evaluate: episodes x steps x robots was unbounded
+def test_evaluate_bounds_the_total_robot_steps(capsys):
+    code, _, err = run_main(evaluate.main, ["--robots", "60", "--episodes", "100000", "--steps", "1000"], capsys)
+    assert code == 2 and "arguments --episodes x --steps x --robots: 100,000 x 1,000 x 60 = " \
+                         "6,000,000,000 robot-steps; at most 1,000,000,000 in one run" in err  # 1e8 steps: allowed before
+    code, out, _ = run_main(evaluate.main, ["--robots", "60", "--episodes", "2", "--steps", "5", "--json"], capsys)
+    assert code == 0 and json.loads(out)["episodes"] == 2
