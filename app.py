@@ -4,6 +4,7 @@
 analytics off and nothing fetched from outside. The pieces live in `appkit/`.
 """
 import os
+import signal
 import tempfile
 
 os.environ.setdefault("GRADIO_ANALYTICS_ENABLED", "False")  # before gradio is imported
@@ -12,17 +13,27 @@ os.environ.setdefault("GRADIO_TEMP_DIR", os.path.join(tempfile.gettempdir(), "wa
 
 from appkit import settings  # noqa: E402
 from appkit.cache import sweep_in_background  # noqa: E402
+from appkit.session import STORE, clear_stale_session_folders  # noqa: E402
 from appkit.ui import build_demo, launch_kwargs, warm_up_in_background  # noqa: E402
 
 demo = build_demo()
 
 
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt  # SIGTERM (docker, systemd, Spaces) ends the server as Ctrl-C does
+
+
 def main() -> None:
-    """Serve the app until interrupted."""
+    """Serve the app until interrupted (SIGINT or SIGTERM); the sessions' files go with it."""
+    clear_stale_session_folders()  # left by a server that was killed outright
+    signal.signal(signal.SIGTERM, _interrupt)
     demo.launch(prevent_thread_lock=True, **launch_kwargs())
     warm_up_in_background()  # torch and the models load while the page is already served
-    sweep_in_background(demo, settings.CACHE_SWEEP_S, settings.CACHE_MAX_AGE_S)
-    demo.block_thread()
+    sweep_in_background(demo, settings.CACHE_SWEEP_S, settings.CACHE_MAX_AGE_S, settings.MAX_CACHE_BYTES)
+    try:
+        demo.block_thread()  # returns (after closing the server) on KeyboardInterrupt
+    finally:
+        STORE.close_all()
 
 
 if __name__ == "__main__":

@@ -3,6 +3,7 @@ seeds; a bar chart with error bars and a table. The tab's coordination section i
 from __future__ import annotations
 
 import logging
+import time
 
 import gradio as gr
 import pandas as pd
@@ -10,9 +11,11 @@ import pandas as pd
 from agents.evaluate import evaluate
 
 from . import inputs, settings, strategies
+from .limits import Gate
 from .session import get_session
 
 log = logging.getLogger(__name__)
+BENCHMARKS = Gate(settings.MAX_BENCHMARKS, "benchmarks or fleet curves")  # the tab's two buttons share it
 
 
 def run_all(robots: int, layout: str, episodes: int, steps: int, seed: int,
@@ -20,6 +23,7 @@ def run_all(robots: int, layout: str, episodes: int, steps: int, seed: int,
     """Evaluate every strategy that exists (shipped and session models too) on the same seeds; a learned
     per-robot model also through the collision shield (its row is the label + SHIELD_SUFFIX)."""
     results, notes = [], []
+    deadline = time.perf_counter() + settings.MAX_BENCHMARK_SECONDS
     for label in strategies.labels(session):
         choice = strategies.resolve(label, robots, seed, session)
         if choice.policy is None:
@@ -35,6 +39,10 @@ def run_all(robots: int, layout: str, episodes: int, steps: int, seed: int,
             variants.append((label + settings.SHIELD_SUFFIX, strategies.resolve(label, robots, seed, session,
                                                                                 shield=True)))
         for name, variant in variants:
+            if time.perf_counter() > deadline:
+                notes.append(f"{name} left out: a benchmark may run for {settings.MAX_BENCHMARK_SECONDS} s on this "
+                             f"server (fewer episodes or steps fit more strategies).")
+                continue
             try:
                 result = evaluate(variant.policy, robots, layout, episodes, steps, seed)
             except Exception as err:  # noqa: BLE001  (one strategy that fails, e.g. an odd uploaded model, is skipped)
@@ -84,7 +92,8 @@ def benchmark(robots, layout, map_seed, episodes, steps, seed, state=None, reque
     steps = inputs.integer(steps, "episode length (steps)", settings.STEPS)
     seed = inputs.integer(seed, "seed", settings.SEED)
     inputs.robots_fit(robots, layout)
-    results, notes = run_all(robots, layout, episodes, steps, seed, session)
+    with BENCHMARKS.entered():
+        results, notes = run_all(robots, layout, episodes, steps, seed, session)
     title = f"{robots} robots on {layout}, {episodes} episodes of {steps} steps, seeds from {seed} (same for all)"
     text = "\n".join([f"**{title}.**", *(f"- {n}" for n in notes)])
     return chart(results), table(results), text, session

@@ -4,18 +4,27 @@ Every streamed frame is a PNG file in Gradio's cache. Gradio's own sweep (`delet
 misses most of them: once a session updates an output (a gr.skip() counts), Gradio records that output's
 later files on a per-session copy of the component, which its sweep never visits (Gradio 6.33), so a
 busy server's cache only grows. This sweep walks the cache folder itself and spares only the files
-the page itself shows (the components' initial values). `python app.py` gives the app a cache folder
-of its own, so no other app's files are ever touched.
+the page itself shows (the components' initial values). It visits only the folders Gradio makes
+(named by a file's sha256), so nothing else in the folder is touched even when it is a shared TMPDIR,
+and it keeps the cache under a byte cap, oldest files first; an upload is refused while the cache is
+full (50 uploads of 8 MB once landed in 4 s with no session at all). `python app.py` gives the app a
+cache folder of its own.
 """
 from __future__ import annotations
 
 import logging
 import os
+import re
 import threading
 import time
 from pathlib import Path
 
+from starlette.responses import PlainTextResponse
+
 log = logging.getLogger(__name__)
+GRADIO_FOLDER = re.compile(r"[0-9a-f]{64}")  # processing_utils names each cached file's folder by its sha256
+GRACE_S = 60  # a file this young may be on its way to a browser: even a full cache keeps it
+_WAKE = threading.Event()  # set when an upload finds the cache full: the background sweep runs at once
 
 
 def kept_files(demo) -> set[str]:
@@ -26,44 +35,116 @@ def kept_files(demo) -> set[str]:
     return kept
 
 
-def sweep(folder: Path, max_age_s: float, kept: set[str], now: float | None = None) -> int:
-    """Remove files under `folder` not modified for `max_age_s` seconds (except `kept`), then empty folders;
-    returns how many files went."""
+def sweep(folder: Path, max_age_s: float, kept: set[str], now: float | None = None,
+          max_bytes: int | None = None) -> int:
+    """Remove files in Gradio's folders under `folder` not modified for `max_age_s` seconds (except `kept`),
+    then the oldest others while they add up to more than `max_bytes`, then emptied folders; returns how
+    many files went."""
     now = time.time() if now is None else now
-    removed = 0
-    for root, dirs, files in os.walk(folder, topdown=False):
-        emptied = False
-        for name in files:
-            path = Path(root) / name
-            try:
-                if str(path.resolve()) in kept or now - path.lstat().st_mtime <= max_age_s:
+    files = [f for f in _cached_files(folder) if f[0] not in kept]
+    young = [f for f in files if now - f[1] <= max_age_s]  # (the byte cap spares those under GRACE_S)
+    removed = sum(_remove(path) for path, mtime, _ in files if now - mtime > max_age_s)
+    if max_bytes is not None:
+        total = sum(size for _, _, size in young)
+        for path, mtime, size in sorted(young, key=lambda f: f[1]):
+            if total <= max_bytes or now - mtime < GRACE_S:
+                break
+            removed += _remove(path)
+            total -= size
+    _remove_empty_folders(folder, now, max_age_s, emptied={os.path.dirname(p) for p, *_ in files
+                                                                 if not os.path.exists(p)})
+    return removed
+
+
+def cache_bytes(folder: Path) -> int:
+    """Bytes in Gradio's folders under `folder`."""
+    return sum(size for _, _, size in _cached_files(folder))
+
+
+def _cached_files(folder: Path) -> list[tuple[str, float, int]]:
+    """(resolved path, mtime, size) of every file in Gradio's hash-named folders under `folder`."""
+    found = []
+    try:
+        tops = [entry for entry in os.scandir(folder) if entry.is_dir(follow_symlinks=False)
+                and GRADIO_FOLDER.fullmatch(entry.name)]
+    except OSError:
+        return found
+    for top in tops:
+        for root, _, names in os.walk(top.path):
+            for name in names:
+                path = os.path.join(root, name)
+                try:
+                    stat = os.lstat(path)
+                except OSError:  # gone already
                     continue
-                path.unlink()
-                removed += 1
-                emptied = True
-            except OSError:  # gone already, or being replaced: the next sweep sees it
-                continue
-        if Path(root) != Path(folder):
+                found.append((str(Path(path).resolve()), stat.st_mtime, stat.st_size))
+    return found
+
+
+def _remove(path: str) -> int:
+    try:
+        os.unlink(path)
+        return 1
+    except OSError:  # gone already, or being replaced: the next sweep sees it
+        return 0
+
+
+def _remove_empty_folders(folder: Path, now: float, max_age_s: float, emptied: set[str]) -> None:
+    for entry in list(os.scandir(folder)):
+        if not (entry.is_dir(follow_symlinks=False) and GRADIO_FOLDER.fullmatch(entry.name)):
+            continue
+        for root, _, _ in os.walk(entry.path, topdown=False):
             try:
                 # A young empty folder is one Gradio has just made for a file it is about to write
                 # (removing it failed a streamed frame with FileNotFoundError): only folders this
                 # sweep emptied, or old ones, go.
-                if emptied or now - os.lstat(root).st_mtime > max_age_s:
+                if str(Path(root).resolve()) in emptied or now - os.lstat(root).st_mtime > max_age_s:
                     os.rmdir(root)  # only succeeds when empty
             except OSError:
                 pass
-    return removed
 
 
-def sweep_in_background(demo, every_s: float, max_age_s: float) -> threading.Thread:
+class UploadRoom:
+    """ASGI middleware: refuse a file upload while Gradio's cache is over `max_bytes` after a sweep."""
+
+    def __init__(self, app, max_bytes: int, folder=None, check_every_s: float = 1.0):
+        self.app, self.max_bytes, self.check_every_s = app, max_bytes, check_every_s
+        self.folder = folder
+        self._checked, self._full = -float("inf"), False
+        self._lock = threading.Lock()
+
+    async def __call__(self, scope, receive, send):
+        if (scope["type"] == "http" and scope.get("method") == "POST"
+                and scope.get("path", "").endswith("/gradio_api/upload") and self.full()):
+            response = PlainTextResponse(f"The server's room for uploads ({self.max_bytes // 2**20} MB) is full; "
+                                         f"try again in a few minutes.", status_code=507)
+            await response(scope, receive, send)
+            return
+        await self.app(scope, receive, send)
+
+    def full(self) -> bool:
+        """Whether the cache is over its cap (looked at most once a `check_every_s`); if so the sweep is woken."""
+        with self._lock:
+            if time.monotonic() - self._checked >= self.check_every_s:
+                from gradio.utils import get_upload_folder  # read at call time: tests point it elsewhere
+
+                self._full = cache_bytes(Path(self.folder or get_upload_folder())) > self.max_bytes
+                self._checked = time.monotonic()
+                if self._full:
+                    _WAKE.set()
+            return self._full
+
+
+def sweep_in_background(demo, every_s: float, max_age_s: float, max_bytes: int | None = None) -> threading.Thread:
     """Sweep the app's Gradio cache every `every_s` seconds, for as long as the process runs."""
     folder = Path(demo.GRADIO_CACHE)
 
     def loop():
         while True:
-            time.sleep(every_s)
+            _WAKE.wait(every_s)
+            _WAKE.clear()
             try:
-                removed = sweep(folder, max_age_s, kept_files(demo))
+                removed = sweep(folder, max_age_s, kept_files(demo), max_bytes=max_bytes)
                 if removed:
                     log.info("cache sweep: removed %d files older than %s s from %s", removed, max_age_s, folder)
             except Exception:  # noqa: BLE001  (a sweep that fails must not stop the next one)

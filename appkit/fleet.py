@@ -13,6 +13,7 @@ import pandas as pd
 from agents.coordination import FAMILIES, fleet_curve as coordination_curve, plot_curves, ratios
 
 from . import inputs, settings, strategies
+from .benchmark import BENCHMARKS
 from .session import get_session
 
 log = logging.getLogger(__name__)
@@ -132,6 +133,12 @@ def fleet_curve(family, robots, episodes, seed, state=None, request: gr.Request 
     session = get_session(state, request)
     family, counts, episodes, seed = check_inputs(family, robots, episodes, seed)
     makers, notes = curve_makers(seed, session)
+    with BENCHMARKS.entered():
+        yield from _curve_points(family, counts, episodes, seed, makers, notes, session)
+
+
+def _curve_points(family, counts, episodes, seed, makers, notes, session):
+    """The curve point by point: (figure, table, notes, session) after each robot count."""
     title = (f"{family}: {episodes} episodes per point, seeds from {seed} (the same for every strategy); "
              f"live, so noisier than the shipped figure")
     short = f"Live: {episodes} episodes per point, seeds from {seed}"

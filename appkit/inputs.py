@@ -40,17 +40,36 @@ def _number(value, name: str):
 def integer(value, name: str, bounds: tuple[int, int]) -> int:
     """`value` as an int in bounds (inclusive), else gr.Error."""
     low, high = bounds
-    number = _number(value, name)
-    if number != int(number):
-        raise gr.Error(f"{name} must be a whole number from {low} to {high}, got {shown(value)}")
+    if isinstance(value, int) and not isinstance(value, bool):  # exact: 10**400 is no float, but out of range
+        number = value
+    else:
+        number = _number(value, name)
+        if number != int(number):
+            raise gr.Error(f"{name} must be a whole number from {low} to {high}, got {shown(value)}")
     if not low <= number <= high:
-        raise gr.Error(f"{name} must be from {low} to {high}, got {int(number)}")
+        raise gr.Error(f"{name} must be from {low} to {high}, got {_quantity(number)}")
     return int(number)
+
+
+def _quantity(number) -> str:
+    """A number for an error message: in full if short, else in scientific notation (10**400 has 401 digits)."""
+    if isinstance(number, float):
+        number = int(number) if abs(number) < 1e15 else number
+    text = str(number)
+    if len(text) <= 16:
+        return text
+    sign, digits = ("-", text[1:]) if text.startswith("-") else ("", text)
+    if isinstance(number, float):
+        return f"{number:.3g}"
+    return f"{sign}{digits[0]}.{digits[1:3]}e+{len(digits) - 1}"
 
 
 def real(value, name: str, bounds: tuple[float, float]) -> float:
     """`value` as a float in bounds (inclusive), else gr.Error."""
     low, high = bounds
+    beyond_floats = isinstance(value, int) and not isinstance(value, bool) and abs(value) > 1e308
+    if beyond_floats:  # 10**400 is out of range, not "not a number"
+        raise gr.Error(f"{name} must be from {low:g} to {high:g}, got {_quantity(value)}")
     number = _number(value, name)
     if not low <= number <= high:
         raise gr.Error(f"{name} must be from {low:g} to {high:g}, got {number:g}")

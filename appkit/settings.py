@@ -5,7 +5,7 @@ import os
 from pathlib import Path
 
 
-def _env_int(name: str, default: int, low: int = 1) -> int:
+def _env_int(name: str, default: int, low: int = 1, high: int = 2**62) -> int:
     text = os.environ.get(name, "").strip()
     if not text:
         return default
@@ -13,8 +13,8 @@ def _env_int(name: str, default: int, low: int = 1) -> int:
         value = int(text)
     except ValueError:
         raise SystemExit(f"{name} must be an integer, got {text!r}") from None
-    if value < low:
-        raise SystemExit(f"{name} must be at least {low}, got {value}")
+    if not low <= value <= high:
+        raise SystemExit(f"{name} must be from {low} to {high:,}, got {text[:40]}")
     return value
 
 
@@ -32,13 +32,26 @@ MAX_WAITING_SIMULATIONS = _env_int("WAREHOUSE_MAX_WAITING_SIMULATIONS", 8, low=0
 MAX_SIMULATION_SECONDS = _env_int("WAREHOUSE_MAX_SIMULATION_SECONDS", 300)  # one playback ends after this long
 # an uploaded model (shipped ones are < 2 MB); the model cache holds at most 8, so this also bounds its memory
 MAX_UPLOAD_BYTES = _env_int("WAREHOUSE_MAX_UPLOAD_BYTES", 8 * 1024 * 1024)
-MAX_SESSIONS = _env_int("WAREHOUSE_MAX_SESSIONS", 1000)  # sessions whose state the server keeps (oldest go first)
+MAX_SESSIONS = _env_int("WAREHOUSE_MAX_SESSIONS", 1000)  # sessions the server keeps; only empty idle ones make room
+SESSION_IDLE_S = _env_int("WAREHOUSE_SESSION_IDLE_SECONDS", 6 * 3600)  # a session unseen this long goes, files too
+MAX_NEW_SESSIONS_PER_MINUTE = _env_int("WAREHOUSE_MAX_NEW_SESSIONS_PER_MINUTE", 30)  # per client address
 CACHE_SWEEP_S = _env_int("WAREHOUSE_CACHE_SWEEP_SECONDS", 600)  # how often Gradio's cache is swept
 CACHE_MAX_AGE_S = _env_int("WAREHOUSE_CACHE_MAX_AGE_SECONDS", 1800)  # files older than this go at a sweep
 MAX_QUEUE = _env_int("WAREHOUSE_MAX_QUEUE", 64)  # requests waiting in Gradio's queue; beyond, "queue is full"
+MAX_QUEUED_PER_SESSION = _env_int("WAREHOUSE_MAX_QUEUED_PER_SESSION", 4)  # one tab's share of that queue
+MAX_QUEUED_PER_CLIENT = _env_int("WAREHOUSE_MAX_QUEUED_PER_CLIENT", MAX_QUEUE // 2)  # one address's share
+MAX_BENCHMARKS = _env_int("WAREHOUSE_MAX_BENCHMARKS", 1)  # benchmarks and fleet curves running at once
+MAX_BENCHMARK_SECONDS = _env_int("WAREHOUSE_MAX_BENCHMARK_SECONDS", 60)  # strategies left after this are skipped
+MAX_UPLOADS = _env_int("WAREHOUSE_MAX_UPLOADS", 2)  # model files being checked at once
+MAX_GIFS = _env_int("WAREHOUSE_MAX_GIFS", 2)  # GIFs being made at once
+MAX_CACHE_BYTES = _env_int("WAREHOUSE_MAX_CACHE_BYTES", 2 * 2**30)  # Gradio's cache; oldest files go beyond it
+MAX_SESSION_BYTES = _env_int("WAREHOUSE_MAX_SESSION_BYTES", 2 * 2**30)  # all sessions' models, uploads, GIFs
 # torch threads per training: trainings in parallel must not oversubscribe the cores (with 2 runs x 2
 # threads on 2 cores, OpenMP threads spin against each other and an update takes 50x longer)
-TRAIN_THREADS = _env_int("WAREHOUSE_TRAIN_THREADS", max(1, (os.cpu_count() or 1) // MAX_TRAININGS))
+TRAIN_THREADS = _env_int("WAREHOUSE_TRAIN_THREADS", max(1, (os.cpu_count() or 1) // MAX_TRAININGS),
+                         high=4 * (os.cpu_count() or 1))  # torch refuses far more threads than cores at the first run
+
+SERVER_PORT = _env_int("GRADIO_SERVER_PORT", 7860, high=65535)  # where `python app.py` listens
 
 # ----- what the controls allow -----
 ROBOTS = (2, 16)  # a layout too small for the count is refused (with the field named) when a run starts

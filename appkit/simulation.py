@@ -22,12 +22,14 @@ from warehouse.engine import Engine, WorldConfig
 from warehouse.render import Renderer, frames_to_gif, render_env
 
 from . import inputs, settings, strategies
-from .session import get_session
+from .limits import Gate
+from .session import get_session, known_session
 from .slots import Slots
 
 GIF_WIDTH = 360  # pixels; smaller than the live view so a GIF of 500 steps stays light
 SLOTS = Slots(settings.MAX_SIMULATIONS)
 log = logging.getLogger(__name__)
+GIFS = Gate(settings.MAX_GIFS, "GIFs being made")
 
 
 class Recording:
@@ -212,8 +214,8 @@ def _play(rec: Recording, session, first_yield_has_state: bool):
 
 def stop(state=None, request: gr.Request = None):
     """Stop button: ends the stream at once (the event is also cancelled) and shows the summary so far."""
-    session = get_session(state, request)
-    rec = session.recording
+    session = known_session(state, request)
+    rec = session.recording if session is not None else None
     if rec is None:
         return gr.skip(), gr.skip()
     rec.stop()
@@ -224,11 +226,12 @@ def stop(state=None, request: gr.Request = None):
 
 def make_gif(state=None, request: gr.Request = None):
     """'Make GIF' button: the last episode (as far as it went) as an animated GIF file."""
-    session = get_session(state, request)
-    rec = session.recording
+    session = known_session(state, request)
+    rec = session.recording if session is not None else None
     if rec is None or len(rec.states) < 2:
         raise gr.Error("Run a simulation first: the GIF is made from the last episode.")
-    path = frames_to_gif(list(rec.frames()), fps=min(rec.fps, 50), path=session.next_gif_path())
+    with GIFS.entered():
+        path = frames_to_gif(list(rec.frames()), fps=min(rec.fps, 50), path=session.next_gif_path())
     previous, session.last_gif = session.last_gif, Path(path)
     if previous is not None and previous != session.last_gif:
         previous.unlink(missing_ok=True)  # Gradio served its own copy; one GIF per session on disk

@@ -17,6 +17,7 @@ from agents.evaluate import evaluate
 from agents.policies import SHIELD_CHECKPOINT, VIEW_CHECKPOINT, make_policy, world_options
 
 from . import settings
+from .text import plain
 
 _MODEL_CACHE: "OrderedDict[tuple, tuple]" = OrderedDict()
 _MODEL_LOCK = threading.Lock()
@@ -157,10 +158,11 @@ def _learned(path: Path, label: str, n_robots: int, seed: int, missing: str) -> 
     try:
         model, meta = load_model(path)
     except CheckpointError as err:  # e.g. the session's files were removed when it closed
-        return Choice(None, n_robots, f"{label}: the model could not be read ({err}).")
+        detail = str(err).replace(str(path), path.name)  # never the server's paths in a user's message
+        return Choice(None, n_robots, f"{label}: the model could not be read ({plain(detail)}).")
     trained_for = meta["n_robots"]
     view = f" + {meta['view']}x{meta['view']} view" if meta.get("view") else ""
-    note = f"{label}: {meta['arch']}{view} model, {meta['training_steps']:,} training steps on {meta['layout']}."
+    note = f"{label}: {meta['arch']}{view} model, {meta['training_steps']:,} training steps on {plain(meta['layout'])}."
     if meta.get("view"):
         note += " " + _sees(meta)
     if trained_for is not None and trained_for != n_robots:

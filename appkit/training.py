@@ -22,7 +22,7 @@ import pandas as pd
 from warehouse.render import render_env
 
 from . import inputs, memory, settings, strategies
-from .session import get_session
+from .session import get_session, known_session
 from .slots import TrainingSlots
 
 SLOTS = TrainingSlots(settings.MAX_TRAININGS)
@@ -323,8 +323,8 @@ def _plain(record: dict | None):
 
 def stop(state=None, request: gr.Request = None) -> str:
     """Stop button: the run ends after the update in progress and keeps its model."""
-    session = get_session(state, request)
-    run = session.training
+    session = known_session(state, request)
+    run = session.training if session is not None else None
     if run is None or not run.active:
         return gr.skip()
     run.stop()

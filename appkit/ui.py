@@ -5,10 +5,13 @@ import os
 import threading
 
 import gradio as gr
+from starlette.middleware import Middleware
 
 from agents.coordination import FAMILIES
 
 from . import benchmark, docs, fleet, inputs, settings, simulation, strategies, training, upload
+from .cache import UploadRoom
+from .limits import guard_the_queue
 from .session import on_state_deleted, on_unload
 
 SYSTEM_FONTS = ["ui-sans-serif", "system-ui", "-apple-system", "Segoe UI", "Roboto", "Helvetica Neue", "Arial",
@@ -245,16 +248,19 @@ def build_demo() -> gr.Blocks:
         # the shipped coordination figure is read on every page load: it may be replaced while the server runs
         demo.load(fleet.shipped_picture, None, [picture, picture_note], api_visibility="private",
                   show_progress="hidden", concurrency_limit=None)
-    demo.queue(default_concurrency_limit=2, max_size=settings.MAX_QUEUE)
+    # api_open=False: /gradio_api/run/<name> would run an event beside the queue, past every concurrency limit
+    demo.queue(default_concurrency_limit=2, max_size=settings.MAX_QUEUE, api_open=False)
+    guard_the_queue(demo, settings.MAX_QUEUED_PER_SESSION, settings.MAX_QUEUED_PER_CLIENT)
     return demo
 
 
 def launch_kwargs(**overrides) -> dict:
     """Arguments of demo.launch: address from GRADIO_SERVER_NAME / _PORT, the theme, nothing external."""
     kwargs = dict(server_name=os.environ.get("GRADIO_SERVER_NAME", "127.0.0.1"),
-                  server_port=int(os.environ.get("GRADIO_SERVER_PORT", "7860")),
+                  server_port=settings.SERVER_PORT,
                   theme=theme(), css=CSS, footer_links=["api", "settings"], run_history=False, show_error=True,
-                  max_file_size=settings.MAX_UPLOAD_BYTES, state_session_capacity=settings.MAX_SESSIONS)
+                  max_file_size=settings.MAX_UPLOAD_BYTES, state_session_capacity=settings.MAX_SESSIONS,
+                  app_kwargs={"middleware": [Middleware(UploadRoom, max_bytes=settings.MAX_CACHE_BYTES)]})
     kwargs.update(overrides)
     return kwargs
 

@@ -14,9 +14,12 @@ from pathlib import Path
 import gradio as gr
 
 from . import inputs, settings, strategies
+from .limits import Gate, names_an_address
 from .session import get_session
+from .text import in_error, plain
 
 TORCH_ADVICE = " In PyTorch 2.6, we changed"  # where torch's refusal starts advising to load the file unsafely
+UPLOADS = Gate(settings.MAX_UPLOADS, "model files being checked")
 
 
 def _source(file) -> tuple[Path, str]:
@@ -29,6 +32,8 @@ def _source(file) -> tuple[Path, str]:
         path = name = None
     if not isinstance(path, (str, os.PathLike)) or not str(path):
         raise gr.Error(f"model file must be an uploaded checkpoint file (.pt), got {inputs.shown(file)}")
+    if names_an_address(path):  # the queue refuses these first; a direct call is refused here
+        raise gr.Error("model file must be uploaded to this server, not given as an address")
     path = Path(path)
     return path, name if isinstance(name, str) and name else path.name
 
@@ -40,13 +45,13 @@ def _mb(size: int) -> str:
 def check_size(path: Path, name: str) -> None:
     """gr.Error if the file is missing, empty or over the upload limit."""
     if not path.is_file():
-        raise gr.Error(f"model file {name!r} was not received (upload it again)")
+        raise gr.Error(f"model file {in_error(repr(name))} was not received (upload it again)")
     size = path.stat().st_size
     if size > settings.MAX_UPLOAD_BYTES:
-        raise gr.Error(f"model file {name!r} is {_mb(size)}, over this server's {_mb(settings.MAX_UPLOAD_BYTES)} "
+        raise gr.Error(f"model file {in_error(repr(name))} is {_mb(size)}, over this server's {_mb(settings.MAX_UPLOAD_BYTES)} "
                        f"limit for an uploaded model")
     if size == 0:
-        raise gr.Error(f"model file {name!r} is empty, not a checkpoint")
+        raise gr.Error(f"model file {in_error(repr(name))} is empty, not a checkpoint")
 
 
 def check_model(meta: dict, name: str) -> None:
@@ -54,37 +59,54 @@ def check_model(meta: dict, name: str) -> None:
     low, high = settings.ROBOTS
     n = meta["n_robots"]
     if n is not None and not low <= n <= high:
-        raise gr.Error(f"model file {name!r} holds one network per robot for {n} robots; this app runs {low} to "
+        raise gr.Error(f"model file {in_error(repr(name))} holds one network per robot for {n} robots; this app runs {low} to "
                        f"{high} robots")
 
 
 def upload_model(file, state=None, request: gr.Request = None):
-    """Upload handler: (status, strategy choices, session); a bad file gets a gr.Error naming the problem."""
-    from agents.checkpoint import CheckpointError
-
+    """Upload handler: (status, strategy choices, session); a bad file gets a gr.Error naming the problem,
+    and leaves nothing behind (the session keeps its previous model)."""
     session = get_session(state, request)
     source, name = _source(file)
     check_size(source, name)
-    copy = session.next_file("uploaded", ".pt")
-    shutil.copyfile(source, copy)
-    try:
-        check_size(copy, name)  # the upload may have changed between the check and the copy
-        _, meta = strategies.load_model(copy)
-        check_model(meta, name)
-    except CheckpointError as err:
-        copy.unlink(missing_ok=True)
-        detail = str(err).replace(str(copy), name)  # the user's file name, never the server's paths
-        detail = detail.split(TORCH_ADVICE)[0]  # torch goes on to suggest weights_only=False: never for an upload
-        raise gr.Error(f"The uploaded file is not a usable model: {detail}") from None
-    except gr.Error:
-        copy.unlink(missing_ok=True)
-        raise
+    with UPLOADS.entered():
+        meta, copy = _checked_copy(source, name, session)
     previous = session.upload_path
     session.upload_path, session.upload_meta, session.upload_name = copy, meta, name
     if previous is not None and previous != copy:
         previous.unlink(missing_ok=True)
     robots = "any number of robots (shared)" if meta["n_robots"] is None else f"{meta['n_robots']} robots"
     view = f" that sees a {meta['view']}x{meta['view']} window of the map (any layout)" if meta.get("view") else ""
-    status = (f"Uploaded **{name}**: a {meta['arch']} model{view} for {robots}, {meta['training_steps']:,} training "
-              f"steps on {meta['layout']}. Pick **{settings.UPLOADED_STRATEGY}** to watch it.")
+    status = (f"Uploaded **{plain(name)}**: a {meta['arch']} model{view} for {robots}, {meta['training_steps']:,} "
+              f"training steps on {plain(meta['layout'])}. Pick **{settings.UPLOADED_STRATEGY}** to watch it.")
     return status, gr.Dropdown(choices=strategies.labels(session), value=settings.UPLOADED_STRATEGY), session
+
+
+def _checked_copy(source: Path, name: str, session) -> tuple[dict, Path]:
+    """The session's own copy of the upload and its metadata; on any refusal the copy is gone again."""
+    from agents.checkpoint import CheckpointError
+
+    check_room(session, source.stat().st_size)
+    copy = session.next_file("uploaded", ".pt")
+    try:
+        shutil.copyfile(source, copy)
+        check_size(copy, name)  # the upload may have changed between the check and the copy
+        _, meta = strategies.load_model(copy)
+        check_model(meta, name)
+        return meta, copy
+    except CheckpointError as err:
+        copy.unlink(missing_ok=True)
+        detail = str(err).replace(str(copy), name)  # the user's file name, never the server's paths
+        detail = detail.split(TORCH_ADVICE)[0]  # torch goes on to suggest weights_only=False: never for an upload
+        raise gr.Error(f"The uploaded file is not a usable model: {in_error(detail)}") from None
+    except BaseException:
+        copy.unlink(missing_ok=True)
+        raise
+
+
+def check_room(session, size: int) -> None:
+    """gr.Error if this server's room for session files (all sessions together) would overflow."""
+    from .session import STORE
+
+    if STORE.disk_bytes() + size > settings.MAX_SESSION_BYTES:
+        raise gr.Error(f"this server's room for models ({_mb(settings.MAX_SESSION_BYTES)}) is full; try again later")

@@ -3,6 +3,8 @@ import os
 
 os.environ.setdefault("GRADIO_ANALYTICS_ENABLED", "False")  # before gradio is imported
 os.environ.setdefault("HF_HUB_OFFLINE", "1")  # gradio_client would otherwise ask the Hub about the app
+# every test client comes from 127.0.0.1: the per-address cap on new sessions is tested on its own store
+os.environ.setdefault("WAREHOUSE_MAX_NEW_SESSIONS_PER_MINUTE", "1000000")
 
 import contextlib
 import socket

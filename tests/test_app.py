@@ -303,11 +303,13 @@ def test_deleting_the_state_removes_the_sessions_files():
     assert not folder.exists()
 
 
-def test_sessions_are_held_weakly_by_the_registry():
-    state = session_mod.get_session(None, type("R", (), {"session_hash": "gone"})())
+def test_the_store_keeps_a_session_gradio_let_go_of():
+    # Gradio drops the gr.State of its oldest sessions without a callback; the model must not go with it
+    request = type("R", (), {"session_hash": "kept"})()
+    state = session_mod.get_session(None, request)
     ref = weakref.ref(state)
     del state
-    assert ref() is None and session_mod.find_session("gone") is None
+    assert ref() is not None and session_mod.get_session(None, request) is ref()
 
 
 def test_training_slots_are_first_come_first_served():

@@ -244,18 +244,30 @@ def test_make_gif_refuses_before_a_run_and_a_stopped_run_still_gives_one():
     assert simulation.make_gif(state).endswith(".gif")
 
 
-def test_the_cache_sweep_removes_old_files_and_spares_the_pages_own(tmp_path):
+def gradio_folder(root, n: int):
+    """A folder named as Gradio names a cached file's folder (a sha256)."""
+    import hashlib
+
+    folder = root / hashlib.sha256(str(n).encode()).hexdigest()
+    folder.mkdir(exist_ok=True)
+    return folder
+
+
+def aged(path, seconds: float):
     import os
 
+    os.utime(path, (time.time() - seconds, time.time() - seconds))
+    return path
+
+
+def test_the_cache_sweep_removes_old_files_and_spares_the_pages_own(tmp_path):
     from appkit.cache import sweep
 
-    old_frame, page_picture, young_frame = (tmp_path / "a" / "image.png", tmp_path / "b" / "image.png",
-                                            tmp_path / "c.png")
+    old_frame, page_picture, young_frame = (gradio_folder(tmp_path, i) / "image.png" for i in range(3))
     for path in (old_frame, page_picture, young_frame):
-        path.parent.mkdir(exist_ok=True)
         path.write_bytes(b"png")
     for path in (old_frame, page_picture):
-        os.utime(path, (time.time() - 100, time.time() - 100))
+        aged(path, 100)
     assert sweep(tmp_path, max_age_s=50, kept={str(page_picture.resolve())}) == 1
     assert not old_frame.exists() and not old_frame.parent.exists()  # its emptied folder goes too
     assert page_picture.exists() and young_frame.exists()
@@ -264,13 +276,61 @@ def test_the_cache_sweep_removes_old_files_and_spares_the_pages_own(tmp_path):
 def test_the_cache_sweep_spares_a_folder_gradio_has_just_made(tmp_path):
     """Gradio makes a frame's folder, then writes the frame into it: a sweep in between must not
     take the empty folder (that failed a streamed frame with FileNotFoundError); an old one goes."""
-    import os
-
     from appkit.cache import sweep
 
-    fresh, stale = tmp_path / "fresh", tmp_path / "stale"
-    fresh.mkdir()
-    stale.mkdir()
-    os.utime(stale, (time.time() - 100, time.time() - 100))
+    fresh, stale = gradio_folder(tmp_path, 1), aged(gradio_folder(tmp_path, 2), 100)
     assert sweep(tmp_path, max_age_s=50, kept=set()) == 0
     assert fresh.is_dir() and not stale.exists()
+
+
+def test_the_cache_sweep_touches_only_gradios_folders(tmp_path):
+    # GRADIO_TEMP_DIR may be the TMPDIR every program shares: other files (a session's models) stay
+    from appkit.cache import sweep
+
+    others = [tmp_path / "warehouse-sessions-0" / "123" / "model.pt", tmp_path / "notes.txt",
+              tmp_path / ("z" * 64) / "x.bin"]  # 64 characters but not hex: not Gradio's
+    for path in others:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(b"x")
+        aged(path, 10**5), aged(path.parent, 10**5)
+    assert sweep(tmp_path, max_age_s=50, kept=set()) == 0
+    assert all(p.exists() for p in others)
+
+
+def test_the_cache_byte_cap_removes_the_oldest_files_first_but_spares_fresh_ones(tmp_path):
+    from appkit.cache import GRACE_S, cache_bytes, sweep
+
+    files = [gradio_folder(tmp_path, i) / "f.bin" for i in range(5)]
+    for age, path in zip((500, 400, 300, 200, 0), files):
+        path.write_bytes(b"x" * 1000)
+        aged(path, age)
+    assert sweep(tmp_path, max_age_s=10**4, kept=set(), max_bytes=2500) == 3  # the three oldest
+    assert [p.exists() for p in files] == [False, False, False, True, True]
+    sweep(tmp_path, max_age_s=10**4, kept=set(), max_bytes=0)
+    assert files[4].exists() and GRACE_S > 0 and cache_bytes(tmp_path) == 1000  # younger than GRACE_S: kept
+
+
+def test_an_upload_is_refused_while_the_cache_is_full(tmp_path):
+    import asyncio
+
+    from appkit.cache import UploadRoom
+
+    calls = []
+
+    async def app(scope, receive, send):
+        calls.append(scope["path"])
+
+    sent = []
+
+    async def send(message):
+        sent.append(message)
+
+    room = UploadRoom(app, max_bytes=1500, folder=tmp_path, check_every_s=0)
+    upload = {"type": "http", "method": "POST", "path": "/gradio_api/upload", "headers": []}
+    asyncio.run(room(upload, None, send))
+    assert calls == ["/gradio_api/upload"]  # room: passed on
+    (gradio_folder(tmp_path, 1) / "big.bin").write_bytes(b"x" * 2000)
+    asyncio.run(room(upload, None, send))
+    asyncio.run(room({**upload, "path": "/gradio_api/queue/join"}, None, send))
+    assert calls == ["/gradio_api/upload", "/gradio_api/queue/join"]  # the upload refused, the rest served
+    assert sent[0]["status"] == 507

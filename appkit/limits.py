@@ -1,0 +1,80 @@
+"""The server's own caps, beside Gradio's: work that may run at once, and each session's share of the queue.
+
+Gradio's `concurrency_limit` is enforced by its queue only; these gates hold wherever a handler is
+reached from. The queue's share is checked when an event asks to join: a session (and a client address)
+may hold only so many waiting events, so one tab cannot fill the queue that every user shares
+(66 queued benchmarks once made it "full" for everyone), and no file may be given as a web address.
+"""
+from __future__ import annotations
+
+import contextlib
+import os
+import re
+import threading
+
+import gradio as gr
+
+
+_URL = re.compile(r"^[a-zA-Z][a-zA-Z0-9+.-]*://")
+
+
+class Gate:
+    """At most `capacity` holders at once; the next caller is told so at once (never queued here)."""
+
+    def __init__(self, capacity: int, what: str):
+        self.capacity, self.what = capacity, what
+        self._free = threading.BoundedSemaphore(capacity)
+
+    @contextlib.contextmanager
+    def entered(self):
+        if not self._free.acquire(blocking=False):
+            raise gr.Error(f"{self.capacity} {self.what} already running on this server (its limit); try again "
+                           f"in a moment")
+        try:
+            yield
+        finally:
+            self._free.release()
+
+
+def guard_the_queue(demo, per_session: int, per_client: int) -> None:
+    """Refuse an event from a session (or a client address) that already has this many waiting, and one
+    whose files are given as web addresses (Gradio would fetch them from the server before any handler)."""
+    queue = demo._queue  # Gradio's Queue; its push is the one door into it (routes.py: queue/join)
+    push = queue.push
+
+    async def fair_push(body, request, username):
+        if names_an_address(body.data):
+            return False, "A file must be uploaded to this server, not given as an address.", "error"
+        waiting = [event for line in queue.event_queue_per_concurrency_id.values() for event in line.queue]
+        mine = sum(event.session_hash == body.session_hash for event in waiting if body.session_hash)
+        if mine >= per_session:
+            return False, (f"This page already has {mine} requests waiting in the server's queue (at most "
+                           f"{per_session}); wait for them to finish."), "queue_full"
+        host = _host(request)
+        if host is not None and sum(_host(event.request) == host for event in waiting) >= per_client:
+            return False, (f"Your address already has {per_client} requests waiting in the server's queue (its "
+                           f"share); wait for them to finish."), "queue_full"
+        return await push(body, request, username)
+
+    queue.push = fair_push
+
+
+def names_an_address(value, depth: int = 0) -> bool:
+    """True if `value` is a URL, or a file in a request's data is (FileData's "path" with a scheme)."""
+    if depth > 8:
+        return False
+    if isinstance(value, (str, os.PathLike)):
+        return bool(_URL.match(str(value)))
+    if isinstance(value, dict):
+        path = value.get("path")
+        if isinstance(path, str) and _URL.match(path):
+            return True
+        return any(names_an_address(v, depth + 1) for v in value.values() if not isinstance(v, str))
+    if isinstance(value, list):
+        return any(names_an_address(v, depth + 1) for v in value if not isinstance(v, str))
+    return False
+
+
+def _host(request) -> str | None:
+    client = getattr(request, "client", None)
+    return getattr(client, "host", None)

@@ -1,0 +1,111 @@
+"""The session store (issue 15): a flood of fresh session hashes never deletes a user's files; a client
+opens only so many sessions a minute; idle sessions expire; stale folders of dead servers are cleared."""
+import os
+import subprocess
+import sys
+
+import gradio as gr
+import pytest
+
+from appkit import session as session_mod
+from appkit.session import SessionStore
+
+
+class Clock:
+    def __init__(self):
+        self.now = 1000.0
+
+    def __call__(self):
+        return self.now
+
+
+def with_model(session):
+    """A session that trained a model (a real file in its folder)."""
+    session.model_path = session.next_file("model", ".pt")
+    session.model_path.write_bytes(b"weights")
+    return session
+
+
+def test_a_flood_of_fresh_sessions_never_deletes_a_users_model():
+    store = SessionStore(capacity=50, idle_s=3600, new_per_minute=10**9)
+    users = [with_model(store.get(f"user-{i}", "10.0.0.1")) for i in range(5)]
+    for i in range(2000):
+        store.get(f"fake-{i}", "10.0.0.2")
+    assert all(u.model_path.is_file() and store.find(u.id) is u for u in users)
+    assert len(store) <= 50
+    assert store.get("user-0", "10.0.0.1") is users[0]  # still theirs, not a fresh one
+
+
+def test_a_store_full_of_owners_refuses_a_newcomer_and_loses_nothing():
+    store = SessionStore(capacity=3, idle_s=3600, new_per_minute=10**9)
+    owners = [with_model(store.get(f"u{i}")) for i in range(3)]
+    with pytest.raises(gr.Error, match="3 sessions that all have a model"):
+        store.get("newcomer")
+    assert all(o.model_path.is_file() for o in owners)
+    assert store.get("u1") is owners[1]  # the known ones are still served
+
+
+def test_the_least_recently_seen_empty_session_makes_room():
+    clock = Clock()
+    store = SessionStore(capacity=3, idle_s=3600, new_per_minute=10**9, clock=clock)
+    for name in ("a", "b", "c"):
+        store.get(name)
+        clock.now += 1
+    store.get("a")  # seen again: now b is the oldest
+    store.get("d")
+    assert store.find("b") is None and store.find("a") is not None
+
+
+def test_a_client_may_open_only_so_many_sessions_a_minute():
+    clock = Clock()
+    store = SessionStore(capacity=100, idle_s=3600, new_per_minute=3, clock=clock)
+    for i in range(3):
+        store.get(f"h{i}", "10.9.9.9")
+    with pytest.raises(gr.Error, match="too many new sessions from your address"):
+        store.get("h3", "10.9.9.9")
+    assert store.get("h0", "10.9.9.9") is store.find("h0")  # its sessions still work
+    store.get("other", "10.1.1.1")  # another address is not held back
+    clock.now += 61
+    store.get("h3", "10.9.9.9")  # a minute later it may again
+
+
+def test_an_idle_session_expires_with_its_files_but_not_while_it_trains():
+    clock = Clock()
+    store = SessionStore(capacity=100, idle_s=60, new_per_minute=10**9, clock=clock)
+    idle, training = with_model(store.get("idle")), with_model(store.get("training"))
+    training.training = type("Run", (), {"active": True, "stop": lambda self: None})()
+    clock.now += 61
+    store.get("someone-new")  # expiry runs when a session is made
+    assert store.find("idle") is None and not idle.model_path.exists()
+    assert store.find("training") is training and training.model_path.is_file()
+
+
+def test_stop_and_gif_calls_of_unknown_sessions_make_no_session():
+    from appkit import simulation, training
+    before = session_mod.live_sessions()
+    for i in range(20):
+        request = type("R", (), {"session_hash": f"never-seen-{i}"})()
+        training.stop(None, request), simulation.stop(None, request)
+        with pytest.raises(gr.Error, match="Run a simulation first"):
+            simulation.make_gif(None, request)
+    assert session_mod.live_sessions() == before
+
+
+def test_folders_of_dead_servers_are_cleared_and_live_ones_kept():
+    mine = session_mod.Session("own-folder")
+    own = mine.dir  # this process's folder exists while the session lives
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
+                          text=True).stdout.strip()
+    stale = session_mod.SESSIONS_ROOT / dead / "old-session"
+    stale.mkdir(parents=True)
+    (stale / "model.pt").write_bytes(b"x")
+    assert session_mod.clear_stale_session_folders() >= 1
+    assert not stale.exists() and own.is_dir()
+    assert own.parent.name == str(os.getpid())
+
+
+def test_close_all_removes_every_sessions_files():
+    store = SessionStore(capacity=10, idle_s=3600, new_per_minute=10**9)
+    folders = [with_model(store.get(f"s{i}")).dir for i in range(3)]
+    store.close_all()
+    assert not any(f.exists() for f in folders) and len(store) == 0
