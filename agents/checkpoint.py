@@ -168,6 +168,7 @@ def _write_atomically(path: Path, payload: dict) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        os.chmod(tmp_name, 0o666 & ~_umask())  # mkstemp makes 0600; a saved model gets the mode open() would give
         with os.fdopen(fd, "wb") as f:
             torch.save(payload, f)
             f.flush()
@@ -184,6 +185,16 @@ def _write_atomically(path: Path, payload: dict) -> None:
             pass
         raise
     _fsync_dir(path.parent)
+
+
+def _umask() -> int:
+    try:  # Linux says it without changing it (os.umask sets it, for a moment, for every thread)
+        with open("/proc/self/status") as status:
+            return next(int(line.split()[1], 8) for line in status if line.startswith("Umask:"))
+    except (OSError, StopIteration, ValueError):
+        mask = os.umask(0o022)
+        os.umask(mask)
+        return mask
 
 
 def _fsync_dir(directory: Path) -> None:

@@ -128,3 +128,13 @@ def test_weights_of_all_float_kinds_load_as_float32(tmp_path):
             {k: v.to(dtype) for k, v in p["state_dict"].items()}))
         model, _ = load_checkpoint(path)
         assert all(p.dtype == torch.float32 for p in model.parameters())
+
+
+def test_a_saved_model_gets_the_mode_the_umask_gives(tmp_path):
+    import os
+    old = os.umask(0o022)
+    try:
+        path = good_file(tmp_path)
+    finally:
+        os.umask(old)
+    assert path.stat().st_mode & 0o777 == 0o644  # not mkstemp's 0600: others on the machine may read it
