@@ -1,0 +1,53 @@
+"""`python app.py` as a process (issue 15): a stale session folder of a dead server is cleared at start,
+and SIGTERM (what docker, systemd and Spaces send) ends it as Ctrl-C does, its sessions' files removed."""
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+from conftest import tiny_checkpoint
+
+ROOT = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.slow
+
+
+def dead_pid() -> int:
+    child = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    return int(child.stdout)
+
+
+def test_sigterm_removes_the_sessions_files_and_a_dead_servers_folder_goes_at_start(tmp_path, free_port):
+    sessions = tmp_path / f"warehouse-sessions-{os.getuid()}"
+    stale = sessions / str(dead_pid()) / "left-by-a-killed-server"
+    stale.mkdir(parents=True)
+    (stale / "model.pt").write_bytes(b"x")
+    env = {**os.environ, "TMPDIR": str(tmp_path), "GRADIO_SERVER_PORT": str(free_port),
+           "GRADIO_TEMP_DIR": str(tmp_path / "gradio"), "GRADIO_ANALYTICS_ENABLED": "False", "HF_HUB_OFFLINE": "1"}
+    server = subprocess.Popen([sys.executable, "app.py"], cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
+                              stderr=open(tmp_path / "server.log", "w"))
+    try:
+        url = f"http://127.0.0.1:{free_port}/"
+        deadline = time.time() + 90
+        while time.time() < deadline:
+            try:
+                if httpx.get(url, timeout=2).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                time.sleep(0.3)
+        assert not stale.exists()  # cleared before serving
+        from gradio_client import Client, handle_file
+        status = Client(url, verbose=False).predict(handle_file(str(tiny_checkpoint(tmp_path / "m.pt"))),
+                                                    api_name="/upload_model")[0]
+        assert "Uploaded" in status
+        live = sessions / str(server.pid)
+        assert any(live.rglob("uploaded-*.pt"))  # the session's copy of the upload
+        server.send_signal(signal.SIGTERM)
+        assert server.wait(timeout=30) == 0
+        assert not any(live.rglob("*.pt"))
+    finally:
+        if server.poll() is None:
+            server.kill()
