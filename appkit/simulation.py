@@ -231,7 +231,7 @@ def make_gif(state=None, request: gr.Request = None):
     if rec is None or len(rec.states) < 2:
         raise gr.Error("Run a simulation first: the GIF is made from the last episode.")
     with GIFS.entered():
-        path = frames_to_gif(list(rec.frames()), fps=min(rec.fps, 50), path=session.next_gif_path())
+        path = frames_to_gif(rec.frames(), fps=min(rec.fps, 50), path=session.next_gif_path())
     previous, session.last_gif = session.last_gif, Path(path)
     if previous is not None and previous != session.last_gif:
         previous.unlink(missing_ok=True)  # Gradio served its own copy; one GIF per session on disk

@@ -261,3 +261,14 @@ def test_draw_is_fast(renderer):
             renderer.draw(*args, step=50, deliveries=3, collisions=4)
         times.append((time.perf_counter() - t0) / 20)
     assert np.median(times) < 0.015
+
+
+def test_a_gif_from_a_generator_is_the_gif_from_a_list(tmp_path):
+    # the app streams frames into the GIF (a 500-step GIF once peaked at 514 MB as a list of RGB frames)
+    rng = np.random.default_rng(0)
+    frames = [rng.integers(0, 255, size=(24, 32, 3), dtype=np.uint8) for _ in range(5)]
+    listed = frames_to_gif(frames, fps=10, path=tmp_path / "list.gif")
+    streamed = frames_to_gif((f for f in frames), fps=10, path=tmp_path / "stream.gif")
+    assert open(listed, "rb").read() == open(streamed, "rb").read()
+    with pytest.raises(ValueError, match="frame 2 is"):
+        frames_to_gif((f if i != 2 else f[:, :5] for i, f in enumerate(frames)), fps=10, path=tmp_path / "x.gif")

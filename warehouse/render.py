@@ -301,23 +301,26 @@ def render_env(engine, env: int = 0, renderer: Renderer | None = None) -> np.nda
 def frames_to_gif(frames, fps: float, path: "str | os.PathLike | None" = None) -> str:
     """Write frames (each H x W x 3 uint8) as a forever-looping GIF to `path` or a temp file; return the path.
 
-    Pillow merges consecutive identical frames into one longer frame, so playback time is kept."""
-    frames = [np.asarray(f) for f in frames]
-    if not frames:
-        raise ValueError("frames: need at least one frame, got none")
+    Frames may come from a generator: each is turned into a one-byte-per-pixel palette image as it
+    arrives (what the GIF writer would do anyway), so a 500-step GIF holds a third of the RGB frames'
+    memory. Pillow merges consecutive identical frames into one longer frame, so playback time is kept."""
     if isinstance(fps, (bool, np.bool_)) or not isinstance(fps, (int, float, np.integer, np.floating)) or not np.isfinite(fps) or fps <= 0:
         raise ValueError(f"fps: must be a positive number, got {fps!r}")
-    shape = frames[0].shape
-    for i, f in enumerate(frames):
-        if f.ndim != 3 or f.shape[2] != 3 or f.dtype != np.uint8 or f.shape != shape:
-            raise ValueError(f"frames: frame {i} is {f.dtype} {f.shape}; expected uint8 (H, W, 3) like frame 0 {shape}")
     from PIL import Image  # only here: the world itself needs numpy only
 
+    images, shape = [], None
+    for i, frame in enumerate(frames):
+        f = np.asarray(frame)
+        shape = f.shape if shape is None else shape
+        if f.ndim != 3 or f.shape[2] != 3 or f.dtype != np.uint8 or f.shape != shape:
+            raise ValueError(f"frames: frame {i} is {f.dtype} {f.shape}; expected uint8 (H, W, 3) like frame 0 {shape}")
+        images.append(Image.fromarray(f).convert("P", palette=Image.Palette.ADAPTIVE))
+    if not images:
+        raise ValueError("frames: need at least one frame, got none")
     if path is None:
         fd, path = tempfile.mkstemp(prefix="warehouse-", suffix=".gif")
         os.close(fd)
     # GIF delays are in hundredths of a second, and viewers slow delays under 20 ms to 100 ms
     duration = max(20, int(round(1000 / float(fps))))
-    images = [Image.fromarray(f) for f in frames]
     images[0].save(path, format="GIF", save_all=True, append_images=images[1:], duration=duration, loop=0)
     return os.fspath(path)
