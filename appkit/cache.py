@@ -35,6 +35,18 @@ def kept_files(demo) -> set[str]:
     return kept
 
 
+def held_copies(folder: Path, originals) -> set[str]:
+    """Gradio's cached copies (same name and size) of files a live session still offers (its model for
+    the Download button, its GIF): the link must work for as long as the session holds the file."""
+    wanted = set()
+    for path in originals:
+        try:
+            wanted.add((Path(path).name, os.stat(path).st_size))
+        except OSError:
+            continue
+    return {p for p, _, size in _cached_files(folder) if (Path(p).name, size) in wanted}
+
+
 def sweep(folder: Path, max_age_s: float, kept: set[str], now: float | None = None,
           max_bytes: int | None = None) -> int:
     """Remove files in Gradio's folders under `folder` not modified for `max_age_s` seconds (except `kept`),
@@ -144,7 +156,10 @@ def sweep_in_background(demo, every_s: float, max_age_s: float, max_bytes: int |
             _WAKE.wait(every_s)
             _WAKE.clear()
             try:
-                removed = sweep(folder, max_age_s, kept_files(demo), max_bytes=max_bytes)
+                from .session import STORE
+
+                kept = kept_files(demo) | held_copies(folder, STORE.offered_files())
+                removed = sweep(folder, max_age_s, kept, max_bytes=max_bytes)
                 if removed:
                     log.info("cache sweep: removed %d files older than %s s from %s", removed, max_age_s, folder)
             except Exception:  # noqa: BLE001  (a sweep that fails must not stop the next one)

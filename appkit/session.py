@@ -155,6 +155,12 @@ class SessionStore:
             sessions = list(self._sessions.values())
         return sum(s.disk_bytes() for s in sessions)
 
+    def offered_files(self) -> list[Path]:
+        """The files live sessions offer for download (trained models, GIFs)."""
+        with self._lock:
+            sessions = list(self._sessions.values())
+        return [p for s in sessions for p in (s.model_path, s.last_gif) if p is not None]
+
     def __len__(self) -> int:
         with self._lock:
             return len(self._sessions)

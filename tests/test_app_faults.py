@@ -334,3 +334,22 @@ def test_an_upload_is_refused_while_the_cache_is_full(tmp_path):
     asyncio.run(room({**upload, "path": "/gradio_api/queue/join"}, None, send))
     assert calls == ["/gradio_api/upload", "/gradio_api/queue/join"]  # the upload refused, the rest served
     assert sent[0]["status"] == 507
+
+
+def test_the_sweep_spares_gradios_copy_of_a_model_a_session_still_offers(tmp_path):
+    # the Download link gave 403 once the sweep took Gradio's copy while the session still held the model
+    from appkit.cache import held_copies, sweep
+
+    model = tmp_path / "session" / "ippo-shared-classic-2robots-run3.pt"
+    model.parent.mkdir()
+    model.write_bytes(b"w" * 100)
+    cache = tmp_path / "cache"
+    cache.mkdir()
+    served = gradio_folder(cache, 1) / model.name
+    served.write_bytes(b"w" * 100)
+    other = gradio_folder(cache, 2) / "ippo-shared-classic-2robots-run1.pt"  # an older run's copy
+    other.write_bytes(b"w" * 100)
+    aged(served, 10**4), aged(other, 10**4)
+    kept = held_copies(cache, [model])
+    assert sweep(cache, max_age_s=50, kept=kept) == 1
+    assert served.exists() and not other.exists()

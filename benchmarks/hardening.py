@@ -1,0 +1,281 @@
+"""Hardening figures (issue 15), all traffic on 127.0.0.1: what hostile model files cost to refuse, whether
+a flood of fake sessions deletes real users' models, and how honest users fare beside a hostile client.
+
+    python -m benchmarks.hardening bombs            # each hostile file: refused?, seconds, peak extra MB
+    python -m benchmarks.hardening flood            # 8 users train, 2,000 fake sessions, who still has a model
+    python -m benchmarks.hardening load             # 8 honest sessions alone, then beside a hostile client
+"""
+from __future__ import annotations
+
+import argparse
+import io
+import json
+import os
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import zipfile
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+BOMB_GB = 7.3  # the reported decompression bomb: 7.3 GB of zeros in a 7.3 MB file
+
+
+def load_average() -> str:
+    return "load average %.2f %.2f %.2f" % os.getloadavg()
+
+
+# ----------------------------------------------------------------- hostile model files
+
+def _payload(tmp: Path, change) -> Path:
+    import torch
+
+    from agents.checkpoint import save_checkpoint
+    from agents.networks import make_network
+
+    good = tmp / "good.pt"
+    save_checkpoint(good, make_network("independent", 2, 13, 16), layout="classic", solver_features=False,
+                    training_steps=1)
+    payload = torch.load(good, weights_only=True)
+    change(payload)
+    path = tmp / "bad.pt"
+    torch.save(payload, path)
+    return path
+
+
+def _metadata(**changes):
+    def change(payload):
+        payload["state_dict"] = {}
+        payload["metadata"].update(changes)
+    return change
+
+
+def _weights(key, make):
+    return lambda payload: payload["state_dict"].__setitem__(key, make())
+
+
+def _zero_bomb(tmp: Path, gigabytes: float = BOMB_GB) -> Path:
+    """A torch archive whose one data member is `gigabytes` of zeros, deflated (streamed: never in memory)."""
+    import torch
+
+    raw = io.BytesIO()
+    torch.save({"metadata": {}, "state_dict": {"w": torch.zeros(1)}}, raw)
+    path = tmp / "bomb.pt"
+    chunk = bytes(64 * 2**20)
+    with zipfile.ZipFile(io.BytesIO(raw.getvalue())) as source, \
+            zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED, compresslevel=9) as target:
+        for member in source.infolist():
+            if member.filename.endswith("/data/0"):
+                with target.open(member.filename, "w", force_zip64=True) as out:
+                    for _ in range(int(gigabytes * 2**30 / len(chunk))):
+                        out.write(chunk)
+            else:
+                target.writestr(member.filename, source.read(member))
+    return path
+
+
+def _bombs(tmp: Path) -> dict:
+    import torch
+    return {
+        "independent, 300,000 robots (1.5 KB)": lambda: _payload(tmp, _metadata(n_robots=300_000)),
+        "independent, 10^5 robots": lambda: _payload(tmp, _metadata(n_robots=10**5)),
+        "team-obs, 10^6 robots": lambda: _payload(tmp, _metadata(arch="team-obs", n_robots=10**6)),
+        "team-obs, 1,000 robots x 1,024 wide": lambda: _payload(tmp, _metadata(arch="team-obs", n_robots=1000,
+                                                                                hidden=1024)),
+        "hidden = 2^62": lambda: _payload(tmp, _metadata(hidden=2**62)),
+        "n_robots = 2^64": lambda: _payload(tmp, _metadata(n_robots=2**64)),
+        "sparse weights": lambda: _payload(tmp, _weights("actor.0.bias", lambda: torch.zeros(2, 1, 16).to_sparse())),
+        "float64 weights of 1e300": lambda: _payload(tmp, _weights(
+            "actor.0.bias", lambda: torch.full((2, 1, 16), 1e300, dtype=torch.float64))),
+        f"{BOMB_GB} GB of zeros deflated": lambda: _zero_bomb(tmp),
+    }
+
+
+CHILD = """
+import json, resource, sys, time
+from agents.checkpoint import CheckpointError, load_checkpoint
+before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+start = time.perf_counter()
+try:
+    load_checkpoint(sys.argv[1]); said = "ACCEPTED"
+except CheckpointError as err:
+    said = str(err).split(": ", 1)[-1][:110]
+peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+print(json.dumps({"s": time.perf_counter() - start, "said": said, "extra_mb": (peak - before) / 1024,
+                  "peak_mb": peak / 1024}))
+"""
+
+
+def bombs() -> None:
+    print(f"hostile model files through agents.checkpoint.load_checkpoint, each in a fresh process; {load_average()}")
+    print(f"  {'file':40s} {'size':>10s} {'refused in':>10s} {'peak MB':>8s} {'+MB':>5s}  message")
+    with tempfile.TemporaryDirectory() as folder:
+        for name, build in _bombs(Path(folder)).items():
+            path = build()
+            out = subprocess.run([sys.executable, "-c", CHILD, str(path)], cwd=ROOT, capture_output=True, text=True,
+                                 env={**os.environ, "PYTHONPATH": str(ROOT)}, timeout=600)
+            row = json.loads(out.stdout.strip().splitlines()[-1])
+            print(f"  {name:40s} {path.stat().st_size:>10,} {row['s']:>9.3f}s {row['peak_mb']:>8.0f} "
+                  f"{row['extra_mb']:>5.1f}  {row['said']}")
+
+
+# ----------------------------------------------------------------- a live server
+
+class Server:
+    """`python app.py` on a free loopback port, in a temp folder of its own."""
+
+    def __init__(self, **env):
+        import socket
+
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            self.port = s.getsockname()[1]
+        self.folder = Path(tempfile.mkdtemp(prefix="hardening-"))
+        self.url = f"http://127.0.0.1:{self.port}/"
+        self.env = {**os.environ, "TMPDIR": str(self.folder), "GRADIO_SERVER_PORT": str(self.port),
+                    "GRADIO_TEMP_DIR": str(self.folder / "gradio"), "GRADIO_ANALYTICS_ENABLED": "False",
+                    "HF_HUB_OFFLINE": "1", "WAREHOUSE_TRAIN_THREADS": "1", **env}
+
+    def __enter__(self):
+        import httpx
+
+        self.process = subprocess.Popen([sys.executable, "app.py"], cwd=ROOT, env=self.env,
+                                        stdout=subprocess.DEVNULL, stderr=open(self.folder / "server.log", "w"))
+        deadline = time.time() + 120
+        while time.time() < deadline:
+            try:
+                if httpx.get(self.url, timeout=2).status_code == 200:
+                    return self
+            except httpx.HTTPError:
+                time.sleep(0.3)
+        raise SystemExit(f"the app did not start: {(self.folder / 'server.log').read_text()[-2000:]}")
+
+    def __exit__(self, *exc):
+        self.process.terminate()
+        self.process.wait(timeout=60)
+        shutil.rmtree(self.folder, ignore_errors=True)
+
+    def rss_mb(self) -> float:
+        for line in Path(f"/proc/{self.process.pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+        return float("nan")
+
+    def disk_mb(self) -> float:
+        return sum(p.stat().st_size for p in self.folder.rglob("*") if p.is_file()) / 2**20
+
+    def fn_index(self, api_name: str) -> int:
+        import httpx
+
+        deps = httpx.get(self.url + "config", timeout=10).json()["dependencies"]
+        return next(i for i, d in enumerate(deps) if d.get("api_name") == api_name)
+
+    def join(self, fn_index: int, data: list, session_hash: str) -> int:
+        import httpx
+
+        return httpx.post(self.url + "gradio_api/queue/join", timeout=30,
+                          json={"data": data, "fn_index": fn_index, "session_hash": session_hash}).status_code
+
+
+def _user_trains(url: str):
+    from gradio_client import Client
+
+    c = Client(url, verbose=False, download_files=False)
+    c.predict(2, "classic", 0, "shared", False, "timesteps", 4000, 2.5e-3, 0.01, 0, False, api_name="/train")
+    return c
+
+
+def _model_plays(c) -> bool:
+    try:
+        note = c.predict("IPPO (this session)", 2, "classic", 0, 10, 0, 30, False, api_name="/simulate")[2]
+    except Exception:  # noqa: BLE001  (a refused or failed request: the model is not there)
+        return False
+    return "model" in note and "could not" not in note and "train one" not in note.lower()
+
+
+def flood(fakes: int = 2000) -> None:
+    with Server() as server:
+        with ThreadPoolExecutor(8) as pool:
+            users = list(pool.map(lambda _: _user_trains(server.url), range(8)))
+        print(f"8 users trained a model; server {server.rss_mb():.0f} MB resident, {server.disk_mb():.1f} MB on disk")
+        stop = server.fn_index("stop_training")
+        start = time.perf_counter()
+        codes = [server.join(stop, [None], f"fake-{i}") for i in range(fakes)]
+        seconds = time.perf_counter() - start
+        time.sleep(2)
+        alive = sum(map(_model_plays, users))
+        print(f"{fakes:,} fake sessions (stop_training, each a fresh session hash) in {seconds:.1f} s, "
+              f"{codes.count(200):,} accepted by the queue")
+        print(f"real users whose model still plays: {alive} of 8; server {server.rss_mb():.0f} MB resident, "
+              f"{server.disk_mb():.1f} MB on disk; {load_average()}")
+
+
+def _honest(url: str, index: int) -> float:
+    """One honest user: a 30-step PIBT simulation at 30 fps; seconds until its last frame."""
+    from gradio_client import Client
+
+    c = Client(url, verbose=False, download_files=False)
+    start = time.perf_counter()
+    c.predict("PIBT planner", 2 + index % 7, "classic", 0, 30, index, 30, False, api_name="/simulate")
+    return time.perf_counter() - start
+
+
+def _hostile(server: Server, stop: threading.Event, tally: dict) -> None:
+    """One client that queues benchmarks from one page and from fresh pages, uploads a bomb, knocks on /run."""
+    import httpx
+
+    bench = server.fn_index("benchmark")
+    bomb = _zero_bomb(server.folder, gigabytes=6.0)
+    n = 0
+    while not stop.is_set():
+        n += 1
+        for hash_ in ("hostile-page", f"hostile-{n}"):
+            code = server.join(bench, [16, "wide", 0, 200, 500, n, None], hash_)
+            tally[f"bench {code}"] = tally.get(f"bench {code}", 0) + 1
+        code = httpx.post(server.url + "gradio_api/run/benchmark", json={"data": [2, "classic", 0, 1, 10, 0, None]},
+                          timeout=30).status_code
+        tally[f"run {code}"] = tally.get(f"run {code}", 0) + 1
+        with open(bomb, "rb") as f:
+            up = httpx.post(server.url + "gradio_api/upload", files={"files": ("bomb.pt", f)}, timeout=60)
+        if up.status_code == 200:
+            path = up.json()[0]
+            server.join(server.fn_index("upload_model"), [{"path": path, "meta": {"_type": "gradio.FileData"}}, None],
+                        f"hostile-up-{n}")
+        tally[f"upload {up.status_code}"] = tally.get(f"upload {up.status_code}", 0) + 1
+        time.sleep(0.2)
+
+
+def load(rounds: int = 3) -> None:
+    with Server() as server:
+        for r in range(rounds):  # alternate alone / beside the hostile client
+            for hostile in (False, True):
+                stop, tally = threading.Event(), {}
+                attacker = threading.Thread(target=_hostile, args=(server, stop, tally), daemon=True)
+                if hostile:
+                    attacker.start()
+                    time.sleep(3)
+                with ThreadPoolExecutor(8) as pool:
+                    seconds = list(pool.map(lambda i: _honest(server.url, i), range(8)))
+                stop.set()
+                if hostile:
+                    attacker.join(timeout=120)
+                print(f"round {r + 1} {'beside a hostile client' if hostile else 'alone':24s} honest median "
+                      f"{statistics.median(seconds):.2f} s (max {max(seconds):.2f}); hostile requests {tally or '-'}; "
+                      f"server {server.rss_mb():.0f} MB; {load_average()}")
+                time.sleep(5 if hostile else 0)  # let the queued benchmarks drain before the next round
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("part", choices=("bombs", "flood", "load"))
+    args = parser.parse_args(argv)
+    {"bombs": bombs, "flood": flood, "load": load}[args.part]()
+
+
+if __name__ == "__main__":
+    main()
