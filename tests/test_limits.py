@@ -1,0 +1,52 @@
+"""The app's own caps (issue 15): gates that hold wherever a handler is called from, and a benchmark's time cap."""
+import threading
+
+import gradio as gr
+import pytest
+
+from appkit import benchmark, settings
+from appkit.limits import Gate, names_an_address
+
+
+def test_a_full_gate_refuses_at_once_and_opens_again():
+    gate, inside, leave = Gate(2, "benchmarks"), threading.Barrier(3), threading.Event()
+
+    def hold():
+        with gate.entered():
+            inside.wait()
+            leave.wait()
+    holders = [threading.Thread(target=hold) for _ in range(2)]
+    for t in holders:
+        t.start()
+    inside.wait()
+    with pytest.raises(gr.Error, match="2 benchmarks already running"):
+        with gate.entered():
+            pass
+    leave.set()
+    for t in holders:
+        t.join()
+    with gate.entered():  # freed, also after an error inside
+        pass
+    with pytest.raises(ValueError):
+        with gate.entered():
+            raise ValueError("boom")
+    with gate.entered(), gate.entered():
+        pass
+
+
+def test_a_benchmark_starts_no_strategy_after_its_time_cap(monkeypatch):
+    monkeypatch.setattr(settings, "MAX_BENCHMARK_SECONDS", 0)  # every strategy is past the cap at once
+    results, notes = benchmark.run_all(2, "classic", 1, 10, 0)
+    assert results == [] and any("left out: a benchmark may run for 0 s" in n for n in notes)
+    monkeypatch.setattr(settings, "MAX_BENCHMARK_SECONDS", 600)
+    results, _ = benchmark.run_all(2, "classic", 1, 10, 0)
+    assert {"BFS solver", "PIBT planner"} <= {r["strategy"] for r in results}
+
+
+@pytest.mark.parametrize("data,expected", [
+    ([{"path": "http://127.0.0.1:9/m.pt", "meta": {"_type": "gradio.FileData"}}, None], True),
+    ([{"path": "HTTPS://x/m.pt"}], True), ([{"nested": [{"path": "file:///etc/passwd"}]}], True),
+    ([{"path": "/tmp/gradio/abc/m.pt"}], False), (["http://a.b/c", 3, None], False),  # a plain string is no file
+    ([{"path": None}], False)])
+def test_files_given_as_addresses_are_found(data, expected):
+    assert names_an_address(data) is expected
