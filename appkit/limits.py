@@ -14,6 +14,8 @@ import threading
 
 import gradio as gr
 
+from . import settings
+
 
 _URL = re.compile(r"^[a-zA-Z][a-zA-Z0-9+.-]*://")
 
@@ -50,8 +52,8 @@ def guard_the_queue(demo, per_session: int, per_client: int) -> None:
         if mine >= per_session:
             return False, (f"This page already has {mine} requests waiting in the server's queue (at most "
                            f"{per_session}); wait for them to finish."), "queue_full"
-        host = _host(request)
-        if host is not None and sum(_host(event.request) == host for event in waiting) >= per_client:
+        host = client_address(request)
+        if host is not None and sum(client_address(event.request) == host for event in waiting) >= per_client:
             return False, (f"Your address already has {per_client} requests waiting in the server's queue (its "
                            f"share); wait for them to finish."), "queue_full"
         return await push(body, request, username)
@@ -75,6 +77,13 @@ def names_an_address(value, depth: int = 0) -> bool:
     return False
 
 
-def _host(request) -> str | None:
+def client_address(request) -> str | None:
+    """The address a request comes from: the peer's, or behind a proxy that says so (TRUST_FORWARDED_FOR,
+    e.g. on a Space) the first of X-Forwarded-For; every user would otherwise share the proxy's address."""
+    if settings.TRUST_FORWARDED_FOR:
+        headers = getattr(request, "headers", None) or {}
+        forwarded = headers.get("x-forwarded-for") if hasattr(headers, "get") else None
+        if forwarded:
+            return forwarded.split(",")[0].strip()[:64]
     client = getattr(request, "client", None)
     return getattr(client, "host", None)

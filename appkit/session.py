@@ -24,6 +24,7 @@ from pathlib import Path
 import gradio as gr
 
 from . import settings
+from .limits import client_address
 
 SESSIONS_ROOT = Path(tempfile.gettempdir()) / f"warehouse-sessions-{os.getuid() if hasattr(os, 'getuid') else 0}"
 

@@ -34,7 +34,9 @@ MAX_SIMULATION_SECONDS = _env_int("WAREHOUSE_MAX_SIMULATION_SECONDS", 300)  # on
 MAX_UPLOAD_BYTES = _env_int("WAREHOUSE_MAX_UPLOAD_BYTES", 8 * 1024 * 1024)
 MAX_SESSIONS = _env_int("WAREHOUSE_MAX_SESSIONS", 1000)  # sessions the server keeps; only empty idle ones make room
 SESSION_IDLE_S = _env_int("WAREHOUSE_SESSION_IDLE_SECONDS", 6 * 3600)  # a session unseen this long goes, files too
-MAX_NEW_SESSIONS_PER_MINUTE = _env_int("WAREHOUSE_MAX_NEW_SESSIONS_PER_MINUTE", 30)  # per client address
+MAX_NEW_SESSIONS_PER_MINUTE = _env_int("WAREHOUSE_MAX_NEW_SESSIONS_PER_MINUTE", 60)  # per client address
+# behind a proxy (a Space, nginx) every request comes from its address: then the client is X-Forwarded-For's first
+TRUST_FORWARDED_FOR = _env_int("WAREHOUSE_TRUST_FORWARDED_FOR", 0, low=0, high=1) == 1
 CACHE_SWEEP_S = _env_int("WAREHOUSE_CACHE_SWEEP_SECONDS", 600)  # how often Gradio's cache is swept
 CACHE_MAX_AGE_S = _env_int("WAREHOUSE_CACHE_MAX_AGE_SECONDS", 1800)  # files older than this go at a sweep
 MAX_QUEUE = _env_int("WAREHOUSE_MAX_QUEUE", 64)  # requests waiting in Gradio's queue; beyond, "queue is full"

@@ -225,12 +225,11 @@ def _honest(url: str, index: int) -> float:
     return time.perf_counter() - start
 
 
-def _hostile(server: Server, stop: threading.Event, tally: dict) -> None:
+def _hostile(server: Server, bomb: Path, stop: threading.Event, tally: dict) -> None:
     """One client that queues benchmarks from one page and from fresh pages, uploads a bomb, knocks on /run."""
     import httpx
 
     bench = server.fn_index("benchmark")
-    bomb = _zero_bomb(server.folder, gigabytes=6.0)
     n = 0
     while not stop.is_set():
         n += 1
@@ -251,11 +250,13 @@ def _hostile(server: Server, stop: threading.Event, tally: dict) -> None:
 
 
 def load(rounds: int = 3) -> None:
-    with Server() as server:
+    # every client here comes from 127.0.0.1: the per-address cap on new sessions would hold back the honest ones
+    with Server(WAREHOUSE_MAX_NEW_SESSIONS_PER_MINUTE="100000") as server:
+        bomb = _zero_bomb(server.folder, gigabytes=1.0)
         for r in range(rounds):  # alternate alone / beside the hostile client
             for hostile in (False, True):
                 stop, tally = threading.Event(), {}
-                attacker = threading.Thread(target=_hostile, args=(server, stop, tally), daemon=True)
+                attacker = threading.Thread(target=_hostile, args=(server, bomb, stop, tally), daemon=True)
                 if hostile:
                     attacker.start()
                     time.sleep(3)

@@ -50,3 +50,12 @@ def test_a_benchmark_starts_no_strategy_after_its_time_cap(monkeypatch):
     ([{"path": None}], False)])
 def test_files_given_as_addresses_are_found(data, expected):
     assert names_an_address(data) is expected
+
+
+def test_the_client_address_is_the_peers_unless_a_trusted_proxy_says_otherwise(monkeypatch):
+    from appkit.limits import client_address
+    request = type("R", (), {"client": type("C", (), {"host": "10.0.0.9"})(),
+                             "headers": {"x-forwarded-for": "203.0.113.7, 10.0.0.9"}})()
+    assert client_address(request) == "10.0.0.9"  # a header anyone can send is not believed by default
+    monkeypatch.setattr(settings, "TRUST_FORWARDED_FOR", True)
+    assert client_address(request) == "203.0.113.7"
