@@ -11,8 +11,9 @@ import pandas as pd
 from agents.evaluate import evaluate
 
 from . import inputs, settings, strategies
-from .limits import Gate
+from .limits import Gate, at_batch_priority
 from .session import get_session
+from .text import failure
 
 log = logging.getLogger(__name__)
 BENCHMARKS = Gate(settings.MAX_BENCHMARKS, "benchmarks or fleet curves")  # the tab's two buttons share it
@@ -47,7 +48,7 @@ def run_all(robots: int, layout: str, episodes: int, steps: int, seed: int,
                 result = evaluate(variant.policy, robots, layout, episodes, steps, seed)
             except Exception as err:  # noqa: BLE001  (one strategy that fails, e.g. an odd uploaded model, is skipped)
                 log.exception("benchmark of %s failed", name)
-                notes.append(f"{name} failed and is left out ({type(err).__name__}: {err}).")
+                notes.append(f"{name} failed and is left out ({failure(err)}).")
                 continue
             results.append({"strategy": name, "learned": strategies.is_learned(label), **result})
     return results, notes
@@ -93,7 +94,7 @@ def benchmark(robots, layout, map_seed, episodes, steps, seed, state=None, reque
     seed = inputs.integer(seed, "seed", settings.SEED)
     inputs.robots_fit(robots, layout)
     with BENCHMARKS.entered():
-        results, notes = run_all(robots, layout, episodes, steps, seed, session)
+        results, notes = at_batch_priority(run_all, robots, layout, episodes, steps, seed, session)
     title = f"{robots} robots on {layout}, {episodes} episodes of {steps} steps, seeds from {seed} (same for all)"
     text = "\n".join([f"**{title}.**", *(f"- {n}" for n in notes)])
     return chart(results), table(results), text, session

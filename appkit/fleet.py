@@ -14,7 +14,9 @@ from agents.coordination import FAMILIES, fleet_curve as coordination_curve, plo
 
 from . import inputs, settings, strategies
 from .benchmark import BENCHMARKS
+from .limits import at_batch_priority
 from .session import get_session
+from .text import failure
 
 log = logging.getLogger(__name__)
 REFERENCE = "PIBT planner"  # the ratio column compares with this strategy
@@ -145,10 +147,10 @@ def _curve_points(family, counts, episodes, seed, makers, notes, session):
     rows: list[dict] = []
     for done, n in enumerate(counts, start=1):
         try:
-            rows += coordination_curve(makers, FAMILIES[family], episodes, seed, robots=(n,))
+            rows += at_batch_priority(coordination_curve, makers, FAMILIES[family], episodes, seed, (n,))
         except Exception as err:  # noqa: BLE001  (said to this user; the server goes on)
             log.exception("fleet curve on %s with %d robots failed", family, n)
-            raise gr.Error(f"The fleet curve stopped at {n} robots: {type(err).__name__}: {err}") from None
+            raise gr.Error(f"The fleet curve stopped at {n} robots: {failure(err)}") from None
         progress = f"{done} of {len(counts)} fleet sizes" + (" done." if done == len(counts) else "; computing…")
         text = "\n".join([f"**{title}.** {progress}", *(f"- {note}" for note in notes)])
         yield plot_curves(rows, title=short), table(rows), text, session if done == 1 else gr.skip()

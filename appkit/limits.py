@@ -38,6 +38,32 @@ class Gate:
             self._free.release()
 
 
+BATCH_NICENESS = 10  # benchmarks yield the cores to streamed simulations (interactive) when both want them
+
+
+def at_batch_priority(fn, *args):
+    """fn(*args) in a thread of its own at a lower CPU priority (Linux sets niceness per thread); its result
+    or its exception. A beside-the-queue benchmark once doubled honest users' simulation latency."""
+    out: dict = {}
+
+    def run():
+        try:
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), BATCH_NICENESS)
+        except (AttributeError, OSError):  # not Linux, or not allowed: run at the usual priority
+            pass
+        try:
+            out["value"] = fn(*args)
+        except BaseException as err:  # noqa: BLE001  (handed back to the caller's thread)
+            out["error"] = err
+
+    worker = threading.Thread(target=run, name="batch", daemon=True)
+    worker.start()
+    worker.join()
+    if "error" in out:
+        raise out["error"]
+    return out["value"]
+
+
 def guard_the_queue(demo, per_session: int, per_client: int) -> None:
     """Refuse an event from a session (or a client address) that already has this many waiting, and one
     whose files are given as web addresses (Gradio would fetch them from the server before any handler)."""

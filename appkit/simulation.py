@@ -25,6 +25,7 @@ from . import inputs, settings, strategies
 from .limits import Gate
 from .session import get_session, known_session
 from .slots import Slots
+from .text import failure
 
 GIF_WIDTH = 360  # pixels; smaller than the live view so a GIF of 500 steps stays light
 SLOTS = Slots(settings.MAX_SIMULATIONS)
@@ -174,7 +175,7 @@ def _play(rec: Recording, session, first_yield_has_state: bool):
                         n_envs=1, seed=rec.seed, auto_reset=False)
     except Exception as err:  # noqa: BLE001  (said to this user; the server goes on)
         log.exception("simulation could not start")
-        raise gr.Error(f"The simulation could not start: {type(err).__name__}: {err}") from None
+        raise gr.Error(f"The simulation could not start: {failure(err)}") from None
     rec.n_robots, rec.shielded = choice.n_robots, choice.shielded
     rec.started = time.perf_counter()
     rec.add(engine)
@@ -193,7 +194,7 @@ def _play(rec: Recording, session, first_yield_has_state: bool):
             engine.step(choice.policy.act(engine))
         except Exception as err:  # noqa: BLE001  (e.g. a model that outputs NaN: this episode ends, said why)
             log.exception("simulation step %d failed", k)
-            rec.error = f"the strategy failed ({type(err).__name__}: {err})"
+            rec.error = f"the strategy failed ({failure(err)})"
             break
         rec.add(engine)
         frame = render_env(engine)

@@ -25,3 +25,13 @@ def in_error(text) -> str:
     if len(text) > 4 * SHOWN_CHARS:
         text = text[:4 * SHOWN_CHARS - 1] + "…"
     return html.escape(text, quote=False)
+
+
+_SERVER_PATH = re.compile(r"(?:[A-Za-z]:)?(?:[/\\][\w.+@-]+){2,}")
+
+
+def failure(err: BaseException) -> str:
+    """'Type: message' of an exception for a user, the server's paths cut to their last part (a full disk
+    names the session folder; tracebacks of libraries name the install)."""
+    text = _SERVER_PATH.sub(lambda m: re.split(r"[/\\]", m.group(0))[-1], str(err))
+    return in_error(f"{type(err).__name__}: {text}")

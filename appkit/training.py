@@ -24,6 +24,7 @@ from warehouse.render import render_env
 from . import inputs, memory, settings, strategies
 from .session import get_session, known_session
 from .slots import TrainingSlots
+from .text import failure
 
 SLOTS = TrainingSlots(settings.MAX_TRAININGS)
 FRAME_EVERY_S = 3.0  # a frame of the current policy acting, this often
@@ -197,7 +198,7 @@ def _save(run: TrainingRun, session) -> None:
             meta = run.save_snapshot(path)
     except Exception as err:  # noqa: BLE001  (a full disk, non-finite weights...: said, not raised)
         log.exception("saving the model of training run %s failed", run.number)
-        run.save_error = f"{type(err).__name__}: {err}"
+        run.save_error = failure(err)
         return
     previous = session.model_path
     session.model_path, session.model_meta, run.saved = path, meta, True
@@ -220,7 +221,7 @@ def _run_trainer(run: TrainingRun, session):
         trainer = run.trainer = Trainer(config)
     except Exception as err:  # noqa: BLE001  (e.g. out of memory: this run ends, the server goes on)
         log.exception("training run %s could not start", run.number)
-        run.error = f"the trainer could not start ({type(err).__name__}: {err})"
+        run.error = f"the trainer could not start ({failure(err)})"
         yield (_final_status(run), *run.charts(), skip, None, skip, skip, skip)
         return
     if run.stop_requested:
@@ -242,7 +243,7 @@ def _run_trainer(run: TrainingRun, session):
         run.error = str(err)
     except Exception as err:  # noqa: BLE001  (a bug or a fault in the trainer ends this run only)
         log.exception("training run %s failed", run.number)
-        run.error = f"the trainer failed ({type(err).__name__}: {err})"
+        run.error = f"the trainer failed ({failure(err)})"
     _save(run, session)
     yield (_final_status(run), *run.charts(), render_env(trainer.engine), _plain(run.last_record),
            gr.Dropdown(choices=_strategy_choices(session)) if session.model_path else skip,

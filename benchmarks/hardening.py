@@ -250,11 +250,16 @@ def _hostile(server: Server, bomb: Path, stop: threading.Event, tally: dict) -> 
 
 
 def load(rounds: int = 3) -> None:
-    # every client here comes from 127.0.0.1: the per-address cap on new sessions would hold back the honest ones
-    with Server(WAREHOUSE_MAX_NEW_SESSIONS_PER_MINUTE="100000") as server:
-        bomb = _zero_bomb(server.folder, gigabytes=1.0)
-        for r in range(rounds):  # alternate alone / beside the hostile client
-            for hostile in (False, True):
+    """Honest latency alone and beside a hostile client, alternated, each on a fresh server (the hostile
+    client's queued benchmarks would otherwise still run in the next 'alone' round)."""
+    bomb_folder = Path(tempfile.mkdtemp(prefix="hardening-bomb-"))
+    bomb = _zero_bomb(bomb_folder, gigabytes=1.0)
+    medians = {False: [], True: []}
+    for r in range(rounds):
+        for hostile in (False, True):
+            # every client here comes from 127.0.0.1: the per-address cap on new sessions would hold back the
+            # honest ones
+            with Server(WAREHOUSE_MAX_NEW_SESSIONS_PER_MINUTE="100000") as server:
                 stop, tally = threading.Event(), {}
                 attacker = threading.Thread(target=_hostile, args=(server, bomb, stop, tally), daemon=True)
                 if hostile:
@@ -263,12 +268,14 @@ def load(rounds: int = 3) -> None:
                 with ThreadPoolExecutor(8) as pool:
                     seconds = list(pool.map(lambda i: _honest(server.url, i), range(8)))
                 stop.set()
-                if hostile:
-                    attacker.join(timeout=120)
+                attacker.join(timeout=120) if hostile else None
+                medians[hostile].append(statistics.median(seconds))
                 print(f"round {r + 1} {'beside a hostile client' if hostile else 'alone':24s} honest median "
-                      f"{statistics.median(seconds):.2f} s (max {max(seconds):.2f}); hostile requests {tally or '-'}; "
-                      f"server {server.rss_mb():.0f} MB; {load_average()}")
-                time.sleep(5 if hostile else 0)  # let the queued benchmarks drain before the next round
+                      f"{medians[hostile][-1]:.2f} s (max {max(seconds):.2f}); hostile requests {tally or '-'}; "
+                      f"server {server.rss_mb():.0f} MB; {load_average()}", flush=True)
+    shutil.rmtree(bomb_folder, ignore_errors=True)
+    alone, beside = statistics.median(medians[False]), statistics.median(medians[True])
+    print(f"median of the rounds: alone {alone:.2f} s, beside a hostile client {beside:.2f} s ({beside / alone:.2f}x)")
 
 
 def main(argv=None) -> None:

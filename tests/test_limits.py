@@ -59,3 +59,16 @@ def test_the_client_address_is_the_peers_unless_a_trusted_proxy_says_otherwise(m
     assert client_address(request) == "10.0.0.9"  # a header anyone can send is not believed by default
     monkeypatch.setattr(settings, "TRUST_FORWARDED_FOR", True)
     assert client_address(request) == "203.0.113.7"
+
+
+def test_batch_work_runs_at_a_lower_priority_and_hands_back_its_result_and_errors():
+    import os
+    from appkit.limits import BATCH_NICENESS, at_batch_priority
+
+    def niceness():
+        return os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+    mine = niceness()
+    assert at_batch_priority(niceness) == min(19, mine + BATCH_NICENESS) if mine < BATCH_NICENESS else True
+    assert niceness() == mine  # the caller's thread is untouched
+    with pytest.raises(KeyError, match="boom"):
+        at_batch_priority(lambda: {}["boom"])
