@@ -48,7 +48,6 @@ class Bad:
     args: object  # a dict of keyword arguments, a tuple, a Raw body, or a function of a folder giving a tuple
     message: str | None
     name: str = ""  # the test id; the args' own text if empty
-    known: str = ""  # an open defect, said in a line: the row is expected to fail (strictly) until it is fixed
 
 
 # ----------------------------------------------------------------- model files to upload
@@ -197,7 +196,7 @@ FLEET = [("family", "moon", "map family must be one of 'classic', 'wide', 'unsee
          ("episodes", 1.5, "episodes must be a whole number"), ("seed", -1, "seed must be from 0")]
 FLEET_ARGS = dict(family="classic", robots=[2], episodes=1, seed=0)
 # Integers past the float range in the integer fields (issue 15.4): each must get its field's range, not "must
-# be a number" (appkit/inputs.py turns every value into a float first: float(10**400) is an OverflowError).
+# be a number" (float(10**400) is an OverflowError: the checks compare such an int as it is).
 HUGE = [("simulate", "robots", 10**400, "robots must be from 2 to 16, got"),
         ("simulate", "robots", -10**400, "robots must be from 2 to 16, got"),
         ("simulate", "steps", 10**400, r"episode length \(steps\) must be from 10 to 500, got"),
@@ -236,8 +235,8 @@ TABLE = (
        for field, value, message in FLEET]
     + [Bad("fleet_curve", {**FLEET_ARGS, "family": "unseen", "robots": [8], "episodes": 3},
            "episodes must be at least 10 for the unseen family", "unseen-with-3-episodes")]
-    + [Bad(endpoint, request(endpoint, field, value), message, f"{field}={'-' if value == -10**400 else ''}10**400",
-           ) for endpoint, field, value, message in HUGE]
+    + [Bad(endpoint, request(endpoint, field, value), message, f"{field}={'-' if value == -10**400 else ''}10**400")
+       for endpoint, field, value, message in HUGE]
     + [Bad("simulate", sim_args(robots=1e300), r"robots must be from 2 to 16, got (?!\d{70})", "robots=1e300"),
        Bad("simulate", sim_args(robots="1e400"), "robots must be a finite number", "robots='1e400'"),
        Bad("simulate", Raw('["PIBT planner", %s, "classic", 0, 10, 0, 30, false]' % ("9" * 5000)),
@@ -358,8 +357,7 @@ def send_bad(c, url: str, row: Bad, folder: Path) -> None:
         c.predict(*args, **kwargs, api_name=f"/{row.endpoint}")
 
 
-@pytest.mark.parametrize("row", [pytest.param(row, marks=pytest.mark.xfail(strict=True, reason=row.known))
-                                 if row.known else row for row in TABLE], ids=[_label(row) for row in TABLE])
+@pytest.mark.parametrize("row", TABLE, ids=[_label(row) for row in TABLE])
 def test_a_bad_request_gets_a_clear_error_and_the_app_still_serves(app_url, shared_client, row, tmp_path):
     shared_client.reset_session()  # a new session, as a new tab would have
     TRIED[row.endpoint] += 1
