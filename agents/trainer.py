@@ -11,7 +11,7 @@ from typing import Iterator
 import numpy as np
 import torch
 
-from warehouse.engine import Engine, WorldConfig
+from warehouse.engine import Engine, WorldConfig, shown
 from warehouse.layouts import get_layout
 from warehouse.tasks import TASKS, Rewards
 from warehouse.view import check_view
@@ -155,7 +155,7 @@ class TrainConfig:
 def _check_int(config, name: str, low: int, high: int) -> None:
     value = getattr(config, name)
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not low <= value <= high:
-        raise ValueError(f"{name} must be an integer in {low}..{high}, got {value!r}")
+        raise ValueError(f"{name} must be an integer in {low}..{high}, got {shown(value)}")
 
 
 def _check_float(config, name: str, low: float, high: float, low_open: bool = False) -> None:

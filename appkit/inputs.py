@@ -52,16 +52,13 @@ def integer(value, name: str, bounds: tuple[int, int]) -> int:
 
 
 def _quantity(number) -> str:
-    """A number for an error message: in full if short, else in scientific notation (10**400 has 401 digits)."""
+    """A number for an error message: in full if short, else as a power of ten (10**400 has 401 digits,
+    and Python will not even print one of 5,000)."""
     if isinstance(number, float):
-        number = int(number) if abs(number) < 1e15 else number
-    text = str(number)
-    if len(text) <= 16:
-        return text
-    sign, digits = ("-", text[1:]) if text.startswith("-") else ("", text)
-    if isinstance(number, float):
-        return f"{number:.3g}"
-    return f"{sign}{digits[0]}.{digits[1:3]}e+{len(digits) - 1}"
+        return f"{number:.3g}" if abs(number) >= 1e15 else str(int(number))
+    if abs(number) < 10**16:
+        return str(number)
+    return f"{'-' if number < 0 else ''}about 10^{int(math.log10(abs(number)))}"
 
 
 def real(value, name: str, bounds: tuple[float, float]) -> float:

@@ -72,3 +72,19 @@ def test_batch_work_runs_at_a_lower_priority_and_hands_back_its_result_and_error
     assert niceness() == mine  # the caller's thread is untouched
     with pytest.raises(KeyError, match="boom"):
         at_batch_priority(lambda: {}["boom"])
+
+
+@pytest.mark.parametrize("variable,value,says", [
+    ("WAREHOUSE_TRAIN_THREADS", "100000", "WAREHOUSE_TRAIN_THREADS must be from 1 to"),
+    ("GRADIO_SERVER_PORT", "abc", "GRADIO_SERVER_PORT must be an integer, got 'abc'"),
+    ("GRADIO_SERVER_PORT", "70000", "GRADIO_SERVER_PORT must be from 1 to 65,535"),
+    ("WAREHOUSE_TRUST_FORWARDED_FOR", "yes", "WAREHOUSE_TRUST_FORWARDED_FOR must be an integer"),
+    ("WAREHOUSE_MAX_QUEUE", "9" * 5000, "WAREHOUSE_MAX_QUEUE must be an integer")])
+def test_a_bad_server_setting_stops_the_start_with_its_name(variable, value, says):
+    # once accepted at start, WAREHOUSE_TRAIN_THREADS=100000 then failed every training
+    import os
+    import subprocess
+    import sys
+    out = subprocess.run([sys.executable, "-c", "import appkit.settings"], capture_output=True, text=True,
+                         env={**os.environ, variable: value}, timeout=120)
+    assert out.returncode == 1 and says in out.stderr and "Traceback" not in out.stderr, out.stderr[-500:]
