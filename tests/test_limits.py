@@ -45,8 +45,8 @@ def test_a_benchmark_starts_no_strategy_after_its_time_cap(monkeypatch):
 
 @pytest.mark.parametrize("data,expected", [
     ([{"path": "http://127.0.0.1:9/m.pt", "meta": {"_type": "gradio.FileData"}}, None], True),
-    ([{"path": "HTTPS://x/m.pt"}], True), ([{"nested": [{"path": "file:///etc/passwd"}]}], True),
-    ([{"path": "/tmp/gradio/abc/m.pt"}], False), (["http://a.b/c", 3, None], False),  # a plain string is no file
+    ([{"path": "HTTPS://127.0.0.1:9/m.pt"}], True), ([{"nested": [{"path": "file:///etc/passwd"}]}], True),
+    ([{"path": "/tmp/gradio/abc/m.pt"}], False), (["http://127.0.0.1:9/c", 3, None], False),  # a plain string is no file
     ([{"path": None}], False)])
 def test_files_given_as_addresses_are_found(data, expected):
     assert names_an_address(data) is expected
@@ -88,3 +88,34 @@ def test_a_bad_server_setting_stops_the_start_with_its_name(variable, value, say
     out = subprocess.run([sys.executable, "-c", "import appkit.settings"], capture_output=True, text=True,
                          env={**os.environ, variable: value}, timeout=120)
     assert out.returncode == 1 and says in out.stderr and "Traceback" not in out.stderr, out.stderr[-500:]
+
+
+def test_the_queue_gives_each_page_and_each_address_its_share():
+    import asyncio
+    from appkit.limits import guard_the_queue
+
+    def request(host):
+        return type("Request", (), {"client": type("C", (), {"host": host})(), "headers": {}})()
+
+    class Queue:  # the two things of Gradio's Queue the guard reads: its waiting lines and push
+        def __init__(self):
+            self.event_queue_per_concurrency_id = {"benchmark": type("Line", (), {"queue": []})()}
+
+        async def push(self, body, req, username):
+            self.event_queue_per_concurrency_id["benchmark"].queue.append(
+                type("Event", (), {"session_hash": body.session_hash, "request": req})())
+            return True, "event-id", "success"
+
+    demo = type("Demo", (), {"_queue": Queue()})()
+    guard_the_queue(demo, per_session=2, per_client=3)
+
+    def push(session, host, data=None):
+        body = type("Body", (), {"session_hash": session, "data": data or [1]})()
+        return asyncio.run(demo._queue.push(body, request(host), None))
+
+    assert [push("page-a", "10.0.0.1")[2] for _ in range(3)] == ["success", "success", "queue_full"]
+    assert push("page-b", "10.0.0.1")[2] == "success"  # another page of the same address: its own share
+    assert push("page-c", "10.0.0.1")[2] == "queue_full"  # but the address has had its 3
+    assert push("page-d", "10.0.0.2")[2] == "success"  # other addresses are served
+    refused = push("page-e", "10.0.0.3", data=[{"path": "https://127.0.0.1:9/m.pt"}])
+    assert refused[:1] == (False,) and "not given as an address" in refused[1]
