@@ -72,6 +72,21 @@ def serve_app(checkpoint_dir: Path, port: int, training_slots: int = 2, **launch
         settings.CHECKPOINT_DIR, training.RUN_DEFAULTS, training.SLOTS = old
 
 
+def wait_until_served(url: str, process, log: Path, seconds: float = 90) -> None:
+    """Return once `url` answers 200; else kill the server `process` and fail with the end of its log."""
+    import httpx
+
+    deadline = time.time() + seconds
+    while time.time() < deadline:
+        try:
+            if httpx.get(url, timeout=2).status_code == 200:
+                return
+        except httpx.HTTPError:
+            time.sleep(0.2)
+    process.kill()
+    raise AssertionError(f"the app did not start: {log.read_text()[-2000:]}")
+
+
 def client(url):
     """A gradio_client session of its own (its own gr.State on the server)."""
     from gradio_client import Client

@@ -4,12 +4,10 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
-import httpx
 import pytest
-from conftest import tiny_checkpoint
+from conftest import tiny_checkpoint, wait_until_served
 
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.slow
@@ -31,13 +29,7 @@ def test_sigterm_removes_the_sessions_files_and_a_dead_servers_folder_goes_at_st
                               stderr=open(tmp_path / "server.log", "w"))
     try:
         url = f"http://127.0.0.1:{free_port}/"
-        deadline = time.time() + 90
-        while time.time() < deadline:
-            try:
-                if httpx.get(url, timeout=2).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                time.sleep(0.3)
+        wait_until_served(url, server, tmp_path / "server.log")
         assert not stale.exists()  # cleared before serving
         from gradio_client import Client, handle_file
         status = Client(url, verbose=False).predict(handle_file(str(tiny_checkpoint(tmp_path / "m.pt"))),

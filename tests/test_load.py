@@ -16,7 +16,7 @@ from pathlib import Path
 
 import httpx
 import pytest
-from conftest import tiny_checkpoint
+from conftest import tiny_checkpoint, wait_until_served
 
 from agents.checkpoint import load_checkpoint
 from agents.planner import PIBTPolicy
@@ -113,16 +113,7 @@ def server(tmp_path_factory, free_port):
     process = subprocess.Popen([sys.executable, "-c", SERVER, str(stats)], cwd=ROOT, env=env,
                                stdout=subprocess.DEVNULL, stderr=open(folder / "server.log", "w"))
     url = f"http://127.0.0.1:{free_port}/"
-    deadline = time.time() + 90
-    while time.time() < deadline:
-        try:
-            if httpx.get(url, timeout=2).status_code == 200:
-                break
-        except httpx.HTTPError:
-            time.sleep(0.2)
-    else:
-        process.kill()
-        raise AssertionError(f"the app did not start: {(folder / 'server.log').read_text()[-2000:]}")
+    wait_until_served(url, process, folder / "server.log")
     yield {"url": url, "pid": process.pid, "stats": stats, "folder": folder}
     process.terminate()
     process.wait(timeout=30)
