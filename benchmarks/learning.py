@@ -1,4 +1,5 @@
-"""Time to competence: train IPPO from scratch and evaluate it every few seconds of training.
+"""Time to competence: train IPPO from scratch (or from `--set init_checkpoint=PATH`) and evaluate it every
+few seconds of training.
 
 Evaluation time is not counted as training time. Prints one row per evaluation and, at the end,
 the training seconds at which sampled deliveries first passed `bfs` and first reached a target.
@@ -12,47 +13,65 @@ import os
 import sys
 from dataclasses import fields
 
-from agents.evaluate import check_map_size, evaluate, float_in, int_in
+from agents.checkpoint import CheckpointError
+from agents.evaluate import SEED_RANGE, check_map_size, evaluate, float_in, int_in
 from agents.ippo_policy import IPPOPolicy
 from agents.policies import make_policy
 from agents.shield import ShieldedPolicy
+from agents.train import check_resources
 from agents.trainer import PRESETS, TrainConfig, Trainer, TrainingDiverged
 
 
+# fields the benchmark's own flags set: --set cannot (they were a TypeError, 'multiple values for keyword')
+FLAG_FIELDS = {"time_budget_s": "--seconds", "total_timesteps": "--seconds (the benchmark trains for a time)",
+               "solver_features": "--solver-features"}
+_TYPES = (("tuple", tuple), ("bool", bool), ("str", str), ("int", int), ("float", float))  # by annotation
+
+
+def field_types() -> dict[str, type]:
+    """TrainConfig field -> what its --set value is read as, from its annotation ('str | None': a str)."""
+    return {f.name: next(kind for name, kind in _TYPES if str(f.type).startswith(name))
+            for f in fields(TrainConfig) if f.name not in FLAG_FIELDS}
+
+
 def parse_overrides(pairs: list[str]) -> dict:
-    """TrainConfig overrides from KEY=VALUE strings, typed like the field's default (ValueError names a bad one);
-    a list field takes comma-separated values (layouts=classic,wide)."""
-    types = {f.name: tuple if "tuple" in str(f.type) else type(f.default) for f in fields(TrainConfig)}
+    """TrainConfig overrides from KEY=VALUE strings, typed by the field's annotation (ValueError names a bad
+    one); a list field takes comma-separated values (layouts=classic,wide); an optional field takes none."""
+    types, optional = field_types(), {f.name for f in fields(TrainConfig) if "None" in str(f.type)}
     out = {}
     for pair in pairs:
         key, sep, value = pair.partition("=")
         if not sep:
             raise ValueError(f"{pair!r} is not KEY=VALUE")
+        if key in FLAG_FIELDS:
+            raise ValueError(f"{key} is set by {FLAG_FIELDS[key]}, not --set")
         if key not in types:
-            raise ValueError(f"unknown TrainConfig field {key!r}; fields: {', '.join(types)}")
-        try:
-            if types[key] is tuple:
-                out[key] = tuple(int(v) if v.isdigit() else v for v in value.split(","))
-            elif types[key] is bool:
-                if value.lower() not in ("1", "true", "yes", "0", "false", "no"):
-                    raise ValueError
-                out[key] = value.lower() in ("1", "true", "yes")
-            elif types[key] is type(None):  # optional numbers: an int if it reads as one
-                out[key] = int(value) if value.lstrip("-").isdigit() else float(value)
-            else:
-                out[key] = types[key](value)
-        except ValueError:
-            kind = "true or false" if types[key] is bool else f"a {types[key].__name__}"
-            raise ValueError(f"{key} must be {kind}, got {value!r}") from None
+            raise ValueError(f"unknown TrainConfig field {key!r}; --set takes: {', '.join(types)}")
+        out[key] = None if key in optional and value.lower() == "none" else _typed(key, value, types[key])
     return out
 
 
-def time_to_competence(config: TrainConfig, seconds: float, eval_every: float, episodes: int, target: float):
-    """Train for `seconds`, evaluating every `eval_every` (through the shield if the run trains
-    with it); return (rows, {"bfs": level, "pibt": level})."""
+def _typed(key: str, value: str, kind: type):
+    """`value` read as `kind`, else a ValueError naming the field and what it takes."""
+    try:
+        if kind is tuple:
+            return tuple(int(v) if v.isdigit() else v for v in value.split(","))
+        if kind is bool:
+            if value.lower() not in ("1", "true", "yes", "0", "false", "no"):
+                raise ValueError
+            return value.lower() in ("1", "true", "yes")
+        return kind(value)
+    except ValueError:
+        what = {bool: "true or false", int: "an int", float: "a float"}.get(kind, f"a {kind.__name__}")
+        raise ValueError(f"{key} must be {what}, got {value!r}") from None
+
+
+def time_to_competence(trainer: Trainer, eval_every: float, episodes: int):
+    """Train to the trainer's time budget, evaluating every `eval_every` (through the shield if the run
+    trains with it); return (rows, {"bfs": level, "pibt": level})."""
+    config = trainer.config
     levels = {name: evaluate(make_policy(name), config.n_robots, config.layout, episodes, config.max_steps,
                              seed=99)["deliveries_mean"] for name in ("bfs", "pibt")}
-    trainer = Trainer(config)
     rows, next_eval = [], eval_every
     for record in trainer.run():
         if record["wall_time"] < next_eval and trainer.budget_left():
@@ -98,23 +117,36 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv=None) -> int:
-    """Train, evaluate as it goes, print the times; exit 2 with a message naming the flag on bad input."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
+def build_trainer(parser: argparse.ArgumentParser, args) -> Trainer:
+    """The run's Trainer (its --set init_checkpoint read), before any evaluation; parser.error (exit 2)
+    naming --set if a setting is bad, the run would not fit in memory, or the model file does not fit."""
     try:
         overrides = parse_overrides(args.set)
         check_map_size(parser, overrides.get("layout"), flag="--set layout")
         config = TrainConfig.preset(args.preset, solver_features=args.solver_features, total_timesteps=None,
                                     time_budget_s=args.seconds, **overrides).validate()
+        if not SEED_RANGE[0] <= config.seed <= SEED_RANGE[1]:
+            raise ValueError(f"seed must be from {SEED_RANGE[0]} to {SEED_RANGE[1]:,}, got {config.seed:,}")
+        check_resources(config, flags=None)
+        return Trainer(config)
+    except CheckpointError as err:
+        parser.error(f"argument --set init_checkpoint: {err}")
     except ValueError as err:
         parser.error(f"argument --set: {err}")
+
+
+def main(argv=None) -> int:
+    """Train, evaluate as it goes, print the times; exit 2 with a message naming the flag on bad input."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    trainer = build_trainer(parser, args)
+    config = trainer.config
     load = os.getloadavg()[0]
     print(f"training {config.arch} IPPO, {config.n_robots} robots on {config.layout}, solver features "
           f"{config.solver_features}, view {config.view}, shield {config.shield}, {args.seconds:.0f} s "
           f"(load {load:.2f})", file=sys.stderr)
     try:
-        rows, levels = time_to_competence(config, args.seconds, args.eval_every, args.episodes, args.target)
+        rows, levels = time_to_competence(trainer, args.eval_every, args.episodes)
     except (TrainingDiverged, ValueError) as err:  # e.g. --set lr=0.9: said in one line, no traceback
         print(f"error: {err}", file=sys.stderr)
         return 1

@@ -18,6 +18,7 @@ import torch
 from agents import evaluate, train
 from agents.checkpoint import MAX_CHECKPOINT_BYTES, load_checkpoint
 from agents.trainer import TrainConfig, Trainer
+from benchmarks import learning
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ["--robots", "2", "--envs", "2", "--timesteps", "200", "--json"]  # one update of 2 envs x 100 steps
@@ -217,3 +218,26 @@ def test_evaluate_bounds_the_total_robot_steps(capsys):
                          "6,000,000,000 robot-steps; at most 1,000,000,000 in one run" in err  # 1e8 steps: allowed before
     code, out, _ = run_main(evaluate.main, ["--robots", "60", "--episodes", "2", "--steps", "5", "--json"], capsys)
     assert code == 0 and json.loads(out)["episodes"] == 2
+
+
+# 7. benchmarks.learning --set init_checkpoint=... could never be set
+def test_learning_takes_init_checkpoint_as_a_path(trained, capsys):
+    keep = trained[0]
+    assert learning.parse_overrides([f"init_checkpoint={keep}", "torch_threads=1", "max_steps=none"]) == {
+        "init_checkpoint": str(keep), "torch_threads": 1, "max_steps": None}
+    code, _, err = run_main(learning.main, ["--set", "init_checkpoint=/nonexistent.pt", "n_robots=2", "--seconds",
+                                            "1"], capsys)
+    assert code == 2 and "argument --set init_checkpoint: /nonexistent.pt: no such checkpoint file" in err
+    code, _, err = run_main(learning.main, ["--set", "time_budget_s=5"], capsys)
+    assert code == 2 and "argument --set: time_budget_s is set by --seconds" in err
+    code, out, err = run_main(learning.main, ["--set", f"init_checkpoint={keep}", "n_robots=2", "n_envs=2",
+                                              "--seconds", "0.5", "--eval-every", "0.5", "--episodes", "2",
+                                              "--json"], capsys)
+    assert code == 0, err
+    assert json.loads(out)["rows"]
+
+
+def test_learning_refuses_a_run_too_big_for_memory(capsys):
+    code, _, err = run_main(learning.main, ["--set", "n_envs=4096", "n_robots=80"], capsys)
+    assert code == 2 and "argument --set: arguments --envs/--robots" not in err
+    assert "argument --set: n_envs/n_robots: 4,096 envs of 80 robots" in err and "at most 4 GiB" in err
