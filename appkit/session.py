@@ -92,7 +92,6 @@ class Session:
         if self._cleanup is not None:
             self._cleanup()  # removes the folder (once)
 
-
     @property
     def owns_files(self) -> bool:
         """True while this session has a model, an upload or a GIF on disk (eviction would lose them)."""
@@ -220,13 +219,14 @@ STORE = SessionStore(settings.MAX_SESSIONS, settings.SESSION_IDLE_S, settings.MA
 
 
 def get_session(state, request=None) -> Session:
-    """The Session in `state`, else the one stored for this browser session, else a new one."""
+    """The Session stored for this browser session (seen now, so it does not expire while in use), else the
+    one in `state`, else a new one."""
+    session_id = getattr(request, "session_hash", None) if request is not None else None
+    if session_id:
+        return STORE.get(session_id, client_address(request))
     if isinstance(state, Session) and not state.closed:
         return state
-    session_id = getattr(request, "session_hash", None) if request is not None else None
-    if not session_id:
-        return Session()  # a direct call with no browser session: its own, unregistered
-    return STORE.get(session_id, _client(request))
+    return Session()  # a direct call with no browser session: its own, unregistered
 
 
 def known_session(state, request=None) -> Session | None:
@@ -234,11 +234,6 @@ def known_session(state, request=None) -> Session | None:
     if isinstance(state, Session) and not state.closed:
         return state
     return find_session(getattr(request, "session_hash", None) if request is not None else None)
-
-
-def _client(request) -> str | None:
-    client = getattr(request, "client", None)
-    return getattr(client, "host", None)
 
 
 def find_session(session_id: str | None) -> Session | None:

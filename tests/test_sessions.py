@@ -109,3 +109,16 @@ def test_close_all_removes_every_sessions_files():
     folders = [with_model(store.get(f"s{i}")).dir for i in range(3)]
     store.close_all()
     assert not any(f.exists() for f in folders) and len(store) == 0
+
+
+def test_a_session_in_use_is_seen_and_does_not_expire(monkeypatch):
+    clock = Clock()
+    store = SessionStore(capacity=100, idle_s=60, new_per_minute=10**9, clock=clock)
+    monkeypatch.setattr(session_mod, "STORE", store)
+    request = type("R", (), {"session_hash": "busy-user", "client": None})()
+    user = with_model(session_mod.get_session(None, request))
+    for _ in range(5):  # every call of the page (its gr.State passed back) counts as seen
+        clock.now += 50
+        assert session_mod.get_session(user, request) is user
+    store.get("newcomer")  # expiry runs: the user was seen 50 s ago, not 250
+    assert store.find("busy-user") is user and user.model_path.is_file()
