@@ -18,13 +18,14 @@ import csv
 import json
 import os
 import sys
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from agents.evaluate import run_episodes
+from agents.evaluate import SEED_RANGE, int_in, run_episodes
 from agents.networks import ARCHS
 from agents.policies import make_policy
 from agents.trainer import PRESETS, TrainConfig, Trainer
@@ -261,7 +262,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--timesteps", type=_positive_int, help=f"per run of experiments 1-2 (default {FULL['timesteps']:,})")
     p.add_argument("--scaling-timesteps", type=_positive_int,
                    help=f"per run of experiment 3 (default {FULL['scaling_timesteps']:,})")
-    p.add_argument("--seeds", type=int, nargs="+", help="training seeds (default 0 1 2; --quick: 0)")
+    p.add_argument("--seeds", type=int_in(*SEED_RANGE), nargs="+", help="training seeds (default 0 1 2; --quick: 0)")
     p.add_argument("--archs", nargs="+", choices=ARCHS, default=list(ARCHS), help="architectures of experiments 1-2")
     p.add_argument("--scaling-arch", choices=("shared", "independent"), default="shared")
     p.add_argument("--robots", type=_positive_int, default=2)
@@ -275,8 +276,23 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def check_out_folder(parser: argparse.ArgumentParser, out: Path) -> None:
+    """parser.error naming --out unless `out` and `out`/runs are folders (made if missing) that take files;
+    checked before anything trains (a file there was a traceback after training)."""
+    for folder in (out, out / "runs"):
+        if folder.exists() and not folder.is_dir():
+            parser.error(f"argument --out: {folder} is not a folder (the results go in --out, its runs in --out/runs)")
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            tempfile.TemporaryFile(dir=folder).close()
+        except OSError as err:
+            parser.error(f"argument --out: cannot write in {folder} ({err.strerror})")
+
+
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    check_out_folder(parser, args.out)
     budget = QUICK if args.quick else FULL
     args.timesteps = args.timesteps or budget["timesteps"]
     args.scaling_timesteps = args.scaling_timesteps or budget["scaling_timesteps"]

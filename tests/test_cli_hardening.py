@@ -18,7 +18,7 @@ import torch
 from agents import evaluate, train
 from agents.checkpoint import MAX_CHECKPOINT_BYTES, load_checkpoint
 from agents.trainer import TrainConfig, Trainer
-from benchmarks import learning
+from benchmarks import learning, paper
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ["--robots", "2", "--envs", "2", "--timesteps", "200", "--json"]  # one update of 2 envs x 100 steps
@@ -241,3 +241,18 @@ def test_learning_refuses_a_run_too_big_for_memory(capsys):
     code, _, err = run_main(learning.main, ["--set", "n_envs=4096", "n_robots=80"], capsys)
     assert code == 2 and "argument --set: arguments --envs/--robots" not in err
     assert "argument --set: n_envs/n_robots: 4,096 envs of 80 robots" in err and "at most 4 GiB" in err
+
+
+# 8. benchmarks.paper --out <a regular file>: a traceback after training
+def test_paper_refuses_an_out_that_is_a_file(tmp_path, capsys):
+    a_file = tmp_path / "results.txt"
+    a_file.write_text("not a folder")
+    for out in (a_file, a_file / "below"):
+        code, _, err = run_main(paper.main, ["architectures", "--out", str(out)], capsys)
+        assert code == 2 and "argument --out: " in err and str(out) in err and "Traceback" not in err
+    (tmp_path / "runs-file").mkdir()
+    (tmp_path / "runs-file" / "runs").write_text("")
+    code, _, err = run_main(paper.main, ["architectures", "--out", str(tmp_path / "runs-file")], capsys)
+    assert code == 2 and "runs" in err and "not a folder" in err
+    code, _, err = run_main(paper.main, ["architectures", "--seeds", str(2**64)], capsys)
+    assert code == 2 and "argument --seeds: must be from 0 to 4,294,967,295" in err
