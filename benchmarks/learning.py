@@ -112,7 +112,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--solver-features", action="store_true")
     parser.add_argument("--preset", choices=sorted(PRESETS), default="default",
                         help="named TrainConfig settings (view: the coordinator that sees the map)")
-    parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="TrainConfig overrides")
+    parser.add_argument("--set", nargs="*", action="extend", default=[], metavar="KEY=VALUE",
+                        help="TrainConfig overrides (repeatable); init_checkpoint=PATH starts from that model")
     parser.add_argument("--json", action="store_true")
     return parser
 

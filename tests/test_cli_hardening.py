@@ -228,6 +228,8 @@ def test_learning_takes_init_checkpoint_as_a_path(trained, capsys):
     code, _, err = run_main(learning.main, ["--set", "init_checkpoint=/nonexistent.pt", "n_robots=2", "--seconds",
                                             "1"], capsys)
     assert code == 2 and "argument --set init_checkpoint: /nonexistent.pt: no such checkpoint file" in err
+    repeated = learning.build_parser().parse_args(["--set", f"init_checkpoint={keep}", "--set", "n_robots=2"])
+    assert repeated.set == [f"init_checkpoint={keep}", "n_robots=2"]  # a second --set dropped the first
     code, _, err = run_main(learning.main, ["--set", "time_budget_s=5"], capsys)
     assert code == 2 and "argument --set: time_budget_s is set by --seconds" in err
     code, out, err = run_main(learning.main, ["--set", f"init_checkpoint={keep}", "n_robots=2", "n_envs=2",
