@@ -368,10 +368,10 @@ def main(argv=None) -> int:
 
 def prepare(args) -> Trainer:
     """The Trainer of the parsed flags, after every check that can be made before training (ValueError naming
-    the flag): the config, the --out path, the memory and checkpoint size."""
+    the flag): the config, the memory and checkpoint size, the --out path."""
     config = config_from_args(args)
-    check_out(Path(args.out))
     check_resources(config)
+    check_out(Path(args.out))
     return Trainer(config)
 
 
