@@ -79,7 +79,7 @@ def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     check_world(parser, args.layout, args.robots)
-    check_budget(parser, args.episodes, args.steps, runs=len(args.robots) * (len(BASELINES) + 2))
+    check_budget(parser, args.episodes, args.steps, runs=len(args.robots) * (len(BASELINES) + 2), robots=max(args.robots))
     if not args.checkpoints.is_dir():
         parser.error(f"argument --checkpoints: {args.checkpoints} is not a folder")
     rows, notes = quality_rows(args.robots, args.layout, args.episodes, args.steps, args.seed, args.checkpoints,
