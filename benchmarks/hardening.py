@@ -24,6 +24,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 BOMB_GB = 7.3  # the reported decompression bomb: 7.3 GB of zeros in a 7.3 MB file
+WARM_UP_S = 10  # a fresh server's warm-up (torch, models) is not counted in either mode
 
 
 def load_average() -> str:
@@ -262,6 +263,7 @@ def load(rounds: int = 3) -> None:
             with Server(WAREHOUSE_MAX_NEW_SESSIONS_PER_MINUTE="100000") as server:
                 stop, tally = threading.Event(), {}
                 attacker = threading.Thread(target=_hostile, args=(server, bomb, stop, tally), daemon=True)
+                time.sleep(WARM_UP_S)  # the server loads torch and the models after it starts serving
                 if hostile:
                     attacker.start()
                     time.sleep(3)
