@@ -13,6 +13,7 @@ import numpy as np
 from warehouse.engine import Engine, WorldConfig
 
 from .policies import LEARNED_POLICIES, POLICY_NAMES, Policy, make_policy, world_options
+from .settings import SEED_RANGE, float_in, int_in  # noqa: F401  (the CLIs' range types, said once in settings)
 
 MAX_BATCH = 256  # envs stepped together; more episodes run in several batches
 
@@ -86,34 +87,6 @@ MAX_CELLS = 48 * 48
 _SIZE_IN_NAME = re.compile(r"-(\d+)x(\d+)")
 MAX_EPISODE_STEPS = 100_000_000  # episodes x steps of one evaluation: minutes, not days
 MAX_ROBOT_STEPS = 1_000_000_000  # episodes x steps x robots: ~25 min for pibt (0.66 M robot-steps/s on 2 cores)
-SEED_RANGE = (0, 2**32 - 1)
-
-
-def int_in(low: int, high: int):
-    """An argparse type: an integer from low to high, else a message naming the range."""
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected an integer from {low:,} to {high:,}, got {text!r}") from None
-        if not low <= value <= high:
-            raise argparse.ArgumentTypeError(f"must be from {low:,} to {high:,}, got {value:,}")
-        return value
-    return parse
-
-
-def float_in(low: float, high: float, low_open: bool = False):
-    """An argparse type: a finite number in [low, high] (or (low, high]), else a message naming the range."""
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-        if not math.isfinite(value) or not (low < value if low_open else low <= value) or value > high:
-            raise argparse.ArgumentTypeError(f"must be a number in {'(' if low_open else '['}{low:g}, {high:g}], "
-                                             f"got {text!r}")
-        return value
-    return parse
 
 
 def check_map_size(parser: argparse.ArgumentParser, layout: str, flag: str = "--layout") -> None:

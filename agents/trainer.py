@@ -2,7 +2,6 @@
 default) — rollouts, GAE, PPO updates, a metric stream."""
 from __future__ import annotations
 
-import math
 import os
 import time
 from dataclasses import asdict, dataclass, fields
@@ -11,7 +10,7 @@ from typing import Iterator
 import numpy as np
 import torch
 
-from warehouse.engine import Engine, WorldConfig, shown
+from warehouse.engine import Engine, WorldConfig
 from warehouse.layouts import get_layout
 from warehouse.tasks import TASKS, Rewards
 from warehouse.view import check_view
@@ -20,6 +19,7 @@ from . import ppo
 from .checkpoint import load_checkpoint, save_checkpoint
 from .networks import ARCHS, check_arch, clip_grad_norm_per_robot, log_prob_and_entropy, make_network, sample_actions
 from .planner import PIBTPolicy
+from .settings import SEED_RANGE, SettingError, check_settings, field_help, setting
 from .shield import preference_order
 
 # Named settings: ours (the TrainConfig defaults), the paper's (Yi et al.'s PPO settings), and the
@@ -33,79 +33,85 @@ PRESETS = {
 
 @dataclass
 class TrainConfig:
-    """Every knob of a training run, with its default (the app's Start button uses these)."""
+    """Every knob of a training run, each declared once with its default, help, range and flag (the app's
+    Start button uses these defaults; agents.train makes its flags from them)."""
 
-    n_robots: int = 4  # robots in each warehouse
-    robot_counts: tuple[int, ...] | None = None  # shared arch only: train on worlds of these robot counts at once
-    layout: str = "classic"  # map: classic, wide, random[-HxW][-sSEED]; cleaning: paper12, clean[-HxW][-sSEED]
-    task: str = "delivery"  # task rules of the world: delivery or cleaning
-    max_steps: int | None = 100  # steps per episode (a time limit, bootstrapped); None: none (cleaning)
-    map_pool: int = 0  # cleaning: each episode on one of this many random maps shaped like the layout
-    solver_features: bool = False  # append the 4 BFS "this move gets closer" bits to observations
-    view: int = 0  # 0: the 13-number observation; K (odd, 3..15): each robot sees a K x K window of the map
-    view_channels: tuple[str, ...] | None = None  # the view's planes (None: all; see warehouse.view.CHANNELS)
-    layouts: tuple[str, ...] | None = None  # shared arch only: train on all these maps at once (x robot_counts)
-    shield: bool = False  # the collision shield (PIBT over the sampled move orderings) is part of the world
-    shared_delivery: bool = True  # delivery: every robot earns each delivery; False: only the robot that delivers
-    arch: str = "independent"  # independent, shared (one for all), team-obs (sees the others), central (joint)
-    hidden: int = 128  # width of the networks' two hidden layers
-    n_envs: int = 64  # warehouses stepped together
-    rollout_steps: int = 100  # steps per env between updates
-    epochs: int = 4  # passes over each rollout
-    minibatches: int = 8  # minibatches per pass
-    lr: float = 2.5e-3  # Adam learning rate
-    anneal_lr: bool = False  # decay the learning rate linearly to 0 over the budget
-    gamma: float = 0.99  # discount
-    gae_lambda: float = 0.95  # GAE lambda
-    clip: float = 0.2  # PPO ratio clip
-    value_coef: float = 0.5  # critic loss weight
-    entropy_coef: float = 0.01  # entropy bonus weight
-    max_grad_norm: float = 0.5  # gradient-norm clip (per robot for independent networks)
-    target_kl: float | None = None  # stop an update's epochs once approx KL passes this (paper: 0.0325)
-    seed: int = 0  # seeds the world, the networks and the sampling
-    total_timesteps: int | None = 200_000  # budget in env steps (envs x steps); None for no cap
-    time_budget_s: float | None = None  # budget in wall-clock seconds; None for no cap
-    torch_threads: int | None = None  # None: min(2, cpu count), waiting passively (see agents/__init__.py)
-    init_checkpoint: str | None = None  # start from this model's weights (same arch, robots, observation)
+    n_robots: int = setting(4, "robots in each warehouse", flag="--robots", low=1, high=1000)
+    robot_counts: tuple[int, ...] | None = setting(
+        None, "shared arch only: train on worlds of these robot counts at once (envs split between them)",
+        flag="--robot-counts")
+    layout: str = setting("classic", "map: classic, wide, random[-HxW][-sSEED]; cleaning: paper12, clean[-HxW][-sSEED]",
+                          flag="--layout")
+    task: str = setting("delivery", "task rules of the world", flag="--task", choices=TASKS)
+    max_steps: int | None = setting(100, "steps per episode (a time limit, bootstrapped); None: none (cleaning)",
+                                    flag="--max-steps", low=1, high=100_000, generated=False)
+    map_pool: int = setting(0, "cleaning: each episode on one of this many random maps shaped like the layout",
+                            flag="--map-pool", low=0, high=100_000)
+    solver_features: bool = setting(False, "append the 4 BFS 'this move gets closer' bits to observations",
+                                    flag="--solver-features")
+    view: int = setting(0, "0: the 13-number observation; K (odd, 3..15): each robot sees a K x K window of the map",
+                        flag="--view", low=0, high=15)
+    view_channels: tuple[str, ...] | None = setting(
+        None, "the view's planes (None: all of shelf robot carrying field intent)", flag="--view-channels")
+    layouts: tuple[str, ...] | None = setting(
+        None, "shared arch only: train on all these maps at once (x robot_counts)", flag="--layouts")
+    shield: bool = setting(False, "the collision shield (PIBT over the sampled move orderings) is part of the world",
+                           flag="--shield")
+    shared_delivery: bool = setting(True, "delivery: every robot earns each delivery (True); the flag: only the "
+                                    "robot that delivers earns it", flag="--own-deliveries", flag_sets=False)
+    arch: str = setting("independent", "independent, shared (one for all), team-obs (sees the others), central "
+                        "(joint)", flag="--arch", choices=ARCHS)
+    hidden: int = setting(128, "width of the networks' two hidden layers", flag="--hidden", low=1, high=4096)
+    n_envs: int = setting(64, "warehouses stepped together", flag="--envs", low=1, high=4096)
+    rollout_steps: int = setting(100, "steps per env between updates", flag="--rollout-steps", low=1, high=10_000)
+    epochs: int = setting(4, "passes over each rollout", flag="--epochs", low=1, high=100)
+    minibatches: int = setting(8, "minibatches per pass (at most envs x rollout steps)", flag="--minibatches",
+                               low=1, high=4096 * 10_000)
+    lr: float = setting(2.5e-3, "Adam learning rate", flag="--lr", low=0.0, high=1.0, low_open=True)
+    anneal_lr: bool = setting(False, "decay the learning rate linearly to 0 over the budget", flag="--anneal-lr")
+    gamma: float = setting(0.99, "discount", flag="--gamma", low=0.0, high=1.0)
+    gae_lambda: float = setting(0.95, "GAE lambda", flag="--gae-lambda", low=0.0, high=1.0)
+    clip: float = setting(0.2, "PPO ratio clip", flag="--clip", low=0.0, high=10.0, low_open=True)
+    value_coef: float = setting(0.5, "critic loss weight", flag="--value-coef", low=0.0, high=100.0)
+    entropy_coef: float = setting(0.01, "entropy bonus weight", flag="--entropy-coef", low=0.0, high=10.0)
+    max_grad_norm: float = setting(0.5, "gradient-norm clip (per robot for independent networks)",
+                                   flag="--max-grad-norm", low=0.0, high=1e6, low_open=True)
+    target_kl: float | None = setting(None, "stop an update's epochs once approx KL passes this (paper: 0.0325)",
+                                      flag="--target-kl", low=0.0, high=10.0, low_open=True)
+    seed: int = setting(0, "seeds the world, the networks and the sampling", flag="--seed", low=SEED_RANGE[0],
+                        high=SEED_RANGE[1])
+    total_timesteps: int | None = setting(200_000, "budget in env steps (envs x steps); None for no cap",
+                                          flag="--timesteps", low=1, high=10**10, generated=False)
+    time_budget_s: float | None = setting(None, "budget in wall-clock seconds; None for no cap", flag="--minutes",
+                                          low=0.0, high=7 * 24 * 3600.0, low_open=True, generated=False)
+    torch_threads: int | None = setting(None, "torch threads; None: min(2, cpu count), waiting passively",
+                                        flag="--threads", low=1, high=256)
+    init_checkpoint: str | None = setting(None, "start from this model's weights (same arch, robots, observation)",
+                                          flag="--init")
 
     def validate(self) -> "TrainConfig":
-        """Raise ValueError naming the first field that is out of range."""
-        _check_int(self, "n_robots", 1, 1000)
-        if self.task not in TASKS:
-            raise ValueError(f"task must be one of {', '.join(TASKS)}, got {self.task!r}")
-        if self.max_steps is not None or self.task == "delivery":
-            _check_int(self, "max_steps", 1, 100_000)
-        _check_int(self, "map_pool", 0, 100_000)
-        _check_int(self, "n_envs", 1, 4096)
-        _check_int(self, "hidden", 1, 4096)
-        _check_int(self, "rollout_steps", 1, 10_000)
-        _check_int(self, "epochs", 1, 100)
-        _check_int(self, "minibatches", 1, self.n_envs * self.rollout_steps)
-        for name, low, high in (("lr", 0.0, 1.0), ("gamma", 0.0, 1.0), ("gae_lambda", 0.0, 1.0), ("clip", 0.0, 10.0),
-                                ("value_coef", 0.0, 100.0), ("entropy_coef", 0.0, 10.0), ("max_grad_norm", 0.0, 1e6)):
-            _check_float(self, name, low, high, low_open=name in ("lr", "clip", "max_grad_norm"))
-        if self.target_kl is not None:
-            _check_float(self, "target_kl", 0.0, 10.0, low_open=True)
-        if self.arch not in ARCHS:
-            raise ValueError(f"arch must be one of {', '.join(ARCHS)}, got {self.arch!r}")
+        """Raise ValueError (a SettingError naming the field, where one field is to blame) if anything is out
+        of range: every field by its declaration, then the rules between fields."""
+        check_settings(self)
+        if self.max_steps is None and self.task == "delivery":
+            raise SettingError("max_steps", "max_steps must be set for the delivery task (its episodes have no "
+                                            "other end), got None")
+        if self.minibatches > self.n_envs * self.rollout_steps:
+            raise SettingError("minibatches", f"minibatches must be at most n_envs x rollout_steps "
+                                              f"({self.n_envs * self.rollout_steps}), got {self.minibatches}")
         check_arch(self.arch, self.n_robots)
-        if self.total_timesteps is not None:
-            _check_int(self, "total_timesteps", 1, 10**10)
-        if self.time_budget_s is not None:
-            _check_float(self, "time_budget_s", 0.0, 7 * 24 * 3600.0, low_open=True)
-        if self.torch_threads is not None:
-            _check_int(self, "torch_threads", 1, 256)
         check_view(self.view, self.view_channels)
-        for name in ("shield", "shared_delivery"):
-            if not isinstance(getattr(self, name), (bool, np.bool_)):
-                raise ValueError(f"{name} must be True or False, got {getattr(self, name)!r}")
         if self.shield and self.arch == "central":
-            raise ValueError("shield needs per-robot moves to order: use it with independent, shared or team-obs, not central")
+            raise SettingError("shield", "shield needs per-robot moves to order: use it with independent, shared or "
+                                         "team-obs, not central")
         if self.robot_counts is not None:
             self._check_robot_counts()
         if self.layouts is not None:
             self._check_layouts()
-        get_layout(self.layout).check_robot_count(self.n_robots)
+        try:
+            get_layout(self.layout).check_robot_count(self.n_robots)
+        except ValueError as err:  # the layout is fine (get_layout built it): the count is what is too big
+            raise SettingError("n_robots", str(err)) from None
         return self
 
     def _check_layouts(self) -> None:
@@ -150,20 +156,6 @@ class TrainConfig:
     def worlds(self) -> list[tuple[str, int]]:
         """(layout, robot count) of each world trained on: every layout with every robot count."""
         return [(layout, n) for layout in (self.layouts or [self.layout]) for n in self.world_robot_counts()]
-
-
-def _check_int(config, name: str, low: int, high: int) -> None:
-    value = getattr(config, name)
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not low <= value <= high:
-        raise ValueError(f"{name} must be an integer in {low}..{high}, got {shown(value)}")
-
-
-def _check_float(config, name: str, low: float, high: float, low_open: bool = False) -> None:
-    value = getattr(config, name)
-    ok = isinstance(value, (int, float, np.floating)) and not isinstance(value, bool) and math.isfinite(value)
-    if not ok or not (low < value if low_open else low <= value) or value > high:
-        bracket = "(" if low_open else "["
-        raise ValueError(f"{name} must be a number in {bracket}{low}, {high}], got {value!r}")
 
 
 class TrainingDiverged(RuntimeError):
@@ -443,18 +435,8 @@ def _make_engines(cfg: TrainConfig) -> list[Engine]:
 
 
 def config_field_help() -> dict[str, str]:
-    """Field name -> its one-line meaning, read from the TrainConfig source comments."""
-    import inspect
-
-    lines = inspect.getsource(TrainConfig).splitlines()
-    names = {f.name for f in fields(TrainConfig)}
-    out = {}
-    for line in lines:
-        head, _, comment = line.partition("#")
-        name = head.strip().split(":")[0]
-        if name in names and comment:
-            out[name] = comment.strip()
-    return out
+    """Field name -> its one-line meaning, as declared."""
+    return field_help(TrainConfig)
 
 
 def benchmark_throughput(updates: int = 3, **overrides) -> float:

@@ -1,6 +1,8 @@
 """The How-it-works tab: the world's rules, IPPO and PPO in plain words, how to read the charts."""
 from __future__ import annotations
 
+import dataclasses
+
 from warehouse.layouts import PRESETS
 from warehouse.tasks import Rewards
 
@@ -83,17 +85,17 @@ but not by too much at once. That is PPO.
 
 $$\delta_t = r_t + \gamma\, V(o_{t+1}) - V(o_t), \qquad \hat A_t = \delta_t + \gamma \lambda\, \hat A_{t+1}$$
 
-with $\gamma = 0.99$ (how much the future counts) and $\lambda = 0.95$ (how far to trust the critic).
+with $\gamma = <<gamma>>$ (how much the future counts) and $\lambda = <<gae_lambda>>$ (how far to trust the critic).
 The time limit is not the end of the world, so the last step still looks ahead through $V$.
 
 **Clipped surrogate.** With the probability ratio $\rho_t = \pi_\theta(a_t \mid o_t) / \pi_{\text{old}}(a_t \mid o_t)$,
 
-$$L^{\text{clip}} = \mathbb{E}_t\left[\min\left(\rho_t \hat A_t,\ \operatorname{clip}(\rho_t, 1-\epsilon, 1+\epsilon)\, \hat A_t\right)\right], \quad \epsilon = 0.2$$
+$$L^{\text{clip}} = \mathbb{E}_t\left[\min\left(\rho_t \hat A_t,\ \operatorname{clip}(\rho_t, 1-\epsilon, 1+\epsilon)\, \hat A_t\right)\right], \quad \epsilon = <<clip>>$$
 
 The clip removes any gain from moving an action's probability more than 20% away from the policy
 that collected the data, so one update cannot wreck the policy.
 
-**The loss** each robot minimises (value weight $c_v = 0.5$, entropy weight $c_e$ set in the Training tab):
+**The loss** each robot minimises (value weight $c_v = <<value_coef>>$, entropy weight $c_e$ set in the Training tab):
 
 $$L = -L^{\text{clip}} + c_v\, \mathbb{E}_t\left[(V(o_t) - \hat R_t)^2\right] - c_e\, \mathbb{E}_t\left[H(\pi_\theta(\cdot \mid o_t))\right], \qquad \hat R_t = \hat A_t + V(o_t)$$
 
@@ -107,11 +109,21 @@ The entropy $H$ term keeps the robots exploring; a larger coefficient keeps them
 - **Deliveries per episode** is the goal. The red line is the **bfs** solver (shortest paths, no
   cooperation) and the green line the **pibt** planner, both measured on this world over 20 episodes.
   Crossing the red line means the learned robots already cooperate better than shortest paths alone.
-- Every point is the mean over the episodes that ended in one update (64 of them by default), with
+- Every point is the mean over the episodes that ended in one update (<<n_envs>> of them by default), with
   the robots *sampling* their actions, so the curve is a little noisy.
 - The status line shows the training throughput (agent-steps/s: robot decisions per second).
 """
 
 
 def how_it_works_markdown() -> str:
-    return rules_markdown() + IPPO_MARKDOWN
+    """The tab's text: the rules, then IPPO with the trainer's own defaults, then every training setting."""
+    from agents.settings import markdown_table
+    from agents.trainer import TrainConfig
+
+    ippo = IPPO_MARKDOWN
+    for name, value in dataclasses.asdict(TrainConfig()).items():
+        ippo = ippo.replace(f"<<{name}>>", f"{value:g}" if isinstance(value, float) else str(value))
+    settings = ("\n## Every training setting\n\nAs `agents.train` takes them (the Training tab sets robots, layout, "
+                "architecture, solver features, shield, budget, learning rate, entropy and seed):\n\n"
+                + markdown_table(TrainConfig) + "\n")
+    return rules_markdown() + ippo + settings

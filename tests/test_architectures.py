@@ -156,5 +156,7 @@ def test_train_cli_takes_the_cleaning_task_without_a_step_limit():
     assert config_from_args(build_parser().parse_args(["--out", "x.pt"])).max_steps == 100
     with pytest.raises(SystemExit):
         build_parser().parse_args(["--max-steps", "forever", "--out", "x.pt"])
+    with pytest.raises(SystemExit):  # the declared choices are argparse's: refused as it parses
+        build_parser().parse_args(["--task", "mopping", "--out", "x.pt"])
     with pytest.raises(ValueError, match="task must be one of delivery, cleaning"):
-        config_from_args(build_parser().parse_args(["--task", "mopping", "--out", "x.pt"]))
+        TrainConfig(task="mopping").validate()

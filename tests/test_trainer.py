@@ -145,10 +145,11 @@ def test_train_cli_writes_a_checkpoint_and_a_csv_of_records(tmp_path, capsys):
 def test_train_cli_rejects_bad_flags(tmp_path, capsys):
     from agents.train import main
 
-    assert main(["--robots", "0", "--out", str(tmp_path / "x.pt")]) == 2
-    assert "n_robots" in capsys.readouterr().err
-    assert main(["--lr", "nan", "--out", str(tmp_path / "x.pt")]) == 2
-    assert "lr" in capsys.readouterr().err
+    with pytest.raises(SystemExit, match="2"):  # argparse checks the declared ranges as it parses
+        main(["--robots", "0", "--out", str(tmp_path / "x.pt")])
+    assert "argument --robots: must be from 1 to 1,000, got 0" in capsys.readouterr().err
+    assert main(["--robots", "81", "--out", str(tmp_path / "x.pt")]) == 2  # in range, but not on the map
+    assert "argument --robots: layout 'classic': 81 robots do not fit" in capsys.readouterr().err
     assert not (tmp_path / "x.pt").exists()
 
 

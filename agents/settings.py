@@ -1,0 +1,239 @@
+"""Settings declared once: each dataclass field says its default, help, range and flag in one `setting(...)`;
+from that one place come the validation (one SettingError naming the field), the command-line flags,
+the help text and the docs table.
+
+    class Config:
+        n_envs: int = setting(64, "warehouses stepped together", flag="--envs", low=1, high=4096)
+
+`check_settings(config)` checks every field by its type annotation and metadata; `add_flags(parser, cls)`
+makes one argparse flag per field that has a `flag`; `given(args, cls)` is what the user set;
+`markdown_table(cls)` is the docs' table.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import types
+import typing
+
+import numpy as np
+
+_SHOWN = 60  # a value quoted in an error is cut here
+SEED_RANGE = (0, 2**32 - 1)  # what numpy and torch seeding accept, for every CLI and config
+
+
+class SettingError(ValueError):
+    """A setting out of its declared range or of the wrong type; `field` names it (the CLI maps it to a flag)."""
+
+    def __init__(self, field: str, message: str):
+        super().__init__(message)
+        self.field = field
+
+
+def setting(default, help: str, *, flag: str | None = None, low=None, high=None, low_open: bool = False,
+            choices=None, flag_sets=True, generated: bool = True):
+    """A dataclass field declared with everything said about it.
+
+    `flag`: its command-line flag (also how an error names it to a CLI user); `generated=False` when the CLI
+    adds that flag by hand (a budget group, a value like 'none'). `low`/`high` bound a number (`low_open`:
+    low itself refused); `choices` lists the strings it may be. A bool's flag sets `flag_sets`."""
+    return dataclasses.field(default=default, metadata={
+        "help": help, "flag": flag, "low": low, "high": high, "low_open": low_open, "choices": choices,
+        "flag_sets": flag_sets, "generated": generated})
+
+
+def declared(cls) -> list[dataclasses.Field]:
+    """The fields of `cls` declared with `setting(...)`."""
+    return [f for f in dataclasses.fields(cls) if "help" in f.metadata]
+
+
+def field_help(cls) -> dict[str, str]:
+    """Field name -> its one-line meaning."""
+    return {f.name: f.metadata["help"] for f in declared(cls)}
+
+
+def flags(cls) -> dict[str, str]:
+    """Field name -> the flag that sets it, for every field that has one."""
+    return {f.name: f.metadata["flag"] for f in declared(cls) if f.metadata["flag"]}
+
+
+# ----------------------------------------------------------------- validation
+
+def _kind(annotation) -> tuple[type, bool, type | None]:
+    """(base type, None allowed, element type of a tuple) of a field's annotation."""
+    args = typing.get_args(annotation)
+    optional = type(None) in args
+    if isinstance(annotation, types.UnionType) or typing.get_origin(annotation) is typing.Union:
+        annotation = next(a for a in args if a is not type(None))
+    origin = typing.get_origin(annotation) or annotation
+    element = typing.get_args(annotation)[0] if origin is tuple else None
+    return origin, optional, element
+
+
+def _shown(value) -> str:
+    if isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_)) and abs(int(value)) >= 10**30:
+        return f"an integer of about {int(math.log10(abs(int(value)))) + 1} digits"
+    text = repr(value)
+    return text if len(text) <= _SHOWN else text[:_SHOWN] + "..."
+
+
+def _is_int(value) -> bool:
+    return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
+
+
+def _is_number(value) -> bool:
+    return (_is_int(value) or isinstance(value, (float, np.floating))) and math.isfinite(float(value))
+
+
+def check_value(f: dataclasses.Field, value, annotation) -> None:
+    """SettingError unless `value` fits field `f`'s type and declared range."""
+    base, optional, element = _kind(annotation)
+    meta, name = f.metadata, f.name
+    if value is None:
+        if not optional:
+            raise SettingError(name, f"{name} must be set, got None")
+        return
+    if base is bool:
+        if not isinstance(value, (bool, np.bool_)):
+            raise SettingError(name, f"{name} must be True or False, got {_shown(value)}")
+    elif base is int:
+        low, high = meta["low"], meta["high"]
+        span = f"from {low:,} to {high:,}" if low is not None and high is not None else f">= {low}"
+        if not _is_int(value):
+            raise SettingError(name, f"{name} must be an integer {span}, got {_shown(value)}")
+        if (low is not None and value < low) or (high is not None and value > high):
+            raise SettingError(name, f"{name} must be {span}, got {_shown_number(int(value))}")
+    elif base is float:
+        _check_float(name, value, meta["low"], meta["high"], meta["low_open"])
+    elif base is str:
+        if not isinstance(value, str):
+            raise SettingError(name, f"{name} must be a string, got {_shown(value)}")
+        if meta["choices"] is not None and value not in meta["choices"]:
+            raise SettingError(name, f"{name} must be one of {', '.join(meta['choices'])}, got {_shown(value)}")
+    elif base is tuple:
+        if isinstance(value, str) or not isinstance(value, (tuple, list)) or not value:
+            raise SettingError(name, f"{name} must be a non-empty list, got {_shown(value)}")
+        kind = {int: _is_int, str: lambda v: isinstance(v, str)}.get(element, lambda v: True)
+        if not all(map(kind, value)):
+            raise SettingError(name, f"{name} must be a list of {element.__name__}, got {_shown(value)}")
+
+
+def _check_float(name, value, low, high, low_open) -> None:
+    ok = _is_number(value) and (low is None or (value > low if low_open else value >= low)) and (
+        high is None or value <= high)
+    if not ok:
+        bracket = "(" if low_open else "["
+        raise SettingError(name, f"{name} must be a number in {bracket}{low}, {high}], got {_shown(value)}")
+
+
+def check_settings(config) -> None:
+    """SettingError naming the first declared field of `config` that does not fit its declaration."""
+    hints = typing.get_type_hints(type(config))
+    for f in declared(type(config)):
+        check_value(f, getattr(config, f.name), hints[f.name])
+
+
+# ----------------------------------------------------------------- command line
+
+def int_in(low: int, high: int):
+    """An argparse type: an integer from low to high, else a message naming the range."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer from {low:,} to {high:,}, got {text!r}") from None
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"must be from {low:,} to {high:,}, got {_shown_number(value)}")
+        return value
+    return parse
+
+
+def float_in(low: float, high: float, low_open: bool = False):
+    """An argparse type: a finite number in [low, high] (or (low, high]), else a message naming the range."""
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        if not math.isfinite(value) or not (low < value if low_open else low <= value) or value > high:
+            raise argparse.ArgumentTypeError(f"must be a number in {'(' if low_open else '['}{low:g}, {high:g}], "
+                                             f"got {text!r}")
+        return value
+    return parse
+
+
+def _shown_number(value: int) -> str:
+    return f"{value:,}" if abs(value) < 10**30 else _shown(value)
+
+
+def _flag_type(f: dataclasses.Field, base: type):
+    """The argparse type of a field's flag: its declared range checked as it is parsed."""
+    meta = f.metadata
+    if base is int and meta["low"] is not None and meta["high"] is not None:
+        return int_in(meta["low"], meta["high"])
+    if base is float and meta["low"] is not None and meta["high"] is not None:
+        return float_in(meta["low"], meta["high"], meta["low_open"])
+    return _parse(base, f.name)
+
+
+def _parse(element: type, name: str):
+    def parse(text: str):
+        try:
+            return element(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {element.__name__} for {name}, got {text!r}") from None
+    parse.__name__ = element.__name__
+    return parse
+
+
+def add_flags(parser: argparse.ArgumentParser, cls, preset_fields=frozenset()) -> None:
+    """One flag per declared field of `cls` with a generated flag; every default is None ("not given", so the
+    dataclass's or a preset's value holds), and the help says the default."""
+    hints = typing.get_type_hints(cls)
+    for f in declared(cls):
+        meta = f.metadata
+        if not meta["flag"] or not meta["generated"]:
+            continue
+        base, _, element = _kind(hints[f.name])
+        preset = ", or the preset's" if f.name in preset_fields else ""
+        shown = "" if f.default is None or base is bool else f" (default {f.default}{preset})"
+        kwargs = {"dest": f.name, "default": None, "help": meta["help"] + shown}
+        if base is bool:
+            kwargs.update(action="store_const", const=meta["flag_sets"])
+        elif base is tuple:
+            kwargs.update(nargs="+", type=_parse(element, f.name), metavar=meta["flag"].lstrip("-").upper())
+        else:
+            kwargs.update(type=_flag_type(f, base), metavar=meta["flag"].lstrip("-").upper())
+            if meta["choices"] is not None:
+                kwargs.update(choices=tuple(meta["choices"]), metavar=None)
+        parser.add_argument(meta["flag"], **kwargs)
+
+
+def given(args: argparse.Namespace, cls) -> dict:
+    """The declared fields the user set on the command line (lists as tuples)."""
+    out = {}
+    for f in declared(cls):
+        value = getattr(args, f.name, None) if f.metadata["flag"] and f.metadata["generated"] else None
+        if value is not None:
+            out[f.name] = tuple(value) if isinstance(value, list) else value
+    return out
+
+
+def markdown_table(cls) -> str:
+    """The docs' table of `cls`'s settings: field, flag, default, range, meaning."""
+    rows = ["| setting | flag | default | range | meaning |", "|---|---|---|---|---|"]
+    for f in declared(cls):
+        meta = f.metadata
+        span = (f"{'(' if meta['low_open'] else '['}{meta['low']}, {meta['high']}]" if meta["low"] is not None
+                or meta["high"] is not None else ", ".join(meta["choices"]) if meta["choices"] else "")
+        flag = f"`{meta['flag']}`" if meta["flag"] else ""
+        meaning = meta["help"].replace("|", "\\|")
+        rows.append(f"| `{f.name}` | {flag} | `{f.default}` | {span} | {meaning} |")
+    return "\n".join(rows)
+
+
+if __name__ == "__main__":  # python -m agents.settings: the README's table of training settings
+    from .trainer import TrainConfig
+
+    print(markdown_table(TrainConfig))
