@@ -10,6 +10,7 @@ import time
 import numpy as np
 
 from warehouse.engine import Engine, WorldConfig
+from warehouse.tasks import task_class
 
 from .policies import LEARNED_POLICIES, POLICY_NAMES, Policy, make_policy, world_options
 from .settings import SEED_RANGE, float_in, int_in  # noqa: F401  (the CLIs' range types, said once in settings)
@@ -25,7 +26,7 @@ def run_episodes(policy: Policy, config: WorldConfig, episodes: int, seed: int =
     for batch, start in enumerate(range(0, episodes, MAX_BATCH)):
         n_envs = min(MAX_BATCH, episodes - start)
         engine = Engine(config, n_envs=n_envs, seed=seed + 1000 * batch)
-        if config.max_steps is not None and config.task == "delivery":  # every episode ends at max_steps
+        if config.max_steps is not None and not task_class(config.task).ends_itself:  # all end at max_steps
             for _ in range(config.max_steps):
                 engine.step(policy.act(engine))
             chunks.append(engine.pop_finished())
@@ -171,7 +172,7 @@ def main(argv=None) -> int:
         if args.policy == "ippo" and args.checkpoint is None:
             parser.error("argument --checkpoint: --policy ippo needs a model file (--checkpoint PATH)")
         check_world(parser, args.layout, [args.robots])
-        if args.steps is None and args.task == "delivery":
+        if args.steps is None and not task_class(args.task).ends_itself:
             args.steps = 100
         check_budget(parser, args.episodes, args.steps or _longest_cleaning_episode(args.layout, args.robots),
                      robots=args.robots)
@@ -195,10 +196,8 @@ def main(argv=None) -> int:
         length = f"{args.steps} steps" if args.steps else f"{result['length_mean']:.1f} steps on average"
         print(f"{result['policy']}: {result['episodes']} {args.task} episodes of {length}, "
               f"{args.robots} robots on {args.layout}")
-        if args.task == "cleaning":
-            print(f"  tiles cleaned/episode {result['cleaned_mean']:.2f}")
-        else:
-            print(f"  deliveries/episode {result['deliveries_mean']:.2f} ± {result['deliveries_std']:.2f}")
+        score = task_class(args.task).score
+        print(f"  {score}/episode {result[score + '_mean']:.2f} ± {result[score + '_std']:.2f}")
         print(f"  collisions/episode {result['collisions_mean']:.2f} ± {result['collisions_std']:.2f}")
         print(f"  team reward/episode {result['team_reward_mean']:.2f}   ({result['seconds']} s)")
     return 0

@@ -13,6 +13,8 @@ import tempfile
 import threading
 from pathlib import Path
 
+from warehouse.tasks import task_class
+
 from .checkpoint import MAX_CHECKPOINT_BYTES, CheckpointError
 from .settings import add_flags, flags, float_in, given
 from .networks import ARCHS, parameter_count
@@ -71,7 +73,8 @@ def config_from_args(args) -> TrainConfig:
     chosen = given(args, TrainConfig)
     max_steps = args.max_steps
     if max_steps is None:
-        max_steps = None if chosen.get("task") == "cleaning" else TrainConfig.max_steps
+        ends_itself = task_class(chosen.get("task", TrainConfig.task)).ends_itself
+        max_steps = None if ends_itself else TrainConfig.max_steps
     elif max_steps == NO_LIMIT:
         max_steps = None
     return TrainConfig.preset(args.preset, max_steps=max_steps, **chosen, **budget).validate()
@@ -87,8 +90,10 @@ def progress_line(record: dict, config: TrainConfig) -> str:
     bar = "#" * int(done * 24) + "." * (24 - int(done * 24))
     latest = ""
     if record["episodes"]:
-        score = (f"cleaned {record['cleaned']:.1f} length {record['episode_length']:.0f}" if config.task == "cleaning"
-                 else f"deliveries {record['deliveries']:.2f}")
+        task = task_class(config.task)
+        score = f"{task.score} {record[task.score]:.2f}"
+        if task.ends_itself:
+            score += f" length {record['episode_length']:.0f}"
         latest = f" | reward {record['team_reward']:.1f} {score} collisions {record['collisions']:.2f}"
     return (f"\r[{bar}] {done:4.0%} {record['timesteps']:,} steps {record['wall_time']:.0f}s "
             f"| {record['agent_steps_per_s']:,.0f} agent-steps/s{latest}")

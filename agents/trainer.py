@@ -12,7 +12,7 @@ import torch
 
 from warehouse.engine import Engine, WorldConfig
 from warehouse.layouts import get_layout
-from warehouse.tasks import TASKS, Rewards
+from warehouse.tasks import TASKS, task_class, task_rewards
 from warehouse.view import check_view
 
 from . import ppo
@@ -93,9 +93,9 @@ class TrainConfig:
         """Raise ValueError (a SettingError naming the field, where one field is to blame) if anything is out
         of range: every field by its declaration, then the rules between fields."""
         check_settings(self)
-        if self.max_steps is None and self.task == "delivery":
-            raise SettingError("max_steps", "max_steps must be set for the delivery task (its episodes have no "
-                                            "other end), got None")
+        if self.max_steps is None and not task_class(self.task).ends_itself:
+            raise SettingError("max_steps", f"max_steps must be set for the {self.task} task (its episodes have no "
+                                            f"other end), got None")
         if self.minibatches > self.n_envs * self.rollout_steps:
             raise SettingError("minibatches", f"minibatches must be at most n_envs x rollout_steps "
                                               f"({self.n_envs * self.rollout_steps}), got {self.minibatches}")
@@ -426,7 +426,7 @@ def _make_engines(cfg: TrainConfig) -> list[Engine]:
     """One engine per world (layout x robot count), the envs split between them as evenly as they go."""
     worlds = cfg.worlds()
     envs = [cfg.n_envs // len(worlds) + (i < cfg.n_envs % len(worlds)) for i in range(len(worlds))]
-    rewards = None if cfg.shared_delivery or cfg.task != "delivery" else Rewards(shared_delivery=False)
+    rewards = task_rewards(cfg.task, shared_delivery=cfg.shared_delivery)
     return [Engine(WorldConfig(n_robots=n, layout=layout, max_steps=cfg.max_steps, task=cfg.task,
                                solver_features=cfg.solver_features, map_pool=cfg.map_pool, view=cfg.view,
                                view_channels=cfg.view_channels, rewards=rewards),

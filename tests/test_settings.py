@@ -86,3 +86,13 @@ def test_the_seed_range_is_said_once():
     from agents import evaluate, trainer
     assert evaluate.SEED_RANGE is settings.SEED_RANGE and flags(trainer.TrainConfig)["seed"] == "--seed"
     assert TrainConfig.__dataclass_fields__["seed"].metadata["high"] == settings.SEED_RANGE[1]
+
+
+def test_no_code_outside_the_task_rules_asks_which_task_it_is():
+    # what differs between tasks is said by the Task (ends_itself, score, done_event), not by its name
+    import re
+    asks = re.compile(r"""(task|\.name)\s*[!=]=\s*["'](delivery|cleaning)["']""")
+    found = [f"{path.relative_to(ROOT)}:{n}" for folder in ("warehouse", "agents", "appkit")
+             for path in (ROOT / folder).glob("*.py") if path.name != "tasks.py"
+             for n, line in enumerate(path.read_text().splitlines(), 1) if asks.search(line)]
+    assert not found, found

@@ -11,7 +11,7 @@ from .layouts import Layout, get_layout
 from .maps import MapPool
 from .observe import Observer
 from .paths import N_ACTIONS
-from .tasks import TASKS, CleaningRewards, Rewards, make_task
+from .tasks import TASKS, CleaningRewards, Rewards, make_task, task_class
 from .view import MAX_VIEW, ViewObserver, check_view
 
 _N_ACTIONS_U64 = np.uint64(N_ACTIONS)
@@ -296,7 +296,7 @@ class Engine:
         self.last_delivered, self.last_cleaned = events.delivered, events.cleaned
         self._count(events, rewards)
         truncated = self.t >= self._max_steps
-        if events.terminated is None:  # the delivery task never terminates an episode
+        if not self.task.ends_itself:  # only the time limit ends its episodes
             terminated = np.zeros(self.n_envs, dtype=bool)
             done = truncated
         else:  # a finished task is a termination, even on the last allowed step
@@ -414,8 +414,9 @@ def _check_config(config: WorldConfig, n_envs, layout: Layout) -> None:
     first bad one."""
     if not isinstance(config.task, str) or config.task not in TASKS:
         raise ValueError(f"unknown task {shown(config.task)}; choose one of {', '.join(TASKS)}")
-    if config.max_steps is None and config.task == "delivery":
-        raise ValueError("max_steps must be a positive integer for the delivery task (its episodes never end otherwise)")
+    if config.max_steps is None and not task_class(config.task).ends_itself:
+        raise ValueError(f"max_steps must be a positive integer for the {config.task} task (its episodes never end "
+                         f"otherwise)")
     n_envs = check_int("n_envs", n_envs, 1, MAX_ENV_CELLS // layout.n_cells,  # ~26 resolver bytes per env x cell
                        why=f" on a {layout.height}x{layout.width} map (memory)")
     free = len(layout.free_cells)

@@ -53,7 +53,7 @@ class WarehouseParallelEnv(ParallelEnv):
                              view_channels=view_channels)
         self.engine = Engine(config, n_envs=1, seed=seed, auto_reset=False)  # checks every field
         self.max_steps = None if max_steps is None else int(max_steps)
-        self._cleaning = task == "cleaning"
+        self._done_event = self.engine.task.done_event  # the info key of a robot's unit of work this step
         self.possible_agents = [f"robot_{i}" for i in range(self.engine.n_robots)]
         self.agents = []
         self._index = {agent: i for i, agent in enumerate(self.possible_agents)}
@@ -101,9 +101,8 @@ class WarehouseParallelEnv(ParallelEnv):
         truncated = bool(result.truncated[0]) and not terminated
         # tolist()[0] rather than [0].tolist(): skips a numpy view per array, ~0.1 us each
         collided = self.engine.last_collided.tolist()[0]
-        delivered = (self.engine.last_cleaned if self._cleaning else self.engine.last_delivered).tolist()[0]
-        done_key = "cleaned" if self._cleaning else "delivered"
-        infos = {a: {"collided": c, done_key: d} for a, c, d in zip(agents, collided, delivered)}
+        delivered = getattr(self.engine, f"last_{self._done_event}").tolist()[0]
+        infos = {a: {"collided": c, self._done_event: d} for a, c, d in zip(agents, collided, delivered)}
         if terminated or truncated:
             self._end_episode(infos)
         return (
@@ -175,10 +174,12 @@ class WarehouseParallelEnv(ParallelEnv):
         stats = eng.episode
         lines = ["".join(row) for row in rows]
         limit = "" if self.max_steps is None else f"/{self.max_steps}"
-        score = (f"cleaned {int(stats['cleaned'][0])}/{len(eng.layout.dirty_cells)}  lives {int(eng.task.lives[0])}"
-                 if self._cleaning else f"deliveries {int(stats['deliveries'][0])}")
+        tiles = hasattr(eng.task, "lives")  # the cleaning rules: tiles left, and the team's lives to spend
+        score = f"{eng.task.score} {int(stats[eng.task.score][0])}"
+        if tiles:
+            score += f"/{len(eng.layout.dirty_cells)}  lives {int(eng.task.lives[0])}"
         lines.append(f"step {int(eng.t[0])}{limit}  {score}  collisions {int(stats['collisions'][0])}")
-        if self._cleaning:
+        if tiles:
             return "\n".join(lines)
         held = [str(i) for i, held in enumerate(carrying) if held]
         lines.append("carrying a package: " + (" ".join(f"robot_{i}" for i in held) if held else "none"))

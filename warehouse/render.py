@@ -289,11 +289,11 @@ def render_env(engine, env: int = 0, renderer: Renderer | None = None) -> np.nda
     elif not np.array_equal(renderer.layout.grid, layout.grid):
         raise ValueError(f"renderer: made for layout {renderer.layout.name!r}, but the engine runs {layout.name!r}")
     stats = engine.episode
-    cleaning = len(layout.dirty_cells) > 0 and engine.task.name == "cleaning"
-    clean_cells = np.setdiff1d(layout.dirty_cells, engine.dirty_cells(env)) if cleaning else None
+    tiles = len(layout.dirty_cells) > 0 and engine.task.ends_itself  # a task of tiles: show the cleaned ones
+    clean_cells = np.setdiff1d(layout.dirty_cells, engine.dirty_cells(env)) if tiles else None
     return renderer.draw(
         engine.positions[env], engine.goals[env], engine.carrying[env],
-        step=int(engine.t[env]), deliveries=stats["cleaned" if cleaning else "deliveries"][env],
+        step=int(engine.t[env]), deliveries=stats[engine.task.score][env],
         collisions=stats["collisions"][env], clean_cells=clean_cells,
     )
 

@@ -1,14 +1,16 @@
 """Task rules: what a robot is heading for, what it earns, and when an episode is over.
 
-Every task offers the same calls to the engine: `reset` (goals for new episodes), `advance` (one
-step's rewards and events), `status` (observation slot 4), `descent` (the solver features:
-which moves bring a robot closer to its goal) and `goal_distance` (BFS steps from any cells to
-each robot's goal: the planner's ordering and the view's distance field).
+Every task is a `Task`: the same calls for the engine (`reset`, `advance`, `retarget`, `status`,
+`descent`, `goal_distance`, `dirty_cells`) and the same three facts for everyone else (whether its
+episodes end by themselves, which statistic scores it, which per-step event is one unit of its
+work), so no code outside this module asks which task it is.
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from functools import cached_property
+from typing import ClassVar, Protocol
 
 import numpy as np
 
@@ -50,10 +52,43 @@ class TaskEvents:
     exhausted: np.ndarray | None = None  # out of lives: a truncation
 
 
+class Task(Protocol):
+    """What the engine asks of a task's rules, and what the rest of the code may know about them."""
+
+    name: ClassVar[str]
+    ends_itself: ClassVar[bool]  # True: an episode terminates when the work is done; False: only max_steps ends it
+    score: ClassVar[str]  # the episode statistic of the work done ("deliveries", "cleaned")
+    done_event: ClassVar[str]  # the step event of one unit of work ("delivered", "cleaned"): engine.last_<it>
+
+    def reset(self, rng: np.random.Generator, envs, cells: np.ndarray, map_base) -> tuple[np.ndarray, np.ndarray]:
+        """(goals, carrying) of the robots of new episodes in `envs`."""
+
+    def advance(self, rng, cells, goals, carrying, collided, map_base=0) -> tuple[np.ndarray, "TaskEvents"]:
+        """One step's rewards (E, N) and events; goals and carrying updated in place. The events'
+        `terminated` and `exhausted` are None exactly when `ends_itself` is False."""
+
+    def retarget(self, cells: np.ndarray, goals: np.ndarray, map_base=0) -> np.ndarray:
+        """Goals after the robots were placed on `cells` (a reset)."""
+
+    def dirty_cells(self, env: int) -> np.ndarray:
+        """Cells still to clean in `env` (none for tasks without tiles)."""
+
+    def status(self, carrying: np.ndarray, envs=None) -> np.ndarray:
+        """Observation slot 4 of each robot."""
+
+    def descent(self, cells: np.ndarray, goals: np.ndarray, map_base=0, envs=None) -> np.ndarray:
+        """The solver features: which of the four moves brings each robot closer to its goal."""
+
+    def goal_distance(self, query: np.ndarray, goals: np.ndarray, map_base=0, envs=None) -> np.ndarray:
+        """BFS steps from `query` cells to each robot's goal."""
+
+
 class DeliveryTask:
     """Each robot fetches a package from a random pickup cell and takes it to a random drop cell."""
 
     name = "delivery"
+    ends_itself = False  # packages never run out: the time limit ends an episode
+    score, done_event = "deliveries", "delivered"
 
     def __init__(self, pool: MapPool, rewards: Rewards, n_envs: int, n_robots: int):
         self.layout = layout = pool.template
@@ -142,6 +177,8 @@ class CleaningTask:
     tiles still dirty."""
 
     name = "cleaning"
+    ends_itself = True  # every tile clean: terminated; the lives run out: truncated
+    score, done_event = "cleaned", "cleaned"
     LIVES_FIRST, LIVES_MORE = 1.5, 0.5  # per grid cell: the first robot, each further one
 
     def __init__(self, pool: MapPool, rewards: CleaningRewards, n_envs: int, n_robots: int):
@@ -242,6 +279,21 @@ def descent_of(task, next_cells: np.ndarray, cells: np.ndarray, goals: np.ndarra
 
 
 TASKS = {"delivery": (DeliveryTask, Rewards), "cleaning": (CleaningTask, CleaningRewards)}
+
+
+def task_class(name: str) -> type[Task]:
+    """The Task class of a task name (its facts are class attributes: no world needed to read them)."""
+    if name not in TASKS:
+        raise ValueError(f"unknown task {name!r}; choose one of {', '.join(TASKS)}")
+    return TASKS[name][0]
+
+
+def task_rewards(name: str, **changes):
+    """The task's reward table with `changes` applied to the fields it has (a delivery-only setting such as
+    shared_delivery means nothing to cleaning)."""
+    reward_class = TASKS[task_class(name).name][1]
+    known = {f.name for f in dataclasses.fields(reward_class)}
+    return reward_class(**{k: v for k, v in changes.items() if k in known})
 
 
 def make_task(name: str, pool: MapPool, rewards, n_envs: int, n_robots: int):
