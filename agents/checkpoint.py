@@ -253,7 +253,7 @@ def _check_archive(data: bytes, source: str) -> None:
 def _unpickle(data: bytes, source: str):
     try:
         return torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
-    except Exception as err:  # bad bytes raise many types (RuntimeError, UnpicklingError, EOFError, KeyError...)
+    except Exception as err:  # noqa: BLE001  (bad bytes raise many types: RuntimeError, UnpicklingError, EOFError...)
         raise CheckpointError(f"{source}: {_describe_load_error(err)}") from None
 
 

@@ -99,7 +99,7 @@ class PIBTPolicy:
         return key.argsort(axis=-1)
 
 
-def plan_env(cells: list, candidates: list, order: list) -> list:
+def plan_env(cells: list, candidates: list, order: list) -> tuple[list[int], list[tuple[int, int, int]]]:
     """Next cell of every robot of one env by PIBT over robots in `order` (highest priority
     first), and the (robot, root, depth) of every pushed robot that could not make way."""
     occupant = {cell: robot for robot, cell in enumerate(cells)}

@@ -70,11 +70,6 @@ def explained_variance(values: torch.Tensor, returns: torch.Tensor) -> float:
     return float(1.0 - (returns - values).var() / var)
 
 
-def normalise(advantages: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
-    """Advantages shifted to mean 0 and scaled to std 1 (per minibatch, as in CleanRL)."""
-    return (advantages - advantages.mean()) / (advantages.std() + eps)
-
-
 class LossTerms(NamedTuple):
     """The pieces of one minibatch's PPO loss, and its diagnostics."""
 

@@ -86,4 +86,6 @@ class Slots:
             return len(self._line)
 
 
-TrainingSlots = Slots  # the name the training code (and its tests) first used
+# The old name, kept while appkit/training.py (its import and SLOTS = TrainingSlots(...)), tests/conftest.py
+# and tests/test_app.py still use it; once they say Slots, this line goes.
+TrainingSlots = Slots

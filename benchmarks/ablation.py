@@ -12,6 +12,7 @@ import csv
 import json
 import os
 import sys
+import time
 from pathlib import Path
 
 from agents.evaluate import evaluate, float_in, int_in
@@ -21,6 +22,15 @@ from agents.shield import ShieldedPolicy
 from agents.trainer import TrainConfig, Trainer
 from warehouse.view import CHANNELS
 
+PROGRESS_EVERY_S = 10.0  # a training says how far it is at most this often
+_started = time.perf_counter()  # main() sets it: every progress line gives the seconds since the command began
+
+
+def log(text: str) -> None:
+    """A progress line on stderr (so the table or --json object on stdout stays whole) with the seconds since
+    the command began: one plain line each, flushed at once, never a carriage return (a CI log keeps them all)."""
+    print(f"[{time.perf_counter() - _started:6.1f} s] {text}", file=sys.stderr, flush=True)
+
 
 def variants(channels=CHANNELS) -> dict[str, tuple[str, ...] | None]:
     """'all' and one 'no <channel>' per channel."""
@@ -29,12 +39,17 @@ def variants(channels=CHANNELS) -> dict[str, tuple[str, ...] | None]:
     return out
 
 
-def train_variant(channels, args) -> Trainer:
-    config = TrainConfig.preset("view", view_channels=channels, layouts=tuple(args.layouts), robot_counts=(args.robots,),
-                                n_envs=args.envs, total_timesteps=None, time_budget_s=args.seconds, seed=args.seed)
-    trainer = Trainer(config)
-    for _ in trainer.run():
-        pass
+def train_variant(channels, args, name: str = "all") -> Trainer:
+    config = TrainConfig.preset("view", view_channels=channels, layouts=tuple(args.layouts),
+                                robot_counts=(args.robots,), n_envs=args.envs, total_timesteps=None,
+                                time_budget_s=args.seconds, seed=args.seed)
+    trainer, said = Trainer(config), time.perf_counter()
+    for record in trainer.run():
+        if time.perf_counter() - said >= PROGRESS_EVERY_S:
+            said = time.perf_counter()
+            log(f"  {name}: {record['wall_time']:.0f} of {args.seconds:g} s, {record['timesteps']:,} timesteps"
+                + ("" if record["deliveries"] is None else f", {record['deliveries']:.2f} deliveries per episode"))
+    log(f"  {name}: trained, {trainer.timesteps:,} timesteps")
     return trainer
 
 
@@ -76,22 +91,25 @@ def parse_worlds(parser, specs) -> list[tuple[str, int]]:
 
 
 def main(argv=None) -> int:
+    global _started
+    _started = time.perf_counter()
     parser = build_parser()
     args = parser.parse_args(argv)
     worlds = parse_worlds(parser, args.eval)
     load = os.getloadavg()[0]
+    log(f"pibt on {', '.join(args.eval)}: {args.episodes} episodes each")
     pibt = {(layout, n): evaluate(make_policy("pibt", seed=1), n, layout, args.episodes, args.steps, seed=5)
             ["deliveries_mean"] for layout, n in worlds}
-    rows = []
-    for name, channels in variants().items():
-        trainer = train_variant(channels, args)
+    rows, todo = [], variants()
+    for number, (name, channels) in enumerate(todo.items(), 1):
+        log(f"variant {number} of {len(todo)}: {name}, training for {args.seconds:g} s")
+        trainer = train_variant(channels, args, name)
         for row in evaluate_variant(trainer, worlds, args.episodes, args.steps):
+            level = max(pibt[(row["layout"], row["robots"])], 1e-9)
             rows.append({"variant": name, "timesteps": trainer.timesteps, **row,
-                         "ratio_to_pibt": round(row["deliveries"] / max(pibt[(row["layout"], row["robots"])], 1e-9), 3)})
-            if not args.json:
-                print(f"  {name:12s} {row['layout']:18s} {row['robots']:3d} robots shield {row['shield']!s:5s} "
-                      f"deliveries {row['deliveries']:6.2f} collisions {row['collisions']:6.2f}", file=sys.stderr,
-                      flush=True)
+                         "ratio_to_pibt": round(row["deliveries"] / level, 3)})
+            log(f"  {name:12s} {row['layout']:18s} {row['robots']:3d} robots shield {row['shield']!s:5s} "
+                f"deliveries {row['deliveries']:6.2f} collisions {row['collisions']:6.2f}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     with open(out / "ablation.csv", "w", newline="") as handle:
@@ -107,7 +125,7 @@ def main(argv=None) -> int:
         return 0
     print(f"{args.seconds:g} s of training per variant on {', '.join(args.layouts)} with {args.robots} robots; "
           f"{args.episodes} episodes of {args.steps} steps; load {summary['load_average']}")
-    print("| variant | " + " | ".join(f"{l}, {n} robots{', shield' if s else ''}" for l, n in worlds
+    print("| variant | " + " | ".join(f"{layout}, {n} robots{', shield' if s else ''}" for layout, n in worlds
                                       for s in (False, True)) + " |")
     print("|---|" + "---|" * (2 * len(worlds)))
     for name in variants():

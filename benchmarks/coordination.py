@@ -26,6 +26,7 @@ POLICIES = ("bfs", "pibt", "shared-classic", "view", "shielded")
 SHARED_CLASSIC = VIEW_CHECKPOINT.parent / "shared-classic.pt"
 CSV_FIELDS = ("family", "robots", "policy", "episodes", "deliveries_mean", "deliveries_std", "deliveries_p10",
               "deliveries_p90", "collisions_mean", "collisions_max", "ratio_to_pibt")
+_started = time.perf_counter()  # main() sets it: every progress line gives the seconds since the command began
 
 
 def policy_makers(names, checkpoint: str | None, seed: int, deterministic: bool) -> dict:
@@ -47,15 +48,20 @@ def run(families, names, episodes: int, seed: int, checkpoint: str, deterministi
     for family in families:
         def show(row):
             if not quiet:
-                print(f"  {row['family']:8s} {row['robots']:3d} robots  {row['policy']:9s} deliveries "
-                      f"{row['deliveries_mean']:6.2f}  collisions {row['collisions_mean']:7.2f}", file=sys.stderr,
-                      flush=True)
+                log(f"{row['family']:8s} {row['robots']:3d} robots  {row['policy']:9s} deliveries "
+                    f"{row['deliveries_mean']:6.2f}  collisions {row['collisions_mean']:7.2f}")
         rows += fleet_curve(makers, FAMILIES[family], episodes, seed, progress=show)
     ratio = ratios(rows)
     for row in rows:
         value = ratio.get((row["family"], row["robots"], row["policy"]))
         row["ratio_to_pibt"] = None if value is None else round(value, 3)
     return rows
+
+
+def log(text: str) -> None:
+    """A progress line on stderr (so the table or --json object on stdout stays whole) with the seconds since
+    the command began: one plain line each, flushed at once, never a carriage return (a CI log keeps them all)."""
+    print(f"[{time.perf_counter() - _started:6.1f} s] {text}", file=sys.stderr, flush=True)
 
 
 def markdown(rows: list[dict]) -> str:
@@ -107,6 +113,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     """Run the benchmark; 0 on success, 2 with a message on bad input."""
+    global _started
+    _started = time.perf_counter()
     parser = build_parser()
     args = parser.parse_args(argv)
     if "pibt" not in args.policies:
@@ -121,7 +129,7 @@ def main(argv=None) -> int:
     start = time.perf_counter()
     try:
         rows = run(args.families, args.policies, args.episodes, args.seed, args.checkpoint, args.deterministic,
-                   args.json)
+                   quiet=False)
     except CheckpointError as err:
         print(f"error: argument --checkpoint: {err}", file=sys.stderr)
         return 2

@@ -9,7 +9,7 @@ Methods in a Dynamic Navigation Environment") on our engine, with the cleaning t
 Each writes a CSV of its curves and a PNG under --out (default results/paper) and prints a
 table. Every training run is also kept as its own CSV under --out/runs, so experiments that share
 runs (solver-features reuses architectures' runs without solver features) train them once; pass
---fresh to retrain. --quick runs a small budget (a few minutes in all) to see it work.
+--fresh to retrain. --quick runs a small budget to see it work (about a minute on two cores).
 """
 from __future__ import annotations
 
@@ -38,6 +38,8 @@ SCALING_WORLDS = (("12x12", "clean-12x12"), ("20x20", "clean-20x20"))  # label, 
 MAP_POOL = 256  # random maps per pool: enough that no single map can be memorised
 SOLVER_EPISODES = 200
 SMOOTH_UPDATES = 5  # curves are a running mean over this many updates, as noisy as PPO is
+_TRAINED_NOW: set = set()  # keys of the runs this command trained: --fresh retrains a run once, not per experiment
+PROGRESS_EVERY_S = 10.0  # a training run says how far it is at most this often (and after its last update)
 
 
 @dataclass(frozen=True)
@@ -70,20 +72,30 @@ class Run:
 def train_curve(run: Run, runs_dir: Path, fresh: bool = False, threads: int | None = None) -> list[dict]:
     """The run's learning curve (one row per update; NaN where no episode ended), trained now or read back."""
     path = runs_dir / f"{run.key}.csv"
-    if path.exists() and not fresh:
+    if path.exists() and (not fresh or run.key in _TRAINED_NOW):
+        log(f"reusing {run.key} (its curve is in {runs_dir})")
         with open(path, newline="") as handle:
             return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(handle)]
+    log(f"training {run.key} ({run.timesteps:,} timesteps)")
     trainer, rows, start = Trainer(run.config(threads)), [], time.perf_counter()
+    said = start
     for record in trainer.run():
         rows.append({k: float("nan") if record[k] is None else float(record[k]) for k in CURVE_FIELDS})
+        if time.perf_counter() - said >= PROGRESS_EVERY_S:
+            said = time.perf_counter()
+            log(f"  {run.arch}, seed {run.seed}: {record['timesteps'] / run.timesteps:4.0%} "
+                f"({record['timesteps']:,} of {run.timesteps:,} timesteps, {said - start:.0f} s)"
+                + ("" if record["team_reward"] is None else f", reward per episode {record['team_reward']:.1f}"))
     log(f"  trained {run.key} in {time.perf_counter() - start:.0f} s")
     runs_dir.mkdir(parents=True, exist_ok=True)
     _write_csv(path, rows, CURVE_FIELDS)
+    _TRAINED_NOW.add(run.key)
     return rows
 
 
 def solver_average(layout: str, map_pool: int, robots: int, episodes: int = SOLVER_EPISODES) -> dict:
     """Mean episode reward and length of the paper's solver (bfs) on these maps."""
+    log(f"solver (bfs): {episodes} episodes on {layout}{f' (a pool of {map_pool} maps)' if map_pool else ''}")
     config = WorldConfig(n_robots=robots, layout=layout, max_steps=None, task="cleaning", map_pool=map_pool)
     stats = run_episodes(make_policy("bfs", seed=0), config, episodes, seed=12345)
     return {"team_reward": float(stats["team_reward"].mean()), "episode_length": float(stats["length"].mean())}
@@ -169,7 +181,8 @@ def run_scaling(args) -> dict:
             steps, values = mean_curve(per_seed, key)
             gaps[key][label] = (steps, values - solver[key])
         rows += [{"world": label, "seed": run.seed, "solver_reward": solver["team_reward"],
-                  "solver_length": solver["episode_length"], **row} for run, curve in zip(runs, per_seed) for row in curve]
+                  "solver_length": solver["episode_length"], **row}
+                 for run, curve in zip(runs, per_seed) for row in curve]
         steps, reward_gap = gaps["team_reward"][label]
         table.append({"world": label, "solver_reward": solver["team_reward"], "solver_length": solver["episode_length"],
                       "final_reward_gap": _tail_mean(reward_gap),
@@ -191,8 +204,17 @@ EXPERIMENTS = {"architectures": run_architectures, "solver-features": run_solver
 
 
 # ----- output -----
+_started = time.perf_counter()  # main() sets it: every progress line gives the seconds since the command began
+
+
 def log(text: str) -> None:
-    """Progress on stderr, so --json output stays one object on stdout."""
+    """A progress line on stderr (so --json output stays one object on stdout) with the seconds since the
+    command began: one plain line each, flushed at once, never a carriage return (a CI log keeps them all)."""
+    print(f"[{time.perf_counter() - _started:6.1f} s] {text}", file=sys.stderr, flush=True)
+
+
+def _say(text: str) -> None:
+    """A table line on stderr, as it is."""
     print(text, file=sys.stderr, flush=True)
 
 
@@ -229,18 +251,24 @@ def _plot(path: Path, curves: dict, level: float, title: str, ylabel: str) -> No
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)
     plt.close(fig)
+    log(f"wrote {path}")
+
+
+def _cell(v) -> str:
+    if v is None:
+        return "-"
+    return f"{v:,.1f}" if isinstance(v, float) else f"{v:,}" if isinstance(v, int) else str(v)
 
 
 def _print_table(title: str, rows: list[dict]) -> None:
-    log(f"\n{title}")
+    _say(f"\n{title}")
     if not rows:
         return
     keys = list(rows[0])
-    cell = lambda v: "-" if v is None else (f"{v:,.1f}" if isinstance(v, float) else f"{v:,}" if isinstance(v, int) else str(v))  # noqa: E731
-    widths = [max(len(k), *(len(cell(r[k])) for r in rows)) for k in keys]
-    log("  ".join(k.ljust(w) for k, w in zip(keys, widths)))
+    widths = [max(len(k), *(len(_cell(r[k])) for r in rows)) for k in keys]
+    _say("  ".join(k.ljust(w) for k, w in zip(keys, widths)))
     for r in rows:
-        log("  ".join(cell(r[k]).ljust(w) for k, w in zip(keys, widths)))
+        _say("  ".join(_cell(r[k]).ljust(w) for k, w in zip(keys, widths)))
 
 
 def _positive_int(text: str) -> int:
@@ -258,15 +286,17 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m benchmarks.paper", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("experiment", choices=[*EXPERIMENTS, "all"])
-    p.add_argument("--quick", action="store_true", help="small budgets and one seed: minutes, to see it work")
-    p.add_argument("--timesteps", type=_positive_int, help=f"per run of experiments 1-2 (default {FULL['timesteps']:,})")
+    p.add_argument("--quick", action="store_true", help="small budgets and one seed, to see it work (about a minute)")
+    p.add_argument("--timesteps", type=_positive_int,
+                   help=f"per run of experiments 1-2 (default {FULL['timesteps']:,})")
     p.add_argument("--scaling-timesteps", type=_positive_int,
                    help=f"per run of experiment 3 (default {FULL['scaling_timesteps']:,})")
     p.add_argument("--seeds", type=int_in(*SEED_RANGE), nargs="+", help="training seeds (default 0 1 2; --quick: 0)")
     p.add_argument("--archs", nargs="+", choices=ARCHS, default=list(ARCHS), help="architectures of experiments 1-2")
     p.add_argument("--scaling-arch", choices=("shared", "independent"), default="shared")
     p.add_argument("--robots", type=_positive_int, default=2)
-    p.add_argument("--preset", choices=sorted(PRESETS), default="default", help="training settings: ours or the paper's")
+    p.add_argument("--preset", choices=sorted(PRESETS), default="default",
+                   help="training settings: ours or the paper's")
     p.add_argument("--solver-episodes", type=_positive_int, default=SOLVER_EPISODES,
                    help="episodes the solver's average is taken over")
     p.add_argument("--threads", type=_positive_int, default=None, help="torch threads per run")
@@ -290,6 +320,9 @@ def check_out_folder(parser: argparse.ArgumentParser, out: Path) -> None:
 
 
 def main(argv=None) -> int:
+    global _started
+    _started = time.perf_counter()
+    _TRAINED_NOW.clear()
     parser = build_parser()
     args = parser.parse_args(argv)
     check_out_folder(parser, args.out)
@@ -304,13 +337,16 @@ def main(argv=None) -> int:
                 "load_average": round(os.getloadavg()[0], 2)}
     log(f"settings: {settings}")
     try:
-        results = {name: EXPERIMENTS[name](args) for name in names}
+        results = {}
+        for number, name in enumerate(names, 1):
+            log(f"experiment {number} of {len(names)}: {name}")
+            results[name] = EXPERIMENTS[name](args)
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     if args.json:
         print(json.dumps({"settings": settings, **results}))
-    log(f"results in {args.out}/")
+    log(f"done: results in {args.out}/")
     return 0
 
 

@@ -18,6 +18,13 @@ from agents.policies import make_policy
 
 BASELINES = ("random", "greedy", "bfs", "pibt")
 CHECKPOINT_DIR = Path(__file__).resolve().parents[1] / "assets" / "checkpoints"
+_started = time.perf_counter()  # main() sets it: every progress line gives the seconds since the command began
+
+
+def log(text: str) -> None:
+    """A progress line on stderr (so the table or --json object on stdout stays whole) with the seconds since
+    the command began: one plain line each, flushed at once, never a carriage return (a CI log keeps them all)."""
+    print(f"[{time.perf_counter() - _started:6.1f} s] {text}", file=sys.stderr, flush=True)
 
 
 def shipped_models(directory: Path, n_robots: int) -> list[tuple[str, Path]]:
@@ -45,10 +52,13 @@ def quality_rows(robots: list[int], layout: str, episodes: int, steps: int, seed
                 result = evaluate(policy, n, layout, episodes, steps, seed)
             except (CheckpointError, ValueError) as err:
                 notes.append(f"{label}, {n} robots: skipped ({err})")
+                log(f"{label}, {n} robots: skipped")
                 continue
             rows.append({"policy": label, "robots": n, "layout": layout, "episodes": result["episodes"],
                          "steps": steps, **{k: round(v, 3) for k, v in result.items() if k.endswith(("_mean", "_std"))},
                          "seconds": round(time.perf_counter() - start, 2)})
+            log(f"{label}, {n} robots: {rows[-1]['deliveries_mean']:.2f} deliveries and "
+                f"{rows[-1]['collisions_mean']:.1f} collisions per episode ({rows[-1]['seconds']:.1f} s)")
     return rows, notes
 
 
@@ -76,10 +86,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     """Print the table (or one JSON object); exit 2 with a message naming the flag on bad input."""
+    global _started
+    _started = time.perf_counter()
     parser = build_parser()
     args = parser.parse_args(argv)
     check_world(parser, args.layout, args.robots)
-    check_budget(parser, args.episodes, args.steps, runs=len(args.robots) * (len(BASELINES) + 2), robots=max(args.robots))
+    check_budget(parser, args.episodes, args.steps, runs=len(args.robots) * (len(BASELINES) + 2),
+                 robots=max(args.robots))
     if not args.checkpoints.is_dir():
         parser.error(f"argument --checkpoints: {args.checkpoints} is not a folder")
     rows, notes = quality_rows(args.robots, args.layout, args.episodes, args.steps, args.seed, args.checkpoints,

@@ -15,6 +15,14 @@ import numpy as np
 
 from warehouse.engine import Engine, WorldConfig
 
+_started = time.perf_counter()  # main() sets it: every progress line gives the seconds since the command began
+
+
+def log(text: str) -> None:
+    """A progress line on stderr (so --json output stays one object on stdout) with the seconds since the
+    command began: one plain line each, flushed at once, never a carriage return (a CI log keeps them all)."""
+    print(f"[{time.perf_counter() - _started:6.1f} s] {text}", file=sys.stderr, flush=True)
+
 
 def median_seconds(fn, repeats: int) -> float:
     """Median wall time of `repeats` calls of fn() after one warm-up call."""
@@ -120,6 +128,7 @@ def view_training_figures() -> dict:
     for _ in range(2):  # A, B, C, A, B, C: a noisy machine drifts, so alternate
         for name, overrides in runs.items():
             measured[name].append(train_agent_steps_per_s(updates=2, **overrides))
+            log(f"  {name}: {measured[name][-1]:,} agent-steps/s")
     return {name: round(float(np.median(values))) for name, values in measured.items()}
 
 
@@ -137,29 +146,52 @@ SCALING = [(4, "wide", 256), (16, "wide", 64), (64, "wide", 16),
 
 def scaling() -> list[dict]:
     """Engine agent-steps/s as robots grow (envs shrink so each step moves ~1024 robots)."""
-    return [{"robots": n, "layout": layout, "envs": envs,
-             "agent_steps_per_s": round(engine_agent_steps_per_s(n, layout, envs, steps=100, repeats=3))}
-            for n, layout, envs in SCALING]
+    rows = []
+    for n, layout, envs in SCALING:
+        rows.append({"robots": n, "layout": layout, "envs": envs,
+                     "agent_steps_per_s": round(engine_agent_steps_per_s(n, layout, envs, steps=100, repeats=3))})
+        log(f"  scaling: {n} robots on {layout} x {envs} envs: {rows[-1]['agent_steps_per_s']:,} agent-steps/s")
+    return rows
+
+
+def stages(skip_scaling: bool = False) -> list[tuple[str, str, object]]:
+    """(result key, what is measured, a function measuring it) in the order they run."""
+    out = [("env_agent_steps_per_s", "engine, 256 envs x 4 robots (agent-steps/s)",
+            lambda: round(engine_agent_steps_per_s())),
+           ("pettingzoo_agent_steps_per_s", "PettingZoo env, 1 env x 4 robots (agent-steps/s)",
+            lambda: round(pettingzoo_agent_steps_per_s())),
+           ("view_env_agent_steps_per_s", "engine with the 7 x 7 view (agent-steps/s)",
+            lambda: round(engine_agent_steps_per_s(view=7))),
+           ("train_agent_steps_per_s", "IPPO training, TrainConfig defaults (agent-steps/s)",
+            train_agent_steps_per_s),
+           ("", "IPPO training of 16 robots: 13 numbers, view, view + shield (2 rounds each)",
+            view_training_figures),
+           ("render_ms_per_frame", "rendering a frame (ms)", lambda: round(render_ms_per_frame(), 3)),
+           ("pibt_us_per_robot_step", "PIBT planning, 4 and 8 robots (us per robot-step)",
+            lambda: {f"{n}_robots": round(planner_us_per_robot_step(n), 2) for n in (4, 8)})]
+    if not skip_scaling:
+        out.append(("scaling", "engine scaling, 6 worlds", scaling))
+    return out
 
 
 def main(argv=None) -> int:
     """Print the speed figures (or one JSON object); argparse exits 2 on an unknown flag."""
+    global _started
+    _started = time.perf_counter()
     parser = argparse.ArgumentParser(prog="python -m benchmarks.speed", description=__doc__)
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--skip-scaling", action="store_true", help="only the four contract figures")
     args = parser.parse_args(argv)
     load_before = os.getloadavg()[0]
-    result = {
-        "env_agent_steps_per_s": round(engine_agent_steps_per_s()),
-        "pettingzoo_agent_steps_per_s": round(pettingzoo_agent_steps_per_s()),
-        "view_env_agent_steps_per_s": round(engine_agent_steps_per_s(view=7)),
-        "train_agent_steps_per_s": train_agent_steps_per_s(),
-        **view_training_figures(),
-        "render_ms_per_frame": round(render_ms_per_frame(), 3),
-        "pibt_us_per_robot_step": {f"{n}_robots": round(planner_us_per_robot_step(n), 2) for n in (4, 8)},
-    }
-    if not args.skip_scaling:
-        result["scaling"] = scaling()
+    result = {}
+    todo = stages(args.skip_scaling)
+    for number, (key, label, measure) in enumerate(todo, 1):
+        log(f"{number} of {len(todo)}: {label}")
+        start = time.perf_counter()
+        value = measure()
+        result.update(value if not key else {key: value})
+        shown = "" if key == "scaling" else f": {value:,}" if isinstance(value, int) else f": {value}"
+        log(f"  {label}{shown} ({time.perf_counter() - start:.1f} s)")
     result["settings"] = {"engine": "256 envs x 4 robots, classic, random actions, obs built",
                           "pettingzoo": "1 env x 4 robots, classic", "render": "classic, 4 robots, ~480 px",
                           "view_env": "the same with the 7 x 7 view built",
@@ -169,6 +201,7 @@ def main(argv=None) -> int:
                                              "through the shield",
                           "torch_threads": _torch_threads(), "cpus": os.cpu_count()}
     result["load_average"] = [round(load_before, 2), round(os.getloadavg()[0], 2)]
+    log(f"done in {time.perf_counter() - _started:.0f} s, load average {result['load_average']}")
     if args.json:
         print(json.dumps(result))
         return 0
@@ -176,7 +209,8 @@ def main(argv=None) -> int:
         if key == "scaling":
             print("scaling (engine agent-steps/s):")
             for row in value:
-                print(f"  {row['robots']:>3} robots  {row['layout']:<18} {row['envs']:>4} envs  {row['agent_steps_per_s']:>12,}")
+                print(f"  {row['robots']:>3} robots  {row['layout']:<18} {row['envs']:>4} envs  "
+                      f"{row['agent_steps_per_s']:>12,}")
         else:
             print(f"{key}: {value}")
     return 0

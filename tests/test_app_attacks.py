@@ -91,7 +91,7 @@ def test_a_flood_of_fresh_sessions_leaves_a_users_model_playable(app):
 class Hits(BaseHTTPRequestHandler):
     seen: list = []
 
-    def do_GET(self):  # noqa: N802
+    def do_GET(self):
         Hits.seen.append(self.path)
         self.send_response(204)
         self.end_headers()

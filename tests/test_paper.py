@@ -57,7 +57,8 @@ def test_first_reach_and_mean_curve():
     assert paper.first_reach(steps, np.array([1.0, 3.0, 2.0, 5.0]), 2.5) == 20
     assert paper.first_reach(steps, np.array([1.0, 1.0, 1.0, 1.0]), 2.5) is None
     nan = float("nan")
-    curves = [[{"timesteps": t, "r": v} for t, v in zip(steps, values)] for values in ([nan, 2, 4, 6], [nan, 4, nan, 8])]
+    curves = [[{"timesteps": t, "r": v} for t, v in zip(steps, values)]
+              for values in ([nan, 2, 4, 6], [nan, 4, nan, 8])]
     got_steps, got = paper.mean_curve(curves, "r")
     assert got_steps.tolist() == [20, 30, 40]  # the first update, with no episode in either seed, is dropped
     window = paper.SMOOTH_UPDATES
@@ -71,3 +72,36 @@ def test_bad_flags_are_refused(capsys):
     assert "positive integer" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         paper.main(["figure-12"])
+
+
+def test_progress_is_a_plain_line_per_stage_and_update(tmp_path, monkeypatch, capsys):
+    """A training run says it starts, how far it is (here after every update) and that it ended; every line
+    on stderr gives the seconds since the command began, none is a carriage-return update."""
+    monkeypatch.setattr(paper, "PROGRESS_EVERY_S", 0.0)
+    assert paper.main(["architectures", "--archs", "shared", "--timesteps", "12800", "--seeds", "0",
+                       "--solver-episodes", "4", "--threads", "1", "--out", str(tmp_path), "--json"]) == 0
+    err = capsys.readouterr().err
+    assert "\r" not in err
+    stamped = [line.split("] ", 1)[1] for line in err.splitlines() if line.startswith("[")]
+    assert stamped[0].startswith("settings:") and stamped[1] == "experiment 1 of 1: architectures"
+    assert stamped[2].startswith("solver (bfs): 4 episodes on paper12")
+    start = stamped.index(next(s for s in stamped if s.startswith("training shared-")))
+    end = stamped.index(next(s for s in stamped if s.startswith("  trained shared-")))
+    updates = stamped[start + 1:end]
+    assert [u.split(": ")[1][:4] for u in updates] == [" 50%", "100%"]  # 2 updates of 6,400 timesteps
+    assert all("of 12,800 timesteps" in u for u in updates)
+    assert stamped[-1] == f"done: results in {tmp_path}/"
+
+
+def test_fresh_retrains_a_run_once_per_command(tmp_path, monkeypatch, capsys):
+    """`all --fresh`: solver-features reuses the runs architectures has just retrained (it retrained them twice)."""
+    monkeypatch.delitem(paper.EXPERIMENTS, "scaling")
+    argv = ["all", "--archs", "shared", "--timesteps", "6400", "--seeds", "0", "--solver-episodes", "4",
+            "--threads", "1", "--out", str(tmp_path)]
+    assert paper.main(argv) == 0
+    capsys.readouterr()
+    assert paper.main([*argv, "--fresh"]) == 0
+    said = [line.split("] ", 1)[1] for line in capsys.readouterr().err.splitlines() if line.startswith("[")]
+    sf0, sf1 = (f"shared-sf{flag}-paper12-pool0-r2-s0-t6400-default" for flag in (0, 1))
+    assert said.count(f"training {sf0} (6,400 timesteps)") == 1 and said.count(f"training {sf1} (6,400 timesteps)") == 1
+    assert sum(s.startswith(f"reusing {sf0}") for s in said) == 1

@@ -74,9 +74,3 @@ def test_ppo_loss_bundles_the_terms():
     assert terms.critic.item() == pytest.approx(1.0)
     assert terms.total.item() == pytest.approx(0.5 - 0.015)
     assert terms.approx_kl.item() == 0.0 and terms.clip_fraction.item() == 0.0
-
-
-def test_normalise():
-    out = ppo.normalise(T([1.0, 2.0, 3.0]))
-    assert out.mean().item() == pytest.approx(0.0, abs=1e-6)
-    assert out.std().item() == pytest.approx(1.0, abs=1e-5)
