@@ -10,10 +10,10 @@ import time
 import numpy as np
 
 from warehouse.engine import Engine, WorldConfig
+from warehouse.settings import SEED_RANGE, float_in, int_in  # noqa: F401  (the CLIs' range types)
 from warehouse.tasks import task_class
 
 from .policies import LEARNED_POLICIES, POLICY_NAMES, Policy, make_policy, world_options
-from .settings import SEED_RANGE, float_in, int_in  # noqa: F401  (the CLIs' range types, said once in settings)
 
 MAX_BATCH = 256  # envs stepped together; more episodes run in several batches
 

@@ -16,8 +16,8 @@ from pathlib import Path
 from warehouse.tasks import task_class
 
 from .checkpoint import MAX_CHECKPOINT_BYTES, CheckpointError
-from .settings import add_flags, flags, float_in, given
-from .networks import ARCHS, parameter_count
+from warehouse.settings import add_flags, flags, float_in, given
+from .networks import parameter_count
 from .trainer import PRESETS, TrainConfig, Trainer, TrainingDiverged
 
 CSV_FIELDS = ("update", "timesteps", "wall_time", "agent_steps_per_s", "episodes", "team_reward", "deliveries",

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 import time
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from typing import Iterator
 
 import numpy as np
@@ -12,14 +12,14 @@ import torch
 
 from warehouse.engine import Engine, WorldConfig
 from warehouse.layouts import get_layout
-from warehouse.tasks import TASKS, task_class, task_rewards
+from warehouse.tasks import task_class, task_rewards
 from warehouse.view import check_view
 
 from . import ppo
 from .checkpoint import load_checkpoint, save_checkpoint
 from .networks import ARCHS, check_arch, clip_grad_norm_per_robot, log_prob_and_entropy, make_network, sample_actions
 from .planner import PIBTPolicy
-from .settings import SEED_RANGE, SettingError, check_settings, field_help, setting
+from warehouse.settings import SEED_RANGE, SettingError, check_settings, field_help, like, markdown_table, setting
 from .shield import preference_order
 
 # Named settings: ours (the TrainConfig defaults), the paper's (Yi et al.'s PPO settings), and the
@@ -36,23 +36,17 @@ class TrainConfig:
     """Every knob of a training run, each declared once with its default, help, range and flag (the app's
     Start button uses these defaults; agents.train makes its flags from them)."""
 
-    n_robots: int = setting(4, "robots in each warehouse", flag="--robots", low=1, high=1000)
+    n_robots: int = like(WorldConfig, "n_robots", flag="--robots", low=1, high=1000)
     robot_counts: tuple[int, ...] | None = setting(
         None, "shared arch only: train on worlds of these robot counts at once (envs split between them)",
         flag="--robot-counts")
-    layout: str = setting("classic", "map: classic, wide, random[-HxW][-sSEED]; cleaning: paper12, clean[-HxW][-sSEED]",
-                          flag="--layout")
-    task: str = setting("delivery", "task rules of the world", flag="--task", choices=TASKS)
-    max_steps: int | None = setting(100, "steps per episode (a time limit, bootstrapped); None: none (cleaning)",
-                                    flag="--max-steps", low=1, high=100_000, generated=False)
-    map_pool: int = setting(0, "cleaning: each episode on one of this many random maps shaped like the layout",
-                            flag="--map-pool", low=0, high=100_000)
-    solver_features: bool = setting(False, "append the 4 BFS 'this move gets closer' bits to observations",
-                                    flag="--solver-features")
-    view: int = setting(0, "0: the 13-number observation; K (odd, 3..15): each robot sees a K x K window of the map",
-                        flag="--view", low=0, high=15)
-    view_channels: tuple[str, ...] | None = setting(
-        None, "the view's planes (None: all of shelf robot carrying field intent)", flag="--view-channels")
+    layout: str = like(WorldConfig, "layout", flag="--layout")
+    task: str = like(WorldConfig, "task", flag="--task")
+    max_steps: int | None = like(WorldConfig, "max_steps", flag="--max-steps", low=1, high=100_000, generated=False)
+    map_pool: int = like(WorldConfig, "map_pool", flag="--map-pool", low=0, high=100_000)
+    solver_features: bool = like(WorldConfig, "solver_features", flag="--solver-features")
+    view: int = like(WorldConfig, "view", flag="--view", low=0, high=15)
+    view_channels: tuple[str, ...] | None = like(WorldConfig, "view_channels", flag="--view-channels")
     layouts: tuple[str, ...] | None = setting(
         None, "shared arch only: train on all these maps at once (x robot_counts)", flag="--layouts")
     shield: bool = setting(False, "the collision shield (PIBT over the sampled move orderings) is part of the world",
@@ -445,3 +439,7 @@ def benchmark_throughput(updates: int = 3, **overrides) -> float:
     trainer = Trainer(TrainConfig(total_timesteps=None, **overrides))
     trainer.train_step()
     return float(np.median([trainer.train_step()["agent_steps_per_s"] for _ in range(updates)]))
+
+
+if __name__ == "__main__":  # python -m agents.trainer: the README's table of training settings
+    print(markdown_table(TrainConfig))

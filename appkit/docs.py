@@ -117,7 +117,7 @@ The entropy $H$ term keeps the robots exploring; a larger coefficient keeps them
 
 def how_it_works_markdown() -> str:
     """The tab's text: the rules, then IPPO with the trainer's own defaults, then every training setting."""
-    from agents.settings import markdown_table
+    from warehouse.settings import markdown_table
     from agents.trainer import TrainConfig
 
     ippo = IPPO_MARKDOWN

@@ -21,15 +21,9 @@ from agents.policies import make_policy
 from agents.shield import ShieldedPolicy
 from agents.trainer import TrainConfig, Trainer
 from warehouse.view import CHANNELS
+from benchmarks.progress import log, start_clock
 
 PROGRESS_EVERY_S = 10.0  # a training says how far it is at most this often
-_started = time.perf_counter()  # main() sets it: every progress line gives the seconds since the command began
-
-
-def log(text: str) -> None:
-    """A progress line on stderr (so the table or --json object on stdout stays whole) with the seconds since
-    the command began: one plain line each, flushed at once, never a carriage return (a CI log keeps them all)."""
-    print(f"[{time.perf_counter() - _started:6.1f} s] {text}", file=sys.stderr, flush=True)
 
 
 def variants(channels=CHANNELS) -> dict[str, tuple[str, ...] | None]:
@@ -91,8 +85,7 @@ def parse_worlds(parser, specs) -> list[tuple[str, int]]:
 
 
 def main(argv=None) -> int:
-    global _started
-    _started = time.perf_counter()
+    start_clock()
     parser = build_parser()
     args = parser.parse_args(argv)
     worlds = parse_worlds(parser, args.eval)

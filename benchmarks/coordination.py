@@ -20,13 +20,13 @@ from pathlib import Path
 from agents.coordination import FAMILIES, fleet_curve, plot_curves, ratios
 from agents.evaluate import SEED_RANGE, int_in
 from agents.policies import VIEW_CHECKPOINT, make_policy
+from benchmarks.progress import log, start_clock
 
 POLICIES = ("bfs", "pibt", "shared-classic", "view", "shielded")
 # today's 13-number model, trained on classic with 2-8 robots: the line the view policy must rise above
 SHARED_CLASSIC = VIEW_CHECKPOINT.parent / "shared-classic.pt"
 CSV_FIELDS = ("family", "robots", "policy", "episodes", "deliveries_mean", "deliveries_std", "deliveries_p10",
               "deliveries_p90", "collisions_mean", "collisions_max", "ratio_to_pibt")
-_started = time.perf_counter()  # main() sets it: every progress line gives the seconds since the command began
 
 
 def policy_makers(names, checkpoint: str | None, seed: int, deterministic: bool) -> dict:
@@ -56,12 +56,6 @@ def run(families, names, episodes: int, seed: int, checkpoint: str, deterministi
         value = ratio.get((row["family"], row["robots"], row["policy"]))
         row["ratio_to_pibt"] = None if value is None else round(value, 3)
     return rows
-
-
-def log(text: str) -> None:
-    """A progress line on stderr (so the table or --json object on stdout stays whole) with the seconds since
-    the command began: one plain line each, flushed at once, never a carriage return (a CI log keeps them all)."""
-    print(f"[{time.perf_counter() - _started:6.1f} s] {text}", file=sys.stderr, flush=True)
 
 
 def markdown(rows: list[dict]) -> str:
@@ -113,8 +107,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     """Run the benchmark; 0 on success, 2 with a message on bad input."""
-    global _started
-    _started = time.perf_counter()
+    start_clock()
     parser = build_parser()
     args = parser.parse_args(argv)
     if "pibt" not in args.policies:

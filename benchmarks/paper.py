@@ -30,6 +30,7 @@ from agents.networks import ARCHS
 from agents.policies import make_policy
 from agents.trainer import PRESETS, TrainConfig, Trainer
 from warehouse.engine import WorldConfig
+from benchmarks.progress import log, start_clock
 
 CURVE_FIELDS = ("timesteps", "team_reward", "episode_length", "episodes")
 FULL = {"timesteps": 500_000, "scaling_timesteps": 1_000_000, "seeds": (0, 1, 2)}
@@ -204,13 +205,6 @@ EXPERIMENTS = {"architectures": run_architectures, "solver-features": run_solver
 
 
 # ----- output -----
-_started = time.perf_counter()  # main() sets it: every progress line gives the seconds since the command began
-
-
-def log(text: str) -> None:
-    """A progress line on stderr (so --json output stays one object on stdout) with the seconds since the
-    command began: one plain line each, flushed at once, never a carriage return (a CI log keeps them all)."""
-    print(f"[{time.perf_counter() - _started:6.1f} s] {text}", file=sys.stderr, flush=True)
 
 
 def _say(text: str) -> None:
@@ -320,8 +314,7 @@ def check_out_folder(parser: argparse.ArgumentParser, out: Path) -> None:
 
 
 def main(argv=None) -> int:
-    global _started
-    _started = time.perf_counter()
+    start_clock()
     _TRAINED_NOW.clear()
     parser = build_parser()
     args = parser.parse_args(argv)

@@ -15,16 +15,10 @@ from pathlib import Path
 
 from agents.evaluate import SEED_RANGE, check_budget, check_world, evaluate, int_in
 from agents.policies import make_policy
+from benchmarks.progress import log, start_clock
 
 BASELINES = ("random", "greedy", "bfs", "pibt")
 CHECKPOINT_DIR = Path(__file__).resolve().parents[1] / "assets" / "checkpoints"
-_started = time.perf_counter()  # main() sets it: every progress line gives the seconds since the command began
-
-
-def log(text: str) -> None:
-    """A progress line on stderr (so the table or --json object on stdout stays whole) with the seconds since
-    the command began: one plain line each, flushed at once, never a carriage return (a CI log keeps them all)."""
-    print(f"[{time.perf_counter() - _started:6.1f} s] {text}", file=sys.stderr, flush=True)
 
 
 def shipped_models(directory: Path, n_robots: int) -> list[tuple[str, Path]]:
@@ -86,8 +80,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     """Print the table (or one JSON object); exit 2 with a message naming the flag on bad input."""
-    global _started
-    _started = time.perf_counter()
+    start_clock()
     parser = build_parser()
     args = parser.parse_args(argv)
     check_world(parser, args.layout, args.robots)

@@ -13,16 +13,8 @@ import time
 
 import numpy as np
 
+from benchmarks.progress import log, start_clock
 from warehouse.engine import Engine, WorldConfig
-
-_started = time.perf_counter()  # main() sets it: every progress line gives the seconds since the command began
-
-
-def log(text: str) -> None:
-    """A progress line on stderr (so --json output stays one object on stdout) with the seconds since the
-    command began: one plain line each, flushed at once, never a carriage return (a CI log keeps them all)."""
-    print(f"[{time.perf_counter() - _started:6.1f} s] {text}", file=sys.stderr, flush=True)
-
 
 def median_seconds(fn, repeats: int) -> float:
     """Median wall time of `repeats` calls of fn() after one warm-up call."""
@@ -176,8 +168,8 @@ def stages(skip_scaling: bool = False) -> list[tuple[str, str, object]]:
 
 def main(argv=None) -> int:
     """Print the speed figures (or one JSON object); argparse exits 2 on an unknown flag."""
-    global _started
-    _started = time.perf_counter()
+    started = time.perf_counter()
+    start_clock()
     parser = argparse.ArgumentParser(prog="python -m benchmarks.speed", description=__doc__)
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--skip-scaling", action="store_true", help="only the four contract figures")
@@ -201,7 +193,7 @@ def main(argv=None) -> int:
                                              "through the shield",
                           "torch_threads": _torch_threads(), "cpus": os.cpu_count()}
     result["load_average"] = [round(load_before, 2), round(os.getloadavg()[0], 2)]
-    log(f"done in {time.perf_counter() - _started:.0f} s, load average {result['load_average']}")
+    log(f"done in {time.perf_counter() - started:.0f} s, load average {result['load_average']}")
     if args.json:
         print(json.dumps(result))
         return 0

@@ -4,7 +4,6 @@ import json
 import re
 import shutil
 import threading
-import time
 from http.server import BaseHTTPRequestHandler, HTTPServer
 
 import httpx

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from agents.checkpoint import load_checkpoint, save_checkpoint
+from agents.checkpoint import load_checkpoint
 from agents.ippo_policy import IPPOPolicy
 from agents.networks import (ARCHS, CentralActorCritic, TeamObsActorCritic, decode_joint, encode_joint, make_network,
                              team_observation)

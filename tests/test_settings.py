@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from agents import settings
-from agents.settings import SettingError, add_flags, check_settings, field_help, flags, given, markdown_table, setting
+from warehouse import settings
+from warehouse.settings import SettingError, add_flags, check_settings, field_help, flags, given, markdown_table, setting
 from agents.trainer import TrainConfig
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -96,3 +96,11 @@ def test_no_code_outside_the_task_rules_asks_which_task_it_is():
              for path in (ROOT / folder).glob("*.py") if path.name != "tasks.py"
              for n, line in enumerate(path.read_text().splitlines(), 1) if asks.search(line)]
     assert not found, found
+
+
+def test_a_world_setting_the_trainer_takes_is_said_once_in_the_world():
+    from warehouse.engine import WorldConfig
+    world, train = field_help(WorldConfig), field_help(TrainConfig)
+    for name in ("n_robots", "layout", "task", "max_steps", "map_pool", "solver_features", "view", "view_channels"):
+        assert train[name] == world[name], name
+        assert TrainConfig.__dataclass_fields__[name].default == WorldConfig.__dataclass_fields__[name].default

@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
@@ -11,6 +11,7 @@ from .layouts import Layout, get_layout
 from .maps import MapPool
 from .observe import Observer
 from .paths import N_ACTIONS
+from .settings import setting
 from .tasks import TASKS, CleaningRewards, Rewards, make_task, task_class
 from .view import MAX_VIEW, ViewObserver, check_view
 
@@ -27,15 +28,19 @@ STAT_NAMES = ("deliveries", "cleaned", "collisions", "bumps", "team_reward", "le
 class WorldConfig:
     """Everything that defines a world: robots, map, episode length, task, observation, rewards."""
 
-    n_robots: int = 4
-    layout: "str | Layout" = "classic"
-    max_steps: int | None = 100  # None: no time limit (cleaning only: its episodes end by themselves)
-    task: str = "delivery"  # "delivery" or "cleaning"
-    solver_features: bool = False
-    rewards: "Rewards | CleaningRewards | None" = None  # None: the task's default table
-    map_pool: int = 0  # cleaning: each episode draws one of this many random maps shaped like `layout`
-    view: int = 0  # 0: the 13-number observation; K (odd, 3..15): a K x K local view of the map (warehouse.view)
-    view_channels: "tuple[str, ...] | None" = None  # the view's planes (None: all of warehouse.view.CHANNELS)
+    n_robots: int = setting(4, "robots in each warehouse")
+    layout: "str | Layout" = setting("classic", "map: classic, wide, random[-HxW][-sSEED]; cleaning: paper12, "
+                                     "clean[-HxW][-sSEED]")
+    max_steps: int | None = setting(100, "steps per episode (a time limit, bootstrapped); None: none (cleaning "
+                                    "only: its episodes end by themselves)")
+    task: str = setting("delivery", "task rules of the world", choices=tuple(TASKS))
+    solver_features: bool = setting(False, "append the 4 BFS 'this move gets closer' bits to observations")
+    rewards: "Rewards | CleaningRewards | None" = setting(None, "the reward table; None: the task's default")
+    map_pool: int = setting(0, "cleaning: each episode on one of this many random maps shaped like the layout")
+    view: int = setting(0, "0: the 13-number observation; K (odd, 3..15): each robot sees a K x K window of the map")
+    view_channels: "tuple[str, ...] | None" = setting(None, "the view's planes (None: all of shelf robot carrying "
+                                                      "field intent)")
+    # (checked by the engine itself, against the layout: how many robots fit depends on the map)
 
 
 class StepResult(NamedTuple):

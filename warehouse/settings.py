@@ -7,7 +7,8 @@ the help text and the docs table.
 
 `check_settings(config)` checks every field by its type annotation and metadata; `add_flags(parser, cls)`
 makes one argparse flag per field that has a `flag`; `given(args, cls)` is what the user set;
-`markdown_table(cls)` is the docs' table.
+`markdown_table(cls)` is the docs' table. Generic (numpy only), so the world declares its settings
+here too and the minds reuse them (`like`).
 """
 from __future__ import annotations
 
@@ -41,6 +42,14 @@ def setting(default, help: str, *, flag: str | None = None, low=None, high=None,
     return dataclasses.field(default=default, metadata={
         "help": help, "flag": flag, "low": low, "high": high, "low_open": low_open, "choices": choices,
         "flag_sets": flag_sets, "generated": generated})
+
+
+def like(cls, name: str, **changes):
+    """A setting declared as `cls`'s field `name` (its default and help), with `changes` (a flag, a range):
+    a world setting the trainer also takes is said once, in the world's config."""
+    f = next(f for f in dataclasses.fields(cls) if f.name == name)
+    meta = {**f.metadata, **changes}
+    return setting(meta.pop("default", f.default), meta.pop("help"), **meta)
 
 
 def declared(cls) -> list[dataclasses.Field]:
@@ -232,8 +241,3 @@ def markdown_table(cls) -> str:
         rows.append(f"| `{f.name}` | {flag} | `{f.default}` | {span} | {meaning} |")
     return "\n".join(rows)
 
-
-if __name__ == "__main__":  # python -m agents.settings: the README's table of training settings
-    from .trainer import TrainConfig
-
-    print(markdown_table(TrainConfig))
