@@ -63,7 +63,7 @@ def test_the_readme_and_the_app_show_the_declared_table():
     from appkit.docs import how_it_works_markdown
 
     table = markdown_table(TrainConfig)
-    assert table in (ROOT / "README.md").read_text(), "run `python -m agents.settings` and paste it in the README"
+    assert table in (ROOT / "README.md").read_text(), "run `python -m agents.trainer` and paste it in the README"
     assert table in how_it_works_markdown()
 
 
