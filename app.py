@@ -20,18 +20,24 @@ demo = build_demo()
 
 
 def _interrupt(signum, frame):
-    raise KeyboardInterrupt  # SIGTERM (docker, systemd, Spaces) ends the server as Ctrl-C does
+    # SIGTERM (docker, systemd, Spaces) ends the server as Ctrl-C does; a second one (a supervisor that
+    # signals the whole process group) must not break the shutdown it started
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    raise KeyboardInterrupt
 
 
 def main() -> None:
     """Serve the app until interrupted (SIGINT or SIGTERM); the sessions' files go with it."""
     clear_stale_session_folders()  # left by a server that was killed outright
     signal.signal(signal.SIGTERM, _interrupt)
-    demo.launch(prevent_thread_lock=True, **launch_kwargs())
-    warm_up_in_background()  # torch and the models load while the page is already served
-    sweep_in_background(demo, settings.CACHE_SWEEP_S, settings.CACHE_MAX_AGE_S, settings.MAX_CACHE_BYTES)
     try:
+        demo.launch(prevent_thread_lock=True, **launch_kwargs())
+        warm_up_in_background()  # torch and the models load while the page is already served
+        sweep_in_background(demo, settings.CACHE_SWEEP_S, settings.CACHE_MAX_AGE_S, settings.MAX_CACHE_BYTES)
         demo.block_thread()  # returns (after closing the server) on KeyboardInterrupt
+    except KeyboardInterrupt:  # the signal came before block_thread was waiting for it
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        demo.close()
     finally:
         STORE.close_all()
 

@@ -87,6 +87,15 @@ def guard_the_queue(demo, per_session: int, per_client: int) -> None:
     queue.push = fair_push
 
 
+QUEUE_POLL_S = 0.02  # how often Gradio's queue looks for work when it has none (Gradio: every 1 ms on Linux)
+
+
+def calm_the_queue(demo, poll_s: float = QUEUE_POLL_S) -> None:
+    """An idle server used ~7% of a core: Gradio's queue loop wakes every millisecond to find nothing to do.
+    Waking every `poll_s` instead costs at most that much delay before an event starts (a frame is 33 ms)."""
+    demo._queue.sleep_when_free = poll_s
+
+
 def names_an_address(value, depth: int = 0) -> bool:
     """True if `value` is a URL, or a file in a request's data is (FileData's "path" with a scheme)."""
     if depth > 8:

@@ -43,3 +43,20 @@ def test_sigterm_removes_the_sessions_files_and_a_dead_servers_folder_goes_at_st
     finally:
         if server.poll() is None:
             server.kill()
+
+
+def test_a_second_sigterm_does_not_break_the_shutdown(tmp_path, free_port):
+    env = {**os.environ, "TMPDIR": str(tmp_path), "GRADIO_SERVER_PORT": str(free_port),
+           "GRADIO_TEMP_DIR": str(tmp_path / "gradio"), "GRADIO_ANALYTICS_ENABLED": "False", "HF_HUB_OFFLINE": "1"}
+    log = tmp_path / "server.log"
+    server = subprocess.Popen([sys.executable, "app.py"], cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
+                              stderr=open(log, "w"))
+    try:
+        wait_until_served(f"http://127.0.0.1:{free_port}/", server, log)
+        server.send_signal(signal.SIGTERM)
+        server.send_signal(signal.SIGTERM)  # e.g. `timeout` or a process-group kill passes it on again
+        assert server.wait(timeout=30) == 0
+        assert "Traceback" not in log.read_text()
+    finally:
+        if server.poll() is None:
+            server.kill()
