@@ -22,7 +22,6 @@ log = logging.getLogger(__name__)
 REFERENCE = "PIBT planner"  # the ratio column compares with this strategy
 # the curves drawn: baselines, and the shipped learned coordinator as it is and through the shield
 CURVES = (("BFS solver", False), (REFERENCE, False), (settings.VIEW_STRATEGY, False), (settings.VIEW_STRATEGY, True))
-SESSION_MODELS = (settings.SESSION_STRATEGY, settings.UPLOADED_STRATEGY)  # drawn too if they drive any fleet size
 
 
 def families_text() -> str:
@@ -101,8 +100,10 @@ def check_inputs(family, robots, episodes, seed) -> tuple[str, tuple[int, ...], 
 def curve_makers(seed: int, session) -> tuple[dict, list[str]]:
     """{curve label: function making a fresh policy} and notes on the curves left out."""
     wanted = list(CURVES)
-    for label in SESSION_MODELS:  # the session's own model, when one network drives every fleet size
-        meta = session.model_meta if label == settings.SESSION_STRATEGY else session.upload_meta
+    own = [(label, session.model(strategies.run_number(label)).meta if strategies.run_number(label) is not None
+            else session.model_meta) for _, label in strategies.session_labels(session)]
+    own.append((settings.UPLOADED_STRATEGY, session.upload_meta))
+    for label, meta in own:  # the session's own models, when one network drives every fleet size
         if meta is not None and meta["n_robots"] is None:
             wanted.append((label, False))
     makers, notes = {}, []

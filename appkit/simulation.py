@@ -23,7 +23,7 @@ from warehouse.render import Renderer, frames_to_gif, render_env
 
 from . import inputs, settings, strategies
 from .limits import Gate
-from .session import get_session, known_session
+from .session import MODEL_HISTORY, get_session, known_session
 from .slots import Slots
 from .text import failure
 
@@ -119,6 +119,12 @@ class Recording:
 def check_inputs(strategy, robots, layout, map_seed, steps, seed, fps, shield, session) -> tuple:
     """Validated (strategy, robots, layout name, steps, seed, fps, shield); gr.Error names a bad one."""
     options = [*settings.STRATEGIES, settings.SESSION_STRATEGY, settings.UPLOADED_STRATEGY]
+    number = strategies.run_number(strategy)
+    if number is not None:  # an earlier model of this session: 'IPPO run N (this session)'
+        if session.model(number) is None:
+            raise gr.Error(f"{strategy} is not kept in this session (it keeps its last {MODEL_HISTORY} trained "
+                           f"models); pick one of the Strategy list")
+        options.append(strategy)
     strategy = inputs.choice(strategy, "strategy", options)
     robots = inputs.integer(robots, "robots", settings.ROBOTS)
     layout = inputs.choice(layout, "layout", settings.LAYOUTS)

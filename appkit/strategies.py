@@ -8,6 +8,7 @@ so the app serves its page before torch has loaded.
 """
 from __future__ import annotations
 
+import re
 import threading
 from collections import OrderedDict
 from dataclasses import dataclass, replace
@@ -42,6 +43,9 @@ class Choice:
         """The WorldConfig fields the policy needs of its world (solver features, view): pass them on."""
         return world_options(self.policy)
 
+
+RUN_LABEL = "IPPO run {number} (this session)"  # an earlier model of this session (the latest is SESSION_STRATEGY)
+_RUN_LABEL = re.compile(r"^IPPO run (\d{1,9}) \(this session\)$")
 
 SHIELD_NOTE = ("Collision shield on: the model ranks its moves and PIBT resolves the conflicts between robots, "
                "so no two robots ever collide.")
@@ -172,11 +176,69 @@ def _learned(path: Path, label: str, n_robots: int, seed: int, missing: str) -> 
     return Choice(_ippo(model, meta, seed), n_robots, note)
 
 
-def session_model(session, n_robots: int, seed: int) -> Choice:
-    """This session's trained model."""
-    return _learned(session.model_path, settings.SESSION_STRATEGY, n_robots, seed,
+def session_model(session, n_robots: int, seed: int, label: str = settings.SESSION_STRATEGY) -> Choice:
+    """This session's latest trained model, or (`label` 'IPPO run N (this session)') an earlier one it keeps."""
+    number = run_number(label)
+    path = session.model_path
+    if number is not None:
+        kept = session.model(number)
+        if kept is None:
+            return Choice(None, n_robots, f"{label}: this session keeps only its last {_history()} models, and run "
+                                          f"{number} is no longer among them.")
+        path = kept.path
+    return _learned(path, label, n_robots, seed,
                     f"No model has been trained in this session yet: train one in the Training tab, then pick "
                     f"'{settings.SESSION_STRATEGY}'.")
+
+
+def run_number(label) -> int | None:
+    """N of a label 'IPPO run N (this session)'; None for any other label."""
+    match = _RUN_LABEL.match(label) if isinstance(label, str) else None
+    return int(match.group(1)) if match else None
+
+
+def _history() -> int:
+    from .session import MODEL_HISTORY
+
+    return MODEL_HISTORY
+
+
+def session_labels(session) -> list[tuple[str, str]]:
+    """(shown name, value) of each model this session trained and keeps, the latest first: it is
+    SESSION_STRATEGY, the earlier ones 'IPPO run N (this session)'; each shown with its settings."""
+    if session is None or not session.models:
+        return []
+    latest, *earlier = reversed(session.models)
+    shown = [(f"{settings.SESSION_STRATEGY}: run {latest.number}, {plain_label(latest.about)}",
+              settings.SESSION_STRATEGY)]
+    for model in earlier:
+        label = RUN_LABEL.format(number=model.number)
+        shown.append((f"{label}: {plain_label(model.about)}", label))
+    return shown
+
+
+def plain_label(text: str) -> str:
+    """Settings text for a dropdown entry (shown as text, never as markup; cut short)."""
+    text = " ".join(str(text).split())
+    return text if len(text) <= 90 else text[:89] + "…"
+
+
+def dropdown(session, value=None):
+    """The Strategy dropdown's choices for this session (its models with their run numbers and settings)."""
+    import gradio as gr
+
+    update = {"choices": choices(session)}
+    if value is not None:
+        update["value"] = value
+    return gr.Dropdown(**update)
+
+
+def choices(session=None) -> list[tuple[str, str]]:
+    """(shown name, value) of every strategy this session can pick."""
+    built_in = [(label, label) for label in settings.STRATEGIES]
+    uploaded = [(settings.UPLOADED_STRATEGY, settings.UPLOADED_STRATEGY)] \
+        if session is not None and session.upload_path is not None else []
+    return built_in + session_labels(session) + uploaded
 
 
 def uploaded_model(session, n_robots: int, seed: int) -> Choice:
@@ -187,18 +249,13 @@ def uploaded_model(session, n_robots: int, seed: int) -> Choice:
 
 
 def labels(session=None) -> list[str]:
-    """The strategy labels this session can pick: every built-in one, plus its own models."""
-    extra = []
-    if session is not None and session.model_path is not None:
-        extra.append(settings.SESSION_STRATEGY)
-    if session is not None and session.upload_path is not None:
-        extra.append(settings.UPLOADED_STRATEGY)
-    return [*settings.STRATEGIES, *extra]
+    """The strategy labels (values) this session can pick: every built-in one, plus its own models."""
+    return [value for _, value in choices(session)]
 
 
 def is_learned(label: str) -> bool:
     """Whether a strategy label plays a learned model (the ones the collision shield applies to)."""
-    return label in (settings.SESSION_STRATEGY, settings.UPLOADED_STRATEGY) or \
+    return label in (settings.SESSION_STRATEGY, settings.UPLOADED_STRATEGY) or run_number(label) is not None or \
         settings.STRATEGIES.get(label) in settings.LEARNED
 
 
@@ -228,8 +285,8 @@ def with_shield(choice: Choice, label: str, seed: int) -> Choice:
 
 def resolve(label: str, n_robots: int, seed: int, session, shield: bool = False) -> Choice:
     """The policy behind a strategy label, through the collision shield if `shield` (learned ones only)."""
-    if label == settings.SESSION_STRATEGY:
-        choice = session_model(session, n_robots, seed)
+    if label == settings.SESSION_STRATEGY or run_number(label) is not None:
+        choice = session_model(session, n_robots, seed, label)
     elif label == settings.UPLOADED_STRATEGY:
         choice = uploaded_model(session, n_robots, seed)
     elif settings.STRATEGIES[label] == "pretrained":

@@ -1,33 +1,43 @@
 """Training tab: run IPPO in this browser session and stream charts, a status line and policy frames.
 
-The trainer runs inside the generator, one PPO update per `next()`; each update yields the charts.
-Stop asks the trainer to end after the update in progress, and the model is saved either way (also
-when the stream is cancelled or the tab closes). A server-wide line (`SLOTS`) caps how many
-sessions train at once; the others see their place in line until a slot frees. A trainer that fails
-(raises, or reports non-finite numbers) ends only its own run, with a message, and the session keeps
-the last good model: the weights after the last update that finished, copied after every update.
+A run is a thread of its own (`TrainingRun.thread`): it waits for a slot, trains one PPO update at a
+time and saves the model at the end. The page watches it: the Start event's generator (and, after a
+page reload, the load event's `reattach`) yields the charts of each update as it comes. So a reload
+loses nothing: the run goes on server-side, and the reloaded page attaches to it. A run that nobody
+watches stops: at once for a client without a tab token (a script that cancels its call), or after
+RELOAD_GRACE_S for a page that may come back (a closed tab). Stop asks the trainer to end after the
+update in progress, and the model is saved either way, into the session's short history of models
+(the last MODEL_HISTORY, each named by its run number and settings). A server-wide line (`SLOTS`)
+caps how many sessions train at once; the others see their place in line until a slot frees. A
+trainer that fails (raises, or reports non-finite numbers) ends only its own run, with a message,
+and the session keeps the last good model: the weights after the last update that finished.
 """
 from __future__ import annotations
 
+import atexit
 import dataclasses
 import itertools
 import logging
 import math
 import threading
 import time
+import weakref
 
 import gradio as gr
 import pandas as pd
 
 from warehouse.render import render_env
 
-from . import inputs, memory, settings, strategies
-from .session import get_session, known_session
-from .slots import TrainingSlots
+from . import inputs, memory, session as sessions, settings, strategies
+from .session import SessionModel, get_session, known_session
+from .slots import Slots
 from .text import failure
 
-SLOTS = TrainingSlots(settings.MAX_TRAININGS)
+SLOTS = Slots(settings.MAX_TRAININGS)
 FRAME_EVERY_S = 3.0  # a frame of the current policy acting, this often
+QUIET_YIELD_S = 5.0  # a watcher with nothing new yields nothing-changed this often (so a gone page is noticed)
+CATCH_UP = 10  # a watcher this many updates behind jumps to the latest (the charts hold every point anyway)
+KEPT_RECORDS = 2 * CATCH_UP  # update records a run keeps for its watchers (the charts' rows are kept apart)
 SERIES_COLOURS = {"IPPO": "#1f5fbf", "bfs": "#d62728", "pibt": "#2ca02c"}
 CHARTS = {  # chart -> column of the update records it plots
     "collisions": "collisions per episode", "team_reward": "team reward per episode",
@@ -36,6 +46,7 @@ CHARTS = {  # chart -> column of the update records it plots
 WATCHED = ("actor_loss", "critic_loss", "entropy", "approx_kl")  # a non-finite one means the run diverged
 log = logging.getLogger(__name__)
 _RUN_NUMBERS = itertools.count(1)
+_LIVE: "weakref.WeakSet[TrainingRun]" = weakref.WeakSet()  # runs whose thread may still be going
 RUN_DEFAULTS: dict = {}  # TrainConfig fields set for every run of the app (none: TrainConfig's own defaults)
 
 
@@ -44,6 +55,7 @@ class TrainingRun:
 
     def __init__(self, config, budget_text: str):
         self.config, self.budget_text = config, budget_text
+        self.how = describe(config)
         self.number = next(_RUN_NUMBERS)
         self.trainer = None
         self.rows: list[dict] = []
@@ -59,13 +71,78 @@ class TrainingRun:
         self.snapshot_steps = 0
         self.snapshot_updates = 0
         self.timesteps = 0
+        self.records: list[dict] = []  # the latest update records, in order (a watcher streams each)
+        self.record_count = 0  # records ever added (self.records holds the last KEPT_RECORDS of them)
+        self.place = 0  # place in the line while waiting for a slot (0: not waiting)
+        self.waited = False  # it waited in line at some point
+        self.frame = None  # the latest picture of the policy acting, and how many have been drawn
+        self.frames = 0
+        self.finished = False  # the thread is done: the model kept (or not), the final status set
+        self.final_text = ""
+        self.model: SessionModel | None = None  # what this run added to the session's models
+        self.stopped_because: str | None = None  # "you" (Stop) or "page" (nobody watched for the grace time)
+        self.watcher = None  # the watcher (one page's stream) that shows this run now
+        self.watcher_page: str | None = None
+        self.unwatched_since: float | None = time.monotonic()  # until the first watcher attaches
+        self.thread: threading.Thread | None = None
+        self.version = 0  # bumped on every change a watcher shows
+        self._changed = threading.Condition()
         self._wake = threading.Event()
 
-    def stop(self) -> None:
+    def stop(self, because: str = "you") -> None:
+        if self.stopped_because is None and self.active:
+            self.stopped_because = because
         self.stop_requested = True
         self._wake.set()
         if self.trainer is not None:
             self.trainer.stop()
+        self.changed()
+
+    # ----- watchers: the pages that show this run -----
+    def changed(self) -> None:
+        with self._changed:
+            self.version += 1
+            self._changed.notify_all()
+
+    def wait_change(self, seen: int, timeout: float) -> tuple[int, bool, int, list[dict]]:
+        """Once the version differs from `seen` (or after `timeout`): (version, finished, how many records were
+        ever added, the records kept), read together."""
+        with self._changed:
+            self._changed.wait_for(lambda: self.version != seen, timeout)
+            return self.version, self.finished, self.record_count, list(self.records)
+
+    def attach(self, page: str | None):
+        """A page starts showing this run; the page that showed it before stops. Returns the watcher's token."""
+        token = object()
+        with self._changed:
+            self.watcher, self.watcher_page, self.unwatched_since = token, page, None
+            self.version += 1
+            self._changed.notify_all()
+        return token
+
+    def detach(self, token, stop_now: bool) -> None:
+        """A watcher's stream ended (its page went away, or its call was cancelled)."""
+        with self._changed:
+            if self.watcher is not token:
+                return  # another page shows the run now
+            self.watcher, self.unwatched_since = None, time.monotonic()
+        if stop_now:
+            self.stop()
+
+    def page_left(self, page: str | None) -> None:
+        """The page showing this run closed or reloads: the run stops after RELOAD_GRACE_S unless a page attaches."""
+        with self._changed:
+            if self.watcher_page == page and self.unwatched_since is None:
+                self.unwatched_since = time.monotonic()
+
+    @property
+    def abandoned(self) -> bool:
+        """No page has watched this run for RELOAD_GRACE_S."""
+        since = self.unwatched_since
+        return since is not None and time.monotonic() - since > sessions.RELOAD_GRACE_S
+
+    def set_frame(self, frame) -> None:
+        self.frame, self.frames = frame, self.frames + 1
 
     def wait(self, seconds: float) -> None:
         self._wake.wait(seconds)
@@ -91,6 +168,10 @@ class TrainingRun:
         self.trainer, self.snapshot = None, None
 
     def add(self, record: dict) -> None:
+        with self._changed:
+            self.records.append(record)
+            self.record_count += 1
+            del self.records[:-KEPT_RECORDS]
         self.last_record = record
         self.timesteps = record["timesteps"]
         if record.get("deliveries") is None:
@@ -116,6 +197,12 @@ class TrainingRun:
                 deliveries)
 
     def status(self) -> str:
+        if self.finished:
+            return self.final_text
+        if self.place:
+            return (f"Waiting for a training slot: all {SLOTS.capacity} are in use on this server and you are "
+                    f"number {self.place} in line. Your run ({self.budget_text}) starts by itself when one frees; "
+                    f"Stop leaves the line.")
         t = self.trainer
         if t is None or self.last_record is None:
             return f"Starting: {self.budget_text}…"
@@ -127,7 +214,8 @@ class TrainingRun:
         if cfg.total_timesteps is not None:
             left.append((cfg.total_timesteps - r["timesteps"]) / rate)
         elapsed = time.perf_counter() - self.started
-        text = (f"Training · update {r['update']} · {r['timesteps']:,} timesteps · {elapsed:.1f} s elapsed"
+        text = (f"Training run {self.number} · update {r['update']} · {r['timesteps']:,} timesteps · "
+                f"{elapsed:.1f} s elapsed"
                 f" · {r['agent_steps_per_s']:,.0f} agent-steps/s · about {max(min(left), 0):.0f} s left")
         if r.get("deliveries") is not None:
             text += f" · last episodes: {r['deliveries']:.2f} deliveries, {r['collisions']:.1f} collisions"
@@ -165,14 +253,19 @@ def check_inputs(robots, layout, map_seed, arch, solver_features, budget_kind, b
         config.validate()
     except ValueError as err:
         raise gr.Error(f"training settings: {err}") from None
-    how = f"{config.arch}{' + view' if config.view else ''} IPPO{' through the shield' if shield else ''}"
-    return config, f"{how}, {robots} robots on {layout}, {text}"
+    return config, f"{describe(config)}, {text}"
+
+
+def describe(config) -> str:
+    """A run's settings in words: 'independent IPPO, 4 robots on classic' (plus view and shield)."""
+    how = f"{config.arch}{' + view' if config.view else ''} IPPO{' through the shield' if config.shield else ''}"
+    return f"{how}, {config.n_robots} robots on {config.layout}"
 
 
 def _save(run: TrainingRun, session) -> None:
-    """Keep the run's model as this session's model: the trainer's current one, or after a failure the
-    last good one (the weights after the last update that finished). Never raises: a save that fails
-    is said in the status and the session's previous model stays."""
+    """Keep the run's model as this session's latest model (the earlier ones stay, up to MODEL_HISTORY): the
+    trainer's current one, or after a failure the last good one (the weights after the last update that
+    finished). Never raises: a save that fails is said in the status and the session's models stay as they were."""
     from agents.trainer import TrainingDiverged
 
     trainer = run.trainer
@@ -200,21 +293,44 @@ def _save(run: TrainingRun, session) -> None:
         log.exception("saving the model of training run %s failed", run.number)
         run.save_error = failure(err)
         return
-    previous = session.model_path
-    session.model_path, session.model_meta, run.saved = path, meta, True
-    if previous is not None and previous != path:
-        previous.unlink(missing_ok=True)
+    steps = meta.get("training_steps", trainer.timesteps) if isinstance(meta, dict) else trainer.timesteps
+    run.model = SessionModel(run.number, path, meta, f"{run.how}, {steps:,} timesteps")
+    session.keep_model(run.model)
+    run.saved = True
 
 
-def _strategy_choices(session) -> list[str]:
-    return strategies.labels(session)
+def _work(run: TrainingRun, session) -> None:
+    """The run's thread: wait for a slot, train, keep the model; whatever happens, end with the slot given back."""
+    try:
+        for place in SLOTS.wait_turn(run, lambda: run.stop_requested or run.abandoned, run.wait):
+            run.place, run.waited = place, True
+            run.changed()
+        run.place = 0
+        if SLOTS.holds(run):
+            _train(run, session)
+    except Exception as err:  # noqa: BLE001  (a bug here ends this run only, said in its status)
+        log.exception("training run %s failed", run.number)
+        run.error = run.error or f"the run failed ({failure(err)})"
+    finally:  # the model trained so far is kept, also when nobody watches any more
+        run.stop_requested = True
+        if run.trainer is not None:
+            run.trainer.stop()
+        try:
+            _save(run, session)
+        finally:
+            run.active = False
+            SLOTS.release(run)
+            run.final_text = _final_status(run)
+            run.release()
+            memory.give_back()
+            run.finished = True
+            run.changed()
 
 
-def _run_trainer(run: TrainingRun, session):
-    """The trainer phase of a run (it holds a slot): yields the train outputs until the run ends."""
+def _train(run: TrainingRun, session) -> None:
+    """The trainer phase of a run (it holds a slot): one update after another, each shown to the watchers."""
     from agents.trainer import Trainer, TrainingDiverged
 
-    skip = gr.skip()
     config = run.config
     try:
         run.references = strategies.reference_levels(config.n_robots, config.layout, config.max_steps)
@@ -222,38 +338,92 @@ def _run_trainer(run: TrainingRun, session):
     except Exception as err:  # noqa: BLE001  (e.g. out of memory: this run ends, the server goes on)
         log.exception("training run %s could not start", run.number)
         run.error = f"the trainer could not start ({failure(err)})"
-        yield (_final_status(run), *run.charts(), skip, None, skip, skip, skip)
         return
     if run.stop_requested:
         trainer.stop()
+    run.set_frame(render_env(trainer.engine))
+    run.changed()
     next_frame = time.perf_counter() + FRAME_EVERY_S
-    yield (run.status(), *run.charts(), render_env(trainer.engine), None, skip, skip, skip)
     try:
         for record in trainer.run():
             bad = [key for key in WATCHED if not _finite(record.get(key))]
             if bad:
                 raise TrainingDiverged(f"non-finite {', '.join(bad)} at update {record['update']}")
-            run.add(record)
             run.keep(trainer)
-            frame = skip
             if time.perf_counter() >= next_frame:
-                frame, next_frame = render_env(trainer.engine), time.perf_counter() + FRAME_EVERY_S
-            yield (run.status(), *run.charts(), frame, _plain(record), skip, skip, skip)
+                run.set_frame(render_env(trainer.engine))
+                next_frame = time.perf_counter() + FRAME_EVERY_S
+            run.add(record)
+            run.changed()
+            if run.abandoned:
+                run.stop(because="page")
     except TrainingDiverged as err:
         run.error = str(err)
     except Exception as err:  # noqa: BLE001  (a bug or a fault in the trainer ends this run only)
         log.exception("training run %s failed", run.number)
         run.error = f"the trainer failed ({failure(err)})"
-    _save(run, session)
-    yield (_final_status(run), *run.charts(), render_env(trainer.engine), _plain(run.last_record),
-           gr.Dropdown(choices=_strategy_choices(session)) if session.model_path else skip,
-           gr.DownloadButton(value=str(session.model_path), interactive=True) if run.saved else skip, skip)
+    run.set_frame(render_env(trainer.engine))
+
+
+def _outputs(run: TrainingRun, session, record=None, frame=None, final: bool = False, state=None) -> tuple:
+    """One update of the tab: (status, 3 charts, frame, latest record, strategy choices, download, session)."""
+    skip = gr.skip()
+    charts = run.charts()
+    choices = download = skip
+    if final and session.models:
+        choices = strategies.dropdown(session)
+        latest = session.models[-1]
+        download = gr.DownloadButton(value=str((run.model or latest).path), interactive=True)
+    return (run.status(), *charts, skip if frame is None else frame, record, choices, download,
+            skip if state is None else state)
+
+
+def _watch(run: TrainingRun, session, page: str | None, first_state=None, catch_up: bool = False):
+    """Stream the run to one page until it ends, or until another page takes over (a reload)."""
+    me = run.attach(page)
+    stop_when_gone = session.token is None  # nobody can come back for it (a script; a call without a page)
+    try:
+        seen, sent, frames, state = -1, 0, 0, first_state  # sent: how many of the run's records were shown
+        if catch_up:  # a page that reattached starts at the latest update
+            sent = max(run.record_count - 1, 0)
+        quiet_since = time.monotonic()
+        while True:
+            version, finished, total, kept = run.wait_change(seen, timeout=1.0)
+            if run.watcher is not me:
+                return  # a reloaded page shows the run now
+            if version == seen:
+                if time.monotonic() - quiet_since > QUIET_YIELD_S:
+                    quiet_since = time.monotonic()
+                    yield (gr.skip(),) * 9  # nothing new; a yield lets Gradio notice a page that went away
+                continue
+            seen, quiet_since = version, time.monotonic()
+            first_kept = total - len(kept)
+            if total - sent > CATCH_UP:
+                sent = total - 1
+            sent = max(sent, first_kept)
+            while sent < total:
+                frame = run.frame if run.frames != frames else None
+                frames = run.frames
+                sent += 1
+                yield _outputs(run, session, _plain(kept[sent - 1 - first_kept]), frame, state=state)
+                state = None
+            if finished:
+                frame = run.frame if run.frames != frames else None
+                yield _outputs(run, session, _plain(run.last_record), frame, final=True, state=state)
+                return
+            if state is not None or not total:  # the first look, or news before the first update
+                frame = run.frame if run.frames != frames else None
+                frames = run.frames
+                yield _outputs(run, session, None, frame, state=state)
+                state = None
+    finally:
+        run.detach(me, stop_now=stop_when_gone)
 
 
 def train(robots, layout, map_seed, arch, solver_features, budget_kind, budget, lr, entropy, seed, shield=False,
           state=None, request: gr.Request = None):
-    """Stream a training run (through the collision shield if `shield`): yields (status, 3 charts, frame, latest
-    record, strategy choices, download, session)."""
+    """Start a training run (through the collision shield if `shield`) and stream it: yields (status, 3 charts,
+    frame, latest record, strategy choices, download, session)."""
     session = get_session(state, request)
     config, budget_text = check_inputs(robots, layout, map_seed, arch, solver_features, budget_kind, budget, lr,
                                        entropy, seed, shield)
@@ -261,39 +431,65 @@ def train(robots, layout, map_seed, arch, solver_features, budget_kind, budget, 
         if session.training is not None and session.training.active:
             raise gr.Error("This session is already training: press Stop first, or wait for it to finish.")
         run = session.training = TrainingRun(config, budget_text)
-    skip = gr.skip()
-    empty = [None] * len(CHARTS)  # clears the charts of an earlier run
-    try:
-        yield (f"Starting: {budget_text}…", *empty, skip, None, skip, skip, session)
-        for place in SLOTS.wait_turn(run, lambda: run.stop_requested, run.wait):
-            yield (f"Waiting for a training slot: all {SLOTS.capacity} are in use on this server and you are "
-                   f"number {place} in line. Your run ({budget_text}) starts by itself when one frees; Stop "
-                   f"leaves the line.", *empty, skip, None, skip, skip, skip)
-        if not SLOTS.holds(run):
-            yield ("Stopped before it started (it was waiting for a training slot).", *empty, skip, None, skip,
-                   skip, skip)
-            return
-        yield from _run_trainer(run, session)
-    finally:  # also on cancel or a closed tab: the model trained so far is kept
+    run.thread = threading.Thread(target=_work, args=(run, session), name=f"training-run-{run.number}", daemon=True)
+    _LIVE.add(run)
+    run.thread.start()
+    yield from _watch(run, session, getattr(request, "session_hash", None), first_state=session)
+
+
+def reattach(state=None, request: gr.Request = None):
+    """The page (re)loaded: show this session's training as it is now, and go on streaming it if it runs. A page
+    of a session that never trained changes nothing."""
+    session = known_session(None, request) or (state if isinstance(state, sessions.Session) else None)
+    run = session.training if session is not None else None
+    if run is None:
+        if session is not None and session.models:  # the models stay downloadable after a reload
+            yield (gr.skip(),) * 6 + (strategies.dropdown(session),
+                                      gr.DownloadButton(value=str(session.models[-1].path), interactive=True),
+                                      gr.skip())
+        else:
+            yield (gr.skip(),) * 9
+        return
+    if run.finished:
+        yield _outputs(run, session, _plain(run.last_record), run.frame, final=True)
+        return
+    yield from _watch(run, session, getattr(request, "session_hash", None), catch_up=True)
+
+
+def wait_for(run: TrainingRun | None, timeout: float = 30.0) -> bool:
+    """Wait until a run's thread has ended (its model kept); True if it has."""
+    thread = run.thread if run is not None else None
+    if thread is not None:
+        thread.join(timeout)
+    return thread is None or not thread.is_alive()
+
+
+@atexit.register
+def stop_all(timeout: float = 10.0) -> None:
+    """Stop every run and wait for their threads (a torch thread still going at exit aborts the interpreter)."""
+    runs = list(_LIVE)
+    for run in runs:
         run.stop()
-        try:
-            _save(run, session)
-        finally:
-            run.active = False
-            SLOTS.release(run)
-            run.release()
-            memory.give_back()
+    deadline = time.monotonic() + timeout
+    for run in runs:
+        wait_for(run, max(0.0, deadline - time.monotonic()))
 
 
 def _final_status(run: TrainingRun) -> str:
     r = run.last_record or {}
-    how = "Stopped by you" if run.stop_requested else "Done"
+    if run.trainer is None and not run.records and run.error is None:
+        if run.waited:
+            return "Stopped before it started (it was waiting for a training slot)."
+        return "Stopped before it started."
+    how = {"you": "Stopped by you", "page": "Stopped (its page was closed and did not come back)"}.get(
+        run.stopped_because or "", "Done")
+    pick = (f"pick **{settings.SESSION_STRATEGY}** (run {run.number}) in the Simulation tab, or Download model; "
+            f"this session keeps its last {sessions.MODEL_HISTORY} models, each by its run number")
     if run.error is not None:
         text = f"Training stopped: {run.error}."
         if run.saved:
             return (f"{text} Kept the last good model of this run ({run.snapshot_steps:,} timesteps, "
-                    f"{run.snapshot_updates} updates): pick **{settings.SESSION_STRATEGY}** in the Simulation tab, "
-                    f"or Download model.")
+                    f"{run.snapshot_updates} updates): {pick}.")
         if run.save_error is not None:
             return f"{text} Its model could not be saved ({run.save_error}); this session's previous model is kept."
         return f"{text} No update finished, so this session's previous model (if any) is kept."
@@ -303,8 +499,7 @@ def _final_status(run: TrainingRun) -> str:
     if not run.saved:
         return f"{how} before the first update finished; no model to keep."
     text = (f"{how} after {r.get('wall_time', 0):.1f} s of training ({r.get('timesteps', 0):,} timesteps, "
-            f"{r.get('update', 0)} updates). Model kept: pick **{settings.SESSION_STRATEGY}** in the Simulation "
-            f"tab, or Download model.")
+            f"{r.get('update', 0)} updates). Model kept: {pick}.")
     if run.rows and run.references:
         last = run.rows[-1][CHARTS["deliveries"]]
         refs = run.references

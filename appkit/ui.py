@@ -11,8 +11,8 @@ from agents.coordination import FAMILIES
 
 from . import benchmark, docs, fleet, inputs, settings, simulation, strategies, training, upload
 from .cache import UploadRoom
-from .limits import guard_the_queue
-from .session import on_state_deleted, on_unload
+from .limits import calm_the_queue, guard_the_queue
+from .session import attach_page, on_state_deleted, on_unload
 
 SYSTEM_FONTS = ["ui-sans-serif", "system-ui", "-apple-system", "Segoe UI", "Roboto", "Helvetica Neue", "Arial",
                 "sans-serif"]
@@ -35,8 +35,26 @@ def theme() -> gr.themes.Base:
     return gr.themes.Default(font=SYSTEM_FONTS, font_mono=MONO_FONTS)
 
 
+# the tab's token lives in sessionStorage: it survives a reload of the tab, and each tab has its own
+TAB_KEY = "warehouse-tab"
+READ_TOKEN = f"() => window.sessionStorage.getItem('{TAB_KEY}') || ''"
+KEEP_TOKEN = f"(token) => {{ if (token) {{ window.sessionStorage.setItem('{TAB_KEY}', token); }} return []; }}"
+
+
 def _unload(request: gr.Request):
     on_unload(request)
+
+
+def _attach(token, request: gr.Request):
+    """Page load: join this tab's Session if the tab had one before a reload (its models, its training);
+    returns (token to keep, session, strategy choices, selected tab)."""
+    session, token, again = attach_page(token, request)
+    if session is None:
+        return token, gr.skip(), gr.skip(), gr.skip()
+    choices = strategies.dropdown(session) if session.models or session.upload_path else gr.skip()
+    run = session.training
+    tab = gr.Tabs(selected="training") if again and run is not None and run.active else gr.skip()
+    return token, session, choices, tab
 
 
 def _preview(robots, layout, map_seed, seed):
@@ -71,7 +89,7 @@ def _world_inputs(prefix: str, robots: int = 4):
 def _simulation_tab(state):
     with gr.Row():
         with gr.Column(scale=1, min_width=280):
-            strategy = gr.Dropdown(list(settings.STRATEGIES), value=settings.DEFAULT_STRATEGY, label="Strategy",
+            strategy = gr.Dropdown(strategies.choices(None), value=settings.DEFAULT_STRATEGY, label="Strategy",
                                    elem_id="sim-strategy", allow_custom_value=True,
                                    info=f"'{settings.SESSION_STRATEGY}' appears once you train a model")
             shield = gr.Checkbox(False, label=settings.SHIELD_LABEL, elem_id="sim-shield", info=SHIELD_INFO,
@@ -160,11 +178,13 @@ def _training_tab(state, strategy):
             with gr.Accordion("Latest update, raw metrics", open=False):
                 metrics = gr.JSON(label="Latest update", elem_id="train-metrics")
     fields = [robots, layout, map_seed, arch, solver, budget_kind, budget, lr, entropy, seed, train_shield, state]
-    start.click(training.train, fields, [status, *plots, frame, metrics, strategy, download, state], api_name="train",
+    outputs = [status, *plots, frame, metrics, strategy, download, state]
+    start.click(training.train, fields, outputs, api_name="train",
                 show_progress="hidden", concurrency_limit=settings.MAX_TRAININGS + settings.MAX_WAITING_TRAININGS,
                 concurrency_id="train", preprocess=False)
     stop.click(training.stop, [state], [status], api_name="stop_training", show_progress="hidden",
                concurrency_limit=None)
+    return outputs
 
 
 def _chart(key: str, title: str) -> gr.LinePlot:
@@ -235,22 +255,31 @@ def build_demo() -> gr.Blocks:
                    delete_cache=(settings.CACHE_SWEEP_S, settings.CACHE_MAX_AGE_S)) as demo:
         state = gr.State(None, delete_callback=on_state_deleted)
         gr.Markdown(INTRO, elem_id="intro")
-        with gr.Tabs(elem_id="tabs"):
+        tab_token = gr.Textbox("", visible=False, elem_id="tab-token")
+        with gr.Tabs(elem_id="tabs") as tabs:
             with gr.Tab("Simulation", id="simulation", elem_id="tab-simulation"):
                 strategy = _simulation_tab(state)
             with gr.Tab("Training", id="training", elem_id="tab-training"):
-                _training_tab(state, strategy)
+                train_outputs = _training_tab(state, strategy)
             with gr.Tab("Benchmark", id="benchmark", elem_id="tab-benchmark"):
                 picture, picture_note = _benchmark_tab(state)
             with gr.Tab("How it works", id="how", elem_id="tab-how"):
                 gr.Markdown(docs.how_it_works_markdown(), latex_delimiters=LATEX, elem_id="how-it-works")
         demo.unload(_unload)
+        # a reload finds the tab's Session again (by the token in sessionStorage) and shows its training, which
+        # went on meanwhile; a new tab gets a token to keep
+        demo.load(_attach, [tab_token], [tab_token, state, strategy, tabs], js=READ_TOKEN, api_visibility="private",
+                  show_progress="hidden", concurrency_limit=None, queue=False) \
+            .then(None, [tab_token], None, js=KEEP_TOKEN, api_visibility="private") \
+            .then(training.reattach, [state], train_outputs, api_visibility="private", show_progress="hidden",
+                  concurrency_id="train-watch", concurrency_limit=settings.MAX_TRAININGS + settings.MAX_WAITING_TRAININGS)
         # the shipped coordination figure is read on every page load: it may be replaced while the server runs
         demo.load(fleet.shipped_picture, None, [picture, picture_note], api_visibility="private",
                   show_progress="hidden", concurrency_limit=None)
     # api_open=False: /gradio_api/run/<name> would run an event beside the queue, past every concurrency limit
     demo.queue(default_concurrency_limit=2, max_size=settings.MAX_QUEUE, api_open=False)
     guard_the_queue(demo, settings.MAX_QUEUED_PER_SESSION, settings.MAX_QUEUED_PER_CLIENT)
+    calm_the_queue(demo)
     return demo
 
 

@@ -13,7 +13,7 @@ from agents.checkpoint import load_checkpoint
 from agents.planner import PIBTPolicy
 from appkit import benchmark, docs, session as session_mod, settings, simulation, strategies, training
 from appkit.session import Session, on_state_deleted, on_unload
-from appkit.slots import TrainingSlots
+from appkit.slots import Slots
 from warehouse.engine import Engine, WorldConfig
 
 
@@ -189,7 +189,9 @@ def test_training_streams_charts_then_offers_the_model_in_simulation():
     assert set(refs["series"]) == {"bfs", "pibt"} and len(refs) == 4  # two flat lines
     assert refs.groupby("series")["deliveries per episode"].nunique().eq(1).all()
     dropdown, download = outputs[-1][6], outputs[-1][7]
-    assert settings.SESSION_STRATEGY in [c[0] for c in dropdown.choices]
+    assert settings.SESSION_STRATEGY in [c[1] for c in dropdown.choices]
+    shown = dict((value, name) for name, value in dropdown.choices)[settings.SESSION_STRATEGY]
+    assert shown.startswith(f"{settings.SESSION_STRATEGY}: run {state.training.number}, independent IPPO, 2 robots")
     model, meta = load_checkpoint(download.value["path"])  # a copy in Gradio's cache, served to the button
     assert meta["n_robots"] == 2 and meta["training_steps"] == 3200
     # the trained model plays in the Simulation tab, with its own robot count
@@ -221,7 +223,8 @@ def test_a_cancelled_stream_still_keeps_the_model():
     gen = train(state, budget_kind="seconds", budget=120)
     while not isinstance(next(gen)[5], dict):
         pass
-    gen.close()  # what Gradio does on cancel or a closed tab
+    gen.close()  # what Gradio does on cancel or a closed tab: with no page to come back, the run stops now
+    assert training.wait_for(state.training, 10)  # after the update in progress
     assert state.model_path.is_file() and not state.training.active
 
 
@@ -234,8 +237,36 @@ def test_one_session_cannot_train_twice_at_once():
     gen.close()
 
 
+def test_a_second_training_keeps_the_first_model_selectable(with_models):
+    state = Session()
+    drain(train(state, robots=2, budget=800))
+    first, first_path = state.training.number, state.model_path
+    outputs = drain(train(state, robots=3, arch="shared", budget=800))
+    earlier = f"IPPO run {first} (this session)"
+    shown = {value: name for name, value in outputs[-1][6].choices}  # the dropdown after the second run
+    assert shown[earlier] == f"{earlier}: independent IPPO, 2 robots on classic, 800 timesteps"
+    assert shown[settings.SESSION_STRATEGY].startswith(f"{settings.SESSION_STRATEGY}: run {state.training.number}, "
+                                                       f"shared IPPO, 3 robots on classic")
+    assert first_path.is_file() and len(state.models) == 2
+    # each plays its own model: the first is the independent one for 2 robots, the latest the shared one
+    note = next(sim(strategy=earlier, robots=5, steps=10, state=state))[2]
+    assert note.startswith(f"{earlier}: independent model, 800 training steps") and "runs 2 robots instead of 5" in note
+    assert "shared model" in next(sim(strategy=settings.SESSION_STRATEGY, robots=5, steps=10, state=state))[2]
+    assert strategies.is_learned(earlier)
+    # the Benchmark plays both
+    _, table, _, _ = benchmark.benchmark(2, "classic", 0, 2, 10, 0, state)
+    assert {earlier, settings.SESSION_STRATEGY} <= set(table["strategy"])
+    # the session keeps its last MODEL_HISTORY models: two more runs let the first one go, with its file
+    for _ in range(session_mod.MODEL_HISTORY - 1):
+        drain(train(state, robots=2, budget=800))
+    assert earlier not in strategies.labels(state) and not first_path.exists()
+    assert len(state.models) == session_mod.MODEL_HISTORY
+    with pytest.raises(gr.Error, match="is not kept in this session"):
+        next(sim(strategy=earlier, state=state))
+
+
 def test_the_server_wide_cap_queues_a_second_training_with_its_place_in_line(monkeypatch):
-    monkeypatch.setattr(training, "SLOTS", TrainingSlots(1))
+    monkeypatch.setattr(training, "SLOTS", Slots(1))
     first, second = Session(), Session()
     gen_a = train(first, budget_kind="seconds", budget=60)
     while not isinstance(next(gen_a)[5], dict):
@@ -313,7 +344,7 @@ def test_the_store_keeps_a_session_gradio_let_go_of():
 
 
 def test_training_slots_are_first_come_first_served():
-    slots, a, b, c = TrainingSlots(2), object(), object(), object()
+    slots, a, b, c = Slots(2), object(), object(), object()
     for t in (a, b, c):
         slots.join(t)
     assert slots.try_acquire(b) and slots.try_acquire(a)  # both within the free slots

@@ -195,9 +195,10 @@ def test_training_draws_points_on_the_charts_and_offers_the_model(page):
     assert page.locator("ul[role=listbox] li", has_text="IPPO (this session)").count() == 1
 
 
-def test_closing_the_tab_stops_its_training(browser, app_url):
-    from appkit import training
+def test_closing_the_tab_stops_its_training(browser, app_url, monkeypatch):
+    from appkit import session as session_mod, training
 
+    monkeypatch.setattr(session_mod, "RELOAD_GRACE_S", 2.0)  # the time a page has to come back (30 s served)
     context = browser.new_context()
     page = context.new_page()
     page.goto(app_url)
@@ -210,7 +211,36 @@ def test_closing_the_tab_stops_its_training(browser, app_url):
     deadline = time.time() + 15
     while training.SLOTS.running and time.time() < deadline:
         time.sleep(0.1)
-    assert training.SLOTS.running == 0  # the run ended with the tab, well before its 120 s
+    assert training.SLOTS.running == 0  # the run ended with the tab (after the grace time), well before its 120 s
+
+
+UPDATE = r"""() => { const m = document.querySelector('#train-status').innerText.match(/update (\d+)/);
+    return m ? Number(m[1]) : 0; }"""
+
+
+def test_reloading_during_a_training_reattaches_to_the_run(page):
+    from appkit import training
+
+    page.click("#tab-training-button")
+    set_number(page, "train-budget", 120)
+    page.click("#train-start")
+    page.wait_for_function(f"({LINE_POINTS})('train-collisions').reduce((a, b) => a + b, 0) >= 3", timeout=30_000)
+    run_text = page.inner_text("#train-status").split(" · ")[0]  # "Training run N"
+    before = page.evaluate(UPDATE)
+    page.reload()
+    page.wait_for_selector("#sim-run")
+    # the reloaded page opens on the Training tab, showing the same run, which went on meanwhile
+    page.wait_for_function(f"document.querySelector('#train-status') && "
+                           f"document.querySelector('#train-status').innerText.startsWith('{run_text} ')",
+                           timeout=20_000)
+    page.wait_for_function(f"({UPDATE})() > {before} + 2", timeout=20_000)  # and streams on
+    page.wait_for_function(f"({LINE_POINTS})('train-collisions').reduce((a, b) => a + b, 0) >= {before}",
+                           timeout=10_000)  # the charts came back with the points from before the reload
+    assert training.SLOTS.running == 1
+    page.click("#train-stop")
+    page.wait_for_function("document.querySelector('#train-status').innerText.startsWith('Stopped by you')",
+                           timeout=20_000)
+    assert page.is_enabled("#train-download") and training.SLOTS.running == 0
 
 
 def test_how_it_works_renders_its_formulas_locally(page):
