@@ -42,6 +42,8 @@ from appkit import session, simulation
 
 import weakref
 
+pytestmark = pytest.mark.slow  # eight sessions against a live server
+
 lock, stats = threading.Lock(), {"training_now": 0, "training_max": 0, "sessions_max": 0, "simulating_max": 0}
 real_step, real_init, trainers = Trainer.train_step, Trainer.__init__, weakref.WeakSet()
 

@@ -7,6 +7,8 @@ import pytest
 
 from benchmarks import paper
 
+pytestmark = pytest.mark.slow  # the paper's experiments, trained
+
 TINY = ["--timesteps", "19200", "--scaling-timesteps", "19200", "--seeds", "0", "--solver-episodes", "16",
         "--threads", "1"]
 

@@ -104,6 +104,7 @@ def test_every_config_field_has_a_help_line():
     assert all(len(text) > 5 for text in help_lines.values())
 
 
+@pytest.mark.slow  # a learning check: seconds of training
 def test_a_short_run_beats_the_random_policy(tmp_path):
     """A learning check, not a benchmark: a few seconds of training must improve team reward."""
     config = TrainConfig(total_timesteps=64 * 100 * 12, seed=0)
