@@ -48,6 +48,8 @@ class Recording:
         self.first_frame_s: float | None = None
         self.finished_s: float | None = None
         self.stopped_by_user = False
+        self.replaced = False  # another Run of this session took over: this one says nothing more
+        self.replacing = ""  # said in the note when this run stopped an earlier one
         self.timed_out = False  # ran into the server's time limit per simulation
         self.error: str | None = None  # why the strategy failed, if it did
         self._stop = threading.Event()
@@ -147,13 +149,19 @@ def check_inputs(strategy, robots, layout, map_seed, steps, seed, fps, shield, s
 def simulate(strategy, robots, layout, map_seed, steps, seed, fps, shield=False, state=None,
              request: gr.Request = None):
     """Stream one episode (through the collision shield if `shield` and the strategy is learned): yields
-    (frame, counters, note, summary, session) per step."""
+    (frame, counters, note, summary, session) per step. Run pressed while an episode of this session plays
+    stops that one (it yields nothing more) and starts this one, saying so in the note."""
     session = get_session(state, request)
     strategy, robots, layout, steps, seed, fps, shield = check_inputs(strategy, robots, layout, map_seed, steps, seed,
                                                                       fps, shield, session)
-    if session.recording is not None:
-        session.recording.stop()  # an earlier run of this tab (e.g. from a script) ends here
+    earlier = session.recording
+    replaced = ""
+    if earlier is not None and earlier.finished_s is None:  # Run pressed while an episode plays: it ends here
+        earlier.replaced = True
+        earlier.stop()
+        replaced = f" (The episode that was playing stopped at step {earlier.step} of {earlier.steps} for this one.)"
     rec = session.recording = Recording(strategy, robots, layout, steps, seed, fps, shield)
+    rec.replacing = replaced
     try:
         said = False
         for place in SLOTS.wait_turn(rec, lambda: rec.stop_asked, rec.wait):
@@ -163,8 +171,9 @@ def simulate(strategy, robots, layout, map_seed, steps, seed, fps, shield=False,
                    f"leaves the line.", gr.skip(), session)
         if not SLOTS.holds(rec):
             rec.finished_s = time.perf_counter()
-            yield (gr.skip(), gr.skip(), "Stopped before it started (it was waiting for a simulation slot).", gr.skip(),
-                   gr.skip() if said else session)
+            if not rec.replaced:
+                yield (gr.skip(), gr.skip(), "Stopped before it started (it was waiting for a simulation slot).",
+                       gr.skip(), gr.skip() if said else session)
             return
         yield from _play(rec, session, first_yield_has_state=not said)
     finally:
@@ -186,6 +195,7 @@ def _play(rec: Recording, session, first_yield_has_state: bool):
     rec.started = time.perf_counter()
     rec.add(engine)
     note = choice.note or f"{rec.strategy}: {choice.n_robots} robots on {rec.layout}, seed {rec.seed}."
+    note += rec.replacing
     rec.first_frame_s = time.perf_counter() - rec.started
     yield render_env(engine), rec.counters(), note, gr.skip(), session if first_yield_has_state else gr.skip()
     if choice.policy is None:  # said why in the note; the world is shown, nothing moves
@@ -216,6 +226,8 @@ def _play(rec: Recording, session, first_yield_has_state: bool):
             break
         yield frame, rec.counters(), gr.skip(), gr.skip(), gr.skip()
     rec.finished_s = time.perf_counter()
+    if rec.replaced:
+        return  # a newer Run of this session shows its own episode now
     yield gr.skip(), rec.counters(), rec.end_note(note), rec.summary(), gr.skip()
 
 

@@ -423,14 +423,20 @@ def _watch(run: TrainingRun, session, page: str | None, first_state=None, catch_
 def train(robots, layout, map_seed, arch, solver_features, budget_kind, budget, lr, entropy, seed, shield=False,
           state=None, request: gr.Request = None):
     """Start a training run (through the collision shield if `shield`) and stream it: yields (status, 3 charts,
-    frame, latest record, strategy choices, download, session)."""
+    frame, latest record, strategy choices, download, session). While this session trains already, Start says
+    so (a warning) and changes nothing."""
     session = get_session(state, request)
     config, budget_text = check_inputs(robots, layout, map_seed, arch, solver_features, budget_kind, budget, lr,
                                        entropy, seed, shield)
     with session.lock:
-        if session.training is not None and session.training.active:
-            raise gr.Error("This session is already training: press Stop first, or wait for it to finish.")
-        run = session.training = TrainingRun(config, budget_text)
+        busy = session.training if session.training is not None and session.training.active else None
+        if busy is None:
+            run = session.training = TrainingRun(config, budget_text)
+    if busy is not None:  # said, never silently ignored; the run in progress goes on (its page shows it)
+        gr.Warning(f"This session is already training (run {busy.number}: {busy.budget_text}); it goes on. Press "
+                   f"Stop first to start another one: its model is kept.")
+        yield (gr.skip(),) * 9
+        return
     run.thread = threading.Thread(target=_work, args=(run, session), name=f"training-run-{run.number}", daemon=True)
     _LIVE.add(run)
     run.thread.start()

@@ -120,7 +120,7 @@ def _simulation_tab(state):
     # its field (Gradio's own checks say "Value 40 is greater than maximum value 8." of no field)
     run_event = run.click(simulation.simulate, [strategy, robots, layout, map_seed, steps, seed, fps, shield, state],
                           [image, counters, note, summary, state], api_name="simulate", show_progress="hidden",
-                          preprocess=False, concurrency_id="simulate",
+                          preprocess=False, concurrency_id="simulate", trigger_mode="multiple",
                           concurrency_limit=settings.MAX_SIMULATIONS + settings.MAX_WAITING_SIMULATIONS)
     stop.click(simulation.stop, [state], [summary, note], cancels=[run_event], api_name="stop_simulation",
                show_progress="hidden", concurrency_limit=None)
@@ -179,7 +179,9 @@ def _training_tab(state, strategy):
                 metrics = gr.JSON(label="Latest update", elem_id="train-metrics")
     fields = [robots, layout, map_seed, arch, solver, budget_kind, budget, lr, entropy, seed, train_shield, state]
     outputs = [status, *plots, frame, metrics, strategy, download, state]
-    start.click(training.train, fields, outputs, api_name="train",
+    # trigger_mode="multiple": a click while a run plays reaches the handler (Gradio's default drops it silently);
+    # Run restarts the episode, Start says the session is training already
+    start.click(training.train, fields, outputs, api_name="train", trigger_mode="multiple",
                 show_progress="hidden", concurrency_limit=settings.MAX_TRAININGS + settings.MAX_WAITING_TRAININGS,
                 concurrency_id="train", preprocess=False)
     stop.click(training.stop, [state], [status], api_name="stop_training", show_progress="hidden",

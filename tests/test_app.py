@@ -228,13 +228,38 @@ def test_a_cancelled_stream_still_keeps_the_model():
     assert state.model_path.is_file() and not state.training.active
 
 
-def test_one_session_cannot_train_twice_at_once():
+def test_start_while_training_says_so_and_the_run_goes_on():
     state = Session()
     gen = train(state, budget_kind="seconds", budget=60)
     next(gen)
-    with pytest.raises(gr.Error, match="already training"):
-        next(train(state))
+    run = state.training
+    with pytest.warns(UserWarning, match=f"already training \\(run {run.number}: .*it goes on"):
+        again = drain(train(state))
+    assert again == [(gr.skip(),) * 9]  # nothing on the page changes: the run's own stream goes on
+    assert state.training is run and run.active and not run.stop_requested
     gen.close()
+
+
+def test_run_while_an_episode_plays_stops_it_and_plays_the_new_one():
+    state = Session()
+    old = sim(steps=200, fps=2, seed=1, state=state)  # a frame every 0.5 s
+    next(old), next(old)
+    earlier = state.recording
+    new = sim(steps=10, fps=30, seed=2, state=state)
+    first = next(new)
+    assert earlier.stop_asked and state.recording is not earlier
+    assert "The episode that was playing stopped at step 1 of 200 for this one." in first[2]
+    assert drain(old) == []  # the old stream ends at once and says nothing over the new one
+    last = drain(new)[-1]
+    assert last[3].iloc[0]["seed"] == 2 and last[3].iloc[0]["steps"] == "10 / 10"
+
+
+def test_a_click_during_a_run_reaches_the_handler():
+    from appkit.ui import build_demo
+
+    api = {fn.api_name: fn for fn in build_demo().fns.values() if fn.api_name}
+    # Gradio's default ("once") drops a click while the event runs: Run and Start would be silently ignored
+    assert api["simulate"].trigger_mode == "multiple" and api["train"].trigger_mode == "multiple"
 
 
 def test_a_second_training_keeps_the_first_model_selectable(with_models):

@@ -243,6 +243,31 @@ def test_reloading_during_a_training_reattaches_to_the_run(page):
     assert page.is_enabled("#train-download") and training.SLOTS.running == 0
 
 
+def test_run_while_playing_restarts_and_start_while_training_says_so(page):
+    set_number(page, "sim-fps", 5)
+    page.evaluate(WATCH_FRAMES)
+    page.click("#sim-run")
+    page.wait_for_function("window.__frames.length >= 3", timeout=10_000)
+    page.click("#sim-run")  # while the first episode plays
+    page.wait_for_function("document.querySelector('#sim-note').innerText.includes('stopped at step')"
+                           " && document.querySelector('#sim-note').innerText.includes('for this one')", timeout=10_000)
+    page.click("#sim-stop")
+    page.wait_for_function("document.querySelector('#sim-note').innerText.includes('Stopped at step')", timeout=5_000)
+    page.click("#tab-training-button")
+    set_number(page, "train-budget", 60)
+    page.click("#train-start")
+    page.wait_for_function("document.querySelector('#train-status').innerText.startsWith('Training run')",
+                           timeout=30_000)
+    run_text = page.inner_text("#train-status").split(" · ")[0]
+    page.click("#train-start")  # while it trains
+    page.wait_for_selector(".toast-body:has-text('already training')", timeout=10_000)
+    page.wait_for_timeout(1500)
+    assert page.inner_text("#train-status").startswith(run_text + " · ")  # the same run goes on, shown as before
+    page.click("#train-stop")
+    page.wait_for_function("document.querySelector('#train-status').innerText.startsWith('Stopped by you')",
+                           timeout=20_000)
+
+
 def test_how_it_works_renders_its_formulas_locally(page):
     page.click("#tab-how-button")
     page.wait_for_selector("#how-it-works .katex", timeout=10_000)
