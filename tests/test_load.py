@@ -22,6 +22,8 @@ from agents.checkpoint import load_checkpoint
 from agents.planner import PIBTPolicy
 from warehouse.engine import Engine, WorldConfig
 
+pytestmark = pytest.mark.slow  # eight sessions against a live server
+
 ROOT = Path(__file__).resolve().parents[1]
 SESSIONS = 8
 TRAINING_CAP = 2
@@ -41,8 +43,6 @@ from agents.trainer import Trainer
 from appkit import session, simulation
 
 import weakref
-
-pytestmark = pytest.mark.slow  # eight sessions against a live server
 
 lock, stats = threading.Lock(), {"training_now": 0, "training_max": 0, "sessions_max": 0, "simulating_max": 0}
 real_step, real_init, trainers = Trainer.train_step, Trainer.__init__, weakref.WeakSet()
