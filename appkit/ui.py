@@ -126,8 +126,14 @@ def _simulation_tab(state):
                show_progress="hidden", concurrency_limit=None)
     make_gif.click(simulation.make_gif, [state], [gif], api_name="make_gif", concurrency_limit=2,
                    concurrency_id="gif")
-    model_file.upload(upload.upload_model, [model_file, state], [upload_status, strategy, state],
-                      api_name="upload_model", preprocess=False, concurrency_limit=2, concurrency_id="upload")
+    # the page's upload says a refusal in its status line (a failed event would badge the dropdown "Error");
+    # scripts call upload_model, which fails with the reason (behind a button that is never shown)
+    model_file.upload(upload.upload_on_page, [model_file, state], [upload_status, strategy, model_file, state],
+                      api_visibility="private", preprocess=False, concurrency_limit=2, concurrency_id="upload",
+                      show_progress="hidden")
+    gr.Button(visible=False, elem_id="sim-upload-api").click(
+        upload.upload_model, [model_file, state], [upload_status, strategy, state], api_name="upload_model",
+        preprocess=False, concurrency_limit=2, concurrency_id="upload")
     gr.on([layout.change, robots.release, map_seed.submit, seed.submit], _preview, [robots, layout, map_seed, seed],
           [image], api_visibility="private", show_progress="hidden", trigger_mode="always_last",
           concurrency_limit=None)

@@ -7,7 +7,9 @@ every tensor shape checked. A refused file changes nothing: the session keeps it
 """
 from __future__ import annotations
 
+import html
 import os
+import re
 import shutil
 from pathlib import Path
 
@@ -15,9 +17,10 @@ import gradio as gr
 
 from . import inputs, settings, strategies
 from .limits import Gate, names_an_address
-from .session import get_session
+from .session import get_session, known_session
 from .text import in_error, plain
 
+_MARKDOWN = re.compile(r"([\\`*_{}\[\]()<>#!|~&:])")  # as appkit.text.plain escapes, without its length cut
 TORCH_ADVICE = " In PyTorch 2.6, we changed"  # where torch's refusal starts advising to load the file unsafely
 UPLOADS = Gate(settings.MAX_UPLOADS, "model files being checked")
 
@@ -79,7 +82,23 @@ def upload_model(file, state=None, request: gr.Request = None):
     view = f" that sees a {meta['view']}x{meta['view']} window of the map (any layout)" if meta.get("view") else ""
     status = (f"Uploaded **{plain(name)}**: a {meta['arch']} model{view} for {robots}, {meta['training_steps']:,} "
               f"training steps on {plain(meta['layout'])}. Pick **{settings.UPLOADED_STRATEGY}** to watch it.")
-    return status, gr.Dropdown(choices=strategies.labels(session), value=settings.UPLOADED_STRATEGY), session
+    return status, strategies.dropdown(session, value=settings.UPLOADED_STRATEGY), session
+
+
+def upload_on_page(file, state=None, request: gr.Request = None):
+    """The page's upload handler: upload_model, but a refused file is said (in the status line and one warning
+    toast) instead of failing the event, which would put an "Error" badge over the Strategy dropdown and leave
+    the refused file in the upload box. Returns (status, strategy choices, upload box, session)."""
+    try:
+        status, choices, session = upload_model(file, state, request)
+    except gr.Error as err:
+        reason = _MARKDOWN.sub(r"\\\1", html.unescape(str(err.message)))  # the toast's text is HTML-escaped
+        gr.Warning(err.message, title="Model not loaded")
+        session = known_session(state, request)
+        keeps = (f"**{settings.UPLOADED_STRATEGY}** stays the model uploaded before"
+                 if session is not None and session.upload_path is not None else "nothing changed")
+        return f"**Not loaded:** {reason} ({keeps}.)", gr.skip(), None, gr.skip()
+    return status, choices, gr.skip(), session
 
 
 def _checked_copy(source: Path, name: str, session) -> tuple[dict, Path]:

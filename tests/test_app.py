@@ -658,3 +658,19 @@ def test_the_shield_plays_the_shield_trained_model_or_falls_back_to_the_plain_on
     (tmp_path / SHIELD_CHECKPOINT.name).unlink()
     fallback = strategies.resolve(settings.VIEW_STRATEGY, 6, 0, None, shield=True)
     assert fallback.policy.learned.model is strategies.load_model(tmp_path / VIEW_CHECKPOINT.name)[0]
+
+
+def test_a_refused_upload_on_the_page_is_said_without_failing_the_event(tmp_path):
+    from appkit import upload
+
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"hello, not a model")
+    state = Session()
+    with pytest.warns(UserWarning, match="junk.pt: not a readable torch checkpoint"):
+        status, dropdown, box, kept = upload.upload_on_page(str(junk), state)
+    # the dropdown is no output of a failed event (no "Error" badge over it), the box is emptied for the next file
+    assert status.startswith("**Not loaded:** The uploaded file is not a usable model\\: junk.pt\\:")
+    assert "nothing changed" in status and dropdown == gr.skip() and box is None and kept == gr.skip()
+    assert state.upload_path is None
+    with pytest.raises(gr.Error, match="junk.pt: not a readable torch checkpoint"):  # scripts get the error
+        upload.upload_model(str(junk), state)

@@ -268,6 +268,32 @@ def test_run_while_playing_restarts_and_start_while_training_says_so(page):
                            timeout=20_000)
 
 
+def test_a_refused_upload_leaves_the_strategy_dropdown_usable(page, tmp_path):
+    from conftest import tiny_checkpoint
+
+    errors = []
+    page.on("pageerror", lambda error: errors.append(str(error)))  # e.g. "IndexError: pop from empty list"
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"hello, not a model")
+    page.set_input_files("#sim-upload input[type=file]", str(junk))
+    page.wait_for_function("document.querySelector('#sim-upload-status').innerText.includes('Not loaded')",
+                           timeout=20_000)
+    status = page.inner_text("#sim-upload-status")
+    assert "junk.pt: not a readable torch checkpoint" in status and "nothing changed" in status
+    page.wait_for_timeout(500)
+    assert page.locator(".toast-body").count() == 1  # one toast, a warning
+    assert page.locator("#sim-strategy .error").count() == 0 and "Error" not in page.inner_text("#sim-strategy")
+    page.click("#sim-strategy input")  # the dropdown still works
+    page.locator("ul[role=listbox] li", has_text="PIBT planner").click()
+    assert page.input_value("#sim-strategy input") == "PIBT planner"
+    # the upload box is empty again, so a good file can follow (and becomes the strategy)
+    page.set_input_files("#sim-upload input[type=file]", str(tiny_checkpoint(tmp_path / "good.pt")))
+    page.wait_for_function("document.querySelector('#sim-upload-status').innerText.startsWith('Uploaded')",
+                           timeout=20_000)
+    assert page.input_value("#sim-strategy input") == "IPPO (uploaded)"
+    assert not errors, errors
+
+
 def test_how_it_works_renders_its_formulas_locally(page):
     page.click("#tab-how-button")
     page.wait_for_selector("#how-it-works .katex", timeout=10_000)
