@@ -9,6 +9,8 @@ from PIL import Image
 
 from appkit import settings
 
+pytestmark = pytest.mark.slow  # a live server through gradio_client
+
 
 @pytest.fixture(scope="module")
 def app_url(shipped_dir, free_port, tmp_path_factory):

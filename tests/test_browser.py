@@ -14,6 +14,7 @@ import time
 import pytest
 from conftest import copy_view_models
 
+pytestmark = pytest.mark.slow  # a live server driven through Chromium
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
                  "--disable-component-update", "--no-first-run"]
