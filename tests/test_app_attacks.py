@@ -12,6 +12,8 @@ from conftest import client, serve_app, sim_args, tiny_checkpoint, train_args
 
 from appkit import settings
 
+pytestmark = pytest.mark.slow  # a live server under attack
+
 PER_SESSION = 2  # the queue's share per session in this server (settings.MAX_QUEUED_PER_SESSION)
 GRADIO_CAPACITY = 5  # Gradio keeps this many sessions' gr.State; older ones it drops without a word
 

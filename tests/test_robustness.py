@@ -357,6 +357,7 @@ def send_bad(c, url: str, row: Bad, folder: Path) -> None:
         c.predict(*args, **kwargs, api_name=f"/{row.endpoint}")
 
 
+@pytest.mark.slow  # every row against a live server
 @pytest.mark.parametrize("row", TABLE, ids=[_label(row) for row in TABLE])
 def test_a_bad_request_gets_a_clear_error_and_the_app_still_serves(app_url, shared_client, row, tmp_path):
     shared_client.reset_session()  # a new session, as a new tab would have
