@@ -54,13 +54,19 @@ def run_all(robots: int, layout: str, episodes: int, steps: int, seed: int,
     return results, notes
 
 
+COLUMNS = ("strategy", "episodes", "deliveries mean", "deliveries std", "collisions mean", "collisions std",
+           "team reward mean", "team reward std")
+LEARNED_COLOUR, BASELINE_COLOUR = "#1f5fbf", "#8a8f99"
+
+
 def table(results: list[dict]) -> pd.DataFrame:
+    """One row per strategy (columns COLUMNS, also when there is none)."""
     return pd.DataFrame([{
         "strategy": r["strategy"], "episodes": r["episodes"],
         "deliveries mean": round(r["deliveries_mean"], 2), "deliveries std": round(r["deliveries_std"], 2),
         "collisions mean": round(r["collisions_mean"], 1), "collisions std": round(r["collisions_std"], 1),
         "team reward mean": round(r["team_reward_mean"], 2), "team reward std": round(r["team_reward_std"], 2),
-    } for r in results])
+    } for r in results], columns=list(COLUMNS))
 
 
 def chart(results: list[dict]):
@@ -68,9 +74,11 @@ def chart(results: list[dict]):
     horizontal bar per strategy (long labels read across), the first strategy on top."""
     from matplotlib.figure import Figure  # not pyplot: no global figure registry to leak into
 
-    fig = Figure(figsize=(9, 1.2 + 0.32 * max(len(results), 1)), layout="constrained")
+    from matplotlib.patches import Patch
+
+    fig = Figure(figsize=(9, 1.7 + 0.32 * max(len(results), 1)), layout="constrained")
     names = [r["strategy"] for r in results]
-    colours = ["#1f5fbf" if r["learned"] else "#8a8f99" for r in results]
+    colours = [LEARNED_COLOUR if r["learned"] else BASELINE_COLOUR for r in results]
     axes = fig.subplots(1, 2, sharey=True)
     for ax, key in zip(axes, ("deliveries", "collisions")):
         means = [r[f"{key}_mean"] for r in results]
@@ -80,6 +88,9 @@ def chart(results: list[dict]):
         ax.tick_params(axis="y", labelsize=8)
         ax.grid(axis="x", alpha=0.3)
     axes[0].invert_yaxis()  # shared: both panels list the strategies top to bottom in the table's order
+    fig.suptitle("Deliveries and collisions per episode, every strategy on the same seeds", fontsize=11)
+    fig.legend(handles=[Patch(color=LEARNED_COLOUR, label="learned model"), Patch(color=BASELINE_COLOUR,
+               label="baseline (no learning)")], loc="outside lower center", ncols=2, fontsize=9, frameon=False)
     return fig
 
 

@@ -119,16 +119,20 @@ def curve_makers(seed: int, session) -> tuple[dict, list[str]]:
     return makers, list(dict.fromkeys(notes))
 
 
+COLUMNS = ("robots", "strategy", "episodes", "deliveries mean", "deliveries p10", "deliveries p90", "collisions mean",
+           f"vs {REFERENCE}")
+
+
 def table(rows: list[dict]) -> pd.DataFrame:
-    """One line per (robot count, strategy), with the ratio of its deliveries to PIBT's."""
-    ratio = ratios(rows, reference=REFERENCE)
+    """One line per (robot count, strategy), with the ratio of its deliveries to PIBT's (columns COLUMNS)."""
+    ratio = ratios(rows, reference=REFERENCE) if rows else {}
     return pd.DataFrame([{
         "robots": r["robots"], "strategy": r["policy"], "episodes": r["episodes"],
         "deliveries mean": round(r["deliveries_mean"], 2), "deliveries p10": round(r["deliveries_p10"], 1),
         "deliveries p90": round(r["deliveries_p90"], 1), "collisions mean": round(r["collisions_mean"], 1),
         f"vs {REFERENCE}": (round(ratio[(r["family"], r["robots"], r["policy"])], 2)
                             if (r["family"], r["robots"], r["policy"]) in ratio else None),
-    } for r in rows])
+    } for r in rows], columns=list(COLUMNS))
 
 
 def fleet_curve(family, robots, episodes, seed, state=None, request: gr.Request = None):

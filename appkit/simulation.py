@@ -27,6 +27,8 @@ from .session import MODEL_HISTORY, get_session, known_session
 from .slots import Slots
 from .text import failure
 
+SUMMARY_COLUMNS = ("strategy", "robots", "layout", "seed", "steps", "deliveries", "collisions", "bumps", "team reward",
+                   "deliveries / 100 steps", "fps asked", "fps played")
 GIF_WIDTH = 360  # pixels; smaller than the live view so a GIF of 500 steps stays light
 SLOTS = Slots(settings.MAX_SIMULATIONS)
 log = logging.getLogger(__name__)
@@ -110,7 +112,7 @@ class Recording:
             "team reward": round(t["team_reward"], 2),
             "deliveries / 100 steps": round(100 * t["deliveries"] / max(self.step, 1), 2),
             "fps asked": self.fps, "fps played": round(played / span, 1) if played > 0 and span > 0 else None,
-        }])
+        }], columns=list(SUMMARY_COLUMNS))
 
     def frames(self, width: int = GIF_WIDTH):
         renderer = Renderer(self.layout, width=width)

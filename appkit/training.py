@@ -37,6 +37,7 @@ SLOTS = Slots(settings.MAX_TRAININGS)
 FRAME_EVERY_S = 3.0  # a frame of the current policy acting, this often
 QUIET_YIELD_S = 5.0  # a watcher with nothing new yields nothing-changed this often (so a gone page is noticed)
 CATCH_UP = 10  # a watcher this many updates behind jumps to the latest (the charts hold every point anyway)
+MIN_POINTS = 2  # a chart is drawn from its second point on
 KEPT_RECORDS = 2 * CATCH_UP  # update records a run keeps for its watchers (the charts' rows are kept apart)
 SERIES_COLOURS = {"IPPO": "#1f5fbf", "bfs": "#d62728", "pibt": "#2ca02c"}
 CHARTS = {  # chart -> column of the update records it plots
@@ -182,12 +183,13 @@ class TrainingRun:
 
     def charts(self) -> tuple:
         """DataFrames of the three charts (the deliveries one with the bfs and pibt reference lines), or
-        None each while there is nothing to plot: a LinePlot first fed an empty DataFrame draws its later
-        lines without their colours (Gradio 6.33), while None leaves it blank and intact."""
-        if not self.rows:
+        None each until there are MIN_POINTS to draw: a LinePlot first fed an empty DataFrame draws its later
+        lines without their colours (Gradio 6.33), while None leaves it blank and intact; and a one-point line
+        is no line, only odd axis ticks."""
+        if len(self.rows) < MIN_POINTS:
             return None, None, None
         frame = pd.DataFrame(self.rows)
-        x_end = max(float(frame["seconds"].max()), 1.0)
+        x_end = self.x_limit()[1] or max(float(frame["seconds"].max()), 1.0)
         refs = pd.DataFrame([{"seconds": x, "series": name, CHARTS["deliveries"]: level}
                              for name, level in self.references.items() for x in (0.0, x_end)])
         deliveries = frame[["seconds", "series", CHARTS["deliveries"]]]
@@ -195,6 +197,16 @@ class TrainingRun:
             deliveries = pd.concat([deliveries, refs], ignore_index=True)
         return (frame[["seconds", "series", CHARTS["collisions"]]], frame[["seconds", "series", CHARTS["team_reward"]]],
                 deliveries)
+
+    def x_limit(self) -> list:
+        """The charts' time axis: from 0 to the budget in seconds (to where the run will end), or open-ended for a
+        budget in timesteps."""
+        cfg = self.config
+        return [0, float(cfg.time_budget_s)] if cfg.total_timesteps is None and cfg.time_budget_s else [0, None]
+
+    def chart_updates(self) -> tuple:
+        """The charts with their time axis set: what a page gets first from a run (later, just the data)."""
+        return tuple(gr.LinePlot(value=chart, x_lim=self.x_limit()) for chart in self.charts())
 
     def status(self) -> str:
         if self.finished:
@@ -365,10 +377,12 @@ def _train(run: TrainingRun, session) -> None:
     run.set_frame(render_env(trainer.engine))
 
 
-def _outputs(run: TrainingRun, session, record=None, frame=None, final: bool = False, state=None) -> tuple:
-    """One update of the tab: (status, 3 charts, frame, latest record, strategy choices, download, session)."""
+def _outputs(run: TrainingRun, session, record=None, frame=None, final: bool = False, state=None,
+             first: bool = False) -> tuple:
+    """One update of the tab: (status, 3 charts, frame, latest record, strategy choices, download, session); the
+    `first` of a page also sets the charts' axes."""
     skip = gr.skip()
-    charts = run.charts()
+    charts = run.chart_updates() if first else run.charts()
     choices = download = skip
     if final and session.models:
         choices = strategies.dropdown(session)
@@ -383,7 +397,7 @@ def _watch(run: TrainingRun, session, page: str | None, first_state=None, catch_
     me = run.attach(page)
     stop_when_gone = session.token is None  # nobody can come back for it (a script; a call without a page)
     try:
-        seen, sent, frames, state = -1, 0, 0, first_state  # sent: how many of the run's records were shown
+        seen, sent, frames, state, first = -1, 0, 0, first_state, True  # sent: how many of the run's records were shown
         if catch_up:  # a page that reattached starts at the latest update
             sent = max(run.record_count - 1, 0)
         quiet_since = time.monotonic()
@@ -405,17 +419,17 @@ def _watch(run: TrainingRun, session, page: str | None, first_state=None, catch_
                 frame = run.frame if run.frames != frames else None
                 frames = run.frames
                 sent += 1
-                yield _outputs(run, session, _plain(kept[sent - 1 - first_kept]), frame, state=state)
-                state = None
+                yield _outputs(run, session, _plain(kept[sent - 1 - first_kept]), frame, state=state, first=first)
+                state, first = None, False
             if finished:
                 frame = run.frame if run.frames != frames else None
-                yield _outputs(run, session, _plain(run.last_record), frame, final=True, state=state)
+                yield _outputs(run, session, _plain(run.last_record), frame, final=True, state=state, first=first)
                 return
-            if state is not None or not total:  # the first look, or news before the first update
+            if first or not total:  # the first look, or news before the first update
                 frame = run.frame if run.frames != frames else None
                 frames = run.frames
-                yield _outputs(run, session, None, frame, state=state)
-                state = None
+                yield _outputs(run, session, None, frame, state=state, first=first)
+                state, first = None, False
     finally:
         run.detach(me, stop_now=stop_when_gone)
 
@@ -457,7 +471,7 @@ def reattach(state=None, request: gr.Request = None):
             yield (gr.skip(),) * 9
         return
     if run.finished:
-        yield _outputs(run, session, _plain(run.last_record), run.frame, final=True)
+        yield _outputs(run, session, _plain(run.last_record), run.frame, final=True, first=True)
         return
     yield from _watch(run, session, getattr(request, "session_hash", None), catch_up=True)
 

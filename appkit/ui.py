@@ -5,6 +5,7 @@ import os
 import threading
 
 import gradio as gr
+import pandas as pd
 from starlette.middleware import Middleware
 
 from agents.coordination import FAMILIES
@@ -20,6 +21,7 @@ MONO_FONTS = ["ui-monospace", "SFMono-Regular", "Menlo", "Consolas", "Liberation
 CSS = """
 #sim-image img, #train-frame img { image-rendering: pixelated; object-fit: contain; }
 #sim-counters, #train-status { min-height: 2.2em; }
+.train-chart { min-height: 300px; }
 """
 LATEX = [{"left": "$$", "right": "$$", "display": True}, {"left": "$", "right": "$", "display": False}]
 INTRO = """# MARL Warehouse Coordinator
@@ -112,7 +114,7 @@ def _simulation_tab(state):
                              interactive=False, elem_id="sim-image", buttons=["fullscreen"], height=520)
             counters = gr.Markdown("Press **Run** to watch an episode.", label="Counters", elem_id="sim-counters")
             note = gr.Markdown("", label="Note", elem_id="sim-note")
-    summary = gr.Dataframe(label="Summary of the last run", interactive=False, elem_id="sim-summary")
+    summary = _table("Summary of the last run", simulation.SUMMARY_COLUMNS, "sim-summary")
     with gr.Row():
         make_gif = gr.Button("Make a GIF of the last episode", elem_id="sim-make-gif", scale=0)
         gif = gr.File(label="Episode GIF", elem_id="sim-gif", interactive=False)
@@ -178,7 +180,7 @@ def _training_tab(state, strategy):
                 plots.append(_chart("collisions", "Collisions per episode"))
                 plots.append(_chart("team_reward", "Team reward per episode"))
             with gr.Row():
-                plots.append(_chart("deliveries", "Deliveries per episode (lines: bfs, pibt)"))
+                plots.append(_chart("deliveries", "Deliveries per episode (IPPO against bfs and pibt)"))
                 frame = gr.Image(None, format="png", label="The current policy acting (every few seconds)",
                                  interactive=False, elem_id="train-frame", height=300)
             with gr.Accordion("Latest update, raw metrics", open=False):
@@ -196,10 +198,17 @@ def _training_tab(state, strategy):
 
 
 def _chart(key: str, title: str) -> gr.LinePlot:
+    """A training chart, its title said once (by its label, shown before the first points too) and no fixed
+    height: a fixed one pushed the legend out of the box (only its heading showed)."""
     column = training.CHARTS[key]
-    return gr.LinePlot(None, x="seconds", y=column, color="series",
-                       color_map=training.SERIES_COLOURS, title=title, x_title="training time (s)",
-                       y_title=column, label=title, elem_id=f"train-{key.replace('_', '-')}", height=320)
+    return gr.LinePlot(None, x="seconds", y=column, color="series", color_map=training.SERIES_COLOURS,
+                       x_title="training time (s)", y_title=column, label=title, color_title="line",
+                       elem_id=f"train-{key.replace('_', '-')}", elem_classes=["train-chart"])
+
+
+def _table(label: str, columns, elem_id: str) -> gr.Dataframe:
+    """A results table that shows its column names before the first result (not Gradio's '1 | 2 | 3')."""
+    return gr.Dataframe(pd.DataFrame(columns=list(columns)), label=label, interactive=False, elem_id=elem_id)
 
 
 def _benchmark_tab(state):
@@ -214,10 +223,12 @@ def _benchmark_tab(state):
                              elem_id="bench-seed")
             run = gr.Button("Run benchmark", variant="primary", elem_id="bench-run")
         with gr.Column(scale=2):
-            chart = gr.Plot(label="Deliveries and collisions per episode", elem_id="bench-chart", format="png")
+            # no shown label: it covered the figure's own titles
+            chart = gr.Plot(label="Deliveries and collisions per episode", show_label=False, elem_id="bench-chart",
+                            format="png")
             notes = gr.Markdown("Every strategy plays the same episodes (same seeds).", label="Notes",
                                 elem_id="bench-notes")
-    table = gr.Dataframe(label="Mean and spread per strategy", interactive=False, elem_id="bench-table")
+    table = _table("Mean and spread per strategy", benchmark.COLUMNS, "bench-table")
     run.click(benchmark.benchmark, [robots, layout, map_seed, episodes, steps, seed, state],
               [chart, table, notes, state], api_name="benchmark", concurrency_limit=1, concurrency_id="benchmark",
               preprocess=False)
@@ -228,8 +239,8 @@ def _coordination_section(state):
     """The Benchmark tab's coordination over fleet sizes: the shipped figure and a live quick curve."""
     gr.Markdown("## Coordination over fleet sizes\nDeliveries per episode as the fleet grows: where a strategy "
                 "stops coordinating, its curve bends down.", elem_id="fleet-intro")
-    picture = gr.Image(None, format="png", label="Shipped figure (benchmarks.coordination)", interactive=False,
-                       elem_id="fleet-shipped", buttons=["fullscreen"])
+    picture = gr.Image(None, format="png", label="Shipped figure (benchmarks.coordination)", show_label=False,
+                       interactive=False, elem_id="fleet-shipped", buttons=["fullscreen"])
     picture_note = gr.Markdown("", elem_id="fleet-shipped-note")
     first = next(iter(FAMILIES))
     with gr.Row():
@@ -247,7 +258,7 @@ def _coordination_section(state):
             curve = gr.Plot(label="Deliveries per episode against robots (live)", elem_id="fleet-chart",
                             format="png")
             notes = gr.Markdown("", elem_id="fleet-notes")
-    table = gr.Dataframe(label="The live curve's points", interactive=False, elem_id="fleet-table")
+    table = _table("The live curve's points", fleet.COLUMNS, "fleet-table")
     family.change(fleet.family_controls, [family, episodes], [counts, episodes], api_visibility="private",
                   show_progress="hidden", concurrency_limit=None, queue=False)
     run.click(fleet.fleet_curve, [family, counts, episodes, seed, state], [curve, table, notes, state],

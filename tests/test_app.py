@@ -179,7 +179,8 @@ def test_training_streams_charts_then_offers_the_model_in_simulation():
     outputs = drain(train(state, budget=3200))  # 4 updates of 8 envs x 100 steps
     statuses = [o[0] for o in outputs]
     assert statuses[0].startswith("Starting") and statuses[-1].startswith("Done")
-    assert outputs[0][1:4] == (None, None, None)  # blank, never an empty DataFrame (its lines would lose colour)
+    # blank, never an empty DataFrame (its lines would lose colour); the time axis from 0 (open: a budget in steps)
+    assert [(c.value, c.x_lim) for c in outputs[0][1:4]] == [(None, [0, None])] * 3
     records = [o[5] for o in outputs if isinstance(o[5], dict)]
     assert [r["update"] for r in records[:4]] == [1, 2, 3, 4]
     collisions, reward, deliveries = outputs[-1][1:4]
@@ -208,6 +209,7 @@ def test_training_frames_of_the_current_policy_come_every_few_seconds(monkeypatc
 def test_stop_ends_training_between_updates_and_keeps_the_model():
     state = Session()
     gen = train(state, budget_kind="seconds", budget=120)
+    assert [c.x_lim for c in next(gen)[1:4]] == [[0, 120.0]] * 3  # the charts' time axis ends where the run will
     while not isinstance(next(gen)[5], dict):
         pass
     assert "Stopping" in training.stop(state)
@@ -674,3 +676,13 @@ def test_a_refused_upload_on_the_page_is_said_without_failing_the_event(tmp_path
     assert state.upload_path is None
     with pytest.raises(gr.Error, match="junk.pt: not a readable torch checkpoint"):  # scripts get the error
         upload.upload_model(str(junk), state)
+
+
+def test_the_benchmark_chart_has_its_title_and_a_legend_for_learned_and_baseline():
+    results = [{"strategy": name, "learned": learned, "deliveries_mean": 3.0, "deliveries_std": 1.0,
+                "collisions_mean": 2.0, "collisions_std": 0.5} for name, learned in (("PIBT planner", False),
+                                                                                       ("IPPO pretrained", True))]
+    fig = benchmark.chart(results)
+    assert fig.get_suptitle().startswith("Deliveries and collisions per episode")
+    assert [t.get_text() for t in fig.legends[0].get_texts()] == ["learned model", "baseline (no learning)"]
+    assert list(benchmark.table([]).columns) == list(benchmark.COLUMNS)  # an empty table still has its headers

@@ -109,5 +109,5 @@ def test_a_reload_after_the_run_ended_shows_its_result(fast_runs):
     store.attach(session.token, "new")
     shown = list(training.reattach(None, Request("new")))
     assert len(shown) == 1 and shown[0][0] == outputs[-1][0] and shown[0][0].startswith("Done")
-    assert len(shown[0][1]) == 2  # the charts again, with their points
+    assert len(shown[0][1].value["data"]) == 2  # the charts again, with their points
     assert shown[0][7].interactive  # the model is still offered for download

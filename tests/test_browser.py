@@ -154,6 +154,20 @@ def test_benchmark_tab_says_the_figure_is_missing_and_draws_a_live_curve(page):
     assert "PIBT planner" in page.inner_text("#fleet-table")
 
 
+def test_empty_tables_show_their_columns_and_the_benchmark_chart_its_own_title(page):
+    assert page.inner_text("#sim-summary thead").split()[:3] == ["strategy", "robots", "layout"]  # not "1 2 3"
+    page.click("#tab-benchmark-button")
+    assert "deliveries mean" in page.inner_text("#bench-table thead")
+    assert page.inner_text("#fleet-table thead").split()[:2] == ["robots", "strategy"]
+    set_number(page, "bench-episodes", 1)
+    set_number(page, "bench-steps", 10)
+    page.click("#bench-run")
+    page.wait_for_selector("#bench-chart img", timeout=60_000)
+    # no label over the figure (it covered the left panel's title); the figure has its title and legend
+    assert not page.locator("#bench-chart label").first.is_visible()
+    assert "PIBT planner" in page.inner_text("#bench-table")
+
+
 def test_stop_halts_the_stream(page):
     set_number(page, "sim-fps", 10)
     page.evaluate(WATCH_FRAMES)
@@ -176,6 +190,16 @@ LINE_COLOURS = """(id) => Array.from(document.querySelectorAll(`#${id} g.mark-li
     .map((p) => p.getAttribute('stroke'))"""
 
 
+CHART_TEXT = """(id) => {
+    const root = document.querySelector(`#${id}`), box = root.getBoundingClientRect();
+    const legend = Array.from(root.querySelectorAll('g.role-legend text'));
+    return {titles: (root.textContent.match(/Deliveries per episode/g) || []).length,
+            legend: legend.map((t) => t.textContent),
+            legend_inside: legend.every((t) => { const b = t.getBoundingClientRect();
+                return b.height > 0 && b.top >= box.top && b.bottom <= box.bottom; })};
+}"""
+
+
 def test_training_draws_points_on_the_charts_and_offers_the_model(page):
     from appkit.training import SERIES_COLOURS
 
@@ -189,6 +213,10 @@ def test_training_draws_points_on_the_charts_and_offers_the_model(page):
     # drawn in their colours (a line without a stroke has points but shows nothing)
     assert page.evaluate(LINE_COLOURS, "train-collisions") == [SERIES_COLOURS["IPPO"]]
     assert sorted(page.evaluate(LINE_COLOURS, "train-deliveries")) == sorted(SERIES_COLOURS.values())  # + bfs, pibt
+    # each chart says its title once, and its legend names every line inside the chart's box (not cut off)
+    chart = page.evaluate(CHART_TEXT, "train-deliveries")
+    assert chart["titles"] == 1
+    assert sorted(chart["legend"]) == ["IPPO", "bfs", "line", "pibt"] and chart["legend_inside"]
     assert page.is_enabled("#train-download")
     # the model is now a strategy of the Simulation tab
     page.click("#tab-simulation-button")
