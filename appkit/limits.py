@@ -43,7 +43,8 @@ BATCH_NICENESS = 10  # benchmarks yield the cores to streamed simulations (inter
 
 def at_batch_priority(fn, *args):
     """fn(*args) in a thread of its own at a lower CPU priority (Linux sets niceness per thread); its result
-    or its exception. A beside-the-queue benchmark once doubled honest users' simulation latency."""
+    or its exception. It yields the cores, not the GIL: a hostile client's benchmarks still cost honest
+    simulations 1.58x (benchmarks.hardening load); a worker process would close that."""
     out: dict = {}
 
     def run():
