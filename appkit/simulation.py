@@ -214,7 +214,6 @@ def _play(rec: Recording, session, first_yield_has_state: bool):
             log.exception("simulation step %d failed", k)
             rec.error = f"the strategy failed ({failure(err)})"
             break
-        rec.add(engine)
         frame = render_env(engine)
         late = time.perf_counter() - (start + k * period)
         if late > period:  # far behind (a busy server): start a new schedule instead of bursting
@@ -226,6 +225,9 @@ def _play(rec: Recording, session, first_yield_has_state: bool):
         if time.perf_counter() > deadline:
             rec.timed_out = True
             break
+        # recorded as it is shown: a step simulated but stopped before its frame went out is not counted, so the
+        # counters, the note, the summary and the GIF end on the picture the user saw last
+        rec.add(engine)
         yield frame, rec.counters(), gr.skip(), gr.skip(), gr.skip()
     rec.finished_s = time.perf_counter()
     if rec.replaced:

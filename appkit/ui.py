@@ -9,6 +9,7 @@ import pandas as pd
 from starlette.middleware import Middleware
 
 from agents.coordination import FAMILIES
+from warehouse.render import legend
 
 from . import benchmark, docs, fleet, inputs, settings, simulation, strategies, training, upload
 from .cache import UploadRoom
@@ -22,7 +23,12 @@ CSS = """
 #sim-image img, #train-frame img { image-rendering: pixelated; object-fit: contain; }
 #sim-counters, #train-status { min-height: 2.2em; }
 .train-chart { min-height: 300px; }
+.picture-key { display: flex; flex-wrap: wrap; gap: 4px 14px; font-size: var(--text-sm); color: var(--body-text-color-subdued); }
+.picture-key .key { display: inline-flex; align-items: center; gap: 5px; }
+.picture-key .swatch { display: inline-block; width: 14px; height: 14px; box-sizing: border-box; font: bold 9px/14px
+  monospace; text-align: center; color: rgba(0, 0, 0, 0.55); }
 """
+PRESS_RUN = "Press **Run** to watch an episode."
 LATEX = [{"left": "$$", "right": "$$", "display": True}, {"left": "$", "right": "$", "display": False}]
 INTRO = """# MARL Warehouse Coordinator
 Robots in a grid warehouse fetch packages and deliver them. Watch a strategy work in **Simulation**
@@ -60,13 +66,39 @@ def _attach(token, request: gr.Request):
 
 
 def _preview(robots, layout, map_seed, seed):
+    """A changed world: its first picture, and the counters and note of the last run cleared (they were the old
+    world's). Returns (picture, counters, note)."""
     try:
         robots = inputs.integer(robots, "robots", settings.ROBOTS)
         layout = inputs.choice(layout, "layout", settings.LAYOUTS)
-        return simulation.first_frame(robots, layout, inputs.integer(map_seed, "map seed", settings.SEED),
-                                      inputs.integer(seed, "seed", settings.SEED))
+        picture = simulation.first_frame(robots, layout, inputs.integer(map_seed, "map seed", settings.SEED),
+                                         inputs.integer(seed, "seed", settings.SEED))
     except gr.Error:
-        return gr.skip()  # a half-typed number: keep the picture
+        return gr.skip(), gr.skip(), gr.skip()  # a half-typed number: keep the picture
+    return picture, PRESS_RUN, ""
+
+
+def _legend_html() -> str:
+    """A key to the picture: what the cells, the robots and their marks mean (colours from warehouse.render)."""
+    def rgb(colour) -> str:
+        return "rgb({}, {}, {})".format(*(int(c) for c in colour))
+
+    swatches = []
+    for item in legend():
+        colour, kind = rgb(item["colour"]), item["mark"]
+        if kind == "robot":
+            style = f"background:{colour}; border-radius:50%"
+        elif kind == "goal":
+            style = f"border:2px solid {colour}; background:transparent"
+        elif kind == "line":
+            style = f"height:2px; margin-bottom:4px; background:{colour}"
+        elif kind == "package":
+            style = f"background:{colour}; border:1px solid {rgb(item['edge'])}; width:8px; height:8px"
+        else:
+            style = f"background:{colour}"
+        letter = item.get("letter", "")
+        swatches.append(f'<span class="key"><span class="swatch" style="{style}">{letter}</span>{item["text"]}</span>')
+    return f'<div class="picture-key">{"".join(swatches)}</div>'
 
 
 def _shield_box(strategy):
@@ -112,7 +144,8 @@ def _simulation_tab(state):
         with gr.Column(scale=2):
             image = gr.Image(simulation.first_frame(4, "classic", 0, 0), format="png", label="Warehouse",
                              interactive=False, elem_id="sim-image", buttons=["fullscreen"], height=520)
-            counters = gr.Markdown("Press **Run** to watch an episode.", label="Counters", elem_id="sim-counters")
+            gr.HTML(_legend_html(), elem_id="sim-legend")
+            counters = gr.Markdown(PRESS_RUN, label="Counters", elem_id="sim-counters")
             note = gr.Markdown("", label="Note", elem_id="sim-note")
     summary = _table("Summary of the last run", simulation.SUMMARY_COLUMNS, "sim-summary")
     with gr.Row():
@@ -137,7 +170,7 @@ def _simulation_tab(state):
         upload.upload_model, [model_file, state], [upload_status, strategy, state], api_name="upload_model",
         preprocess=False, concurrency_limit=2, concurrency_id="upload")
     gr.on([layout.change, robots.release, map_seed.submit, seed.submit], _preview, [robots, layout, map_seed, seed],
-          [image], api_visibility="private", show_progress="hidden", trigger_mode="always_last",
+          [image, counters, note], api_visibility="private", show_progress="hidden", trigger_mode="always_last",
           concurrency_limit=None)
     strategy.change(_shield_box, [strategy], [shield], api_visibility="private", show_progress="hidden",
                     concurrency_limit=None, queue=False)

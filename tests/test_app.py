@@ -686,3 +686,45 @@ def test_the_benchmark_chart_has_its_title_and_a_legend_for_learned_and_baseline
     assert fig.get_suptitle().startswith("Deliveries and collisions per episode")
     assert [t.get_text() for t in fig.legends[0].get_texts()] == ["learned model", "baseline (no learning)"]
     assert list(benchmark.table([]).columns) == list(benchmark.COLUMNS)  # an empty table still has its headers
+
+
+def test_after_stop_the_counters_note_and_summary_end_on_the_last_picture_shown():
+    import re
+    import threading
+
+    state = Session()
+    gen = sim(steps=200, fps=2, state=state)  # a frame every 0.5 s
+    shown = [next(gen), next(gen)]  # steps 0 and 1 went out
+    rest = []
+    worker = threading.Thread(target=lambda: rest.extend(gen))  # simulates step 2 and waits for its time
+    worker.start()
+    time.sleep(0.2)
+    summary, note = simulation.stop(state)  # Stop while step 2 waits: it never goes out
+    worker.join(5)
+    last_shown = int(re.search(r"step\*\* (\d+) /", shown[-1][1]).group(1))
+    assert last_shown == 1 and note == "Stopped at step 1 of 200." and summary.iloc[0]["steps"] == "1 / 200 (stopped)"
+    assert "step** 1 / 200" in rest[-1][1] and rest[-1][2] == note  # the stream's last word agrees
+    assert len(state.recording.states) == 2  # and the GIF ends on that picture too
+
+
+def test_a_changed_world_clears_the_old_runs_counters_under_its_new_picture():
+    from appkit.ui import PRESS_RUN, _preview, build_demo
+
+    picture, counters, note = _preview(6, "wide", 0, 3)
+    assert picture.shape[2] == 3 and counters == PRESS_RUN and note == ""
+    assert _preview("6.5", "wide", 0, 3) == (gr.skip(),) * 3  # a half-typed number keeps everything
+    preview = next(fn for fn in build_demo().fns.values() if getattr(fn.fn, "__name__", "") == "_preview")
+    assert [getattr(o, "elem_id", None) for o in preview.outputs] == ["sim-image", "sim-counters", "sim-note"]
+
+
+def test_the_picture_has_a_key_in_the_renderers_colours():
+    from appkit.ui import _legend_html
+    from warehouse.render import CELL_COLOURS, PACKAGE_FILL, legend
+    from warehouse.layouts import DROP, PICKUP
+
+    marks = {item["mark"]: item for item in legend()}
+    assert set(marks) == {"pickup", "drop", "shelf", "robot", "goal", "line", "package"}
+    assert marks["pickup"]["colour"] == CELL_COLOURS[PICKUP] and marks["drop"]["colour"] == CELL_COLOURS[DROP]
+    assert marks["package"]["colour"] == PACKAGE_FILL
+    html = _legend_html()
+    assert all(item["text"] in html for item in legend()) and "rgb(170, 225, 160)" in html

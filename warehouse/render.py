@@ -274,6 +274,21 @@ def _luminance(colour) -> float:
     return 0.299 * r + 0.587 * g + 0.114 * b
 
 
+def legend() -> list[dict]:
+    """A key to the frames: each mark ("pickup", "drop", "shelf", "robot", "goal", "line", "package"), its colour
+    (and "edge" colour, "letter"), and what it means, for a legend drawn beside the picture."""
+    return [
+        {"mark": "pickup", "colour": CELL_COLOURS[PICKUP], "letter": "P", "text": "pickup cell: packages wait here"},
+        {"mark": "drop", "colour": CELL_COLOURS[DROP], "letter": "D", "text": "drop cell: deliver here"},
+        {"mark": "shelf", "colour": CELL_COLOURS[SHELF], "text": "shelf (no way through)"},
+        {"mark": "robot", "colour": ROBOT_COLOURS[0], "text": "robot, with its number"},
+        {"mark": "goal", "colour": ROBOT_COLOURS[1], "text": "outlined square in a robot's colour: its goal"},
+        {"mark": "line", "colour": ROBOT_COLOURS[1], "text": "thin line: from the robot to its goal"},
+        {"mark": "package", "colour": PACKAGE_FILL, "edge": PACKAGE_EDGE, "text": "small box on a robot: it carries "
+         "its package (its goal is then a drop cell)"},
+    ]
+
+
 _RENDERERS: "weakref.WeakKeyDictionary[Layout, Renderer]" = weakref.WeakKeyDictionary()
 
 
