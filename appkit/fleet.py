@@ -81,18 +81,18 @@ def check_inputs(family, robots, episodes, seed) -> tuple[str, tuple[int, ...], 
     if isinstance(robots, (int, float, str)) and not isinstance(robots, bool):
         robots = [robots]  # one count from a script
     if not isinstance(robots, (list, tuple)) or not robots:
-        raise gr.Error(f"robot counts must be one or more of {', '.join(map(str, allowed))} for the {family} "
+        raise inputs.Refusal(f"robot counts must be one or more of {', '.join(map(str, allowed))} for the {family} "
                        f"family, got {inputs.shown(robots)}")
     counts = set()
     for value in robots:
         number = inputs.integer(value, "robot counts", (min(allowed), max(allowed)))
         if number not in allowed:
-            raise gr.Error(f"robot counts must be among {', '.join(map(str, allowed))} for the {family} family, "
+            raise inputs.Refusal(f"robot counts must be among {', '.join(map(str, allowed))} for the {family} family, "
                            f"got {number}")
         counts.add(number)
     episodes = inputs.integer(episodes, "episodes", settings.FLEET_EPISODES)
     if episodes < episodes_low(family):
-        raise gr.Error(f"episodes must be at least {episodes_low(family)} for the {family} family (one per map), "
+        raise inputs.Refusal(f"episodes must be at least {episodes_low(family)} for the {family} family (one per map), "
                        f"got {episodes}")
     return family, tuple(sorted(counts)), episodes, inputs.integer(seed, "seed", settings.SEED)
 
@@ -155,7 +155,7 @@ def _curve_points(family, counts, episodes, seed, makers, notes, session):
             rows += at_batch_priority(coordination_curve, makers, FAMILIES[family], episodes, seed, (n,))
         except Exception as err:  # noqa: BLE001  (said to this user; the server goes on)
             log.exception("fleet curve on %s with %d robots failed", family, n)
-            raise gr.Error(f"The fleet curve stopped at {n} robots: {failure(err)}") from None
+            raise inputs.Refusal(f"The fleet curve stopped at {n} robots: {failure(err)}") from None
         progress = f"{done} of {len(counts)} fleet sizes" + (" done." if done == len(counts) else "; computing…")
         text = "\n".join([f"**{title}.** {progress}", *(f"- {note}" for note in notes)])
         yield plot_curves(rows, title=short), table(rows), text, session if done == 1 else gr.skip()

@@ -1,4 +1,4 @@
-"""Checks of handler inputs: a bad value raises gr.Error naming the field, the range and the value.
+"""Checks of handler inputs: a bad value raises a Refusal (a gr.Error) naming the field, the range and the value.
 
 The handlers get the raw values of the request (their events run with preprocess=False), so these
 checks, not Gradio's generic ones, are what a caller of the API sees.
@@ -14,6 +14,16 @@ from warehouse.layouts import get_layout
 SHOWN_CHARS = 60  # a value is quoted in an error up to this length: a 1 MB string must not come back whole
 
 
+class Refusal(gr.Error):
+    """A gr.Error for an ordinary refusal (a bad value, a missing model, a full server): said to the user, with
+    no traceback in the server's log (Gradio prints one for every gr.Error unless told not to). A failure the
+    app did not expect is logged where it is caught, with its traceback, and then said as a Refusal."""
+
+    def __init__(self, message: str, **kwargs):
+        kwargs.setdefault("print_exception", False)
+        super().__init__(message, **kwargs)
+
+
 def shown(value) -> str:
     """repr(value), cut short for an error message."""
     text = repr(value)
@@ -22,18 +32,18 @@ def shown(value) -> str:
 
 def _number(value, name: str):
     if isinstance(value, bool) or value is None:
-        raise gr.Error(f"{name} must be a number, got {shown(value)}")
+        raise Refusal(f"{name} must be a number, got {shown(value)}")
     if isinstance(value, str):
         try:
             value = float(value.strip())
         except ValueError:
-            raise gr.Error(f"{name} must be a number, got {shown(value)}") from None
+            raise Refusal(f"{name} must be a number, got {shown(value)}") from None
     try:
         value = float(value)
     except (TypeError, ValueError, OverflowError):
-        raise gr.Error(f"{name} must be a number, got {shown(value)}") from None
+        raise Refusal(f"{name} must be a number, got {shown(value)}") from None
     if not math.isfinite(value):
-        raise gr.Error(f"{name} must be a finite number, got {shown(value)}")
+        raise Refusal(f"{name} must be a finite number, got {shown(value)}")
     return value
 
 
@@ -45,9 +55,9 @@ def integer(value, name: str, bounds: tuple[int, int]) -> int:
     else:
         number = _number(value, name)
         if number != int(number):
-            raise gr.Error(f"{name} must be a whole number from {low} to {high}, got {shown(value)}")
+            raise Refusal(f"{name} must be a whole number from {low} to {high}, got {shown(value)}")
     if not low <= number <= high:
-        raise gr.Error(f"{name} must be from {low} to {high}, got {_quantity(number)}")
+        raise Refusal(f"{name} must be from {low} to {high}, got {_quantity(number)}")
     return int(number)
 
 
@@ -66,10 +76,10 @@ def real(value, name: str, bounds: tuple[float, float]) -> float:
     low, high = bounds
     beyond_floats = isinstance(value, int) and not isinstance(value, bool) and abs(value) > 1e308
     if beyond_floats:  # 10**400 is out of range, not "not a number"
-        raise gr.Error(f"{name} must be from {low:g} to {high:g}, got {_quantity(value)}")
+        raise Refusal(f"{name} must be from {low:g} to {high:g}, got {_quantity(value)}")
     number = _number(value, name)
     if not low <= number <= high:
-        raise gr.Error(f"{name} must be from {low:g} to {high:g}, got {number:g}")
+        raise Refusal(f"{name} must be from {low:g} to {high:g}, got {number:g}")
     return number
 
 
@@ -77,7 +87,7 @@ def choice(value, name: str, options) -> str:
     """`value` if it is one of `options`, else gr.Error listing them."""
     options = list(options)
     if not isinstance(value, str) or value not in options:
-        raise gr.Error(f"{name} must be one of {', '.join(map(repr, options))}; got {shown(value)}")
+        raise Refusal(f"{name} must be one of {', '.join(map(repr, options))}; got {shown(value)}")
     return value
 
 
@@ -89,7 +99,7 @@ def flag(value, name: str) -> bool:
         return bool(value)
     if isinstance(value, str) and value.strip().lower() in ("true", "false"):
         return value.strip().lower() == "true"
-    raise gr.Error(f"{name} must be true or false, got {shown(value)}")
+    raise Refusal(f"{name} must be true or false, got {shown(value)}")
 
 
 def robots_fit(robots: int, layout: str) -> None:
@@ -97,4 +107,4 @@ def robots_fit(robots: int, layout: str) -> None:
     try:
         get_layout(layout).check_robot_count(robots)
     except ValueError as err:
-        raise gr.Error(f"robots: {err}") from None
+        raise Refusal(f"robots: {err}") from None

@@ -126,7 +126,7 @@ def check_inputs(strategy, robots, layout, map_seed, steps, seed, fps, shield, s
     number = strategies.run_number(strategy)
     if number is not None:  # an earlier model of this session: 'IPPO run N (this session)'
         if session.model(number) is None:
-            raise gr.Error(f"{strategy} is not kept in this session (it keeps its last {MODEL_HISTORY} trained "
+            raise inputs.Refusal(f"{strategy} is not kept in this session (it keeps its last {MODEL_HISTORY} trained "
                            f"models); pick one of the Strategy list")
         options.append(strategy)
     strategy = inputs.choice(strategy, "strategy", options)
@@ -140,10 +140,10 @@ def check_inputs(strategy, robots, layout, map_seed, steps, seed, fps, shield, s
     layout = settings.layout_name(layout, map_seed)
     inputs.robots_fit(robots, layout)
     if strategy == settings.SESSION_STRATEGY and session.model_path is None:
-        raise gr.Error(f"'{settings.SESSION_STRATEGY}' needs a model trained in this session: start one in the "
+        raise inputs.Refusal(f"'{settings.SESSION_STRATEGY}' needs a model trained in this session: start one in the "
                        f"Training tab first")
     if strategy == settings.UPLOADED_STRATEGY and session.upload_path is None:
-        raise gr.Error(f"'{settings.UPLOADED_STRATEGY}' needs a model uploaded in this session: upload a "
+        raise inputs.Refusal(f"'{settings.UPLOADED_STRATEGY}' needs a model uploaded in this session: upload a "
                        f"checkpoint (.pt) first")
     return strategy, robots, layout, steps, seed, fps, shield
 
@@ -192,7 +192,7 @@ def _play(rec: Recording, session, first_yield_has_state: bool):
                         n_envs=1, seed=rec.seed, auto_reset=False)
     except Exception as err:  # noqa: BLE001  (said to this user; the server goes on)
         log.exception("simulation could not start")
-        raise gr.Error(f"The simulation could not start: {failure(err)}") from None
+        raise inputs.Refusal(f"The simulation could not start: {failure(err)}") from None
     rec.n_robots, rec.shielded = choice.n_robots, choice.shielded
     rec.started = time.perf_counter()
     rec.add(engine)
@@ -252,7 +252,7 @@ def make_gif(state=None, request: gr.Request = None):
     session = known_session(state, request)
     rec = session.recording if session is not None else None
     if rec is None or len(rec.states) < 2:
-        raise gr.Error("Run a simulation first: the GIF is made from the last episode.")
+        raise inputs.Refusal("Run a simulation first: the GIF is made from the last episode.")
     with GIFS.entered():
         path = frames_to_gif(rec.frames(), fps=min(rec.fps, 50), path=session.next_gif_path())
     previous, session.last_gif = session.last_gif, Path(path)

@@ -169,6 +169,8 @@ class TrainingRun:
         self.trainer, self.snapshot = None, None
 
     def add(self, record: dict) -> None:
+        if getattr(self.config, "task", "delivery") != "cleaning":
+            record = {k: v for k, v in record.items() if k != "cleaned"}  # a delivery world cleans nothing
         with self._changed:
             self.records.append(record)
             self.record_count += 1
@@ -264,7 +266,7 @@ def check_inputs(robots, layout, map_seed, arch, solver_features, budget_kind, b
     try:
         config.validate()
     except ValueError as err:
-        raise gr.Error(f"training settings: {err}") from None
+        raise inputs.Refusal(f"training settings: {err}") from None
     return config, f"{describe(config)}, {text}"
 
 

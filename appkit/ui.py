@@ -149,8 +149,10 @@ def _simulation_tab(state):
             note = gr.Markdown("", label="Note", elem_id="sim-note")
     summary = _table("Summary of the last run", simulation.SUMMARY_COLUMNS, "sim-summary")
     with gr.Row():
-        make_gif = gr.Button("Make a GIF of the last episode", elem_id="sim-make-gif", scale=0)
-        gif = gr.File(label="Episode GIF", elem_id="sim-gif", interactive=False)
+        make_gif = gr.Button("Make a GIF of the last episode", elem_id="sim-make-gif", scale=0, min_width=320)
+        # shown, not only a link (the picture's download button saves the file)
+        gif = gr.Image(None, type="filepath", label="Episode GIF", elem_id="sim-gif", interactive=False,
+                       buttons=["download"], height=380)
     # preprocess=False: the handlers check the raw values themselves, so a bad one gets an error naming
     # its field (Gradio's own checks say "Value 40 is greater than maximum value 8." of no field)
     run_event = run.click(simulation.simulate, [strategy, robots, layout, map_seed, steps, seed, fps, shield, state],

@@ -34,9 +34,9 @@ def _source(file) -> tuple[Path, str]:
     else:
         path = name = None
     if not isinstance(path, (str, os.PathLike)) or not str(path):
-        raise gr.Error(f"model file must be an uploaded checkpoint file (.pt), got {inputs.shown(file)}")
+        raise inputs.Refusal(f"model file must be an uploaded checkpoint file (.pt), got {inputs.shown(file)}")
     if names_an_address(path):  # the queue refuses these first; a direct call is refused here
-        raise gr.Error("model file must be uploaded to this server, not given as an address")
+        raise inputs.Refusal("model file must be uploaded to this server, not given as an address")
     path = Path(path)
     return path, name if isinstance(name, str) and name else path.name
 
@@ -48,13 +48,13 @@ def _mb(size: int) -> str:
 def check_size(path: Path, name: str) -> None:
     """gr.Error if the file is missing, empty or over the upload limit."""
     if not path.is_file():
-        raise gr.Error(f"model file {in_error(repr(name))} was not received (upload it again)")
+        raise inputs.Refusal(f"model file {in_error(repr(name))} was not received (upload it again)")
     size = path.stat().st_size
     if size > settings.MAX_UPLOAD_BYTES:
-        raise gr.Error(f"model file {in_error(repr(name))} is {_mb(size)}, over this server's {_mb(settings.MAX_UPLOAD_BYTES)} "
+        raise inputs.Refusal(f"model file {in_error(repr(name))} is {_mb(size)}, over this server's {_mb(settings.MAX_UPLOAD_BYTES)} "
                        f"limit for an uploaded model")
     if size == 0:
-        raise gr.Error(f"model file {in_error(repr(name))} is empty, not a checkpoint")
+        raise inputs.Refusal(f"model file {in_error(repr(name))} is empty, not a checkpoint")
 
 
 def check_model(meta: dict, name: str) -> None:
@@ -62,7 +62,7 @@ def check_model(meta: dict, name: str) -> None:
     low, high = settings.ROBOTS
     n = meta["n_robots"]
     if n is not None and not low <= n <= high:
-        raise gr.Error(f"model file {in_error(repr(name))} holds one network per robot for {n} robots; this app runs {low} to "
+        raise inputs.Refusal(f"model file {in_error(repr(name))} holds one network per robot for {n} robots; this app runs {low} to "
                        f"{high} robots")
 
 
@@ -117,7 +117,7 @@ def _checked_copy(source: Path, name: str, session) -> tuple[dict, Path]:
         copy.unlink(missing_ok=True)
         detail = str(err).replace(str(copy), name)  # the user's file name, never the server's paths
         detail = detail.split(TORCH_ADVICE)[0]  # torch goes on to suggest weights_only=False: never for an upload
-        raise gr.Error(f"The uploaded file is not a usable model: {in_error(detail)}") from None
+        raise inputs.Refusal(f"The uploaded file is not a usable model: {in_error(detail)}") from None
     except BaseException:
         copy.unlink(missing_ok=True)
         raise
@@ -128,4 +128,4 @@ def check_room(session, size: int) -> None:
     from .session import STORE
 
     if STORE.disk_bytes() + size > settings.MAX_SESSION_BYTES:
-        raise gr.Error(f"this server's room for models ({_mb(settings.MAX_SESSION_BYTES)}) is full; try again later")
+        raise inputs.Refusal(f"this server's room for models ({_mb(settings.MAX_SESSION_BYTES)}) is full; try again later")

@@ -183,6 +183,7 @@ def test_training_streams_charts_then_offers_the_model_in_simulation():
     assert [(c.value, c.x_lim) for c in outputs[0][1:4]] == [(None, [0, None])] * 3
     records = [o[5] for o in outputs if isinstance(o[5], dict)]
     assert [r["update"] for r in records[:4]] == [1, 2, 3, 4]
+    assert all("cleaned" not in r for r in records)  # a delivery world has nothing to clean: no "cleaned": 0
     collisions, reward, deliveries = outputs[-1][1:4]
     assert len(collisions) == 4 and collisions["series"].eq("IPPO").all()
     assert list(collisions["collisions per episode"]) == [r["collisions"] for r in records[:4]]
@@ -728,3 +729,11 @@ def test_the_picture_has_a_key_in_the_renderers_colours():
     assert marks["package"]["colour"] == PACKAGE_FILL
     html = _legend_html()
     assert all(item["text"] in html for item in legend()) and "rgb(170, 225, 160)" in html
+
+
+def test_the_gif_is_shown_as_a_picture_not_only_a_file_link():
+    from appkit.ui import build_demo
+
+    demo = build_demo()
+    gif = next(fn for fn in demo.fns.values() if fn.api_name == "make_gif").outputs[0]
+    assert isinstance(gif, gr.Image) and gif.type == "filepath"  # the browser plays the GIF file itself

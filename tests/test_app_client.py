@@ -155,3 +155,18 @@ def test_client_fleet_curve_endpoint(app_url):
     rows = [dict(zip(table["headers"], r)) for r in table["data"]]
     assert [r["robots"] for r in rows] == [2] * 4 + [4] * 4
     assert {r["strategy"] for r in rows} >= {"PIBT planner", settings.VIEW_STRATEGY + " + shield"}
+
+
+def test_an_ordinary_input_error_leaves_no_traceback_in_the_servers_log(app_url, capfd):
+    from gradio_client.exceptions import AppError
+
+    c = client(app_url)
+    capfd.readouterr()
+    with pytest.raises(AppError, match="robots must be from 2 to 16, got 99"):
+        c.predict(**sim_args(robots=99), api_name="/simulate")
+    with pytest.raises(AppError, match="needs a model trained in this session"):
+        c.predict(**sim_args(strategy=settings.SESSION_STRATEGY), api_name="/simulate")
+    with pytest.raises(AppError, match="learning rate must be from"):
+        c.predict(**train_args(lr=5), api_name="/train")
+    time.sleep(0.3)
+    assert "Traceback" not in capfd.readouterr().err  # said to the user; nothing for the operator to read

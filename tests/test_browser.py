@@ -168,6 +168,18 @@ def test_empty_tables_show_their_columns_and_the_benchmark_chart_its_own_title(p
     assert "PIBT planner" in page.inner_text("#bench-table")
 
 
+def test_the_gif_of_the_last_episode_is_shown_on_the_page(page):
+    set_number(page, "sim-fps", 30)
+    set_number(page, "sim-steps", 20)
+    page.click("#sim-run")
+    page.wait_for_function("document.querySelector('#sim-summary').innerText.includes('20 / 20')", timeout=20_000)
+    page.click("#sim-make-gif")
+    page.wait_for_function("(document.querySelector('#sim-gif img') || {}).src && "
+                           "document.querySelector('#sim-gif img').src.includes('.gif')", timeout=20_000)
+    # the picture itself, loaded and drawn, not a link to a file
+    page.wait_for_function("document.querySelector('#sim-gif img').naturalWidth > 100", timeout=10_000)
+
+
 def test_stop_halts_the_stream(page):
     set_number(page, "sim-fps", 10)
     page.evaluate(WATCH_FRAMES)
