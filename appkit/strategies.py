@@ -300,17 +300,24 @@ def resolve(label: str, n_robots: int, seed: int, session, shield: bool = False)
 
 def reference_levels(n_robots: int, layout: str, steps: int = 100) -> dict[str, float]:
     """Mean deliveries per episode of bfs and pibt in this world (evaluated once, then cached)."""
+    return {name: stats["deliveries"] for name, stats in reference_stats(n_robots, layout, steps).items()}
+
+
+def reference_stats(n_robots: int, layout: str, steps: int = 100) -> dict[str, dict]:
+    """{"bfs" / "pibt": {"deliveries": mean per episode, "collisions": mean per episode or None}} in this world,
+    evaluated once, then cached."""
     key = (int(n_robots), str(layout), int(steps))
     with _REFERENCE_LOCK:  # one evaluation per world even when two sessions ask at once
         if key not in _REFERENCE_CACHE:
-            _REFERENCE_CACHE[key] = {
-                name: evaluate(make_policy(name, seed=settings.REFERENCE_SEED), n_robots, layout,
-                               settings.REFERENCE_EPISODES, steps, seed=settings.REFERENCE_SEED)["deliveries_mean"]
-                for name in ("bfs", "pibt")}
+            results = {name: evaluate(make_policy(name, seed=settings.REFERENCE_SEED), n_robots, layout,
+                                      settings.REFERENCE_EPISODES, steps, seed=settings.REFERENCE_SEED)
+                       for name in ("bfs", "pibt")}
+            _REFERENCE_CACHE[key] = {name: {"deliveries": r["deliveries_mean"], "collisions": r.get("collisions_mean")}
+                                     for name, r in results.items()}
             while len(_REFERENCE_CACHE) > _REFERENCE_CACHE_SIZE:
                 _REFERENCE_CACHE.popitem(last=False)
         _REFERENCE_CACHE.move_to_end(key)
-        return dict(_REFERENCE_CACHE[key])
+        return {name: dict(stats) for name, stats in _REFERENCE_CACHE[key].items()}
 
 
 def warm_up() -> None:

@@ -38,12 +38,18 @@ FRAME_EVERY_S = 3.0  # a frame of the current policy acting, this often
 QUIET_YIELD_S = 5.0  # a watcher with nothing new yields nothing-changed this often (so a gone page is noticed)
 CATCH_UP = 10  # a watcher this many updates behind jumps to the latest (the charts hold every point anyway)
 MIN_POINTS = 2  # a chart is drawn from its second point on
+OUTPUTS = 10  # what the train event updates: status, 3 charts, frame, record, strategy, download, 4th chart, session
 KEPT_RECORDS = 2 * CATCH_UP  # update records a run keeps for its watchers (the charts' rows are kept apart)
 SERIES_COLOURS = {"IPPO": "#1f5fbf", "bfs": "#d62728", "pibt": "#2ca02c"}
 CHARTS = {  # chart -> column of the update records it plots
     "collisions": "collisions per episode", "team_reward": "team reward per episode",
-    "deliveries": "deliveries per episode",
+    "deliveries": "deliveries per episode", "per_delivery": "collisions per delivery",
 }
+# collisions per delivery: over the episodes of the last RATIO_WINDOW updates with episodes (a single update's
+# few deliveries make a jumpy ratio), drawn once they hold RATIO_MIN_DELIVERIES deliveries per episode
+RATIO_WINDOW = 5
+RATIO_MIN_DELIVERIES = 0.25
+RATIO_REFERENCES = ("pibt",)  # its floor (PIBT plans around collisions); bfs's hundreds per delivery would flatten it
 WATCHED = ("actor_loss", "critic_loss", "entropy", "approx_kl")  # a non-finite one means the run diverged
 log = logging.getLogger(__name__)
 _RUN_NUMBERS = itertools.count(1)
@@ -61,7 +67,8 @@ class TrainingRun:
         self.trainer = None
         self.rows: list[dict] = []
         self.last_record: dict | None = None
-        self.references: dict[str, float] = {}
+        self.references: dict[str, float] = {}  # deliveries per episode of bfs and pibt in this world
+        self.reference_ratios: dict[str, float] = {}  # their collisions per delivery
         self.started = time.perf_counter()
         self.active = True
         self.stop_requested = False
@@ -179,9 +186,14 @@ class TrainingRun:
         self.timesteps = record["timesteps"]
         if record.get("deliveries") is None:
             return  # no episode ended in this update: nothing to plot
-        self.rows.append({"seconds": record["wall_time"], "timesteps": record["timesteps"], "series": "IPPO",
-                          CHARTS["collisions"]: record["collisions"], CHARTS["team_reward"]: record["team_reward"],
-                          CHARTS["deliveries"]: record["deliveries"]})
+        row = {"seconds": record["wall_time"], "timesteps": record["timesteps"], "series": "IPPO",
+               CHARTS["collisions"]: record["collisions"], CHARTS["team_reward"]: record["team_reward"],
+               CHARTS["deliveries"]: record["deliveries"]}
+        window = [*self.rows[-(RATIO_WINDOW - 1):], row] if RATIO_WINDOW > 1 else [row]
+        delivered = sum(r[CHARTS["deliveries"]] for r in window)
+        row[CHARTS["per_delivery"]] = (sum(r[CHARTS["collisions"]] for r in window) / delivered
+                                       if delivered >= RATIO_MIN_DELIVERIES * len(window) else None)
+        self.rows.append(row)
 
     def charts(self) -> tuple:
         """DataFrames of the three charts (the deliveries one with the bfs and pibt reference lines), or
@@ -189,16 +201,20 @@ class TrainingRun:
         lines without their colours (Gradio 6.33), while None leaves it blank and intact; and a one-point line
         is no line, only odd axis ticks."""
         if len(self.rows) < MIN_POINTS:
-            return None, None, None
+            return (None,) * len(CHARTS)
         frame = pd.DataFrame(self.rows)
         x_end = self.x_limit()[1] or max(float(frame["seconds"].max()), 1.0)
-        refs = pd.DataFrame([{"seconds": x, "series": name, CHARTS["deliveries"]: level}
-                             for name, level in self.references.items() for x in (0.0, x_end)])
-        deliveries = frame[["seconds", "series", CHARTS["deliveries"]]]
-        if len(refs):
-            deliveries = pd.concat([deliveries, refs], ignore_index=True)
+
+        def with_levels(column: str, levels: dict):
+            chart = frame[["seconds", "series", column]].dropna()
+            refs = pd.DataFrame([{"seconds": x, "series": name, column: level}
+                                 for name, level in levels.items() for x in (0.0, x_end)])
+            return pd.concat([chart, refs], ignore_index=True) if len(refs) else chart
+
+        ratio = with_levels(CHARTS["per_delivery"], self.reference_ratios)
+        ippo_ratio = ratio["series"].eq("IPPO").sum()
         return (frame[["seconds", "series", CHARTS["collisions"]]], frame[["seconds", "series", CHARTS["team_reward"]]],
-                deliveries)
+                with_levels(CHARTS["deliveries"], self.references), ratio if ippo_ratio >= MIN_POINTS else None)
 
     def x_limit(self) -> list:
         """The charts' time axis: from 0 to the budget in seconds (to where the run will end), or open-ended for a
@@ -347,7 +363,11 @@ def _train(run: TrainingRun, session) -> None:
 
     config = run.config
     try:
-        run.references = strategies.reference_levels(config.n_robots, config.layout, config.max_steps)
+        stats = strategies.reference_stats(config.n_robots, config.layout, config.max_steps)
+        run.references = {name: level["deliveries"] for name, level in stats.items()}
+        run.reference_ratios = {name: level["collisions"] / level["deliveries"] for name, level in stats.items()
+                                if name in RATIO_REFERENCES and level.get("collisions") is not None
+                                and level["deliveries"] > 0}
         trainer = run.trainer = Trainer(config)
     except Exception as err:  # noqa: BLE001  (e.g. out of memory: this run ends, the server goes on)
         log.exception("training run %s could not start", run.number)
@@ -381,8 +401,9 @@ def _train(run: TrainingRun, session) -> None:
 
 def _outputs(run: TrainingRun, session, record=None, frame=None, final: bool = False, state=None,
              first: bool = False) -> tuple:
-    """One update of the tab: (status, 3 charts, frame, latest record, strategy choices, download, session); the
-    `first` of a page also sets the charts' axes."""
+    """One update of the tab: (status, 3 charts, frame, latest record, strategy choices, download, the collisions per
+    delivery chart, session); the `first` of a page also sets the charts' axes. (The fourth chart comes after the
+    others so that a script's outputs keep their places.)"""
     skip = gr.skip()
     charts = run.chart_updates() if first else run.charts()
     choices = download = skip
@@ -390,7 +411,7 @@ def _outputs(run: TrainingRun, session, record=None, frame=None, final: bool = F
         choices = strategies.dropdown(session)
         latest = session.models[-1]
         download = gr.DownloadButton(value=str((run.model or latest).path), interactive=True)
-    return (run.status(), *charts, skip if frame is None else frame, record, choices, download,
+    return (run.status(), *charts[:3], skip if frame is None else frame, record, choices, download, charts[3],
             skip if state is None else state)
 
 
@@ -410,7 +431,7 @@ def _watch(run: TrainingRun, session, page: str | None, first_state=None, catch_
             if version == seen:
                 if time.monotonic() - quiet_since > QUIET_YIELD_S:
                     quiet_since = time.monotonic()
-                    yield (gr.skip(),) * 9  # nothing new; a yield lets Gradio notice a page that went away
+                    yield (gr.skip(),) * OUTPUTS  # nothing new; a yield lets Gradio notice a page that went away
                 continue
             seen, quiet_since = version, time.monotonic()
             first_kept = total - len(kept)
@@ -439,8 +460,8 @@ def _watch(run: TrainingRun, session, page: str | None, first_state=None, catch_
 def train(robots, layout, map_seed, arch, solver_features, budget_kind, budget, lr, entropy, seed, shield=False,
           state=None, request: gr.Request = None):
     """Start a training run (through the collision shield if `shield`) and stream it: yields (status, 3 charts,
-    frame, latest record, strategy choices, download, session). While this session trains already, Start says
-    so (a warning) and changes nothing."""
+    frame, latest record, strategy choices, download, collisions per delivery chart, session). While this session
+    trains already, Start says so (a warning) and changes nothing."""
     session = get_session(state, request)
     config, budget_text = check_inputs(robots, layout, map_seed, arch, solver_features, budget_kind, budget, lr,
                                        entropy, seed, shield)
@@ -451,7 +472,7 @@ def train(robots, layout, map_seed, arch, solver_features, budget_kind, budget, 
     if busy is not None:  # said, never silently ignored; the run in progress goes on (its page shows it)
         gr.Warning(f"This session is already training (run {busy.number}: {busy.budget_text}); it goes on. Press "
                    f"Stop first to start another one: its model is kept.")
-        yield (gr.skip(),) * 9
+        yield (gr.skip(),) * OUTPUTS
         return
     run.thread = threading.Thread(target=_work, args=(run, session), name=f"training-run-{run.number}", daemon=True)
     _LIVE.add(run)
@@ -468,9 +489,9 @@ def reattach(state=None, request: gr.Request = None):
         if session is not None and session.models:  # the models stay downloadable after a reload
             yield (gr.skip(),) * 6 + (strategies.dropdown(session),
                                       gr.DownloadButton(value=str(session.models[-1].path), interactive=True),
-                                      gr.skip())
+                                      gr.skip(), gr.skip())
         else:
-            yield (gr.skip(),) * 9
+            yield (gr.skip(),) * OUTPUTS
         return
     if run.finished:
         yield _outputs(run, session, _plain(run.last_record), run.frame, final=True, first=True)

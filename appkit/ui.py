@@ -210,18 +210,24 @@ def _training_tab(state, strategy):
         with gr.Column(scale=2):
             status = gr.Markdown("Press **Start** to train a fleet in this browser tab.", label="Status",
                                  elem_id="train-status")
-            plots = []
+            plots = {}
+            with gr.Row():  # the raw count beside the measure that tells the story (a random fleet moves little)
+                plots["collisions"] = _chart("collisions", "Collisions per episode")
+                plots["per_delivery"] = _chart("per_delivery", "Collisions per delivery (last 5 updates; lower is "
+                                               "better)")
             with gr.Row():
-                plots.append(_chart("collisions", "Collisions per episode"))
-                plots.append(_chart("team_reward", "Team reward per episode"))
+                plots["deliveries"] = _chart("deliveries", "Deliveries per episode (IPPO against bfs and pibt)")
+                plots["team_reward"] = _chart("team_reward", "Team reward per episode")
             with gr.Row():
-                plots.append(_chart("deliveries", "Deliveries per episode (IPPO against bfs and pibt)"))
                 frame = gr.Image(None, format="png", label="The current policy acting (every few seconds)",
                                  interactive=False, elem_id="train-frame", height=300)
-            with gr.Accordion("Latest update, raw metrics", open=False):
-                metrics = gr.JSON(label="Latest update", elem_id="train-metrics")
+                with gr.Column():
+                    with gr.Accordion("Latest update, raw metrics", open=False):
+                        metrics = gr.JSON(label="Latest update", elem_id="train-metrics")
     fields = [robots, layout, map_seed, arch, solver, budget_kind, budget, lr, entropy, seed, train_shield, state]
-    outputs = [status, *plots, frame, metrics, strategy, download, state]
+    # the fourth chart after the others: a script's outputs keep the places they had
+    outputs = [status, plots["collisions"], plots["team_reward"], plots["deliveries"], frame, metrics, strategy,
+               download, plots["per_delivery"], state]
     # trigger_mode="multiple": a click while a run plays reaches the handler (Gradio's default drops it silently);
     # Run restarts the episode, Start says the session is training already
     start.click(training.train, fields, outputs, api_name="train", trigger_mode="multiple",

@@ -229,6 +229,7 @@ def test_training_draws_points_on_the_charts_and_offers_the_model(page):
     chart = page.evaluate(CHART_TEXT, "train-deliveries")
     assert chart["titles"] == 1
     assert sorted(chart["legend"]) == ["IPPO", "bfs", "line", "pibt"] and chart["legend_inside"]
+    assert "Collisions per delivery" in page.inner_text("#train-per-delivery")  # beside the raw count
     assert page.is_enabled("#train-download")
     # the model is now a strategy of the Simulation tab
     page.click("#tab-simulation-button")
