@@ -30,9 +30,10 @@ def main() -> None:
     """Serve the app until interrupted (SIGINT or SIGTERM); the sessions' files go with it."""
     clear_stale_session_folders()  # left by a server that was killed outright
     signal.signal(signal.SIGTERM, _interrupt)
+    warming = None
     try:
         demo.launch(prevent_thread_lock=True, **launch_kwargs())
-        warm_up_in_background()  # torch and the models load while the page is already served
+        warming = warm_up_in_background()  # torch and the models load while the page is already served
         sweep_in_background(demo, settings.CACHE_SWEEP_S, settings.CACHE_MAX_AGE_S, settings.MAX_CACHE_BYTES)
         demo.block_thread()  # returns (after closing the server) on KeyboardInterrupt
     except KeyboardInterrupt:  # the signal came before block_thread was waiting for it
@@ -40,6 +41,8 @@ def main() -> None:
         demo.close()
     finally:
         STORE.close_all()
+        if warming is not None:  # exiting while it still imports torch can abort the interpreter (rc -6)
+            warming.join(timeout=60)
 
 
 if __name__ == "__main__":

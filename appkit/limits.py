@@ -12,9 +12,9 @@ import os
 import re
 import threading
 
-import gradio as gr
 
 from . import settings
+from .inputs import Refusal
 
 
 _URL = re.compile(r"^[a-zA-Z][a-zA-Z0-9+.-]*://")
@@ -30,8 +30,8 @@ class Gate:
     @contextlib.contextmanager
     def entered(self):
         if not self._free.acquire(blocking=False):
-            raise gr.Error(f"{self.capacity} {self.what} already running on this server (its limit); try again "
-                           f"in a moment")
+            raise Refusal(f"{self.capacity} {self.what} already running on this server (its limit); try again "
+                          f"in a moment")
         try:
             yield
         finally:

@@ -80,7 +80,8 @@ def upload_model(file, state=None, request: gr.Request = None):
         previous.unlink(missing_ok=True)
     robots = "any number of robots (shared)" if meta["n_robots"] is None else f"{meta['n_robots']} robots"
     view = f" that sees a {meta['view']}x{meta['view']} window of the map (any layout)" if meta.get("view") else ""
-    status = (f"Uploaded **{plain(name)}**: a {meta['arch']} model{view} for {robots}, {meta['training_steps']:,} "
+    article = "an" if meta["arch"][0] in "aeiou" else "a"
+    status = (f"Uploaded **{plain(name)}**: {article} {meta['arch']} model{view} for {robots}, {meta['training_steps']:,} "
               f"training steps on {plain(meta['layout'])}. Pick **{settings.UPLOADED_STRATEGY}** to watch it.")
     return status, strategies.dropdown(session, value=settings.UPLOADED_STRATEGY), session
 

@@ -324,7 +324,7 @@ def good_request(c, endpoint: str, folder: Path) -> None:
         from gradio_client import handle_file
 
         status, choices, *_ = c.predict(handle_file(str(model_file(folder, "good.pt"))), api_name="/upload_model")
-        assert status.startswith("Uploaded **good.pt**: a independent model for 2 robots")
+        assert status.startswith("Uploaded **good.pt**: an independent model for 2 robots")
         played = c.predict(**sim_args(strategy=settings.UPLOADED_STRATEGY, steps=10, fps=30), api_name="/simulate")
         assert "IPPO (uploaded): independent model" in played[2] and "runs 2 robots instead of 4" in played[2]
 
