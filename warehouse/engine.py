@@ -1,7 +1,6 @@
 """The batched world: E warehouses x N robots stepped together as numpy arrays."""
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -11,7 +10,7 @@ from .layouts import Layout, get_layout
 from .maps import MapPool
 from .observe import Observer
 from .paths import N_ACTIONS
-from .settings import setting
+from .settings import setting, shown  # noqa: F401  (shown: env.py and the checks here quote with it)
 from .tasks import TASKS, CleaningRewards, Rewards, make_task, task_class
 from .view import MAX_VIEW, ViewObserver, check_view
 
@@ -20,7 +19,6 @@ _ACTIONS = np.arange(N_ACTIONS)
 MAX_ENV_CELLS = 2**24  # envs x cells of one engine: ~440 MB of resolver scratch at most
 MAX_EPISODE_STEPS = 10**9  # the longest time limit (None, for cleaning, is no limit at all)
 MAX_MAP_POOL = 100_000  # as warehouse.maps checks it (which also bounds a pool's memory)
-SHOWN_CHARS = 60  # a bad value is quoted in an error up to this length
 STAT_NAMES = ("deliveries", "cleaned", "collisions", "bumps", "team_reward", "length")
 
 
@@ -369,20 +367,6 @@ class Engine:
                for name in STAT_NAMES}
         self._finished.clear()
         return out
-
-
-def shown(value) -> str:
-    """`value` for an error message, kept short: repr cut at SHOWN_CHARS, an integer with thousands
-    separators, a huge one by its length (Python refuses to print an int of over 4,300 digits)."""
-    if isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_)):
-        number = int(value)
-        if abs(number) < 10**30:
-            return f"{number:,}"
-        digits = int(math.log10(abs(number)))  # a float estimate, put right below
-        digits += (abs(number) >= 10**(digits + 1)) - (abs(number) < 10**digits) + 1
-        return f"{'a negative' if number < 0 else 'an'} integer of {digits:,} digits"
-    text = repr(value)
-    return text if len(text) <= SHOWN_CHARS else f"{text[:SHOWN_CHARS]}... ({len(text):,} characters)"
 
 
 def check_int(name: str, value, low: int = 1, high: int | None = None, *, expected: str | None = None,

@@ -20,7 +20,7 @@ import typing
 
 import numpy as np
 
-_SHOWN = 60  # a value quoted in an error is cut here
+SHOWN_CHARS = 60  # a bad value is quoted in an error up to this length
 SEED_RANGE = (0, 2**32 - 1)  # what numpy and torch seeding accept, for every CLI and config
 
 
@@ -80,11 +80,18 @@ def _kind(annotation) -> tuple[type, bool, type | None]:
     return origin, optional, element
 
 
-def _shown(value) -> str:
-    if isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_)) and abs(int(value)) >= 10**30:
-        return f"an integer of about {int(math.log10(abs(int(value)))) + 1} digits"
+def shown(value) -> str:
+    """`value` for an error message, kept short: repr cut at SHOWN_CHARS, an integer with thousands
+    separators, a huge one by its length (Python refuses to print an int of over 4,300 digits)."""
+    if isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_)):
+        number = int(value)
+        if abs(number) < 10**30:
+            return f"{number:,}"
+        digits = int(math.log10(abs(number)))  # a float estimate, put right below
+        digits += (abs(number) >= 10**(digits + 1)) - (abs(number) < 10**digits) + 1
+        return f"{'a negative' if number < 0 else 'an'} integer of {digits:,} digits"
     text = repr(value)
-    return text if len(text) <= _SHOWN else text[:_SHOWN] + "..."
+    return text if len(text) <= SHOWN_CHARS else f"{text[:SHOWN_CHARS]}... ({len(text):,} characters)"
 
 
 def _is_int(value) -> bool:
@@ -105,27 +112,27 @@ def check_value(f: dataclasses.Field, value, annotation) -> None:
         return
     if base is bool:
         if not isinstance(value, (bool, np.bool_)):
-            raise SettingError(name, f"{name} must be True or False, got {_shown(value)}")
+            raise SettingError(name, f"{name} must be True or False, got {shown(value)}")
     elif base is int:
         low, high = meta["low"], meta["high"]
         span = f"from {low:,} to {high:,}" if low is not None and high is not None else f">= {low}"
         if not _is_int(value):
-            raise SettingError(name, f"{name} must be an integer {span}, got {_shown(value)}")
+            raise SettingError(name, f"{name} must be an integer {span}, got {shown(value)}")
         if (low is not None and value < low) or (high is not None and value > high):
-            raise SettingError(name, f"{name} must be {span}, got {_shown_number(int(value))}")
+            raise SettingError(name, f"{name} must be {span}, got {shown(int(value))}")
     elif base is float:
         _check_float(name, value, meta["low"], meta["high"], meta["low_open"])
     elif base is str:
         if not isinstance(value, str):
-            raise SettingError(name, f"{name} must be a string, got {_shown(value)}")
+            raise SettingError(name, f"{name} must be a string, got {shown(value)}")
         if meta["choices"] is not None and value not in meta["choices"]:
-            raise SettingError(name, f"{name} must be one of {', '.join(meta['choices'])}, got {_shown(value)}")
+            raise SettingError(name, f"{name} must be one of {', '.join(meta['choices'])}, got {shown(value)}")
     elif base is tuple:
         if isinstance(value, str) or not isinstance(value, (tuple, list)) or not value:
-            raise SettingError(name, f"{name} must be a non-empty list, got {_shown(value)}")
+            raise SettingError(name, f"{name} must be a non-empty list, got {shown(value)}")
         kind = {int: _is_int, str: lambda v: isinstance(v, str)}.get(element, lambda v: True)
         if not all(map(kind, value)):
-            raise SettingError(name, f"{name} must be a list of {element.__name__}, got {_shown(value)}")
+            raise SettingError(name, f"{name} must be a list of {element.__name__}, got {shown(value)}")
 
 
 def _check_float(name, value, low, high, low_open) -> None:
@@ -133,7 +140,7 @@ def _check_float(name, value, low, high, low_open) -> None:
         high is None or value <= high)
     if not ok:
         bracket = "(" if low_open else "["
-        raise SettingError(name, f"{name} must be a number in {bracket}{low}, {high}], got {_shown(value)}")
+        raise SettingError(name, f"{name} must be a number in {bracket}{low}, {high}], got {shown(value)}")
 
 
 def check_settings(config) -> None:
@@ -153,7 +160,7 @@ def int_in(low: int, high: int):
         except ValueError:
             raise argparse.ArgumentTypeError(f"expected an integer from {low:,} to {high:,}, got {text!r}") from None
         if not low <= value <= high:
-            raise argparse.ArgumentTypeError(f"must be from {low:,} to {high:,}, got {_shown_number(value)}")
+            raise argparse.ArgumentTypeError(f"must be from {low:,} to {high:,}, got {shown(value)}")
         return value
     return parse
 
@@ -170,10 +177,6 @@ def float_in(low: float, high: float, low_open: bool = False):
                                              f"got {text!r}")
         return value
     return parse
-
-
-def _shown_number(value: int) -> str:
-    return f"{value:,}" if abs(value) < 10**30 else _shown(value)
 
 
 def _flag_type(f: dataclasses.Field, base: type):
@@ -206,8 +209,8 @@ def add_flags(parser: argparse.ArgumentParser, cls, preset_fields=frozenset()) -
             continue
         base, _, element = _kind(hints[f.name])
         preset = ", or the preset's" if f.name in preset_fields else ""
-        shown = "" if f.default is None or base is bool else f" (default {f.default}{preset})"
-        kwargs = {"dest": f.name, "default": None, "help": meta["help"] + shown}
+        said = "" if f.default is None or base is bool else f" (default {f.default}{preset})"
+        kwargs = {"dest": f.name, "default": None, "help": meta["help"] + said}
         if base is bool:
             kwargs.update(action="store_const", const=meta["flag_sets"])
         elif base is tuple:
