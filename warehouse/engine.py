@@ -10,7 +10,7 @@ from .layouts import Layout, get_layout
 from .maps import MapPool
 from .observe import Observer
 from .paths import N_ACTIONS
-from .settings import setting, shown  # noqa: F401  (shown: env.py and the checks here quote with it)
+from .settings import setting, shown
 from .tasks import TASKS, CleaningRewards, Rewards, make_task, task_class
 from .view import MAX_VIEW, ViewObserver, check_view
 

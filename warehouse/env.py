@@ -9,7 +9,8 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from .engine import Engine, WorldConfig, shown
+from .engine import Engine, WorldConfig
+from .settings import shown
 from .paths import N_ACTIONS
 
 RENDER_MODES = ("rgb_array", "ansi")
