@@ -53,11 +53,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--preset", choices=sorted(PRESETS), default="default",
                    help="named settings: default (ours), paper (lr 1.5e-4, gamma 0.995, target_kl 0.0325, entropy 1e-4) "
                         "or view (arch shared, view 7, hidden 64: the shipped coordinator)")
-    add_flags(p, TrainConfig, PRESET_FIELDS)
-    p.add_argument("--max-steps", type=_max_steps, default=None,
-                   help=f"steps per episode, or 'none' (default: {defaults.max_steps} for delivery, none for "
-                        "cleaning, whose episodes end when all is clean or the lives run out)")
-    budget = p.add_mutually_exclusive_group()
+    groups = add_flags(p, TrainConfig, PRESET_FIELDS)  # the settings' flags, by group; their hand-made ones below
+    groups["world"].add_argument("--max-steps", type=_max_steps, default=None,
+                                 help=f"steps per episode, or 'none' (default: {defaults.max_steps} for delivery, "
+                                      "none for cleaning, whose episodes end when all is clean or the lives run out)")
+    budget = groups["budget"].add_mutually_exclusive_group()
     budget.add_argument("--timesteps", type=int, help=f"env steps to train for (default {defaults.total_timesteps:,})")
     budget.add_argument("--minutes", type=float_in(0.0, MAX_MINUTES, low_open=True), help="wall-clock minutes to train for")
     p.add_argument("--out", required=True, help="checkpoint path (.pt); the CSV of metrics goes beside it")

@@ -2,6 +2,8 @@
 default) — rollouts, GAE, PPO updates, a metric stream."""
 from __future__ import annotations
 
+import dataclasses
+import math
 import os
 import time
 from dataclasses import asdict, dataclass
@@ -12,14 +14,15 @@ import torch
 
 from warehouse.engine import Engine, WorldConfig
 from warehouse.layouts import get_layout
-from warehouse.tasks import task_class, task_rewards
+from warehouse.tasks import TASKS, reward_names, task_class, task_rewards
 from warehouse.view import check_view
 
 from . import ppo
 from .checkpoint import load_checkpoint, save_checkpoint
 from .networks import ARCHS, check_arch, clip_grad_norm_per_robot, log_prob_and_entropy, make_network, sample_actions
 from .planner import PIBTPolicy
-from warehouse.settings import SEED_RANGE, SettingError, check_settings, field_help, like, markdown_table, setting
+from warehouse.settings import (SEED_RANGE, SettingError, check_settings, field_help, grouped, like, markdown_table,
+                                setting, shown)
 from .shield import preference_order
 
 # Named settings: ours (the TrainConfig defaults), the paper's (Yi et al.'s PPO settings), and the
@@ -29,6 +32,8 @@ PRESETS = {
     "paper": {"lr": 1.5e-4, "gamma": 0.995, "target_kl": 0.0325, "entropy_coef": 1e-4},
     "view": {"arch": "shared", "view": 7, "hidden": 64},
 }
+REWARD_NAMES_TEXT = "; ".join(f"{task}: {' '.join(reward_names(task))}" for task in TASKS)  # what --reward may change
+REWARD_LIMIT = 1e6  # a changed reward's size at most: float32 sums of it over long episodes stay finite
 
 
 @dataclass
@@ -36,57 +41,76 @@ class TrainConfig:
     """Every knob of a training run, each declared once with its default, help, range and flag (the app's
     Start button uses these defaults; agents.train makes its flags from them)."""
 
-    n_robots: int = like(WorldConfig, "n_robots", flag="--robots", low=1, high=1000)
+    GROUPS = {  # the parts of a run, as the help and the docs table show them (unannotated: not a field)
+        "world": "the warehouses trained in: WorldConfig's settings (world_config() passes them on), the worlds "
+                 "trained on at once, the rewards and the shield",
+        "learner": "the networks and PPO",
+        "budget": "how long it trains",
+        "run": "seeding and threads",
+    }
+
+    n_robots: int = like(WorldConfig, "n_robots", flag="--robots", low=1, high=1000, group="world")
     robot_counts: tuple[int, ...] | None = setting(
         None, "shared arch only: train on worlds of these robot counts at once (envs split between them)",
-        flag="--robot-counts")
-    layout: str = like(WorldConfig, "layout", flag="--layout")
-    task: str = like(WorldConfig, "task", flag="--task")
-    max_steps: int | None = like(WorldConfig, "max_steps", flag="--max-steps", low=1, high=100_000, generated=False)
-    map_pool: int = like(WorldConfig, "map_pool", flag="--map-pool", low=0, high=100_000)
-    solver_features: bool = like(WorldConfig, "solver_features", flag="--solver-features")
-    view: int = like(WorldConfig, "view", flag="--view", low=0, high=15)
-    view_channels: tuple[str, ...] | None = like(WorldConfig, "view_channels", flag="--view-channels")
+        flag="--robot-counts", group="world")
+    layout: str = like(WorldConfig, "layout", flag="--layout", group="world")
+    task: str = like(WorldConfig, "task", flag="--task", group="world")
+    max_steps: int | None = like(WorldConfig, "max_steps", flag="--max-steps", low=1, high=100_000, generated=False,
+                                 group="world")
+    map_pool: int = like(WorldConfig, "map_pool", flag="--map-pool", low=0, high=100_000, group="world")
+    solver_features: bool = like(WorldConfig, "solver_features", flag="--solver-features", group="world")
+    view: int = like(WorldConfig, "view", flag="--view", low=0, high=15, group="world")
+    view_channels: tuple[str, ...] | None = like(WorldConfig, "view_channels", flag="--view-channels", group="world")
     layouts: tuple[str, ...] | None = setting(
-        None, "shared arch only: train on all these maps at once (x robot_counts)", flag="--layouts")
+        None, "shared arch only: train on all these maps at once (x robot_counts)", flag="--layouts", group="world")
     shield: bool = setting(False, "the collision shield (PIBT over the sampled move orderings) is part of the world",
-                           flag="--shield")
+                           flag="--shield", group="world")
     shared_delivery: bool = setting(True, "delivery: every robot earns each delivery (True); the flag: only the "
-                                    "robot that delivers earns it", flag="--own-deliveries", flag_sets=False)
+                                    "robot that delivers earns it", flag="--own-deliveries", flag_sets=False,
+                                    group="world")
+    reward_changes: tuple[str, ...] | None = setting(
+        None, f"rewards changed from the task's table, NAME=VALUE each ({REWARD_NAMES_TEXT}); shared_delivery is "
+              "its own setting", flag="--reward", metavar="NAME=VALUE", group="world")
     arch: str = setting("independent", "independent, shared (one for all), team-obs (sees the others), central "
-                        "(joint)", flag="--arch", choices=ARCHS)
-    hidden: int = setting(128, "width of the networks' two hidden layers", flag="--hidden", low=1, high=4096)
-    n_envs: int = setting(64, "warehouses stepped together", flag="--envs", low=1, high=4096)
-    rollout_steps: int = setting(100, "steps per env between updates", flag="--rollout-steps", low=1, high=10_000)
-    epochs: int = setting(4, "passes over each rollout", flag="--epochs", low=1, high=100)
+                        "(joint)", flag="--arch", choices=ARCHS, group="learner")
+    hidden: int = setting(128, "width of the networks' two hidden layers", flag="--hidden", low=1, high=4096,
+                          group="learner")
+    n_envs: int = setting(64, "warehouses stepped together", flag="--envs", low=1, high=4096, group="learner")
+    rollout_steps: int = setting(100, "steps per env between updates", flag="--rollout-steps", low=1, high=10_000,
+                                 group="learner")
+    epochs: int = setting(4, "passes over each rollout", flag="--epochs", low=1, high=100, group="learner")
     minibatches: int = setting(8, "minibatches per pass (at most envs x rollout steps)", flag="--minibatches",
-                               low=1, high=4096 * 10_000)
-    lr: float = setting(2.5e-3, "Adam learning rate", flag="--lr", low=0.0, high=1.0, low_open=True)
-    anneal_lr: bool = setting(False, "decay the learning rate linearly to 0 over the budget", flag="--anneal-lr")
-    gamma: float = setting(0.99, "discount", flag="--gamma", low=0.0, high=1.0)
-    gae_lambda: float = setting(0.95, "GAE lambda", flag="--gae-lambda", low=0.0, high=1.0)
-    clip: float = setting(0.2, "PPO ratio clip", flag="--clip", low=0.0, high=10.0, low_open=True)
-    value_coef: float = setting(0.5, "critic loss weight", flag="--value-coef", low=0.0, high=100.0)
-    entropy_coef: float = setting(0.01, "entropy bonus weight", flag="--entropy-coef", low=0.0, high=10.0)
+                               low=1, high=4096 * 10_000, group="learner")
+    lr: float = setting(2.5e-3, "Adam learning rate", flag="--lr", low=0.0, high=1.0, low_open=True, group="learner")
+    anneal_lr: bool = setting(False, "decay the learning rate linearly to 0 over the budget", flag="--anneal-lr",
+                              group="learner")
+    gamma: float = setting(0.99, "discount", flag="--gamma", low=0.0, high=1.0, group="learner")
+    gae_lambda: float = setting(0.95, "GAE lambda", flag="--gae-lambda", low=0.0, high=1.0, group="learner")
+    clip: float = setting(0.2, "PPO ratio clip", flag="--clip", low=0.0, high=10.0, low_open=True, group="learner")
+    value_coef: float = setting(0.5, "critic loss weight", flag="--value-coef", low=0.0, high=100.0, group="learner")
+    entropy_coef: float = setting(0.01, "entropy bonus weight", flag="--entropy-coef", low=0.0, high=10.0,
+                                  group="learner")
     max_grad_norm: float = setting(0.5, "gradient-norm clip (per robot for independent networks)",
-                                   flag="--max-grad-norm", low=0.0, high=1e6, low_open=True)
+                                   flag="--max-grad-norm", low=0.0, high=1e6, low_open=True, group="learner")
     target_kl: float | None = setting(None, "stop an update's epochs once approx KL passes this (paper: 0.0325)",
-                                      flag="--target-kl", low=0.0, high=10.0, low_open=True)
-    seed: int = setting(0, "seeds the world, the networks and the sampling", flag="--seed", low=SEED_RANGE[0],
-                        high=SEED_RANGE[1])
-    total_timesteps: int | None = setting(200_000, "budget in env steps (envs x steps); None for no cap",
-                                          flag="--timesteps", low=1, high=10**10, generated=False)
-    time_budget_s: float | None = setting(None, "budget in wall-clock seconds; None for no cap", flag="--minutes",
-                                          low=0.0, high=7 * 24 * 3600.0, low_open=True, generated=False)
-    torch_threads: int | None = setting(None, "torch threads; None: min(2, cpu count), waiting passively",
-                                        flag="--threads", low=1, high=256)
+                                      flag="--target-kl", low=0.0, high=10.0, low_open=True, group="learner")
     init_checkpoint: str | None = setting(None, "start from this model's weights (same arch, robots, observation)",
-                                          flag="--init")
+                                          flag="--init", group="learner")
+    total_timesteps: int | None = setting(200_000, "budget in env steps (envs x steps); None for no cap",
+                                          flag="--timesteps", low=1, high=10**10, generated=False, group="budget")
+    time_budget_s: float | None = setting(None, "budget in wall-clock seconds; None for no cap", flag="--minutes",
+                                          low=0.0, high=7 * 24 * 3600.0, low_open=True, generated=False,
+                                          group="budget")
+    seed: int = setting(0, "seeds the world, the networks and the sampling", flag="--seed", low=SEED_RANGE[0],
+                        high=SEED_RANGE[1], group="run")
+    torch_threads: int | None = setting(None, "torch threads; None: min(2, cpu count), waiting passively",
+                                        flag="--threads", low=1, high=256, group="run")
 
     def validate(self) -> "TrainConfig":
         """Raise ValueError (a SettingError naming the field, where one field is to blame) if anything is out
         of range: every field by its declaration, then the rules between fields."""
         check_settings(self)
+        self.rewards()  # reward_changes: names of the task's table, finite numbers
         if self.max_steps is None and not task_class(self.task).ends_itself:
             raise SettingError("max_steps", f"max_steps must be set for the {self.task} task (its episodes have no "
                                             f"other end), got None")
@@ -142,6 +166,39 @@ class TrainConfig:
         if name not in PRESETS:
             raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}")
         return cls(**{**PRESETS[name], **overrides})
+
+    def world_config(self, layout: str | None = None, n_robots: int | None = None) -> WorldConfig:
+        """The WorldConfig of one world trained on (a (layout, n_robots) of worlds(); by default `layout` with
+        `n_robots`): every "world" setting that WorldConfig has, as it is, and the reward table. So a world
+        setting added to WorldConfig and declared here with like(...) reaches the engine with nothing else edited."""
+        has = {f.name for f in dataclasses.fields(WorldConfig)}
+        world = {f.name: getattr(self, f.name) for f in grouped(type(self)).get("world", []) if f.name in has}
+        return WorldConfig(**{**world, "layout": self.layout if layout is None else layout,
+                              "n_robots": self.n_robots if n_robots is None else n_robots, "rewards": self.rewards()})
+
+    def rewards(self):
+        """The task's reward table: its defaults, shared_delivery (where the task has it), then reward_changes.
+        A SettingError naming reward_changes if the table refuses them (cleaning: growth must be positive)."""
+        changes = self.reward_changes_by_name()
+        try:
+            return task_rewards(self.task, shared_delivery=self.shared_delivery, **changes)
+        except ValueError as err:
+            raise SettingError("reward_changes", f"reward_changes: {err}") from None
+
+    def reward_changes_by_name(self) -> dict[str, float]:
+        """reward_changes as {name: value}; a SettingError naming reward_changes unless each is NAME=VALUE, NAME a
+        reward of the task's table (once) and VALUE a number of size at most REWARD_LIMIT."""
+        names, changes = reward_names(self.task), {}
+        for change in self.reward_changes or ():
+            name, _, text = change.partition("=")
+            if name not in names:
+                own = "; shared_delivery is its own setting" if name == "shared_delivery" else ""
+                raise SettingError("reward_changes", f"reward_changes: the {self.task} task has no reward {shown(name)} "
+                                                     f"(in {shown(change)}); its rewards are {', '.join(names)}{own}")
+            if name in changes:
+                raise SettingError("reward_changes", f"reward_changes: {name} is changed twice, got {shown(change)}")
+            changes[name] = _reward_number(change, text)
+        return changes
 
     def world_robot_counts(self) -> list[int]:
         """The robot counts trained on (one unless robot_counts is set)."""
@@ -420,12 +477,20 @@ def _make_engines(cfg: TrainConfig) -> list[Engine]:
     """One engine per world (layout x robot count), the envs split between them as evenly as they go."""
     worlds = cfg.worlds()
     envs = [cfg.n_envs // len(worlds) + (i < cfg.n_envs % len(worlds)) for i in range(len(worlds))]
-    rewards = task_rewards(cfg.task, shared_delivery=cfg.shared_delivery)
-    return [Engine(WorldConfig(n_robots=n, layout=layout, max_steps=cfg.max_steps, task=cfg.task,
-                               solver_features=cfg.solver_features, map_pool=cfg.map_pool, view=cfg.view,
-                               view_channels=cfg.view_channels, rewards=rewards),
-                   n_envs=e, seed=cfg.seed + 7919 * i)
+    return [Engine(cfg.world_config(layout, n), n_envs=e, seed=cfg.seed + 7919 * i)
             for i, ((layout, n), e) in enumerate(zip(worlds, envs))]
+
+
+def _reward_number(change: str, text: str) -> float:
+    """The VALUE of a reward change NAME=VALUE, or a SettingError naming reward_changes."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not math.isfinite(value) or abs(value) > REWARD_LIMIT:
+        raise SettingError("reward_changes", f"reward_changes must be NAME=VALUE with VALUE a number from "
+                                             f"{-REWARD_LIMIT:g} to {REWARD_LIMIT:g}, got {shown(change)}")
+    return value
 
 
 def config_field_help() -> dict[str, str]:

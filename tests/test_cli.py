@@ -89,7 +89,7 @@ ROWS = [
     ("benchmarks.learning", ["--set", "lr=abc"], r"argument --set: lr must be a float, got 'abc'"),
     ("benchmarks.learning", ["--set", "lr=5"], r"argument --set: lr must be a number in \(0.0, 1.0\], got 5.0"),
     ("benchmarks.learning", ["--set", "bogus=1"], r"argument --set: unknown TrainConfig field 'bogus'; --set takes: "
-                                                 r"n_robots, .*, init_checkpoint$"),
+                                                 r"n_robots, .*, init_checkpoint, .*, torch_threads$"),
     ("benchmarks.learning", ["--set", "seed=-1"], r"argument --set: seed must be from 0 to 4,294,967,295, got -1"),
     ("benchmarks.learning", ["--set", f"seed={2**64}"], r"argument --set: seed must be from 0 to 4,294,967,295"),
     ("benchmarks.learning", ["--set", "total_timesteps=5"], r"argument --set: total_timesteps is set by --seconds"),

@@ -1,9 +1,11 @@
 """Settings declared once (issue 14 A): a declared field is checked, becomes a flag with its help and range,
 and appears in the docs' table, with nothing else edited."""
 import argparse
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from warehouse import settings
@@ -104,3 +106,104 @@ def test_a_world_setting_the_trainer_takes_is_said_once_in_the_world():
     for name in ("n_robots", "layout", "task", "max_steps", "map_pool", "solver_features", "view", "view_channels"):
         assert train[name] == world[name], name
         assert TrainConfig.__dataclass_fields__[name].default == WorldConfig.__dataclass_fields__[name].default
+
+
+# ----- a run is a world, a learner and a budget (issue 14 A) -----
+
+def _sections(text: str, titles: list[str]) -> dict[str, str]:
+    """title -> the text from that title to the next one (or the end)."""
+    starts = [text.index(title) for title in titles]
+    return {title: text[start:end] for title, start, end in zip(titles, starts, starts[1:] + [len(text)])}
+
+
+def test_every_training_setting_says_its_group_and_the_help_and_the_table_show_them_by_group():
+    from agents.train import build_parser
+
+    groups = {f.name: f.metadata["group"] for f in settings.declared(TrainConfig)}
+    assert set(groups.values()) == set(TrainConfig.GROUPS), groups  # each in a described group, none left out
+    assert groups["n_robots"] == "world" and groups["lr"] == "learner" and groups["total_timesteps"] == "budget"
+    help_text, table = build_parser().format_help(), markdown_table(TrainConfig)
+    in_help = _sections(help_text, [f"\n{group} settings:\n" for group in TrainConfig.GROUPS])
+    in_table = _sections(table, [f"**{group} settings**: {about}\n" for group, about in TrainConfig.GROUPS.items()])
+    for group, about in TrainConfig.GROUPS.items():
+        assert about in " ".join(in_help[f"\n{group} settings:\n"].split())  # said under the title, wrapped
+    for name, group in groups.items():
+        assert flags(TrainConfig)[name] in in_help[f"\n{group} settings:\n"], name  # the hand-made flags too
+        assert f"| `{name}` |" in in_table[f"**{group} settings**: {TrainConfig.GROUPS[group]}\n"], name
+
+
+def test_a_world_setting_reaches_the_engine_through_world_config_with_nothing_else_edited(monkeypatch):
+    from agents import trainer
+    from warehouse.engine import WorldConfig
+
+    @dataclass
+    class WindyWorld(WorldConfig):
+        wind: float = setting(0.0, "how hard the wind blows through the aisles")
+
+    @dataclass
+    class WindyTraining(TrainConfig):
+        wind: float = settings.like(WindyWorld, "wind", flag="--wind", low=0.0, high=9.0, group="world")
+
+    monkeypatch.setattr(trainer, "WorldConfig", WindyWorld)
+    engine = trainer.Trainer(WindyTraining(wind=3.5, n_envs=2, rollout_steps=2, minibatches=1)).engine
+    assert isinstance(engine.config, WindyWorld) and engine.config.wind == 3.5
+    assert "--wind WIND" in parser_of(WindyTraining).format_help().split("world settings:")[1]
+
+
+def test_every_world_setting_of_the_trainer_reaches_its_engines():
+    from agents.trainer import Trainer
+    from warehouse.engine import WorldConfig
+    from warehouse.tasks import CleaningRewards
+
+    config = TrainConfig(n_robots=3, layout="paper12", task="cleaning", max_steps=50, map_pool=2, solver_features=True,
+                         view=5, view_channels=("shelf", "field"), reward_changes=("idle=-1", "growth=2"), arch="shared",
+                         robot_counts=(2, 3), n_envs=4, rollout_steps=2, minibatches=1)
+    shared = [f.name for f in settings.declared(WorldConfig) if f.name in field_help(TrainConfig)]
+    assert len(shared) == 8 and all(getattr(config, name) != getattr(WorldConfig(), name) for name in shared)
+    engines = [rollout.engine for rollout in Trainer(config).rollouts]
+    assert [engine.n_robots for engine in engines] == [2, 3]
+    for engine in engines:
+        assert {name: getattr(engine.config, name) for name in shared if name != "n_robots"} == {
+            name: getattr(config, name) for name in shared if name != "n_robots"}
+        assert engine.task.rewards == engine.config.rewards == CleaningRewards(idle=-1.0, growth=2.0)
+
+
+def test_the_reward_flag_changes_the_engines_reward_table_and_the_model_file_records_it(tmp_path):
+    from agents.checkpoint import load_checkpoint
+    from agents.train import build_parser, config_from_args, main
+    from agents.trainer import Trainer
+    from warehouse.tasks import Rewards
+
+    config = config_from_args(build_parser().parse_args(["--reward", "delivery=5", "step=-0.02", "--own-deliveries",
+                                                         "--out", "m.pt"]))
+    engine = Trainer(config).rollouts[0].engine
+    assert engine.task.rewards == Rewards(delivery=5.0, step=-0.02, shared_delivery=False)
+    assert np.float32(5.0) == engine.task._delivery  # what a delivery pays, as the rules compute it
+    out = tmp_path / "m.pt"
+    assert main(["--reward", "delivery=5", "--envs", "2", "--rollout-steps", "50", "--minibatches", "1",
+                 "--timesteps", "100", "--out", str(out), "--json"]) == 0
+    assert load_checkpoint(out)[1]["train_config"]["reward_changes"] == ["delivery=5"]
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--reward", "bogus=1"], "argument --reward: reward_changes: the delivery task has no reward 'bogus' "
+                              r"\(in 'bogus=1'\); its rewards are step, collision, pickup, delivery$"),
+    (["--reward", "shared_delivery=0"], "no reward 'shared_delivery'.*; shared_delivery is its own setting$"),
+    (["--task", "cleaning", "--layout", "paper12", "--reward", "delivery=1"],
+     "argument --reward: .*the cleaning task has no reward 'delivery'.*its rewards are first_tile, growth, idle"),
+    (["--reward", "delivery=lots"], "argument --reward: reward_changes must be NAME=VALUE with VALUE a number from "
+                                    "-1e[+]06 to 1e[+]06, got 'delivery=lots'"),
+    (["--reward", "delivery=nan"], "argument --reward: reward_changes must be NAME=VALUE .*got 'delivery=nan'"),
+    (["--reward", "delivery=1e300"], "argument --reward: reward_changes must be NAME=VALUE .*got 'delivery=1e300'"),
+    (["--reward", "delivery"], "argument --reward: reward_changes must be NAME=VALUE .*got 'delivery'"),
+    (["--reward", "step=1", "step=2"], "argument --reward: reward_changes: step is changed twice, got 'step=2'"),
+    (["--task", "cleaning", "--layout", "paper12", "--reward", "growth=-2"],
+     r"argument --reward: reward_changes: growth must be positive .*got -2.0"),
+])
+def test_a_bad_reward_change_is_refused_naming_the_flag(argv, message, tmp_path, capsys):
+    from agents.train import main
+
+    assert main([*argv, "--out", str(tmp_path / "m.pt")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert re.search(message, err, re.M), err
+    assert not (tmp_path / "m.pt").exists()

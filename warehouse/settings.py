@@ -33,20 +33,23 @@ class SettingError(ValueError):
 
 
 def setting(default, help: str, *, flag: str | None = None, low=None, high=None, low_open: bool = False,
-            choices=None, flag_sets=True, generated: bool = True):
+            choices=None, flag_sets=True, generated: bool = True, group: str | None = None,
+            metavar: str | None = None):
     """A dataclass field declared with everything said about it.
 
     `flag`: its command-line flag (also how an error names it to a CLI user); `generated=False` when the CLI
     adds that flag by hand (a budget group, a value like 'none'). `low`/`high` bound a number (`low_open`:
-    low itself refused); `choices` lists the strings it may be. A bool's flag sets `flag_sets`."""
+    low itself refused); `choices` lists the strings it may be. A bool's flag sets `flag_sets`. `group`: the
+    part of the config it belongs to (the help and the docs table show settings by group, described in the
+    class's GROUPS); `metavar`: how the help writes its value (default: the flag's name)."""
     return dataclasses.field(default=default, metadata={
         "help": help, "flag": flag, "low": low, "high": high, "low_open": low_open, "choices": choices,
-        "flag_sets": flag_sets, "generated": generated})
+        "flag_sets": flag_sets, "generated": generated, "group": group, "metavar": metavar})
 
 
 def like(cls, name: str, **changes):
-    """A setting declared as `cls`'s field `name` (its default and help), with `changes` (a flag, a range):
-    a world setting the trainer also takes is said once, in the world's config."""
+    """A setting declared as `cls`'s field `name` (its default and help), with `changes` (a flag, a range, a
+    group): a world setting the trainer also takes is said once, in the world's config."""
     f = next(f for f in dataclasses.fields(cls) if f.name == name)
     meta = {**f.metadata, **changes}
     return setting(meta.pop("default", f.default), meta.pop("help"), **meta)
@@ -55,6 +58,15 @@ def like(cls, name: str, **changes):
 def declared(cls) -> list[dataclasses.Field]:
     """The fields of `cls` declared with `setting(...)`."""
     return [f for f in dataclasses.fields(cls) if "help" in f.metadata]
+
+
+def grouped(cls) -> dict[str | None, list[dataclasses.Field]]:
+    """`cls`'s declared fields by group: the groups of `cls.GROUPS` (name -> what the group holds) in its
+    order, then any other group by first use; None holds the fields declared without one."""
+    out = {name: [] for name in getattr(cls, "GROUPS", {})}
+    for f in declared(cls):
+        out.setdefault(f.metadata.get("group"), []).append(f)
+    return {name: fields for name, fields in out.items() if fields}
 
 
 def field_help(cls) -> dict[str, str]:
@@ -199,27 +211,42 @@ def _parse(element: type, name: str):
     return parse
 
 
-def add_flags(parser: argparse.ArgumentParser, cls, preset_fields=frozenset()) -> None:
+def add_flags(parser: argparse.ArgumentParser, cls, preset_fields=frozenset()) -> dict:
     """One flag per declared field of `cls` with a generated flag; every default is None ("not given", so the
-    dataclass's or a preset's value holds), and the help says the default."""
-    hints = typing.get_type_hints(cls)
-    for f in declared(cls):
-        meta = f.metadata
-        if not meta["flag"] or not meta["generated"]:
-            continue
-        base, _, element = _kind(hints[f.name])
-        preset = ", or the preset's" if f.name in preset_fields else ""
-        said = "" if f.default is None or base is bool else f" (default {f.default}{preset})"
-        kwargs = {"dest": f.name, "default": None, "help": meta["help"] + said}
-        if base is bool:
-            kwargs.update(action="store_const", const=meta["flag_sets"])
-        elif base is tuple:
-            kwargs.update(nargs="+", type=_parse(element, f.name), metavar=meta["flag"].lstrip("-").upper())
-        else:
-            kwargs.update(type=_flag_type(f, base), metavar=meta["flag"].lstrip("-").upper())
-            if meta["choices"] is not None:
-                kwargs.update(choices=tuple(meta["choices"]), metavar=None)
-        parser.add_argument(meta["flag"], **kwargs)
+    dataclass's or a preset's value holds), and the help says the default. The flags of a group go in an
+    argument group of that name (so the help reads by group); returns group -> where its flags went, for the
+    flags a CLI adds by hand."""
+    hints, sections = typing.get_type_hints(cls), {}
+    for group, fields in grouped(cls).items():
+        sections[group] = section = parser if group is None else parser.add_argument_group(
+            _group_title(group), getattr(cls, "GROUPS", {}).get(group))
+        for f in fields:
+            if f.metadata["flag"] and f.metadata["generated"]:
+                section.add_argument(f.metadata["flag"], **_flag_options(f, hints[f.name], preset_fields))
+    return sections
+
+
+def _group_title(group: str) -> str:
+    return f"{group} settings"
+
+
+def _flag_options(f: dataclasses.Field, annotation, preset_fields) -> dict:
+    """argparse's add_argument options of field `f`'s flag."""
+    meta = f.metadata
+    base, _, element = _kind(annotation)
+    preset = ", or the preset's" if f.name in preset_fields else ""
+    said = "" if f.default is None or base is bool else f" (default {f.default}{preset})"
+    options = {"dest": f.name, "default": None, "help": meta["help"] + said}
+    metavar = meta.get("metavar") or meta["flag"].lstrip("-").upper()
+    if base is bool:
+        options.update(action="store_const", const=meta["flag_sets"])
+    elif base is tuple:
+        options.update(nargs="+", type=_parse(element, f.name), metavar=metavar)
+    else:
+        options.update(type=_flag_type(f, base), metavar=metavar)
+        if meta["choices"] is not None:
+            options.update(choices=tuple(meta["choices"]), metavar=None)
+    return options
 
 
 def given(args: argparse.Namespace, cls) -> dict:
@@ -233,14 +260,22 @@ def given(args: argparse.Namespace, cls) -> dict:
 
 
 def markdown_table(cls) -> str:
-    """The docs' table of `cls`'s settings: field, flag, default, range, meaning."""
-    rows = ["| setting | flag | default | range | meaning |", "|---|---|---|---|---|"]
-    for f in declared(cls):
-        meta = f.metadata
-        span = (f"{'(' if meta['low_open'] else '['}{meta['low']}, {meta['high']}]" if meta["low"] is not None
-                or meta["high"] is not None else ", ".join(meta["choices"]) if meta["choices"] else "")
-        flag = f"`{meta['flag']}`" if meta["flag"] else ""
-        meaning = meta["help"].replace("|", "\\|")
-        rows.append(f"| `{f.name}` | {flag} | `{f.default}` | {span} | {meaning} |")
-    return "\n".join(rows)
+    """The docs' table of `cls`'s settings: field, flag, default, range, meaning; one table per group, under
+    the group's title and what it holds (`cls.GROUPS`)."""
+    tables = []
+    for group, fields in grouped(cls).items():
+        about = getattr(cls, "GROUPS", {}).get(group)
+        title = "" if group is None else f"**{_group_title(group)}**" + (f": {about}" if about else "") + "\n\n"
+        rows = ["| setting | flag | default | range | meaning |", "|---|---|---|---|---|"]
+        tables.append(title + "\n".join(rows + [_table_row(f) for f in fields]))
+    return "\n\n".join(tables)
+
+
+def _table_row(f: dataclasses.Field) -> str:
+    meta = f.metadata
+    span = (f"{'(' if meta['low_open'] else '['}{meta['low']}, {meta['high']}]" if meta["low"] is not None
+            or meta["high"] is not None else ", ".join(meta["choices"]) if meta["choices"] else "")
+    flag = f"`{meta['flag']}`" if meta["flag"] else ""
+    meaning = meta["help"].replace("|", "\\|")
+    return f"| `{f.name}` | {flag} | `{f.default}` | {span} | {meaning} |"
 

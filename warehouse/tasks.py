@@ -8,6 +8,7 @@ work), so no code outside this module asks which task it is.
 from __future__ import annotations
 
 import dataclasses
+import typing
 from dataclasses import dataclass
 from functools import cached_property
 from typing import ClassVar, Protocol
@@ -39,6 +40,11 @@ class CleaningRewards:
     growth: float = 4.0  # so the last tile earns nearly first_tile * growth (20)
     idle: float = -0.5  # a robot-step that cleans nothing: a stay, a bump, a refused move, a clean cell
     collision: float = 0.0  # added for a robot whose move another robot refused
+
+    def __post_init__(self):
+        if not self.growth > 0:  # a fractional power of a negative number is NaN (and of nan too)
+            raise ValueError(f"growth must be positive (the k-th of T tiles earns first_tile * growth ** (k / T)), "
+                             f"got {self.growth}")
 
 
 @dataclass
@@ -294,6 +300,13 @@ def task_rewards(name: str, **changes):
     reward_class = TASKS[task_class(name).name][1]
     known = {f.name for f in dataclasses.fields(reward_class)}
     return reward_class(**{k: v for k, v in changes.items() if k in known})
+
+
+def reward_names(name: str) -> tuple[str, ...]:
+    """The numbers of the task's reward table: the rewards a run may change (a switch such as shared_delivery
+    is a setting of its own)."""
+    kinds = typing.get_type_hints(TASKS[task_class(name).name][1])
+    return tuple(field for field, kind in kinds.items() if kind is float)
 
 
 def make_task(name: str, pool: MapPool, rewards, n_envs: int, n_robots: int):
