@@ -1,7 +1,8 @@
-"""evaluate(policy, ...) -> per-episode metrics; CLI `python -m agents.evaluate`."""
+"""evaluate(policy, world) -> per-episode metrics; CLI `python -m agents.evaluate`."""
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import re
 import sys
@@ -72,12 +73,11 @@ def summarise(stats: dict[str, np.ndarray], policy_name: str) -> dict:
     }
 
 
-def evaluate(policy: Policy, n_robots: int = 4, layout="classic", episodes: int = 100, steps: int | None = 100,
-             seed: int = 0, task: str = "delivery", map_pool: int = 0) -> dict:
-    """Mean and spread of deliveries (tiles cleaned), collisions and team reward of `policy` over
-    `episodes`; `steps` None lets cleaning episodes run to their own end."""
-    config = WorldConfig(n_robots=n_robots, layout=layout, max_steps=steps, task=task, map_pool=map_pool,
-                         **world_options(policy))
+def evaluate(policy: Policy, world: WorldConfig | None = None, episodes: int = 100, seed: int = 0) -> dict:
+    """Mean and spread of deliveries (tiles cleaned), collisions and team reward of `policy` over `episodes` in
+    `world` (default WorldConfig(): 4 robots on classic for 100 steps; max_steps None lets cleaning episodes run
+    to their own end), observed as the policy needs: its world_options replace the world's."""
+    config = dataclasses.replace(WorldConfig() if world is None else world, **world_options(policy))
     return summarise(run_episodes(policy, config, episodes, seed), policy.name)
 
 
@@ -181,8 +181,9 @@ def main(argv=None) -> int:
     try:
         policy = make_policy(args.policy, seed=args.seed, checkpoint=args.checkpoint, deterministic=args.deterministic)
         start = time.perf_counter()
-        result = evaluate(policy, args.robots, args.layout, args.episodes, args.steps, args.seed, args.task,
-                          args.map_pool)
+        world = WorldConfig(n_robots=args.robots, layout=args.layout, max_steps=args.steps, task=args.task,
+                            map_pool=args.map_pool)
+        result = evaluate(policy, world, args.episodes, args.seed)
     except CheckpointError as err:  # a bad or mismatched model file, said in one line
         print(f"error: argument --checkpoint: {err}", file=sys.stderr)
         return 2

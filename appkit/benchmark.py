@@ -9,6 +9,7 @@ import gradio as gr
 import pandas as pd
 
 from agents.evaluate import evaluate
+from warehouse.engine import WorldConfig
 
 from . import inputs, settings, strategies
 from .limits import Gate, at_batch_priority
@@ -45,7 +46,7 @@ def run_all(robots: int, layout: str, episodes: int, steps: int, seed: int,
                              f"server (fewer episodes or steps fit more strategies).")
                 continue
             try:
-                result = evaluate(variant.policy, robots, layout, episodes, steps, seed)
+                result = evaluate(variant.policy, WorldConfig(n_robots=robots, layout=layout, max_steps=steps), episodes, seed)
             except Exception as err:  # noqa: BLE001  (one strategy that fails, e.g. an odd uploaded model, is skipped)
                 log.exception("benchmark of %s failed", name)
                 notes.append(f"{name} failed and is left out ({failure(err)}).")

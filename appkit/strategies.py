@@ -16,6 +16,7 @@ from pathlib import Path
 
 from agents.evaluate import evaluate
 from agents.policies import SHIELD_CHECKPOINT, VIEW_CHECKPOINT, make_policy, world_options
+from warehouse.engine import WorldConfig
 
 from . import settings
 from .text import plain
@@ -309,8 +310,9 @@ def reference_stats(n_robots: int, layout: str, steps: int = 100) -> dict[str, d
     key = (int(n_robots), str(layout), int(steps))
     with _REFERENCE_LOCK:  # one evaluation per world even when two sessions ask at once
         if key not in _REFERENCE_CACHE:
-            results = {name: evaluate(make_policy(name, seed=settings.REFERENCE_SEED), n_robots, layout,
-                                      settings.REFERENCE_EPISODES, steps, seed=settings.REFERENCE_SEED)
+            world = WorldConfig(n_robots=n_robots, layout=layout, max_steps=steps)
+            results = {name: evaluate(make_policy(name, seed=settings.REFERENCE_SEED), world,
+                                      settings.REFERENCE_EPISODES, seed=settings.REFERENCE_SEED)
                        for name in ("bfs", "pibt")}
             _REFERENCE_CACHE[key] = {name: {"deliveries": r["deliveries_mean"], "collisions": r.get("collisions_mean")}
                                      for name, r in results.items()}

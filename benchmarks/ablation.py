@@ -20,6 +20,7 @@ from agents.ippo_policy import IPPOPolicy
 from agents.policies import make_policy
 from agents.shield import ShieldedPolicy
 from agents.trainer import TrainConfig, Trainer
+from warehouse.engine import WorldConfig
 from warehouse.view import CHANNELS
 from benchmarks.progress import log, start_clock
 
@@ -52,7 +53,8 @@ def evaluate_variant(trainer: Trainer, worlds, episodes: int, steps: int) -> lis
     for layout, n in worlds:
         for shield in (False, True):
             policy = IPPOPolicy(trainer.model, trainer.world_metadata(), seed=1)
-            result = evaluate(ShieldedPolicy(policy, seed=1) if shield else policy, n, layout, episodes, steps, seed=5)
+            world = WorldConfig(n_robots=n, layout=layout, max_steps=steps)
+            result = evaluate(ShieldedPolicy(policy, seed=1) if shield else policy, world, episodes, seed=5)
             rows.append({"layout": layout, "robots": n, "shield": shield, "deliveries": result["deliveries_mean"],
                          "collisions": result["collisions_mean"]})
     return rows
@@ -91,8 +93,10 @@ def main(argv=None) -> int:
     worlds = parse_worlds(parser, args.eval)
     load = os.getloadavg()[0]
     log(f"pibt on {', '.join(args.eval)}: {args.episodes} episodes each")
-    pibt = {(layout, n): evaluate(make_policy("pibt", seed=1), n, layout, args.episodes, args.steps, seed=5)
-            ["deliveries_mean"] for layout, n in worlds}
+    pibt = {}
+    for layout, n in worlds:
+        world = WorldConfig(n_robots=n, layout=layout, max_steps=args.steps)
+        pibt[layout, n] = evaluate(make_policy("pibt", seed=1), world, args.episodes, seed=5)["deliveries_mean"]
     rows, todo = [], variants()
     for number, (name, channels) in enumerate(todo.items(), 1):
         log(f"variant {number} of {len(todo)}: {name}, training for {args.seconds:g} s")

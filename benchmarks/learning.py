@@ -70,8 +70,8 @@ def time_to_competence(trainer: Trainer, eval_every: float, episodes: int):
     """Train to the trainer's time budget, evaluating every `eval_every` (through the shield if the run
     trains with it); return (rows, {"bfs": level, "pibt": level})."""
     config = trainer.config
-    levels = {name: evaluate(make_policy(name), config.n_robots, config.layout, episodes, config.max_steps,
-                             seed=99)["deliveries_mean"] for name in ("bfs", "pibt")}
+    world = config.world_config()  # the (first) world trained in, its rewards too
+    levels = {name: evaluate(make_policy(name), world, episodes, seed=99)["deliveries_mean"] for name in ("bfs", "pibt")}
     rows, next_eval = [], eval_every
     for record in trainer.run():
         if record["wall_time"] < next_eval and trainer.budget_left():
@@ -80,7 +80,7 @@ def time_to_competence(trainer: Trainer, eval_every: float, episodes: int):
         policy = IPPOPolicy(trainer.model, trainer.world_metadata(), seed=1)
         if config.shield:
             policy = ShieldedPolicy(policy, seed=1)
-        result = evaluate(policy, config.n_robots, config.layout, episodes, config.max_steps, seed=99)
+        result = evaluate(policy, world, episodes, seed=99)
         rows.append({"train_s": record["wall_time"], "timesteps": record["timesteps"],
                      "agent_steps_per_s": round(record["timesteps"] * config.n_robots / record["wall_time"]),
                      "deliveries": result["deliveries_mean"], "collisions": result["collisions_mean"],

@@ -29,7 +29,6 @@ from agents.evaluate import SEED_RANGE, int_in, run_episodes
 from agents.networks import ARCHS
 from agents.policies import make_policy
 from agents.trainer import PRESETS, TrainConfig, Trainer
-from warehouse.engine import WorldConfig
 from benchmarks.progress import log, start_clock
 
 CURVE_FIELDS = ("timesteps", "team_reward", "episode_length", "episodes")
@@ -94,11 +93,11 @@ def train_curve(run: Run, runs_dir: Path, fresh: bool = False, threads: int | No
     return rows
 
 
-def solver_average(layout: str, map_pool: int, robots: int, episodes: int = SOLVER_EPISODES) -> dict:
-    """Mean episode reward and length of the paper's solver (bfs) on these maps."""
-    log(f"solver (bfs): {episodes} episodes on {layout}{f' (a pool of {map_pool} maps)' if map_pool else ''}")
-    config = WorldConfig(n_robots=robots, layout=layout, max_steps=None, task="cleaning", map_pool=map_pool)
-    stats = run_episodes(make_policy("bfs", seed=0), config, episodes, seed=12345)
+def solver_average(run: Run, episodes: int = SOLVER_EPISODES) -> dict:
+    """Mean episode reward and length of the paper's solver (bfs) in the world `run` trains in."""
+    pool = f" (a pool of {run.map_pool} maps)" if run.map_pool else ""
+    log(f"solver (bfs): {episodes} episodes on {run.layout}{pool}")
+    stats = run_episodes(make_policy("bfs", seed=0), run.config(threads=None).world_config(), episodes, seed=12345)
     return {"team_reward": float(stats["team_reward"].mean()), "episode_length": float(stats["length"].mean())}
 
 
@@ -167,16 +166,17 @@ def run_solver_features(args) -> dict:
 
 
 def _paper12_solver(args) -> dict:
-    return solver_average("paper12", 0, args.robots, args.solver_episodes)
+    paper12 = Run(args.archs[0], False, robots=args.robots, preset=args.preset)  # any run on paper12: its world
+    return solver_average(paper12, args.solver_episodes)
 
 
 def run_scaling(args) -> dict:
     """Experiment 3: `--scaling-arch` with solver features on random 12x12 and 20x20 map pools."""
     rows, table, gaps = [], [], {"team_reward": {}, "episode_length": {}}
     for label, layout in SCALING_WORLDS:
-        solver = solver_average(layout, MAP_POOL, args.robots, args.solver_episodes)
         runs = [Run(args.scaling_arch, True, layout, MAP_POOL, args.robots, s, args.scaling_timesteps, args.preset)
                 for s in args.seeds]
+        solver = solver_average(runs[0], args.solver_episodes)
         per_seed = [train_curve(run, args.runs_dir, args.fresh, args.threads) for run in runs]
         for key in gaps:
             steps, values = mean_curve(per_seed, key)

@@ -15,6 +15,7 @@ from pathlib import Path
 
 from agents.evaluate import SEED_RANGE, check_budget, check_world, evaluate, int_in
 from agents.policies import make_policy
+from warehouse.engine import WorldConfig
 from benchmarks.progress import log, start_clock
 
 BASELINES = ("random", "greedy", "bfs", "pibt")
@@ -43,7 +44,7 @@ def quality_rows(robots: list[int], layout: str, episodes: int, steps: int, seed
             try:
                 policy = build()
                 start = time.perf_counter()
-                result = evaluate(policy, n, layout, episodes, steps, seed)
+                result = evaluate(policy, WorldConfig(n_robots=n, layout=layout, max_steps=steps), episodes, seed)
             except (CheckpointError, ValueError) as err:
                 notes.append(f"{label}, {n} robots: skipped ({err})")
                 log(f"{label}, {n} robots: skipped")

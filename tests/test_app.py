@@ -399,7 +399,8 @@ def test_benchmark_runs_every_strategy_on_the_same_seeds(with_models):
     assert errorbars and len(errorbars[0].lines[2][0].get_segments()) == 8  # an error bar on every bar
     pibt = table.set_index("strategy").loc["PIBT planner"]
     from agents.evaluate import evaluate
-    assert pibt["deliveries mean"] == round(evaluate(PIBTPolicy(7), 2, "classic", 3, 20, 7)["deliveries_mean"], 2)
+    again = evaluate(PIBTPolicy(7), WorldConfig(n_robots=2, max_steps=20), 3, 7)
+    assert pibt["deliveries mean"] == round(again["deliveries_mean"], 2)
 
 
 def test_benchmark_without_shipped_models_says_so(monkeypatch, tmp_path):

@@ -8,6 +8,7 @@ from agents.evaluate import evaluate, main
 from agents.policies import make_policy
 from warehouse.engine import Engine, WorldConfig
 from warehouse.layouts import Layout
+from warehouse.tasks import Rewards
 
 STAY, UP, DOWN, LEFT, RIGHT = range(5)
 DETOUR = Layout.from_text("#####\n#P..#\n###.#\n#D..#\n#####", "detour")
@@ -61,6 +62,15 @@ def test_bfs_beats_random_but_jams():
     rand = evaluate(make_policy("random"), episodes=20)
     assert bfs["deliveries_mean"] > rand["deliveries_mean"] + 1
     assert bfs["collisions_mean"] > 100  # it ignores the other robots
+
+
+def test_evaluate_plays_the_world_it_is_given():
+    unpaid = Rewards(step=0.0, collision=0.0, pickup=0.0, delivery=0.0)
+    pibt = evaluate(make_policy("pibt"), WorldConfig(n_robots=6, rewards=unpaid, max_steps=40), episodes=4)
+    assert pibt["team_reward_mean"] == 0 and pibt["deliveries_mean"] > 0 and pibt["length_mean"] == 40
+    world = WorldConfig(n_robots=2, layout="paper12", task="cleaning", max_steps=None)
+    cleaning = evaluate(make_policy("bfs"), world, episodes=2)
+    assert cleaning["cleaned_mean"] > 0 and cleaning["deliveries_mean"] == 0
 
 
 def test_evaluate_cli_prints_the_contract_keys(capsys):

@@ -8,6 +8,7 @@ from pettingzoo.test import parallel_api_test, parallel_seed_test
 from warehouse import parallel_env as lazy_parallel_env
 from warehouse.engine import Engine, WorldConfig
 from warehouse.env import WarehouseParallelEnv, parallel_env
+from warehouse.tasks import Rewards
 
 SETTINGS = [
     pytest.param({}, id="default"),
@@ -173,6 +174,30 @@ def test_same_seed_same_trajectory_different_seeds_differ():
     np.testing.assert_array_equal(obs_a, obs_b)
     assert rew_a == rew_b
     assert not np.array_equal(obs_a, obs_c)
+
+
+# ----- the world as a WorldConfig -----
+def test_an_env_built_from_a_world_config_is_the_env_built_from_its_settings_by_name():
+    settings = dict(n_robots=3, layout="wide", max_steps=7, solver_features=True, view=5, rewards=Rewards(step=-1.0))
+    by_name, from_config = parallel_env(**settings), parallel_env(WorldConfig(**settings))
+    assert by_name.engine.config == from_config.engine.config and by_name.max_steps == from_config.max_steps == 7
+
+    def trace(env):  # every observation, reward and info of 20 random steps (two episodes and a bit)
+        steps = [item for item in rollout(env, seed=5, steps=20)[1:] if isinstance(item, tuple)]
+        return np.stack([stacked(obs, env) for obs, *_ in steps]), [item[1:] for item in steps]
+
+    (obs_a, rest_a), (obs_b, rest_b) = trace(by_name), trace(from_config)
+    np.testing.assert_array_equal(obs_a, obs_b)
+    assert rest_a == rest_b and min(rest_a[0][0].values()) <= -1.0  # the config's rewards reached the world
+
+
+def test_an_env_takes_a_world_config_or_its_settings_by_name_not_both():
+    with pytest.raises(TypeError, match="not both .*n_robots"):
+        parallel_env(WorldConfig(), n_robots=2)
+    with pytest.raises(TypeError, match="config must be a WorldConfig, got 4; give the world's settings by name"):
+        parallel_env(4)
+    with pytest.raises(TypeError, match="unexpected keyword argument 'robots'"):
+        parallel_env(robots=4)
 
 
 # ----- rendering -----

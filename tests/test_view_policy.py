@@ -56,10 +56,11 @@ def test_a_view_model_acts_on_a_map_size_and_fleet_it_never_saw(tmp_path):
     assert loaded["view"] == 5
     for name in ("view", "shielded"):
         policy = make_policy(name, checkpoint=str(path), seed=1)
-        result = evaluate(policy, n_robots=9, layout="random-17x15-s8", episodes=3, steps=20)
+        result = evaluate(policy, WorldConfig(n_robots=9, layout="random-17x15-s8", max_steps=20), episodes=3)
         assert result["episodes"] == 3 and result["policy"] == name
     assert isinstance(make_policy("shielded", checkpoint=str(path)), ShieldedPolicy)
-    assert evaluate(make_policy("shielded", checkpoint=str(path)), 14, "classic", 2, 30)["collisions_mean"] == 0
+    shielded = evaluate(make_policy("shielded", checkpoint=str(path)), WorldConfig(n_robots=14, max_steps=30), 2)
+    assert shielded["collisions_mean"] == 0
 
 
 def test_view_policy_refuses_a_model_that_cannot_see(tmp_path):

@@ -44,16 +44,14 @@ class WarehouseParallelEnv(ParallelEnv):
         "is_parallelizable": True,
     }
 
-    def __init__(self, n_robots=4, layout="classic", max_steps=100, task="delivery",
-                 solver_features=False, render_mode=None, seed=None, map_pool=0, view=0, view_channels=None):
+    def __init__(self, config: WorldConfig | None = None, *, render_mode=None, seed=None, **world):
+        """The world is `config`, or WorldConfig(**world): its settings by name (n_robots=4, layout="wide", ...;
+        WorldConfig's defaults for the rest), not both."""
         if render_mode is not None and render_mode not in RENDER_MODES:
             raise ValueError(f"unknown render_mode {render_mode!r}; choose one of {list(RENDER_MODES)} or None")
         self.render_mode = render_mode
-        config = WorldConfig(n_robots=n_robots, layout=layout, max_steps=max_steps,
-                             task=task, solver_features=solver_features, map_pool=map_pool, view=view,
-                             view_channels=view_channels)
-        self.engine = Engine(config, n_envs=1, seed=seed, auto_reset=False)  # checks every field
-        self.max_steps = None if max_steps is None else int(max_steps)
+        self.engine = Engine(_world_config(config, world), n_envs=1, seed=seed, auto_reset=False)  # checks every field
+        self.max_steps = None if self.engine.config.max_steps is None else int(self.engine.config.max_steps)
         self._done_event = self.engine.task.done_event  # the info key of a robot's unit of work this step
         self.possible_agents = [f"robot_{i}" for i in range(self.engine.n_robots)]
         self.agents = []
@@ -190,6 +188,20 @@ class WarehouseParallelEnv(ParallelEnv):
         """Nothing to release: the world is plain numpy arrays."""
 
 
+def _world_config(config, world: dict) -> WorldConfig:
+    """`config`, or the WorldConfig of the settings named in `world`; a TypeError for a mix of both, for a
+    config that is not a WorldConfig (a robot count given by position), or for a name WorldConfig lacks."""
+    if config is None:
+        return WorldConfig(**world)
+    if not isinstance(config, WorldConfig):
+        raise TypeError(f"config must be a WorldConfig, got {shown(config)}; give the world's settings by name "
+                        "(n_robots=4, layout='classic', ...)")
+    if world:
+        raise TypeError(f"give a WorldConfig or the world's settings by name, not both (got config and "
+                        f"{', '.join(world)})")
+    return config
+
+
 def _action_problem(value) -> str | None:
     """Why `value` is not an action, or None if it is one."""
     if isinstance(value, (bool, np.bool_)):
@@ -201,10 +213,8 @@ def _action_problem(value) -> str | None:
     return None
 
 
-def parallel_env(n_robots=4, layout="classic", max_steps=100, task="delivery",
-                 solver_features=False, render_mode=None, map_pool=0, view=0, view_channels=None):
-    """The PettingZoo ParallelEnv over one warehouse (see WarehouseParallelEnv); `view=K` gives
-    each robot a K x K local view of the map instead of the 13 numbers."""
-    return WarehouseParallelEnv(n_robots=n_robots, layout=layout, max_steps=max_steps, task=task,
-                                solver_features=solver_features, render_mode=render_mode, map_pool=map_pool,
-                                view=view, view_channels=view_channels)
+def parallel_env(config: WorldConfig | None = None, *, render_mode=None, **world):
+    """The PettingZoo ParallelEnv over one warehouse (see WarehouseParallelEnv): a WorldConfig, or its settings by
+    name (n_robots=4, layout="wide", ...); `view=K` gives each robot a K x K local view of the map instead of the
+    13 numbers."""
+    return WarehouseParallelEnv(config, render_mode=render_mode, **world)
