@@ -11,13 +11,17 @@ import pandas as pd
 from agents.evaluate import evaluate
 from warehouse.engine import WorldConfig
 
-from . import inputs, settings, strategies
+from . import inputs, settings, strategies, updates
 from .limits import Gate, at_batch_priority
 from .session import get_session
 from .text import failure
 
 log = logging.getLogger(__name__)
 BENCHMARKS = Gate(settings.MAX_BENCHMARKS, "benchmarks or fleet curves")  # the tab's two buttons share it
+
+
+class Results(updates.outputs("chart table notes state")):
+    """What a benchmark shows: the bar chart, the table, notes on strategies left out, and the session."""
 
 
 def run_all(robots: int, layout: str, episodes: int, steps: int, seed: int,
@@ -95,8 +99,8 @@ def chart(results: list[dict]):
     return fig
 
 
-def benchmark(robots, layout, map_seed, episodes, steps, seed, state=None, request: gr.Request = None):
-    """Run button of the Benchmark tab: (figure, table, notes, session)."""
+def benchmark(robots, layout, map_seed, episodes, steps, seed, state=None, request: gr.Request = None) -> Results:
+    """Run button of the Benchmark tab."""
     session = get_session(state, request)
     robots = inputs.integer(robots, "robots", settings.ROBOTS)
     layout = settings.layout_name(inputs.choice(layout, "layout", settings.LAYOUTS),
@@ -109,4 +113,4 @@ def benchmark(robots, layout, map_seed, episodes, steps, seed, state=None, reque
         results, notes = at_batch_priority(run_all, robots, layout, episodes, steps, seed, session)
     title = f"{robots} robots on {layout}, {episodes} episodes of {steps} steps, seeds from {seed} (same for all)"
     text = "\n".join([f"**{title}.**", *(f"- {n}" for n in notes)])
-    return chart(results), table(results), text, session
+    return Results(chart=chart(results), table=table(results), notes=text, state=session)

@@ -5,6 +5,7 @@ with fewer episodes: deliveries per episode against robot count, every strategy 
 from __future__ import annotations
 
 import logging
+from collections.abc import Iterator
 from pathlib import Path
 
 import gradio as gr
@@ -12,7 +13,7 @@ import pandas as pd
 
 from agents.coordination import FAMILIES, fleet_curve as coordination_curve, plot_curves, ratios
 
-from . import inputs, settings, strategies
+from . import inputs, settings, strategies, updates
 from .benchmark import BENCHMARKS
 from .limits import at_batch_priority
 from .session import get_session
@@ -22,6 +23,18 @@ log = logging.getLogger(__name__)
 REFERENCE = "PIBT planner"  # the ratio column compares with this strategy
 # the curves drawn: baselines, and the shipped learned coordinator as it is and through the shield
 CURVES = (("BFS solver", False), (REFERENCE, False), (settings.VIEW_STRATEGY, False), (settings.VIEW_STRATEGY, True))
+
+
+class Shipped(updates.outputs("shipped note")):
+    """The shipped coordination figure (or None) and the note under it."""
+
+
+class FamilyControls(updates.outputs("robots episodes")):
+    """A map family's robot counts and the episode slider it allows."""
+
+
+class Curve(updates.outputs("chart table notes state")):
+    """The quick fleet curve so far: its figure, its table of points, notes, and the session (given once)."""
 
 
 def families_text() -> str:
@@ -35,23 +48,25 @@ def families_text() -> str:
     return "; ".join(parts)
 
 
-def shipped_picture() -> tuple:
-    """(picture or None, note): the shipped coordination figure, read from disk now (it may be replaced
-    while the server runs); a missing or unreadable file is said in the note."""
+def shipped_picture() -> Shipped:
+    """The shipped coordination figure, read from disk now (it may be replaced while the server runs); a missing or
+    unreadable file is said in the note."""
     from PIL import Image
 
     path = Path(settings.COORDINATION_PNG)
     later = "Compute a quick curve below; the full figure comes from `python -m benchmarks.coordination`."
     if not path.is_file():
-        return None, f"The shipped coordination figure ({path.name}) is not there yet. {later}"
+        return Shipped(shipped=None, note=f"The shipped coordination figure ({path.name}) is not there yet. {later}")
     try:
         with Image.open(path) as image:
             picture = image.convert("RGB")
     except Exception as err:  # noqa: BLE001  (a half-copied or odd file: said, the page goes on)
         log.warning("coordination figure %s could not be read: %s", path, err)
-        return None, f"The shipped coordination figure ({path.name}) could not be read ({type(err).__name__}). {later}"
-    return picture, (f"The shipped figure: deliveries per episode against fleet size on {families_text()}; every "
-                     f"strategy on the same seeds, bands from the 10th to the 90th percentile episode.")
+        return Shipped(shipped=None, note=f"The shipped coordination figure ({path.name}) could not be read "
+                                          f"({type(err).__name__}). {later}")
+    return Shipped(shipped=picture, note=f"The shipped figure: deliveries per episode against fleet size on "
+                                         f"{families_text()}; every strategy on the same seeds, bands from the 10th to "
+                                         f"the 90th percentile episode.")
 
 
 def episodes_low(family: str) -> int:
@@ -59,19 +74,20 @@ def episodes_low(family: str) -> int:
     return max(settings.FLEET_EPISODES[0], len(FAMILIES[family].layouts))
 
 
-def family_controls(family, episodes):
+def family_controls(family, episodes) -> FamilyControls:
     """When the family changes: its robot counts (all ticked) and the episode slider's lower end."""
     try:
         family = inputs.choice(family, "map family", FAMILIES)
     except gr.Error:
-        return gr.skip(), gr.skip()
+        return FamilyControls()
     low = episodes_low(family)
     try:
         value = max(low, inputs.integer(episodes, "episodes", settings.FLEET_EPISODES))
     except gr.Error:
         value = low
     counts = list(FAMILIES[family].robots)
-    return gr.CheckboxGroup(choices=counts, value=counts), gr.Slider(minimum=low, value=value)
+    return FamilyControls(robots=gr.CheckboxGroup(choices=counts, value=counts),
+                          episodes=gr.Slider(minimum=low, value=value))
 
 
 def check_inputs(family, robots, episodes, seed) -> tuple[str, tuple[int, ...], int, int]:
@@ -135,8 +151,8 @@ def table(rows: list[dict]) -> pd.DataFrame:
     } for r in rows], columns=list(COLUMNS))
 
 
-def fleet_curve(family, robots, episodes, seed, state=None, request: gr.Request = None):
-    """The 'Compute a quick fleet curve' button: yields (figure, table, notes, session) after each robot count."""
+def fleet_curve(family, robots, episodes, seed, state=None, request: gr.Request = None) -> Iterator[Curve]:
+    """The 'Compute a quick fleet curve' button: the curve so far after each robot count."""
     session = get_session(state, request)
     family, counts, episodes, seed = check_inputs(family, robots, episodes, seed)
     makers, notes = curve_makers(seed, session)
@@ -144,8 +160,8 @@ def fleet_curve(family, robots, episodes, seed, state=None, request: gr.Request 
         yield from _curve_points(family, counts, episodes, seed, makers, notes, session)
 
 
-def _curve_points(family, counts, episodes, seed, makers, notes, session):
-    """The curve point by point: (figure, table, notes, session) after each robot count."""
+def _curve_points(family, counts, episodes, seed, makers, notes, session) -> Iterator[Curve]:
+    """The curve point by point, after each robot count."""
     title = (f"{family}: {episodes} episodes per point, seeds from {seed} (the same for every strategy); "
              f"live, so noisier than the shipped figure")
     short = f"Live: {episodes} episodes per point, seeds from {seed}"
@@ -158,4 +174,5 @@ def _curve_points(family, counts, episodes, seed, makers, notes, session):
             raise inputs.Refusal(f"The fleet curve stopped at {n} robots: {failure(err)}") from None
         progress = f"{done} of {len(counts)} fleet sizes" + (" done." if done == len(counts) else "; computing…")
         text = "\n".join([f"**{title}.** {progress}", *(f"- {note}" for note in notes)])
-        yield plot_curves(rows, title=short), table(rows), text, session if done == 1 else gr.skip()
+        yield Curve(chart=plot_curves(rows, title=short), table=table(rows), notes=text,
+                    state=session if done == 1 else gr.skip())

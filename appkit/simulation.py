@@ -12,6 +12,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import gradio as gr
@@ -21,7 +22,7 @@ import pandas as pd
 from warehouse.engine import Engine, WorldConfig
 from warehouse.render import Renderer, frames_to_gif, render_env
 
-from . import inputs, settings, strategies
+from . import inputs, settings, strategies, updates
 from .limits import Gate
 from .session import MODEL_HISTORY, get_session, known_session
 from .slots import Slots
@@ -33,6 +34,15 @@ GIF_WIDTH = 360  # pixels; smaller than the live view so a GIF of 500 steps stay
 SLOTS = Slots(settings.MAX_SIMULATIONS)
 log = logging.getLogger(__name__)
 GIFS = Gate(settings.MAX_GIFS, "GIFs being made")
+
+
+class Shown(updates.outputs("image counters note summary state")):
+    """What Run shows of an episode: its picture, the counters under it, the note, the summary table, and the
+    session (given to the page once)."""
+
+
+class Stopped(updates.outputs("summary note")):
+    """What Stop shows: the summary so far and where the episode stopped."""
 
 
 class Recording:
@@ -149,9 +159,9 @@ def check_inputs(strategy, robots, layout, map_seed, steps, seed, fps, shield, s
 
 
 def simulate(strategy, robots, layout, map_seed, steps, seed, fps, shield=False, state=None,
-             request: gr.Request = None):
-    """Stream one episode (through the collision shield if `shield` and the strategy is learned): yields
-    (frame, counters, note, summary, session) per step. Run pressed while an episode of this session plays
+             request: gr.Request = None) -> Iterator[Shown]:
+    """Stream one episode (through the collision shield if `shield` and the strategy is learned), what it shows
+    after each step. Run pressed while an episode of this session plays
     stops that one (it yields nothing more) and starts this one, saying so in the note."""
     session = get_session(state, request)
     strategy, robots, layout, steps, seed, fps, shield = check_inputs(strategy, robots, layout, map_seed, steps, seed,
@@ -168,14 +178,14 @@ def simulate(strategy, robots, layout, map_seed, steps, seed, fps, shield=False,
         said = False
         for place in SLOTS.wait_turn(rec, lambda: rec.stop_asked, rec.wait):
             said = True
-            yield (gr.skip(), gr.skip(), f"Waiting for a simulation slot: all {SLOTS.capacity} are in use on this "
-                   f"server and you are number {place} in line. Your episode starts by itself when one frees; Stop "
-                   f"leaves the line.", gr.skip(), session)
+            yield Shown(note=f"Waiting for a simulation slot: all {SLOTS.capacity} are in use on this server and "
+                        f"you are number {place} in line. Your episode starts by itself when one frees; Stop leaves "
+                        f"the line.", state=session)
         if not SLOTS.holds(rec):
             rec.finished_s = time.perf_counter()
             if not rec.replaced:
-                yield (gr.skip(), gr.skip(), "Stopped before it started (it was waiting for a simulation slot).",
-                       gr.skip(), gr.skip() if said else session)
+                yield Shown(note="Stopped before it started (it was waiting for a simulation slot).",
+                            state=gr.skip() if said else session)
             return
         yield from _play(rec, session, first_yield_has_state=not said)
     finally:
@@ -184,7 +194,7 @@ def simulate(strategy, robots, layout, map_seed, steps, seed, fps, shield=False,
             rec.finished_s = time.perf_counter()
 
 
-def _play(rec: Recording, session, first_yield_has_state: bool):
+def _play(rec: Recording, session, first_yield_has_state: bool) -> Iterator[Shown]:
     """The episode itself, once it holds a simulation slot."""
     try:
         choice = strategies.resolve(rec.strategy, rec.n_robots, rec.seed, session, shield=rec.shield)
@@ -199,10 +209,11 @@ def _play(rec: Recording, session, first_yield_has_state: bool):
     note = choice.note or f"{rec.strategy}: {choice.n_robots} robots on {rec.layout}, seed {rec.seed}."
     note += rec.replacing
     rec.first_frame_s = time.perf_counter() - rec.started
-    yield render_env(engine), rec.counters(), note, gr.skip(), session if first_yield_has_state else gr.skip()
+    yield Shown(image=render_env(engine), counters=rec.counters(), note=note,
+                state=session if first_yield_has_state else gr.skip())
     if choice.policy is None:  # said why in the note; the world is shown, nothing moves
         rec.finished_s = time.perf_counter()
-        yield gr.skip(), rec.counters(), note, rec.summary(), gr.skip()
+        yield Shown(counters=rec.counters(), note=note, summary=rec.summary())
         return
     period = 1.0 / rec.fps
     start = time.perf_counter()  # frame k is due at start + k * period
@@ -228,23 +239,23 @@ def _play(rec: Recording, session, first_yield_has_state: bool):
         # recorded as it is shown: a step simulated but stopped before its frame went out is not counted, so the
         # counters, the note, the summary and the GIF end on the picture the user saw last
         rec.add(engine)
-        yield frame, rec.counters(), gr.skip(), gr.skip(), gr.skip()
+        yield Shown(image=frame, counters=rec.counters())
     rec.finished_s = time.perf_counter()
     if rec.replaced:
         return  # a newer Run of this session shows its own episode now
-    yield gr.skip(), rec.counters(), rec.end_note(note), rec.summary(), gr.skip()
+    yield Shown(counters=rec.counters(), note=rec.end_note(note), summary=rec.summary())
 
 
-def stop(state=None, request: gr.Request = None):
+def stop(state=None, request: gr.Request = None) -> Stopped:
     """Stop button: ends the stream at once (the event is also cancelled) and shows the summary so far."""
     session = known_session(state, request)
     rec = session.recording if session is not None else None
     if rec is None:
-        return gr.skip(), gr.skip()
+        return Stopped()
     rec.stop()
     if rec.finished_s is None:
         rec.finished_s = time.perf_counter()
-    return rec.summary(), rec.stopped_note()
+    return Stopped(summary=rec.summary(), note=rec.stopped_note())
 
 
 def make_gif(state=None, request: gr.Request = None):

@@ -22,13 +22,14 @@ import math
 import threading
 import time
 import weakref
+from collections.abc import Iterator
 
 import gradio as gr
 import pandas as pd
 
 from warehouse.render import render_env
 
-from . import inputs, memory, session as sessions, settings, strategies
+from . import inputs, memory, session as sessions, settings, strategies, updates
 from .session import SessionModel, get_session, known_session
 from .slots import Slots
 from .text import failure
@@ -38,7 +39,6 @@ FRAME_EVERY_S = 3.0  # a frame of the current policy acting, this often
 QUIET_YIELD_S = 5.0  # a watcher with nothing new yields nothing-changed this often (so a gone page is noticed)
 CATCH_UP = 10  # a watcher this many updates behind jumps to the latest (the charts hold every point anyway)
 MIN_POINTS = 2  # a chart is drawn from its second point on
-OUTPUTS = 10  # what the train event updates: status, 3 charts, frame, record, strategy, download, 4th chart, session
 KEPT_RECORDS = 2 * CATCH_UP  # update records a run keeps for its watchers (the charts' rows are kept apart)
 SERIES_COLOURS = {"IPPO": "#1f5fbf", "bfs": "#d62728", "pibt": "#2ca02c"}
 CHARTS = {  # chart -> column of the update records it plots
@@ -55,6 +55,14 @@ log = logging.getLogger(__name__)
 _RUN_NUMBERS = itertools.count(1)
 _LIVE: "weakref.WeakSet[TrainingRun]" = weakref.WeakSet()  # runs whose thread may still be going
 RUN_DEFAULTS: dict = {}  # TrainConfig fields set for every run of the app (none: TrainConfig's own defaults)
+
+
+class Shown(updates.outputs("status collisions team_reward deliveries frame metrics strategy download per_delivery "
+                            "state")):
+    """What the Training tab shows of a run: the status line, the charts (named as in CHARTS), the policy acting,
+    the latest update's metrics, the Strategy choices and the download once a model is kept, and the session
+    (given to the page once). Collisions per delivery, the chart added last, comes after the others so that a
+    script's outputs keep the places they had."""
 
 
 class TrainingRun:
@@ -195,13 +203,13 @@ class TrainingRun:
                                        if delivered >= RATIO_MIN_DELIVERIES * len(window) else None)
         self.rows.append(row)
 
-    def charts(self) -> tuple:
-        """DataFrames of the three charts (the deliveries one with the bfs and pibt reference lines), or
-        None each until there are MIN_POINTS to draw: a LinePlot first fed an empty DataFrame draws its later
-        lines without their colours (Gradio 6.33), while None leaves it blank and intact; and a one-point line
-        is no line, only odd axis ticks."""
+    def charts(self) -> dict:
+        """{chart of CHARTS: its DataFrame} (deliveries with the bfs and pibt reference lines, collisions per
+        delivery with pibt's floor), or None each until there are MIN_POINTS to draw: a LinePlot first fed an empty
+        DataFrame draws its later lines without their colours (Gradio 6.33), while None leaves it blank and intact;
+        and a one-point line is no line, only odd axis ticks."""
         if len(self.rows) < MIN_POINTS:
-            return (None,) * len(CHARTS)
+            return dict.fromkeys(CHARTS)
         frame = pd.DataFrame(self.rows)
         x_end = self.x_limit()[1] or max(float(frame["seconds"].max()), 1.0)
 
@@ -212,9 +220,10 @@ class TrainingRun:
             return pd.concat([chart, refs], ignore_index=True) if len(refs) else chart
 
         ratio = with_levels(CHARTS["per_delivery"], self.reference_ratios)
-        ippo_ratio = ratio["series"].eq("IPPO").sum()
-        return (frame[["seconds", "series", CHARTS["collisions"]]], frame[["seconds", "series", CHARTS["team_reward"]]],
-                with_levels(CHARTS["deliveries"], self.references), ratio if ippo_ratio >= MIN_POINTS else None)
+        return {"collisions": frame[["seconds", "series", CHARTS["collisions"]]],
+                "team_reward": frame[["seconds", "series", CHARTS["team_reward"]]],
+                "deliveries": with_levels(CHARTS["deliveries"], self.references),
+                "per_delivery": ratio if ratio["series"].eq("IPPO").sum() >= MIN_POINTS else None}
 
     def x_limit(self) -> list:
         """The charts' time axis: from 0 to the budget in seconds (to where the run will end), or open-ended for a
@@ -222,9 +231,9 @@ class TrainingRun:
         cfg = self.config
         return [0, float(cfg.time_budget_s)] if cfg.total_timesteps is None and cfg.time_budget_s else [0, None]
 
-    def chart_updates(self) -> tuple:
+    def chart_updates(self) -> dict:
         """The charts with their time axis set: what a page gets first from a run (later, just the data)."""
-        return tuple(gr.LinePlot(value=chart, x_lim=self.x_limit()) for chart in self.charts())
+        return {key: gr.LinePlot(value=chart, x_lim=self.x_limit()) for key, chart in self.charts().items()}
 
     def status(self) -> str:
         if self.finished:
@@ -400,22 +409,25 @@ def _train(run: TrainingRun, session) -> None:
 
 
 def _outputs(run: TrainingRun, session, record=None, frame=None, final: bool = False, state=None,
-             first: bool = False) -> tuple:
-    """One update of the tab: (status, 3 charts, frame, latest record, strategy choices, download, the collisions per
-    delivery chart, session); the `first` of a page also sets the charts' axes. (The fourth chart comes after the
-    others so that a script's outputs keep their places.)"""
-    skip = gr.skip()
-    charts = run.chart_updates() if first else run.charts()
-    choices = download = skip
+             first: bool = False) -> Shown:
+    """One update of the tab: the status, the charts and the latest record, and what is given (a new frame, the
+    session); the `first` of a page also sets the charts' axes, the `final` offers the model kept."""
+    shown = {"status": run.status(), "metrics": record, **(run.chart_updates() if first else run.charts())}
+    if frame is not None:
+        shown["frame"] = frame
+    if state is not None:
+        shown["state"] = state
     if final and session.models:
-        choices = strategies.dropdown(session)
-        latest = session.models[-1]
-        download = gr.DownloadButton(value=str((run.model or latest).path), interactive=True)
-    return (run.status(), *charts[:3], skip if frame is None else frame, record, choices, download, charts[3],
-            skip if state is None else state)
+        shown["strategy"], shown["download"] = strategies.dropdown(session), _download(run.model or session.models[-1])
+    return Shown(**shown)
 
 
-def _watch(run: TrainingRun, session, page: str | None, first_state=None, catch_up: bool = False):
+def _download(model: SessionModel) -> gr.DownloadButton:
+    """The Download model button, offering this model's file."""
+    return gr.DownloadButton(value=str(model.path), interactive=True)
+
+
+def _watch(run: TrainingRun, session, page: str | None, first_state=None, catch_up: bool = False) -> Iterator[Shown]:
     """Stream the run to one page until it ends, or until another page takes over (a reload)."""
     me = run.attach(page)
     stop_when_gone = session.token is None  # nobody can come back for it (a script; a call without a page)
@@ -431,7 +443,7 @@ def _watch(run: TrainingRun, session, page: str | None, first_state=None, catch_
             if version == seen:
                 if time.monotonic() - quiet_since > QUIET_YIELD_S:
                     quiet_since = time.monotonic()
-                    yield (gr.skip(),) * OUTPUTS  # nothing new; a yield lets Gradio notice a page that went away
+                    yield Shown()  # nothing new; a yield lets Gradio notice a page that went away
                 continue
             seen, quiet_since = version, time.monotonic()
             first_kept = total - len(kept)
@@ -458,10 +470,9 @@ def _watch(run: TrainingRun, session, page: str | None, first_state=None, catch_
 
 
 def train(robots, layout, map_seed, arch, solver_features, budget_kind, budget, lr, entropy, seed, shield=False,
-          state=None, request: gr.Request = None):
-    """Start a training run (through the collision shield if `shield`) and stream it: yields (status, 3 charts,
-    frame, latest record, strategy choices, download, collisions per delivery chart, session). While this session
-    trains already, Start says so (a warning) and changes nothing."""
+          state=None, request: gr.Request = None) -> Iterator[Shown]:
+    """Start a training run (through the collision shield if `shield`) and stream what the tab shows of it
+    (`Shown`). While this session trains already, Start says so (a warning) and changes nothing."""
     session = get_session(state, request)
     config, budget_text = check_inputs(robots, layout, map_seed, arch, solver_features, budget_kind, budget, lr,
                                        entropy, seed, shield)
@@ -472,7 +483,7 @@ def train(robots, layout, map_seed, arch, solver_features, budget_kind, budget, 
     if busy is not None:  # said, never silently ignored; the run in progress goes on (its page shows it)
         gr.Warning(f"This session is already training (run {busy.number}: {busy.budget_text}); it goes on. Press "
                    f"Stop first to start another one: its model is kept.")
-        yield (gr.skip(),) * OUTPUTS
+        yield Shown()
         return
     run.thread = threading.Thread(target=_work, args=(run, session), name=f"training-run-{run.number}", daemon=True)
     _LIVE.add(run)
@@ -480,18 +491,16 @@ def train(robots, layout, map_seed, arch, solver_features, budget_kind, budget, 
     yield from _watch(run, session, getattr(request, "session_hash", None), first_state=session)
 
 
-def reattach(state=None, request: gr.Request = None):
+def reattach(state=None, request: gr.Request = None) -> Iterator[Shown]:
     """The page (re)loaded: show this session's training as it is now, and go on streaming it if it runs. A page
     of a session that never trained changes nothing."""
     session = known_session(None, request) or (state if isinstance(state, sessions.Session) else None)
     run = session.training if session is not None else None
     if run is None:
         if session is not None and session.models:  # the models stay downloadable after a reload
-            yield (gr.skip(),) * 6 + (strategies.dropdown(session),
-                                      gr.DownloadButton(value=str(session.models[-1].path), interactive=True),
-                                      gr.skip(), gr.skip())
+            yield Shown(strategy=strategies.dropdown(session), download=_download(session.models[-1]))
         else:
-            yield (gr.skip(),) * OUTPUTS
+            yield Shown()
         return
     if run.finished:
         yield _outputs(run, session, _plain(run.last_record), run.frame, final=True, first=True)

@@ -156,20 +156,24 @@ def _simulation_tab(state):
     # preprocess=False: the handlers check the raw values themselves, so a bad one gets an error naming
     # its field (Gradio's own checks say "Value 40 is greater than maximum value 8." of no field)
     run_event = run.click(simulation.simulate, [strategy, robots, layout, map_seed, steps, seed, fps, shield, state],
-                          [image, counters, note, summary, state], api_name="simulate", show_progress="hidden",
+                          simulation.Shown.wired(image=image, counters=counters, note=note, summary=summary,
+                                                 state=state), api_name="simulate", show_progress="hidden",
                           preprocess=False, concurrency_id="simulate", trigger_mode="multiple",
                           concurrency_limit=settings.MAX_SIMULATIONS + settings.MAX_WAITING_SIMULATIONS)
-    stop.click(simulation.stop, [state], [summary, note], cancels=[run_event], api_name="stop_simulation",
-               show_progress="hidden", concurrency_limit=None)
+    stop.click(simulation.stop, [state], simulation.Stopped.wired(summary=summary, note=note), cancels=[run_event],
+               api_name="stop_simulation", show_progress="hidden", concurrency_limit=None)
     make_gif.click(simulation.make_gif, [state], [gif], api_name="make_gif", concurrency_limit=2,
                    concurrency_id="gif")
     # the page's upload says a refusal in its status line (a failed event would badge the dropdown "Error");
     # scripts call upload_model, which fails with the reason (behind a button that is never shown)
-    model_file.upload(upload.upload_on_page, [model_file, state], [upload_status, strategy, model_file, state],
+    model_file.upload(upload.upload_on_page, [model_file, state],
+                      upload.UploadedOnPage.wired(status=upload_status, strategy=strategy, upload=model_file,
+                                                  state=state),
                       api_visibility="private", preprocess=False, concurrency_limit=2, concurrency_id="upload",
                       show_progress="hidden")
     gr.Button(visible=False, elem_id="sim-upload-api").click(
-        upload.upload_model, [model_file, state], [upload_status, strategy, state], api_name="upload_model",
+        upload.upload_model, [model_file, state],
+        upload.Uploaded.wired(status=upload_status, strategy=strategy, state=state), api_name="upload_model",
         preprocess=False, concurrency_limit=2, concurrency_id="upload")
     gr.on([layout.change, robots.release, map_seed.submit, seed.submit], _preview, [robots, layout, map_seed, seed],
           [image, counters, note], api_visibility="private", show_progress="hidden", trigger_mode="always_last",
@@ -225,9 +229,8 @@ def _training_tab(state, strategy):
                     with gr.Accordion("Latest update, raw metrics", open=False):
                         metrics = gr.JSON(label="Latest update", elem_id="train-metrics")
     fields = [robots, layout, map_seed, arch, solver, budget_kind, budget, lr, entropy, seed, train_shield, state]
-    # the fourth chart after the others: a script's outputs keep the places they had
-    outputs = [status, plots["collisions"], plots["team_reward"], plots["deliveries"], frame, metrics, strategy,
-               download, plots["per_delivery"], state]
+    outputs = training.Shown.wired(status=status, **plots, frame=frame, metrics=metrics, strategy=strategy,
+                                   download=download, state=state)
     # trigger_mode="multiple": a click while a run plays reaches the handler (Gradio's default drops it silently);
     # Run restarts the episode, Start says the session is training already
     start.click(training.train, fields, outputs, api_name="train", trigger_mode="multiple",
@@ -271,8 +274,8 @@ def _benchmark_tab(state):
                                 elem_id="bench-notes")
     table = _table("Mean and spread per strategy", benchmark.COLUMNS, "bench-table")
     run.click(benchmark.benchmark, [robots, layout, map_seed, episodes, steps, seed, state],
-              [chart, table, notes, state], api_name="benchmark", concurrency_limit=1, concurrency_id="benchmark",
-              preprocess=False)
+              benchmark.Results.wired(chart=chart, table=table, notes=notes, state=state), api_name="benchmark",
+              concurrency_limit=1, concurrency_id="benchmark", preprocess=False)
     return _coordination_section(state)
 
 
@@ -300,9 +303,11 @@ def _coordination_section(state):
                             format="png")
             notes = gr.Markdown("", elem_id="fleet-notes")
     table = _table("The live curve's points", fleet.COLUMNS, "fleet-table")
-    family.change(fleet.family_controls, [family, episodes], [counts, episodes], api_visibility="private",
+    family.change(fleet.family_controls, [family, episodes],
+                  fleet.FamilyControls.wired(robots=counts, episodes=episodes), api_visibility="private",
                   show_progress="hidden", concurrency_limit=None, queue=False)
-    run.click(fleet.fleet_curve, [family, counts, episodes, seed, state], [curve, table, notes, state],
+    run.click(fleet.fleet_curve, [family, counts, episodes, seed, state],
+              fleet.Curve.wired(chart=curve, table=table, notes=notes, state=state),
               api_name="fleet_curve", concurrency_limit=1, concurrency_id="benchmark", preprocess=False)
     return picture, picture_note
 
@@ -334,8 +339,8 @@ def build_demo() -> gr.Blocks:
             .then(training.reattach, [state], train_outputs, api_visibility="private", show_progress="hidden",
                   concurrency_id="train-watch", concurrency_limit=settings.MAX_TRAININGS + settings.MAX_WAITING_TRAININGS)
         # the shipped coordination figure is read on every page load: it may be replaced while the server runs
-        demo.load(fleet.shipped_picture, None, [picture, picture_note], api_visibility="private",
-                  show_progress="hidden", concurrency_limit=None)
+        demo.load(fleet.shipped_picture, None, fleet.Shipped.wired(shipped=picture, note=picture_note),
+                  api_visibility="private", show_progress="hidden", concurrency_limit=None)
     # api_open=False: /gradio_api/run/<name> would run an event beside the queue, past every concurrency limit
     demo.queue(default_concurrency_limit=2, max_size=settings.MAX_QUEUE, api_open=False)
     guard_the_queue(demo, settings.MAX_QUEUED_PER_SESSION, settings.MAX_QUEUED_PER_CLIENT)

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import gradio as gr
 
-from . import inputs, settings, strategies
+from . import inputs, settings, strategies, updates
 from .limits import Gate, names_an_address
 from .session import get_session, known_session
 from .text import in_error, plain
@@ -23,6 +23,15 @@ from .text import in_error, plain
 _MARKDOWN = re.compile(r"([\\`*_{}\[\]()<>#!|~&:])")  # as appkit.text.plain escapes, without its length cut
 TORCH_ADVICE = " In PyTorch 2.6, we changed"  # where torch's refusal starts advising to load the file unsafely
 UPLOADS = Gate(settings.MAX_UPLOADS, "model files being checked")
+
+
+class Uploaded(updates.outputs("status strategy state")):
+    """What an upload shows a script: the status line, the Strategy choices with the uploaded model picked, and the
+    session."""
+
+
+class UploadedOnPage(updates.outputs("status strategy upload state")):
+    """What an upload shows on the page: Uploaded, and the upload box (emptied when the file is refused)."""
 
 
 def _source(file) -> tuple[Path, str]:
@@ -66,9 +75,9 @@ def check_model(meta: dict, name: str) -> None:
                        f"{high} robots")
 
 
-def upload_model(file, state=None, request: gr.Request = None):
-    """Upload handler: (status, strategy choices, session); a bad file gets a gr.Error naming the problem,
-    and leaves nothing behind (the session keeps its previous model)."""
+def upload_model(file, state=None, request: gr.Request = None) -> Uploaded:
+    """Upload handler; a bad file gets a gr.Error naming the problem, and leaves nothing behind (the session keeps
+    its previous model)."""
     session = get_session(state, request)
     source, name = _source(file)
     check_size(source, name)
@@ -83,23 +92,24 @@ def upload_model(file, state=None, request: gr.Request = None):
     article = "an" if meta["arch"][0] in "aeiou" else "a"
     status = (f"Uploaded **{plain(name)}**: {article} {meta['arch']} model{view} for {robots}, {meta['training_steps']:,} "
               f"training steps on {plain(meta['layout'])}. Pick **{settings.UPLOADED_STRATEGY}** to watch it.")
-    return status, strategies.dropdown(session, value=settings.UPLOADED_STRATEGY), session
+    return Uploaded(status=status, strategy=strategies.dropdown(session, value=settings.UPLOADED_STRATEGY),
+                    state=session)
 
 
-def upload_on_page(file, state=None, request: gr.Request = None):
+def upload_on_page(file, state=None, request: gr.Request = None) -> UploadedOnPage:
     """The page's upload handler: upload_model, but a refused file is said (in the status line and one warning
     toast) instead of failing the event, which would put an "Error" badge over the Strategy dropdown and leave
-    the refused file in the upload box. Returns (status, strategy choices, upload box, session)."""
+    the refused file in the upload box."""
     try:
-        status, choices, session = upload_model(file, state, request)
+        uploaded = upload_model(file, state, request)
     except gr.Error as err:
         reason = _MARKDOWN.sub(r"\\\1", html.unescape(str(err.message)))  # the toast's text is HTML-escaped
         gr.Warning(err.message, title="Model not loaded")
         session = known_session(state, request)
         keeps = (f"**{settings.UPLOADED_STRATEGY}** stays the model uploaded before"
                  if session is not None and session.upload_path is not None else "nothing changed")
-        return f"**Not loaded:** {reason} ({keeps}.)", gr.skip(), None, gr.skip()
-    return status, choices, gr.skip(), session
+        return UploadedOnPage(status=f"**Not loaded:** {reason} ({keeps}.)", upload=None)
+    return UploadedOnPage(**uploaded._asdict())
 
 
 def _checked_copy(source: Path, name: str, session) -> tuple[dict, Path]:

@@ -238,7 +238,7 @@ def test_start_while_training_says_so_and_the_run_goes_on():
     run = state.training
     with pytest.warns(UserWarning, match=f"already training \\(run {run.number}: .*it goes on"):
         again = drain(train(state))
-    assert again == [(gr.skip(),) * training.OUTPUTS]  # nothing on the page changes: the run's own stream goes on
+    assert again == [training.Shown()]  # nothing on the page changes: the run's own stream goes on
     assert state.training is run and run.active and not run.stop_requested
     gen.close()
 
@@ -748,14 +748,14 @@ def test_collisions_per_delivery_are_charted_beside_the_raw_count():
     for update, deliveries in enumerate([0.0, 0.1, 0.4, 1.0, 2.0, 4.0, 8.0], start=1):
         run.add({"update": update, "timesteps": 800 * update, "wall_time": float(update), "collisions": 8.0,
                  "team_reward": -1.0, "deliveries": deliveries})
-    ratio = run.charts()[3]
+    ratio = run.charts()["per_delivery"]
     mine = ratio[ratio["series"] == "IPPO"]
     # over the last (up to) 5 updates, from when they hold 0.25 deliveries an episode: 32 / 1.5, 40 / 3.5, ...
     assert list(mine["seconds"]) == [4.0, 5.0, 6.0, 7.0]
     assert list(mine["collisions per delivery"]) == pytest.approx([32 / 1.5, 40 / 3.5, 40 / 7.5, 40 / 15.4])
     assert set(ratio["series"]) == {"IPPO", "pibt"}  # pibt's floor (bfs, hundreds per delivery, is left out)
-    outputs = training._outputs(run, Session())
-    assert len(outputs) == training.OUTPUTS and outputs[8] is not None  # after the 7 outputs scripts already read
+    assert training._outputs(run, Session()).per_delivery is not None
+    assert training.Shown._fields.index("per_delivery") == 8  # after the outputs scripts already read
     from appkit.ui import build_demo
 
     train_fn = next(fn for fn in build_demo().fns.values() if fn.api_name == "train")
