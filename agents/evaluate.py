@@ -11,10 +11,12 @@ import time
 import numpy as np
 
 from warehouse.engine import Engine, WorldConfig
-from warehouse.settings import SEED_RANGE, float_in, int_in  # noqa: F401  (the CLIs' range types)
+from warehouse.settings import SEED_RANGE, add_flags, float_in, given, int_in  # noqa: F401  (the CLIs' range types)
 from warehouse.tasks import task_class
 
 from .policies import LEARNED_POLICIES, POLICY_NAMES, Policy, make_policy, world_options
+
+WORLD_FLAGS = ("n_robots", "layout", "task", "map_pool")  # the world settings this CLI takes (its --steps: max_steps)
 
 MAX_BATCH = 256  # envs stepped together; more episodes run in several batches
 
@@ -144,12 +146,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m agents.evaluate", description=__doc__)
     p.add_argument("--policy", choices=POLICY_NAMES, default="pibt")
     p.add_argument("--checkpoint", help="model file for --policy ippo")
-    p.add_argument("--robots", type=int_in(1, 1000), default=4)
-    p.add_argument("--layout", default="classic",
-                   help="classic, wide, or random[-HxW][-sSEED]; for cleaning: paper12, clean[-HxW][-sSEED]")
-    p.add_argument("--task", choices=("delivery", "cleaning"), default="delivery")
-    p.add_argument("--map-pool", type=int_in(0, 100_000), default=0,
-                   help="cleaning: each episode on one of this many random maps shaped like the layout")
+    add_flags(p, WorldConfig, only=WORLD_FLAGS)  # as the world declares them (and agents.train takes them)
     p.add_argument("--episodes", type=int_in(1, 100_000), default=100)
     p.add_argument("--steps", type=int_in(1, 100_000), default=None,
                    help="steps per episode (default: 100 for delivery; cleaning episodes run to their own end)")
@@ -171,18 +168,17 @@ def main(argv=None) -> int:
                          f"not --policy {args.policy}")
         if args.policy == "ippo" and args.checkpoint is None:
             parser.error("argument --checkpoint: --policy ippo needs a model file (--checkpoint PATH)")
-        check_world(parser, args.layout, [args.robots])
-        if args.steps is None and not task_class(args.task).ends_itself:
-            args.steps = 100
-        check_budget(parser, args.episodes, args.steps or _longest_cleaning_episode(args.layout, args.robots),
-                     robots=args.robots)
+        world = WorldConfig(**given(args, WorldConfig), max_steps=args.steps)
+        if world.max_steps is None and not task_class(world.task).ends_itself:
+            world.max_steps = WorldConfig.max_steps
+        check_world(parser, world.layout, [world.n_robots])
+        check_budget(parser, args.episodes, world.max_steps or _longest_cleaning_episode(world.layout, world.n_robots),
+                     robots=world.n_robots)
     except SystemExit as refused:  # parser.error has said why on stderr; main returns the exit code
         return refused.code
     try:
         policy = make_policy(args.policy, seed=args.seed, checkpoint=args.checkpoint, deterministic=args.deterministic)
         start = time.perf_counter()
-        world = WorldConfig(n_robots=args.robots, layout=args.layout, max_steps=args.steps, task=args.task,
-                            map_pool=args.map_pool)
         result = evaluate(policy, world, args.episodes, args.seed)
     except CheckpointError as err:  # a bad or mismatched model file, said in one line
         print(f"error: argument --checkpoint: {err}", file=sys.stderr)
@@ -194,10 +190,10 @@ def main(argv=None) -> int:
     if args.json:
         print(json.dumps(result))
     else:
-        length = f"{args.steps} steps" if args.steps else f"{result['length_mean']:.1f} steps on average"
-        print(f"{result['policy']}: {result['episodes']} {args.task} episodes of {length}, "
-              f"{args.robots} robots on {args.layout}")
-        score = task_class(args.task).score
+        length = f"{world.max_steps} steps" if world.max_steps else f"{result['length_mean']:.1f} steps on average"
+        print(f"{result['policy']}: {result['episodes']} {world.task} episodes of {length}, "
+              f"{world.n_robots} robots on {world.layout}")
+        score = task_class(world.task).score
         print(f"  {score}/episode {result[score + '_mean']:.2f} ± {result[score + '_std']:.2f}")
         print(f"  collisions/episode {result['collisions_mean']:.2f} ± {result['collisions_std']:.2f}")
         print(f"  team reward/episode {result['team_reward_mean']:.2f}   ({result['seconds']} s)")

@@ -12,7 +12,7 @@ from typing import Iterator
 import numpy as np
 import torch
 
-from warehouse.engine import Engine, WorldConfig
+from warehouse.engine import MAX_FLEET, Engine, WorldConfig
 from warehouse.layouts import get_layout
 from warehouse.tasks import TASKS, reward_names, task_class, task_rewards
 from warehouse.view import check_view
@@ -21,7 +21,7 @@ from . import ppo
 from .checkpoint import load_checkpoint, save_checkpoint
 from .networks import ARCHS, check_arch, clip_grad_norm_per_robot, log_prob_and_entropy, make_network, sample_actions
 from .planner import PIBTPolicy
-from warehouse.settings import (SEED_RANGE, SettingError, check_settings, field_help, grouped, like, markdown_table,
+from warehouse.settings import (SEED_RANGE, SettingError, check_int, check_settings, field_help, grouped, like, markdown_table,
                                 setting, shown)
 from .shield import preference_order
 
@@ -49,18 +49,17 @@ class TrainConfig:
         "run": "seeding and threads",
     }
 
-    n_robots: int = like(WorldConfig, "n_robots", flag="--robots", low=1, high=1000, group="world")
+    n_robots: int = like(WorldConfig, "n_robots", group="world")
     robot_counts: tuple[int, ...] | None = setting(
         None, "shared arch only: train on worlds of these robot counts at once (envs split between them)",
         flag="--robot-counts", group="world")
-    layout: str = like(WorldConfig, "layout", flag="--layout", group="world")
-    task: str = like(WorldConfig, "task", flag="--task", group="world")
-    max_steps: int | None = like(WorldConfig, "max_steps", flag="--max-steps", low=1, high=100_000, generated=False,
-                                 group="world")
-    map_pool: int = like(WorldConfig, "map_pool", flag="--map-pool", low=0, high=100_000, group="world")
-    solver_features: bool = like(WorldConfig, "solver_features", flag="--solver-features", group="world")
-    view: int = like(WorldConfig, "view", flag="--view", low=0, high=15, group="world")
-    view_channels: tuple[str, ...] | None = like(WorldConfig, "view_channels", flag="--view-channels", group="world")
+    layout: str = like(WorldConfig, "layout", group="world")
+    task: str = like(WorldConfig, "task", group="world")
+    max_steps: int | None = like(WorldConfig, "max_steps", high=100_000, generated=False, group="world")
+    map_pool: int = like(WorldConfig, "map_pool", group="world")
+    solver_features: bool = like(WorldConfig, "solver_features", group="world")
+    view: int = like(WorldConfig, "view", group="world")
+    view_channels: tuple[str, ...] | None = like(WorldConfig, "view_channels", group="world")
     layouts: tuple[str, ...] | None = setting(
         None, "shared arch only: train on all these maps at once (x robot_counts)", flag="--layouts", group="world")
     shield: bool = setting(False, "the collision shield (PIBT over the sampled move orderings) is part of the world",
@@ -152,8 +151,8 @@ class TrainConfig:
         counts = self.robot_counts
         if self.arch != "shared":
             raise ValueError("robot_counts needs arch='shared' (an independent model has one network per robot)")
-        if not counts or any(isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1 for n in counts):
-            raise ValueError(f"robot_counts must be a non-empty list of positive integers, got {counts!r}")
+        for n in counts:  # (check_settings has made sure it is a non-empty list of integers)
+            check_int("robot_counts", n, 1, MAX_FLEET, expected=f"a list of integers from 1 to {MAX_FLEET:,}")
         if self.n_envs < len(counts):
             raise ValueError(f"n_envs ({self.n_envs}) must be at least the number of robot_counts ({len(counts)})")
         if self.layouts is None:  # else every (layout, count) pair is checked with the layouts

@@ -6,6 +6,8 @@ import dataclasses
 from warehouse.layouts import PRESETS
 from warehouse.tasks import Rewards
 
+from . import controls
+
 
 def rules_markdown() -> str:
     r = Rewards()
@@ -123,7 +125,10 @@ def how_it_works_markdown() -> str:
     ippo = IPPO_MARKDOWN
     for name, value in dataclasses.asdict(TrainConfig()).items():
         ippo = ippo.replace(f"<<{name}>>", f"{value:g}" if isinstance(value, float) else str(value))
-    settings = ("\n## Every training setting\n\nAs `agents.train` takes them (the Training tab sets robots, layout, "
-                "architecture, solver features, shield, budget, learning rate, entropy and seed):\n\n"
+    offered = {f.name for f in controls.offered()}
+    elsewhere = ", ".join(f"`{f.name}`" for f in dataclasses.fields(TrainConfig) if f.name not in offered
+                          and f.name not in controls.set_by_the_tab())
+    settings = ("\n## Every training setting\n\nAs `agents.train` takes them. The Training tab offers each one "
+                f"(under *More settings*), except {elsewhere}, which only the command line sets:\n\n"
                 + markdown_table(TrainConfig) + "\n")
     return rules_markdown() + ippo + settings

@@ -10,8 +10,7 @@ import math
 import gradio as gr
 
 from warehouse.layouts import get_layout
-
-SHOWN_CHARS = 60  # a value is quoted in an error up to this length: a 1 MB string must not come back whole
+from warehouse.settings import SettingError, check_choice, check_int, check_number, shown, span
 
 
 class Refusal(gr.Error):
@@ -24,71 +23,46 @@ class Refusal(gr.Error):
         super().__init__(message, **kwargs)
 
 
-def shown(value) -> str:
-    """repr(value), cut short for an error message."""
-    text = repr(value)
-    return text if len(text) <= SHOWN_CHARS else f"{text[:SHOWN_CHARS]}… ({len(text)} characters)"
-
-
 def _number(value, name: str):
-    if isinstance(value, bool) or value is None:
-        raise Refusal(f"{name} must be a number, got {shown(value)}")
+    """A number sent by a page or a script (a JSON number, or its text): int or float, else a Refusal."""
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        return value
     if isinstance(value, str):
         try:
-            value = float(value.strip())
+            return float(value.strip())
         except ValueError:
-            raise Refusal(f"{name} must be a number, got {shown(value)}") from None
-    try:
-        value = float(value)
-    except (TypeError, ValueError, OverflowError):
-        raise Refusal(f"{name} must be a number, got {shown(value)}") from None
-    if not math.isfinite(value):
-        raise Refusal(f"{name} must be a finite number, got {shown(value)}")
-    return value
+            pass
+    raise Refusal(f"{name} must be a number, got {shown(value)}")
 
 
 def integer(value, name: str, bounds: tuple[int, int]) -> int:
-    """`value` as an int in bounds (inclusive), else gr.Error."""
-    low, high = bounds
-    if isinstance(value, int) and not isinstance(value, bool):  # exact: 10**400 is no float, but out of range
-        number = value
-    else:
-        number = _number(value, name)
-        if number != int(number):
-            raise Refusal(f"{name} must be a whole number from {low} to {high}, got {shown(value)}")
-    if not low <= number <= high:
-        raise Refusal(f"{name} must be from {low} to {high}, got {_quantity(number)}")
-    return int(number)
-
-
-def _quantity(number) -> str:
-    """A number for an error message: in full if short, else as a power of ten (10**400 has 401 digits,
-    and Python will not even print one of 5,000)."""
-    if isinstance(number, float):
-        return f"{number:.3g}" if abs(number) >= 1e15 else str(int(number))
-    if abs(number) < 10**16:
-        return str(number)
-    return f"{'-' if number < 0 else ''}about 10^{int(math.log10(abs(number)))}"
+    """`value` as an int in bounds (inclusive), else a Refusal: warehouse.settings' check, said to the user."""
+    number = _number(value, name)
+    if isinstance(number, float) and math.isfinite(number) and number == int(number):
+        number = int(number)  # a whole number sent as 3.0 or "3"
+    try:
+        return check_int(name, number, *bounds)
+    except SettingError as err:
+        raise Refusal(str(err)) from None
 
 
 def real(value, name: str, bounds: tuple[float, float]) -> float:
-    """`value` as a float in bounds (inclusive), else gr.Error."""
-    low, high = bounds
-    beyond_floats = isinstance(value, int) and not isinstance(value, bool) and abs(value) > 1e308
-    if beyond_floats:  # 10**400 is out of range, not "not a number"
-        raise Refusal(f"{name} must be from {low:g} to {high:g}, got {_quantity(value)}")
+    """`value` as a float in bounds (inclusive), else a Refusal: warehouse.settings' check, said to the user."""
     number = _number(value, name)
-    if not low <= number <= high:
-        raise Refusal(f"{name} must be from {low:g} to {high:g}, got {number:g}")
-    return number
+    if isinstance(number, int) and abs(number) > 1e308:  # 10**400 is out of range, not "not a number"
+        raise Refusal(f"{name} must be {span(*bounds)}, got {shown(number)}")
+    try:
+        return check_number(name, float(number), *bounds)
+    except SettingError as err:
+        raise Refusal(str(err)) from None
 
 
 def choice(value, name: str, options) -> str:
-    """`value` if it is one of `options`, else gr.Error listing them."""
-    options = list(options)
-    if not isinstance(value, str) or value not in options:
-        raise Refusal(f"{name} must be one of {', '.join(map(repr, options))}; got {shown(value)}")
-    return value
+    """`value` if it is one of `options`, else a Refusal listing them."""
+    try:
+        return check_choice(name, value, tuple(options))
+    except SettingError as err:
+        raise Refusal(str(err)) from None
 
 
 def flag(value, name: str) -> bool:

@@ -37,9 +37,6 @@ from . import settings
 from .limits import client_address
 
 SESSIONS_ROOT = Path(tempfile.gettempdir()) / f"warehouse-sessions-{os.getuid() if hasattr(os, 'getuid') else 0}"
-# (issue 14 B; candidates for appkit/settings.py, e.g. WAREHOUSE_RELOAD_GRACE_SECONDS)
-RELOAD_GRACE_S = 30.0  # a training whose page went away goes on this long, waiting for the page to come back
-MODEL_HISTORY = 3  # trained models a session keeps (older ones are deleted as new ones come)
 PAGES_KEPT = 4  # session hashes remembered per Session (a reload makes a new one; older pages are gone)
 _TOKEN = re.compile(r"^[0-9a-f]{32}$")
 
@@ -124,7 +121,7 @@ class Session:
         """Add a trained model as the latest; the oldest beyond MODEL_HISTORY go (their files too). Returns those."""
         with self.lock:
             self.models = [m for m in self.models if m.path != model.path] + [model]
-            gone, self.models = self.models[:-MODEL_HISTORY], self.models[-MODEL_HISTORY:]
+            gone, self.models = self.models[:-settings.MODEL_HISTORY], self.models[-settings.MODEL_HISTORY:]
         for old in gone:
             old.path.unlink(missing_ok=True)
         return gone

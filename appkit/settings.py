@@ -33,6 +33,8 @@ MAX_SIMULATION_SECONDS = _env_int("WAREHOUSE_MAX_SIMULATION_SECONDS", 300)  # on
 # an uploaded model (shipped ones are < 2 MB); the model cache holds at most 8, so this also bounds its memory
 MAX_UPLOAD_BYTES = _env_int("WAREHOUSE_MAX_UPLOAD_BYTES", 8 * 1024 * 1024)
 MAX_SESSIONS = _env_int("WAREHOUSE_MAX_SESSIONS", 1000)  # sessions the server keeps; only empty idle ones make room
+RELOAD_GRACE_S = _env_int("WAREHOUSE_RELOAD_GRACE_SECONDS", 30)  # a training whose page went away waits this long for it
+MODEL_HISTORY = _env_int("WAREHOUSE_MODEL_HISTORY", 3, high=20)  # trained models a session keeps (the oldest go first)
 SESSION_IDLE_S = _env_int("WAREHOUSE_SESSION_IDLE_SECONDS", 6 * 3600)  # a session unseen this long goes, files too
 MAX_NEW_SESSIONS_PER_MINUTE = _env_int("WAREHOUSE_MAX_NEW_SESSIONS_PER_MINUTE", 60)  # per client address
 # behind a proxy (a Space, nginx) every request comes from its address: then the client is X-Forwarded-For's first
@@ -62,8 +64,10 @@ FPS = (1, 30)
 SEED = (0, 2**31 - 1)
 BENCH_EPISODES = (1, 200)
 FLEET_EPISODES = (1, 20)  # the Benchmark tab's live fleet curve: a quick look, not the shipped figure
-LR = (1e-5, 0.05)
-ENTROPY = (0.0, 0.5)
+# the Training tab's learner settings (appkit/controls.py) within these on this server, else as declared in TrainConfig
+TRAIN_RANGES = {"lr": (1e-5, 0.05), "entropy_coef": (0.0, 0.5), "n_envs": (1, 256), "rollout_steps": (10, 1000),
+                "epochs": (1, 20), "minibatches": (1, 256), "max_steps": STEPS}
+MAX_TRAIN_MEMORY_BYTES = _env_int("WAREHOUSE_MAX_TRAIN_MEMORY_BYTES", 2**30)  # one run's estimated peak (agents.train's)
 
 VIEW_STRATEGY = "Learned coordinator (sees the map)"  # the shipped view model: any layout, any robot count
 STRATEGIES = {  # label in the app -> policy

@@ -24,7 +24,7 @@ from warehouse.render import Renderer, frames_to_gif, render_env
 
 from . import inputs, settings, strategies, updates
 from .limits import Gate
-from .session import MODEL_HISTORY, get_session, known_session
+from .session import get_session, known_session
 from .slots import Slots
 from .text import failure
 
@@ -136,7 +136,7 @@ def check_inputs(strategy, robots, layout, map_seed, steps, seed, fps, shield, s
     number = strategies.run_number(strategy)
     if number is not None:  # an earlier model of this session: 'IPPO run N (this session)'
         if session.model(number) is None:
-            raise inputs.Refusal(f"{strategy} is not kept in this session (it keeps its last {MODEL_HISTORY} trained "
+            raise inputs.Refusal(f"{strategy} is not kept in this session (it keeps its last {settings.MODEL_HISTORY} trained "
                            f"models); pick one of the Strategy list")
         options.append(strategy)
     strategy = inputs.choice(strategy, "strategy", options)

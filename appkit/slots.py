@@ -84,8 +84,3 @@ class Slots:
     def waiting(self) -> int:
         with self._lock:
             return len(self._line)
-
-
-# The old name, kept while appkit/training.py (its import and SLOTS = TrainingSlots(...)), tests/conftest.py
-# and tests/test_app.py still use it; once they say Slots, this line goes.
-TrainingSlots = Slots

@@ -184,7 +184,7 @@ def session_model(session, n_robots: int, seed: int, label: str = settings.SESSI
     if number is not None:
         kept = session.model(number)
         if kept is None:
-            return Choice(None, n_robots, f"{label}: this session keeps only its last {_history()} models, and run "
+            return Choice(None, n_robots, f"{label}: this session keeps only its last {settings.MODEL_HISTORY} models, and run "
                                           f"{number} is no longer among them.")
         path = kept.path
     return _learned(path, label, n_robots, seed,
@@ -197,11 +197,6 @@ def run_number(label) -> int | None:
     match = _RUN_LABEL.match(label) if isinstance(label, str) else None
     return int(match.group(1)) if match else None
 
-
-def _history() -> int:
-    from .session import MODEL_HISTORY
-
-    return MODEL_HISTORY
 
 
 def session_labels(session) -> list[tuple[str, str]]:

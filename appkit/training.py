@@ -29,7 +29,7 @@ import pandas as pd
 
 from warehouse.render import render_env
 
-from . import inputs, memory, session as sessions, settings, strategies, updates
+from . import controls, inputs, memory, session as sessions, settings, strategies, updates
 from .session import SessionModel, get_session, known_session
 from .slots import Slots
 from .text import failure
@@ -54,7 +54,7 @@ WATCHED = ("actor_loss", "critic_loss", "entropy", "approx_kl")  # a non-finite 
 log = logging.getLogger(__name__)
 _RUN_NUMBERS = itertools.count(1)
 _LIVE: "weakref.WeakSet[TrainingRun]" = weakref.WeakSet()  # runs whose thread may still be going
-RUN_DEFAULTS: dict = {}  # TrainConfig fields set for every run of the app (none: TrainConfig's own defaults)
+RUN_DEFAULTS: dict = {}  # TrainConfig fields of every run of the app (the controls start at them; none: as declared)
 
 
 class Shown(updates.outputs("status collisions team_reward deliveries frame metrics strategy download per_delivery "
@@ -155,7 +155,7 @@ class TrainingRun:
     def abandoned(self) -> bool:
         """No page has watched this run for RELOAD_GRACE_S."""
         since = self.unwatched_since
-        return since is not None and time.monotonic() - since > sessions.RELOAD_GRACE_S
+        return since is not None and time.monotonic() - since > settings.RELOAD_GRACE_S
 
     def set_frame(self, frame) -> None:
         self.frame, self.frames = frame, self.frames + 1
@@ -262,9 +262,10 @@ class TrainingRun:
 
 
 def check_inputs(robots, layout, map_seed, arch, solver_features, budget_kind, budget, lr, entropy, seed,
-                 shield=False):
-    """A validated TrainConfig and a one-line description of its budget; gr.Error names a bad value."""
-    from agents.trainer import TrainConfig
+                 shield=False, more=None):
+    """A validated TrainConfig and a one-line description of its budget; gr.Error names a bad value. `more`: the
+    other learner settings by field name (one not given: the architecture's preset or TrainConfig's default)."""
+    from agents.train import check_resources, training_memory
 
     robots = inputs.integer(robots, "robots", settings.ROBOTS)
     layout = settings.layout_name(inputs.choice(layout, "layout", settings.LAYOUTS),
@@ -273,26 +274,36 @@ def check_inputs(robots, layout, map_seed, arch, solver_features, budget_kind, b
     arch_label = inputs.choice(arch, "architecture", settings.ARCHS)
     solver = inputs.flag(solver_features, "solver features")
     shield = inputs.flag(shield, "train through the collision shield")
+    steps, seconds, text = _budget(budget_kind, budget)
+    arch_fields = dict(settings.ARCHS[arch_label])
+    preset = arch_fields.pop("preset", "default")
+    learner = controls.checked({"lr": lr, "entropy_coef": entropy, **(more or {})})
+    chosen = {"torch_threads": settings.TRAIN_THREADS, **RUN_DEFAULTS, **arch_fields, **learner}
+    config = controls.config_class().preset(
+        preset, **chosen, n_robots=robots, layout=layout, solver_features=solver, shield=shield,
+        seed=inputs.integer(seed, "seed", settings.SEED), total_timesteps=steps, time_budget_s=seconds)
+    try:
+        config.validate()
+        check_resources(config, flags=None)
+    except ValueError as err:
+        raise inputs.Refusal(f"training settings: {err}") from None
+    need = training_memory(config)
+    if need > settings.MAX_TRAIN_MEMORY_BYTES:
+        raise inputs.Refusal(f"training settings: n_envs/rollout_steps: this run would need about "
+                             f"{need / 2**30:.1f} GiB; this server allows "
+                             f"{settings.MAX_TRAIN_MEMORY_BYTES / 2**30:.1f} GiB a run (fewer envs, steps or robots)")
+    return config, f"{describe(config)}, {text}"
+
+
+def _budget(budget_kind, budget) -> tuple[int | None, float, str]:
+    """(total_timesteps, time_budget_s, the budget in words) of the tab's budget: seconds, or timesteps within
+    the server's longest run."""
     kind = inputs.choice(budget_kind, "budget unit", settings.BUDGET_KINDS)
     if kind == "seconds":
         seconds = inputs.real(budget, "budget (seconds)", (1, settings.MAX_TRAIN_SECONDS))
-        steps, text = None, f"{seconds:g} s budget"
-    else:
-        steps = inputs.integer(budget, "budget (timesteps)", (1, settings.MAX_TRAIN_TIMESTEPS))
-        seconds, text = float(settings.MAX_TRAIN_SECONDS), f"{steps:,} timesteps budget"
-    arch_fields = dict(settings.ARCHS[arch_label])
-    preset = arch_fields.pop("preset", "default")
-    config = TrainConfig.preset(preset, **{"torch_threads": settings.TRAIN_THREADS, **RUN_DEFAULTS, **arch_fields},
-                                n_robots=robots, layout=layout, solver_features=solver, shield=shield,
-                                lr=inputs.real(lr, "learning rate", settings.LR),
-                                entropy_coef=inputs.real(entropy, "entropy coefficient", settings.ENTROPY),
-                                seed=inputs.integer(seed, "seed", settings.SEED), total_timesteps=steps,
-                                time_budget_s=seconds)
-    try:
-        config.validate()
-    except ValueError as err:
-        raise inputs.Refusal(f"training settings: {err}") from None
-    return config, f"{describe(config)}, {text}"
+        return None, seconds, f"{seconds:g} s budget"
+    steps = inputs.integer(budget, "budget (timesteps)", (1, settings.MAX_TRAIN_TIMESTEPS))
+    return steps, float(settings.MAX_TRAIN_SECONDS), f"{steps:,} timesteps budget"
 
 
 def describe(config) -> str:
@@ -470,12 +481,12 @@ def _watch(run: TrainingRun, session, page: str | None, first_state=None, catch_
 
 
 def train(robots, layout, map_seed, arch, solver_features, budget_kind, budget, lr, entropy, seed, shield=False,
-          state=None, request: gr.Request = None) -> Iterator[Shown]:
+          state=None, request: gr.Request = None, **more) -> Iterator[Shown]:
     """Start a training run (through the collision shield if `shield`) and stream what the tab shows of it
     (`Shown`). While this session trains already, Start says so (a warning) and changes nothing."""
     session = get_session(state, request)
     config, budget_text = check_inputs(robots, layout, map_seed, arch, solver_features, budget_kind, budget, lr,
-                                       entropy, seed, shield)
+                                       entropy, seed, shield, more)
     with session.lock:
         busy = session.training if session.training is not None and session.training.active else None
         if busy is None:
@@ -536,7 +547,7 @@ def _final_status(run: TrainingRun) -> str:
     how = {"you": "Stopped by you", "page": "Stopped (its page was closed and did not come back)"}.get(
         run.stopped_because or "", "Done")
     pick = (f"pick **{settings.SESSION_STRATEGY}** (run {run.number}) in the Simulation tab, or Download model; "
-            f"this session keeps its last {sessions.MODEL_HISTORY} models, each by its run number")
+            f"this session keeps its last {settings.MODEL_HISTORY} models, each by its run number")
     if run.error is not None:
         text = f"Training stopped: {run.error}."
         if run.saved:

@@ -11,7 +11,7 @@ from starlette.middleware import Middleware
 from agents.coordination import FAMILIES
 from warehouse.render import legend
 
-from . import benchmark, docs, fleet, inputs, settings, simulation, strategies, training, upload
+from . import benchmark, controls, docs, fleet, inputs, settings, simulation, strategies, training, upload
 from .cache import UploadRoom
 from .limits import calm_the_queue, guard_the_queue
 from .session import attach_page, on_state_deleted, on_unload
@@ -23,6 +23,7 @@ CSS = """
 #sim-image img, #train-frame img { image-rendering: pixelated; object-fit: contain; }
 #sim-counters, #train-status { min-height: 2.2em; }
 .train-chart { min-height: 300px; }
+.results-table th *, .results-table td * { word-break: normal !important; overflow-wrap: normal !important; }
 .picture-key { display: flex; flex-wrap: wrap; gap: 4px 14px; font-size: var(--text-sm); color: var(--body-text-color-subdued); }
 .picture-key .key { display: inline-flex; align-items: center; gap: 5px; }
 .picture-key .swatch { display: inline-block; width: 14px; height: 14px; box-sizing: border-box; font: bold 9px/14px
@@ -200,13 +201,13 @@ def _training_tab(state, strategy):
                                        elem_id="train-budget-kind")
                 budget = gr.Number(120, minimum=1, label=f"Budget (at most {settings.MAX_TRAIN_SECONDS} s or "
                                    f"{settings.MAX_TRAIN_TIMESTEPS:,} timesteps)", elem_id="train-budget")
-            with gr.Row():
-                lr = gr.Number(2.5e-3, minimum=settings.LR[0], maximum=settings.LR[1], label="Learning rate",
-                               elem_id="train-lr")
-                entropy = gr.Number(0.01, minimum=settings.ENTROPY[0], maximum=settings.ENTROPY[1],
-                                    label="Entropy coefficient", elem_id="train-entropy")
+            with gr.Row():  # the learner settings, made from TrainConfig's declarations
+                learner = controls.controls(shown_first=True, defaults=training.RUN_DEFAULTS)
             seed = gr.Number(0, precision=0, minimum=settings.SEED[0], maximum=settings.SEED[1], label="Seed",
                              elem_id="train-seed")
+            with gr.Accordion("More settings (each one agents.train takes, at its default)", open=False,
+                              elem_id="train-more"):
+                learner.update(controls.controls(shown_first=False, defaults=training.RUN_DEFAULTS))
             with gr.Row():
                 start = gr.Button("Start", variant="primary", elem_id="train-start")
                 stop = gr.Button("Stop", variant="stop", elem_id="train-stop")
@@ -228,12 +229,14 @@ def _training_tab(state, strategy):
                 with gr.Column():
                     with gr.Accordion("Latest update, raw metrics", open=False):
                         metrics = gr.JSON(label="Latest update", elem_id="train-metrics")
-    fields = [robots, layout, map_seed, arch, solver, budget_kind, budget, lr, entropy, seed, train_shield, state]
+    fields = [robots, layout, map_seed, arch, solver, budget_kind, budget, learner["lr"], learner["entropy_coef"], seed,
+              train_shield, state]
+    more = {name: learner[name] for name in controls.the_others()}  # by name: a script sets only what it wants
     outputs = training.Shown.wired(status=status, **plots, frame=frame, metrics=metrics, strategy=strategy,
                                    download=download, state=state)
     # trigger_mode="multiple": a click while a run plays reaches the handler (Gradio's default drops it silently);
     # Run restarts the episode, Start says the session is training already
-    start.click(training.train, fields, outputs, api_name="train", trigger_mode="multiple",
+    start.click(training.train, fields, outputs, inputs_kwargs=more, api_name="train", trigger_mode="multiple",
                 show_progress="hidden", concurrency_limit=settings.MAX_TRAININGS + settings.MAX_WAITING_TRAININGS,
                 concurrency_id="train", preprocess=False)
     stop.click(training.stop, [state], [status], api_name="stop_training", show_progress="hidden",
@@ -252,7 +255,9 @@ def _chart(key: str, title: str) -> gr.LinePlot:
 
 def _table(label: str, columns, elem_id: str) -> gr.Dataframe:
     """A results table that shows its column names before the first result (not Gradio's '1 | 2 | 3')."""
-    return gr.Dataframe(pd.DataFrame(columns=list(columns)), label=label, interactive=False, elem_id=elem_id)
+    # wrap: long strategy names and headers wrap in their cells, so the table fits a 1366 px screen unscrolled
+    return gr.Dataframe(pd.DataFrame(columns=list(columns)), label=label, interactive=False, elem_id=elem_id,
+                        wrap=True, elem_classes=["results-table"])
 
 
 def _benchmark_tab(state):

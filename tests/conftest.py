@@ -56,12 +56,12 @@ def copy_view_models(folder: Path) -> Path:
 def serve_app(checkpoint_dir: Path, port: int, training_slots: int = 2, **launch_overrides):
     """The app served in this process (fast training runs, `training_slots` slots); yields its URL."""
     from appkit import settings, training
-    from appkit.slots import TrainingSlots
+    from appkit.slots import Slots
     from appkit.ui import build_demo, launch_kwargs
 
     old = settings.CHECKPOINT_DIR, training.RUN_DEFAULTS, training.SLOTS
     settings.CHECKPOINT_DIR, training.RUN_DEFAULTS = checkpoint_dir, FAST_RUNS
-    training.SLOTS = TrainingSlots(training_slots)
+    training.SLOTS = Slots(training_slots)
     demo = build_demo()
     try:
         _, url, _ = demo.launch(prevent_thread_lock=True,

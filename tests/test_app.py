@@ -155,9 +155,9 @@ def test_a_corrupt_independent_model_falls_back_to_the_shared_one(monkeypatch, t
 
 @pytest.mark.parametrize("field, value, message", [
     ("strategy", "Telepathy", "strategy must be one of"), ("robots", 17, "robots must be from 2 to 16"),
-    ("robots", 2.5, "robots must be a whole number"), ("layout", "moon", "layout must be one of"),
+    ("robots", 2.5, "robots must be an integer from 2 to 16, got 2.5"), ("layout", "moon", "layout must be one of"),
     ("steps", 0, "episode length"), ("seed", -1, "seed must be from 0"), ("fps", 31, "frames per second"),
-    ("fps", "fast", "must be a number"), ("map_seed", float("nan"), "finite"),
+    ("fps", "fast", "must be a number"), ("map_seed", float("nan"), "map seed must be an integer from 0 to .*, got nan"),
     ("shield", "maybe", "collision shield must be true or false"), ("shield", None, "collision shield must be"),
     ("shield", [True], "collision shield must be"),
 ])
@@ -285,10 +285,10 @@ def test_a_second_training_keeps_the_first_model_selectable(with_models):
     _, table, _, _ = benchmark.benchmark(2, "classic", 0, 2, 10, 0, state)
     assert {earlier, settings.SESSION_STRATEGY} <= set(table["strategy"])
     # the session keeps its last MODEL_HISTORY models: two more runs let the first one go, with its file
-    for _ in range(session_mod.MODEL_HISTORY - 1):
+    for _ in range(settings.MODEL_HISTORY - 1):
         drain(train(state, robots=2, budget=800))
     assert earlier not in strategies.labels(state) and not first_path.exists()
-    assert len(state.models) == session_mod.MODEL_HISTORY
+    assert len(state.models) == settings.MODEL_HISTORY
     with pytest.raises(gr.Error, match="is not kept in this session"):
         next(sim(strategy=earlier, state=state))
 
@@ -318,8 +318,8 @@ def test_the_server_wide_cap_queues_a_second_training_with_its_place_in_line(mon
     (dict(robots=1), "robots must be from 2 to 16"), (dict(layout="moon"), "layout must be one of"),
     (dict(arch="telepathic"), "architecture must be one of"), (dict(budget_kind="days"), "budget unit"),
     (dict(budget_kind="seconds", budget=settings.MAX_TRAIN_SECONDS + 1), "budget \\(seconds\\) must be from 1"),
-    (dict(budget=settings.MAX_TRAIN_TIMESTEPS + 1), "budget \\(timesteps\\)"), (dict(lr=0), "learning rate"),
-    (dict(entropy=-1), "entropy coefficient"), (dict(solver="maybe"), "solver features must be true or false"),
+    (dict(budget=settings.MAX_TRAIN_TIMESTEPS + 1), "budget \\(timesteps\\)"), (dict(lr=0), "lr must be from"),
+    (dict(entropy=-1), "entropy_coef must be from"), (dict(solver="maybe"), "solver features must be true or false"),
     (dict(seed="abc"), "seed must be a number"),
     (dict(shield="sometimes"), "train through the collision shield must be true or false"),
     (dict(shield=2), "train through the collision shield must be true or false"),

@@ -166,7 +166,7 @@ def test_an_ordinary_input_error_leaves_no_traceback_in_the_servers_log(app_url,
         c.predict(**sim_args(robots=99), api_name="/simulate")
     with pytest.raises(AppError, match="needs a model trained in this session"):
         c.predict(**sim_args(strategy=settings.SESSION_STRATEGY), api_name="/simulate")
-    with pytest.raises(AppError, match="learning rate must be from"):
+    with pytest.raises(AppError, match="lr must be from"):
         c.predict(**train_args(lr=5), api_name="/train")
     time.sleep(0.3)
     assert "Traceback" not in capfd.readouterr().err  # said to the user; nothing for the operator to read

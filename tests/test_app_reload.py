@@ -5,7 +5,7 @@ import time
 import pytest
 from conftest import FAST_RUNS
 
-from appkit import session as session_mod, training
+from appkit import session as session_mod, settings, training
 from appkit.session import SessionStore
 
 
@@ -77,7 +77,7 @@ def test_the_old_pages_unload_and_dropped_state_leave_the_reloaded_page_alone(fa
 
 
 def test_a_run_nobody_watches_stops_after_the_grace_time_and_keeps_its_model(fast_runs, monkeypatch):
-    monkeypatch.setattr(session_mod, "RELOAD_GRACE_S", 0.5)
+    monkeypatch.setattr(settings, "RELOAD_GRACE_S", 0.5)
     store = fast_runs
     store.attach("", "page")
     gen = train(Request("page"), budget=120)

@@ -158,5 +158,5 @@ def test_train_cli_takes_the_cleaning_task_without_a_step_limit():
         build_parser().parse_args(["--max-steps", "forever", "--out", "x.pt"])
     with pytest.raises(SystemExit):  # the declared choices are argparse's: refused as it parses
         build_parser().parse_args(["--task", "mopping", "--out", "x.pt"])
-    with pytest.raises(ValueError, match="task must be one of delivery, cleaning"):
+    with pytest.raises(ValueError, match="task must be one of 'delivery', 'cleaning'"):
         TrainConfig(task="mopping").validate()

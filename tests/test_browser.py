@@ -238,9 +238,9 @@ def test_training_draws_points_on_the_charts_and_offers_the_model(page):
 
 
 def test_closing_the_tab_stops_its_training(browser, app_url, monkeypatch):
-    from appkit import session as session_mod, training
+    from appkit import settings, training
 
-    monkeypatch.setattr(session_mod, "RELOAD_GRACE_S", 2.0)  # the time a page has to come back (30 s served)
+    monkeypatch.setattr(settings, "RELOAD_GRACE_S", 2.0)  # the time a page has to come back (30 s served)
     context = browser.new_context()
     page = context.new_page()
     page.goto(app_url)
@@ -270,8 +270,8 @@ def test_reloading_during_a_training_reattaches_to_the_run(page):
     run_text = page.inner_text("#train-status").split(" · ")[0]  # "Training run N"
     before = page.evaluate(UPDATE)
     page.reload()
-    page.wait_for_selector("#sim-run")
-    # the reloaded page opens on the Training tab, showing the same run, which went on meanwhile
+    # the reloaded page opens on the Training tab (so the Simulation tab's buttons stay hidden: wait for the
+    # Training tab's status, not for #sim-run to show), showing the same run, which went on meanwhile
     page.wait_for_function(f"document.querySelector('#train-status') && "
                            f"document.querySelector('#train-status').innerText.startsWith('{run_text} ')",
                            timeout=20_000)

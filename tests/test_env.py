@@ -326,11 +326,11 @@ def test_bad_max_steps_raises():
 
 
 @pytest.mark.parametrize("kwargs, message", [
-    (dict(max_steps=10**400), "max_steps must be at most 1,000,000,000, got an integer of 401 digits"),
-    (dict(max_steps="100"), "max_steps must be a positive integer, got '100'"),
-    (dict(max_steps=float("nan")), "max_steps must be a positive integer, got nan"),
-    (dict(n_robots=10**400), "n_robots must be at most 80, the free cells of layout 'classic'"),
-    (dict(n_robots=True), "n_robots must be a positive integer, got True"),
+    (dict(max_steps=10**400), "max_steps must be from 1 to 1,000,000,000, got an integer of 401 digits"),
+    (dict(max_steps="100"), "max_steps must be an integer from 1 to 1,000,000,000, got '100'"),
+    (dict(max_steps=float("nan")), "max_steps must be an integer from 1 to 1,000,000,000, got nan"),
+    (dict(n_robots=10**400), "n_robots must be from 1 to 80, the free cells of layout 'classic'"),
+    (dict(n_robots=True), "n_robots must be an integer from 1 to 80, got True"),
     (dict(view=10**5000), r"view must be 0 \(no view\) or an odd window size in 3\.\.15, got an integer of 5,001"),
 ])
 def test_bad_world_arguments_name_the_field(kwargs, message):

@@ -8,6 +8,7 @@ ones. Also: a process killed in the middle of saving a checkpoint leaves the old
 Run with -s for the count of bad inputs per endpoint.
 """
 import io
+import json
 import os
 import re
 import signal
@@ -25,7 +26,7 @@ from PIL import Image
 
 from agents.checkpoint import load_checkpoint, save_checkpoint
 from agents.networks import make_network
-from appkit import settings
+from appkit import controls, settings
 
 UPLOAD_CAP = 600_000  # the app's own limit on an uploaded model, in bytes, for this module
 GRADIO_CAP = 2_000_000  # Gradio's upload limit (max_file_size), above the app's: both layers are tried
@@ -134,25 +135,25 @@ def blows_up(folder):
 
 SIMULATE = [("robots", 0, "robots must be from 2 to 16, got 0"), ("robots", 1, "robots must be from 2 to 16"),
             ("robots", 17, "robots must be from 2 to 16, got 17"), ("robots", 10_000, "robots must be from 2 to 16"),
-            ("robots", -1, "robots must be from 2 to 16"), ("robots", 2.5, "robots must be a whole number from 2"),
+            ("robots", -1, "robots must be from 2 to 16"), ("robots", 2.5, "robots must be an integer from 2"),
             ("robots", "many", "robots must be a number, got 'many'"), ("robots", None, "robots must be a number"),
-            ("robots", [4], r"robots must be a number, got \[4\]"), ("robots", "nan", "robots must be a finite"),
+            ("robots", [4], r"robots must be a number, got \[4\]"), ("robots", "nan", "robots must be an integer from 2 to 16, got nan"),
             ("robots", True, "robots must be a number, got True"),
             ("strategy", "Telepathy", "strategy must be one of 'Random'"),
             ("strategy", None, "strategy must be one of"), ("strategy", 3, "strategy must be one of.*got 3"),
             ("strategy", ["PIBT planner"], "strategy must be one of"),
-            ("strategy", "x" * 100_000, r"strategy must be one of.*\(100002 characters\)"),
+            ("strategy", "x" * 100_000, r"strategy must be one of.*\(100,002 characters\)"),
             ("strategy", settings.SESSION_STRATEGY, "needs a model trained in this session"),
             ("strategy", settings.UPLOADED_STRATEGY, "needs a model uploaded in this session"),
             ("layout", "moon", "layout must be one of 'classic', 'wide', 'random'; got 'moon'"),
             ("layout", "random-2000x2000", "layout must be one of"), ("layout", None, "layout must be one of"),
-            ("map_seed", -1, "map seed must be from 0 to 2147483647"), ("map_seed", 2**31, "map seed must be from 0"),
-            ("map_seed", 1.5, "map seed must be a whole number"), ("map_seed", "abc", "map seed must be a number"),
+            ("map_seed", -1, "map seed must be from 0 to 2,147,483,647"), ("map_seed", 2**31, "map seed must be from 0"),
+            ("map_seed", 1.5, "map seed must be an integer from"), ("map_seed", "abc", "map seed must be a number"),
             ("steps", -5, r"episode length \(steps\) must be from 10 to 500, got -5"),
             ("steps", 0, r"episode length \(steps\) must be from 10"), ("steps", 501, r"episode length \(steps\)"),
             ("steps", 10**9, r"episode length \(steps\) must be from 10 to 500"),
             ("steps", "ten", r"episode length \(steps\) must be a number"),
-            ("seed", -1, "seed must be from 0 to 2147483647, got -1"), ("seed", 2**40, "seed must be from 0"),
+            ("seed", -1, "seed must be from 0 to 2,147,483,647, got -1"), ("seed", 2**40, "seed must be from 0"),
             ("seed", "x", "seed must be a number"), ("seed", None, "seed must be a number"),
             ("fps", 0, r"playback speed \(frames per second\) must be from 1 to 30, got 0"),
             ("fps", -1, r"frames per second\) must be from 1 to 30"),
@@ -165,43 +166,43 @@ SIMULATE = [("robots", 0, "robots must be from 2 to 16, got 0"), ("robots", 1, "
             ("shield", None, "collision shield must be true or false"),
             ("shield", [True], "collision shield must be true or false")]
 TRAIN = [("robots", 0, "robots must be from 2 to 16, got 0"), ("robots", 10_000, "robots must be from 2 to 16"),
-         ("robots", 2.5, "robots must be a whole number"), ("robots", None, "robots must be a number"),
+         ("robots", 2.5, "robots must be an integer from"), ("robots", None, "robots must be a number"),
          ("layout", "moon", "layout must be one of"), ("arch", "telepathic", "architecture must be one of"),
          ("arch", None, "architecture must be one of"), ("solver_features", "maybe", "solver features must be true or"),
          ("solver_features", 2, "solver features must be true or false, got 2"),
          ("budget_kind", "days", "budget unit must be one of 'seconds', 'timesteps'"),
          ("budget", 0, r"budget \(seconds\) must be from 1 to"), ("budget", -5, r"budget \(seconds\) must be from 1"),
-         ("budget", 10**6, rf"budget \(seconds\) must be from 1 to {settings.MAX_TRAIN_SECONDS}, got 1e\+06"),
+         ("budget", 10**6, rf"budget \(seconds\) must be from 1 to {settings.MAX_TRAIN_SECONDS}, got 1000000.0"),
          ("budget", "nan", r"budget \(seconds\) must be a finite number"),
-         ("lr", "nan", "learning rate must be a finite number"), ("lr", 0, "learning rate must be from 1e-05 to 0.05"),
-         ("lr", 1.0, "learning rate must be from 1e-05 to 0.05, got 1"), ("lr", -1, "learning rate must be from"),
-         ("lr", "1e-3x", "learning rate must be a number"), ("entropy", -1, "entropy coefficient must be from 0 to"),
-         ("entropy", 100, "entropy coefficient must be from 0 to 0.5"), ("seed", -1, "seed must be from 0"),
+         ("lr", "nan", "lr must be a finite number"), ("lr", 0, "lr must be from 1e-05 to 0.05"),
+         ("lr", 1.0, "lr must be from 1e-05 to 0.05, got 1"), ("lr", -1, "lr must be from"),
+         ("lr", "1e-3x", "lr must be a number"), ("entropy", -1, "entropy_coef must be from 0 to"),
+         ("entropy", 100, "entropy_coef must be from 0 to 0.5"), ("seed", -1, "seed must be from 0"),
          ("seed", "abc", "seed must be a number"),
          ("shield", "maybe", "train through the collision shield must be true or false"),
          ("shield", 7, "train through the collision shield must be true or false, got 7")]
 BENCHMARK = [("robots", 1, "robots must be from 2 to 16"), ("robots", 10_000, "robots must be from 2 to 16"),
              ("layout", "moon", "layout must be one of"), ("map_seed", "x", "map seed must be a number"),
              ("episodes", 0, "episodes must be from 1 to 200, got 0"), ("episodes", 10**6, "episodes must be from 1"),
-             ("episodes", 2.5, "episodes must be a whole number"), ("steps", 0, r"episode length \(steps\)"),
+             ("episodes", 2.5, "episodes must be an integer from"), ("steps", 0, r"episode length \(steps\)"),
              ("steps", 10**7, r"episode length \(steps\) must be from 10 to 500"), ("seed", -1, "seed must be from 0")]
 BENCH_ARGS = dict(robots=2, layout="classic", map_seed=0, episodes=1, steps=10, seed=0)
 FLEET = [("family", "moon", "map family must be one of 'classic', 'wide', 'unseen'"),
          ("family", None, "map family must be one of"),
          ("robots", [], "robot counts must be one or more of 2, 4, 8, 12, 16"),
          ("robots", [3], "robot counts must be among 2, 4, 8, 12, 16 for the classic family, got 3"),
-         ("robots", [2, 10_000], "robot counts must be from 2 to 16, got 10000"),
+         ("robots", [2, 10_000], "robot counts must be from 2 to 16, got 10,000"),
          ("robots", ["many"], "robot counts must be a number"), ("robots", None, "robot counts must be one or more"),
          ("episodes", 0, "episodes must be from 1 to 20, got 0"), ("episodes", 10**6, "episodes must be from 1 to 20"),
-         ("episodes", 1.5, "episodes must be a whole number"), ("seed", -1, "seed must be from 0")]
+         ("episodes", 1.5, "episodes must be an integer from"), ("seed", -1, "seed must be from 0")]
 FLEET_ARGS = dict(family="classic", robots=[2], episodes=1, seed=0)
 # Integers past the float range in the integer fields (issue 15.4): each must get its field's range, not "must
 # be a number" (float(10**400) is an OverflowError: the checks compare such an int as it is).
 HUGE = [("simulate", "robots", 10**400, "robots must be from 2 to 16, got"),
         ("simulate", "robots", -10**400, "robots must be from 2 to 16, got"),
         ("simulate", "steps", 10**400, r"episode length \(steps\) must be from 10 to 500, got"),
-        ("simulate", "seed", 10**400, "seed must be from 0 to 2147483647, got"),
-        ("simulate", "map_seed", 10**400, "map seed must be from 0 to 2147483647, got"),
+        ("simulate", "seed", 10**400, "seed must be from 0 to 2,147,483,647, got"),
+        ("simulate", "map_seed", 10**400, "map seed must be from 0 to 2,147,483,647, got"),
         ("simulate", "fps", 10**400, r"frames per second\) must be from 1 to 30, got"),
         ("train", "robots", 10**400, "robots must be from 2 to 16, got"),
         ("train", "budget", 10**400, r"budget \(seconds\) must be from 1 to"),
@@ -215,20 +216,22 @@ def request(endpoint: str, field: str, value) -> dict:
     return {**good[endpoint], field: value}
 
 
+# a raw request sends every input: after the tab's eleven and the session, the other learner settings, by name
+LEARNER_DEFAULTS = ", ".join(json.dumps(f.default) for f in controls.offered() if f.name in controls.the_others())
 TABLE = (
     [Bad("simulate", sim_args(**{field: value}), message, f"{field}={value!r}") for field, value, message in SIMULATE]
-    + [Bad("simulate", Raw('["PIBT planner", NaN, "classic", 0, 10, 0, 30, false]'), "robots must be a finite number"),
+    + [Bad("simulate", Raw('["PIBT planner", NaN, "classic", 0, 10, 0, 30, false]'), "robots must be an integer from 2 to 16, got nan"),
        Bad("simulate", Raw('["PIBT planner", 4, "classic", 0, 10, 0, Infinity, false]'),
-           r"frames per second\) must be a finite number, got inf"),
+           r"frames per second\) must be a finite number from 1 to 30, got inf"),
        Bad("simulate", Raw('["PIBT planner", 4]'), "didn't receive enough input values"),
        Bad("simulate", Raw('"junk"'), "Input should be a valid list")]
     + [Bad("train", train_args(**{field: value}), message, f"{field}={value!r}") for field, value, message in TRAIN]
     + [Bad("train", train_args(budget_kind="timesteps", budget=10**12),
-           rf"budget \(timesteps\) must be from 1 to {settings.MAX_TRAIN_TIMESTEPS}", "timesteps=10**12"),
-       Bad("train", train_args(budget_kind="timesteps", budget=2.5), r"budget \(timesteps\) must be a whole number",
+           rf"budget \(timesteps\) must be from 1 to {settings.MAX_TRAIN_TIMESTEPS:,}", "timesteps=10**12"),
+       Bad("train", train_args(budget_kind="timesteps", budget=2.5), r"budget \(timesteps\) must be an integer from",
            "timesteps=2.5"),
-       Bad("train", Raw('[2, "classic", 0, "independent IPPO", false, "seconds", 5, NaN, 0.01, 0, false]'),
-           "learning rate must be a finite number, got nan")]
+       Bad("train", Raw('[2, "classic", 0, "independent IPPO", false, "seconds", 5, NaN, 0.01, 0, false, null, '
+                        + LEARNER_DEFAULTS + "]"), "lr must be a finite number from 1e-05 to 0.05, got nan")]
     + [Bad("benchmark", {**BENCH_ARGS, field: value}, message, f"{field}={value!r}")
        for field, value, message in BENCHMARK]
     + [Bad("fleet_curve", {**FLEET_ARGS, field: value}, message, f"{field}={value!r}")
@@ -238,7 +241,7 @@ TABLE = (
     + [Bad(endpoint, request(endpoint, field, value), message, f"{field}={'-' if value == -10**400 else ''}10**400")
        for endpoint, field, value, message in HUGE]
     + [Bad("simulate", sim_args(robots=1e300), r"robots must be from 2 to 16, got (?!\d{70})", "robots=1e300"),
-       Bad("simulate", sim_args(robots="1e400"), "robots must be a finite number", "robots='1e400'"),
+       Bad("simulate", sim_args(robots="1e400"), "robots must be an integer from 2 to 16, got inf", "robots='1e400'"),
        Bad("simulate", Raw('["PIBT planner", %s, "classic", 0, 10, 0, 30, false]' % ("9" * 5000)),
            "error parsing the body", "robots-of-5000-digits")]  # an int Python will not even print: refused by Gradio
     + [Bad("make_gif", (), "Run a simulation first: the GIF is made from the last episode", "before-any-run"),

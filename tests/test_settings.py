@@ -41,7 +41,7 @@ def test_a_declared_setting_becomes_a_flag_with_its_help_and_range(capsys):
 
 
 def test_a_declared_setting_is_checked_and_its_error_names_it():
-    with pytest.raises(SettingError, match=r"warp must be a number in \[0.0, 9.0\], got -1") as refused:
+    with pytest.raises(SettingError, match=r"warp must be from 0 to 9, got -1") as refused:
         check_settings(Extended(warp=-1.0))
     assert refused.value.field == "warp"
     with pytest.raises(SettingError, match="crew must be an integer from 1 to 12, got True"):
@@ -207,3 +207,16 @@ def test_a_bad_reward_change_is_refused_naming_the_flag(argv, message, tmp_path,
     err = capsys.readouterr().err.strip()
     assert re.search(message, err, re.M), err
     assert not (tmp_path / "m.pt").exists()
+
+
+def test_the_evaluate_cli_takes_the_world_settings_as_the_world_declares_them(capsys):
+    from agents import evaluate
+    from warehouse.engine import WorldConfig
+
+    text = " ".join(evaluate.build_parser().format_help().split())
+    for name in evaluate.WORLD_FLAGS:
+        assert f"{flags(WorldConfig)[name]} " in text and " ".join(field_help(WorldConfig)[name].split()) in text
+    with pytest.raises(SystemExit):  # the declared range, checked as the flag is parsed
+        evaluate.main(["--robots", "1001", "--episodes", "1"])
+    assert "argument --robots: must be from 1 to 1,000, got 1,001" in capsys.readouterr().err
+    assert flags(WorldConfig)["n_robots"] == flags(TrainConfig)["n_robots"]  # one flag for one setting, everywhere

@@ -7,18 +7,18 @@ from typing import NamedTuple
 import numpy as np
 
 from .layouts import Layout, get_layout
-from .maps import MapPool
+from .maps import MAX_MAP_POOL, MapPool
 from .observe import Observer
 from .paths import N_ACTIONS
-from .settings import setting, shown
+from .settings import SettingError, check_choice, check_flag, check_int, setting
 from .tasks import TASKS, CleaningRewards, Rewards, make_task, task_class
 from .view import MAX_VIEW, ViewObserver, check_view
 
 _N_ACTIONS_U64 = np.uint64(N_ACTIONS)
 _ACTIONS = np.arange(N_ACTIONS)
 MAX_ENV_CELLS = 2**24  # envs x cells of one engine: ~440 MB of resolver scratch at most
+MAX_FLEET = 1000  # the most robots a world's settings ask for (the layout may allow fewer)
 MAX_EPISODE_STEPS = 10**9  # the longest time limit (None, for cleaning, is no limit at all)
-MAX_MAP_POOL = 100_000  # as warehouse.maps checks it (which also bounds a pool's memory)
 STAT_NAMES = ("deliveries", "cleaned", "collisions", "bumps", "team_reward", "length")
 
 
@@ -26,19 +26,23 @@ STAT_NAMES = ("deliveries", "cleaned", "collisions", "bumps", "team_reward", "le
 class WorldConfig:
     """Everything that defines a world: robots, map, episode length, task, observation, rewards."""
 
-    n_robots: int = setting(4, "robots in each warehouse")
+    n_robots: int = setting(4, "robots in each warehouse", flag="--robots", low=1, high=MAX_FLEET)
     layout: "str | Layout" = setting("classic", "map: classic, wide, random[-HxW][-sSEED]; cleaning: paper12, "
-                                     "clean[-HxW][-sSEED]")
+                                     "clean[-HxW][-sSEED]", flag="--layout")
     max_steps: int | None = setting(100, "steps per episode (a time limit, bootstrapped); None: none (cleaning "
-                                    "only: its episodes end by themselves)")
-    task: str = setting("delivery", "task rules of the world", choices=tuple(TASKS))
-    solver_features: bool = setting(False, "append the 4 BFS 'this move gets closer' bits to observations")
+                                    "only: its episodes end by themselves)", flag="--max-steps", low=1,
+                                    high=MAX_EPISODE_STEPS)
+    task: str = setting("delivery", "task rules of the world", flag="--task", choices=tuple(TASKS))
+    solver_features: bool = setting(False, "append the 4 BFS 'this move gets closer' bits to observations",
+                                    flag="--solver-features")
     rewards: "Rewards | CleaningRewards | None" = setting(None, "the reward table; None: the task's default")
-    map_pool: int = setting(0, "cleaning: each episode on one of this many random maps shaped like the layout")
-    view: int = setting(0, "0: the 13-number observation; K (odd, 3..15): each robot sees a K x K window of the map")
+    map_pool: int = setting(0, "cleaning: each episode on one of this many random maps shaped like the layout",
+                            flag="--map-pool", low=0, high=MAX_MAP_POOL)
+    view: int = setting(0, "0: the 13-number observation; K (odd, 3..15): each robot sees a K x K window of the map",
+                        flag="--view", low=0, high=MAX_VIEW)
     view_channels: "tuple[str, ...] | None" = setting(None, "the view's planes (None: all of shelf robot carrying "
-                                                      "field intent)")
-    # (checked by the engine itself, against the layout: how many robots fit depends on the map)
+                                                      "field intent)", flag="--view-channels")
+    # (the engine checks them against the layout too: how many robots fit depends on the map)
 
 
 class StepResult(NamedTuple):
@@ -369,28 +373,6 @@ class Engine:
         return out
 
 
-def check_int(name: str, value, low: int = 1, high: int | None = None, *, expected: str | None = None,
-              why: str = "") -> int:
-    """`value` as a Python int in low..high, or a ValueError naming `name`, what it must be and the value
-    (shown short). Bools, floats (even whole, huge or NaN ones), strings and the like are refused; numpy
-    integers of any width are compared as Python ints, so none wraps around. `expected` replaces every
-    message's "must be ..." (default: "a positive integer" / "a non-negative integer" / "an integer >= low",
-    and "at most HIGH" + `why` above the top)."""
-    if expected is None:
-        expected = {1: "a positive integer", 0: "a non-negative integer"}.get(low, f"an integer >= {low}")
-        above = f"at most {high:,}{why}" if high is not None else expected
-    else:
-        above = expected
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
-        raise ValueError(f"{name} must be {expected}, got {shown(value)}")
-    number = int(value)
-    if number < low:
-        raise ValueError(f"{name} must be {expected}, got {shown(value)}")
-    if high is not None and number > high:
-        raise ValueError(f"{name} must be {above}, got {shown(value)}")
-    return number
-
-
 def _checked_seed(seed):
     """`seed` if it is None or a non-negative integer; else a ValueError naming it."""
     if seed is not None:
@@ -399,13 +381,12 @@ def _checked_seed(seed):
 
 
 def _check_config(config: WorldConfig, n_envs, layout: Layout) -> None:
-    """Every field of `config` (and n_envs), each integer through check_int: a ValueError naming the
-    first bad one."""
-    if not isinstance(config.task, str) or config.task not in TASKS:
-        raise ValueError(f"unknown task {shown(config.task)}; choose one of {', '.join(TASKS)}")
+    """Every field of `config` (and n_envs), by the checks of warehouse.settings and the layout's limits: a
+    SettingError (a ValueError) naming the first bad one."""
+    check_choice("task", config.task, tuple(TASKS))
     if config.max_steps is None and not task_class(config.task).ends_itself:
-        raise ValueError(f"max_steps must be a positive integer for the {config.task} task (its episodes never end "
-                         f"otherwise)")
+        raise SettingError("max_steps", f"max_steps must be set for the {config.task} task (its episodes have no "
+                                        f"other end), got None")
     n_envs = check_int("n_envs", n_envs, 1, MAX_ENV_CELLS // layout.n_cells,  # ~26 resolver bytes per env x cell
                        why=f" on a {layout.height}x{layout.width} map (memory)")
     free = len(layout.free_cells)
@@ -413,9 +394,8 @@ def _check_config(config: WorldConfig, n_envs, layout: Layout) -> None:
               why=f", the free cells of layout {layout.name!r} (more robots do not fit)")
     if config.max_steps is not None:
         check_int("max_steps", config.max_steps, 1, MAX_EPISODE_STEPS)
-    check_int("map_pool", config.map_pool, 0, MAX_MAP_POOL, expected=f"an integer in 0..{MAX_MAP_POOL}")
-    if not isinstance(config.solver_features, (bool, np.bool_)):
-        raise ValueError(f"solver_features must be True or False, got {shown(config.solver_features)}")
+    check_int("map_pool", config.map_pool, 0, MAX_MAP_POOL)
+    check_flag("solver_features", config.solver_features)
     check_int("view", config.view, 0, MAX_VIEW, expected=f"0 (no view) or an odd window size in 3..{MAX_VIEW}")
     check_view(config.view, config.view_channels)
     layout.check_robot_count(int(config.n_robots))

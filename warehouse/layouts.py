@@ -8,6 +8,8 @@ from functools import lru_cache
 
 import numpy as np
 
+from .settings import check_int
+
 FLOOR, SHELF, PICKUP, DROP, DIRTY = 0, 1, 2, 3, 4
 _CHAR_TO_CELL = {".": FLOOR, "#": SHELF, "P": PICKUP, "D": DROP, "*": DIRTY}
 _CELL_TO_CHAR = {v: k for k, v in _CHAR_TO_CELL.items()}
@@ -177,19 +179,15 @@ def cleaning_map(height: int = 12, width: int = 12, walls: int | None = None, di
     """A seeded random cleaning map (the paper's kind: no border): `walls` shelves that never cut
     the floor in two, and `dirty` dirty tiles on random free cells. Walls default to a quarter of
     the area (36 on 12x12, 100 on 20x20)."""
-    for what, value, low in (("height", height, 3), ("width", width, 3)):
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not low <= value <= 256:
-            raise ValueError(f"cleaning map: {what} must be an integer in {low}..256, got {value!r}")
+    for what, value in (("height", height), ("width", width)):
+        check_int(f"cleaning map {what}", value, 3, 256)
     if height * width > MAX_CLEANING_CELLS:
         raise ValueError(f"cleaning map: at most {MAX_CLEANING_CELLS:,} cells (e.g. 64x64), got {height}x{width}")
     area = height * width
     walls = area // 4 if walls is None else walls
-    if isinstance(walls, bool) or not isinstance(walls, (int, np.integer)) or not 0 <= walls <= area // 2:
-        raise ValueError(f"cleaning map: walls must be an integer in 0..{area // 2} for {height}x{width}, got {walls!r}")
+    check_int("cleaning map walls", walls, 0, area // 2, why=f" for {height}x{width}")
     room = area - walls - 1  # every robot needs a clean cell to start on: at least one stays clean
-    if isinstance(dirty, bool) or not isinstance(dirty, (int, np.integer)) or not 1 <= dirty <= room:
-        raise ValueError(f"cleaning map: dirty must be an integer in 1..{room} for {height}x{width} "
-                         f"with {walls} walls, got {dirty!r}")
+    check_int("cleaning map dirty", dirty, 1, room, why=f" for {height}x{width} with {walls} walls")
     rng = np.random.default_rng(seed)
     grid = np.full((height, width), FLOOR, dtype=np.int8)
     placed = 0

@@ -10,6 +10,9 @@ import numpy as np
 
 from .layouts import SHELF, Layout, cleaning_map
 from .paths import N_ACTIONS, distances_from, move_table
+from .settings import check_int
+
+MAX_MAP_POOL = 100_000  # maps in one pool (which bounds a pool's memory)
 
 MAX_POOL_BYTES = 512 * 2**20  # the stacked tables of one pool
 FAR = np.iinfo(np.int16).max  # the distance to a tile that cannot be reached (never, in our maps)
@@ -20,8 +23,7 @@ class MapPool:
     cleaning map, its dirty tiles and the BFS distance from every cell to each of them."""
 
     def __init__(self, template: Layout, size: int = 0, seed: int | None = 0):
-        if isinstance(size, bool) or not isinstance(size, (int, np.integer)) or not 0 <= size <= 100_000:
-            raise ValueError(f"map_pool must be an integer in 0..100000, got {size!r}")
+        check_int("map_pool", size, 0, MAX_MAP_POOL)
         if size and not len(template.dirty_cells):
             raise ValueError("map_pool draws random cleaning maps: it needs a cleaning layout "
                              "(with dirty tiles, e.g. 'paper12' or 'clean-20x20')")

@@ -20,6 +20,7 @@ import weakref
 import numpy as np
 
 from .layouts import DIRTY, DROP, FLOOR, PICKUP, SHELF, Layout, get_layout
+from .settings import check_int, check_number
 
 # Saturated colours, far from each other and from the pale floor / pickup / drop cells.
 ROBOT_COLOURS = np.array(
@@ -82,8 +83,7 @@ class Renderer:
 
     def __init__(self, layout: "str | Layout", width: int = 480, goal_lines: bool = True):
         self.layout = get_layout(layout)
-        if isinstance(width, bool) or not isinstance(width, (int, np.integer)) or width < 1:
-            raise ValueError(f"width: must be a positive integer number of pixels, got {width!r}")
+        check_int("width", width, 1, expected="a positive integer number of pixels")
         self.cell = c = max(MIN_CELL, int(width) // self.layout.width)
         self.goal_lines = bool(goal_lines)
         self.text_scale = max(1, c // 20)
@@ -249,11 +249,7 @@ def _check_flags(value, n: int) -> np.ndarray:
 
 
 def _check_count(value, name: str) -> int:
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ValueError(f"{name}: expected a number, got {value!r}")
-    if not np.isfinite(value) or value < 0:
-        raise ValueError(f"{name}: expected a finite number >= 0, got {value!r}")
-    return int(round(float(value)))
+    return int(round(check_number(name, value, 0)))
 
 
 def _disc_mask(size: int, radius: float) -> np.ndarray:
@@ -294,8 +290,7 @@ _RENDERERS: "weakref.WeakKeyDictionary[Layout, Renderer]" = weakref.WeakKeyDicti
 
 def render_env(engine, env: int = 0, renderer: Renderer | None = None) -> np.ndarray:
     """One frame of env `env` of an Engine (a default Renderer per layout is made once and cached)."""
-    if isinstance(env, bool) or not isinstance(env, (int, np.integer)) or not 0 <= env < engine.n_envs:
-        raise ValueError(f"env: expected an index in 0..{engine.n_envs - 1}, got {env!r}")
+    check_int("env", env, 0, engine.n_envs - 1)
     layout = engine.env_layout(env)
     if renderer is None:
         renderer = _RENDERERS.get(layout)
@@ -319,8 +314,7 @@ def frames_to_gif(frames, fps: float, path: "str | os.PathLike | None" = None) -
     Frames may come from a generator: each is turned into a one-byte-per-pixel palette image as it
     arrives (what the GIF writer would do anyway), so a 500-step GIF holds a third of the RGB frames'
     memory. Pillow merges consecutive identical frames into one longer frame, so playback time is kept."""
-    if isinstance(fps, (bool, np.bool_)) or not isinstance(fps, (int, float, np.integer, np.floating)) or not np.isfinite(fps) or fps <= 0:
-        raise ValueError(f"fps: must be a positive number, got {fps!r}")
+    check_number("fps", fps, 0, low_open=True)
     from PIL import Image  # only here: the world itself needs numpy only
 
     images, shape = [], None

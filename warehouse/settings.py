@@ -79,6 +79,12 @@ def flags(cls) -> dict[str, str]:
     return {f.name: f.metadata["flag"] for f in declared(cls) if f.metadata["flag"]}
 
 
+def field_kinds(cls) -> dict[str, tuple[type, bool, type | None]]:
+    """Field name -> (base type, None allowed, a tuple's element type), read from its annotation."""
+    hints = typing.get_type_hints(cls)
+    return {f.name: _kind(hints[f.name]) for f in declared(cls)}
+
+
 # ----------------------------------------------------------------- validation
 
 def _kind(annotation) -> tuple[type, bool, type | None]:
@@ -114,6 +120,56 @@ def _is_number(value) -> bool:
     return (_is_int(value) or isinstance(value, (float, np.floating))) and math.isfinite(float(value))
 
 
+def span(low=None, high=None, low_open: bool = False) -> str:
+    """A range in words, as every error of every checker says it: 'from 1 to 12', 'above 0 and at most 1',
+    'at least 0'."""
+    def said(x) -> str:
+        return f"{int(x):,}" if _is_int(x) else f"{x:g}"
+    if low is None:
+        return "of any size" if high is None else f"at most {said(high)}"
+    if high is None:
+        return f"above {said(low)}" if low_open else f"at least {said(low)}"
+    return f"above {said(low)} and at most {said(high)}" if low_open else f"from {said(low)} to {said(high)}"
+
+
+def check_int(name: str, value, low: int | None = 1, high: int | None = None, *, expected: str | None = None,
+              why: str = "") -> int:
+    """`value` as a Python int in low..high, else a SettingError naming `name`, the range and the value (shown
+    short): "n must be an integer from 1 to 12, got 'x'", "n must be from 1 to 12, got 13". Bools, floats (even
+    whole, huge or NaN ones) and strings are refused; numpy integers of any width are compared as Python ints, so
+    none wraps around. `expected` replaces both messages' "must be ..."; `why` follows the range (a limit that
+    comes from elsewhere: the map's free cells, memory)."""
+    if not _is_int(value):
+        raise SettingError(name, f"{name} must be {expected or f'an integer {span(low, high)}'}, got {shown(value)}")
+    if (low is not None and int(value) < low) or (high is not None and int(value) > high):
+        raise SettingError(name, f"{name} must be {expected or span(low, high) + why}, got {shown(value)}")
+    return int(value)
+
+
+def check_number(name: str, value, low=None, high=None, low_open: bool = False) -> float:
+    """`value` as a finite float in its range (`low_open`: low itself refused), else a SettingError naming it:
+    "lr must be a number above 0 and at most 1, got 'x'", "lr must be above 0 and at most 1, got 5.0"."""
+    if not _is_number(value):
+        raise SettingError(name, f"{name} must be a finite number {span(low, high, low_open)}, got {shown(value)}")
+    if (low is not None and (value <= low if low_open else value < low)) or (high is not None and value > high):
+        raise SettingError(name, f"{name} must be {span(low, high, low_open)}, got {shown(value)}")
+    return float(value)
+
+
+def check_choice(name: str, value, choices) -> str:
+    """`value` if it is one of `choices` (strings), else a SettingError listing them."""
+    if not isinstance(value, str) or value not in choices:
+        raise SettingError(name, f"{name} must be one of {', '.join(map(repr, choices))}; got {shown(value)}")
+    return value
+
+
+def check_flag(name: str, value) -> bool:
+    """`value` if it is a bool, else a SettingError."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise SettingError(name, f"{name} must be True or False, got {shown(value)}")
+    return bool(value)
+
+
 def check_value(f: dataclasses.Field, value, annotation) -> None:
     """SettingError unless `value` fits field `f`'s type and declared range."""
     base, optional, element = _kind(annotation)
@@ -121,38 +177,23 @@ def check_value(f: dataclasses.Field, value, annotation) -> None:
     if value is None:
         if not optional:
             raise SettingError(name, f"{name} must be set, got None")
-        return
-    if base is bool:
-        if not isinstance(value, (bool, np.bool_)):
-            raise SettingError(name, f"{name} must be True or False, got {shown(value)}")
+    elif base is bool:
+        check_flag(name, value)
     elif base is int:
-        low, high = meta["low"], meta["high"]
-        span = f"from {low:,} to {high:,}" if low is not None and high is not None else f">= {low}"
-        if not _is_int(value):
-            raise SettingError(name, f"{name} must be an integer {span}, got {shown(value)}")
-        if (low is not None and value < low) or (high is not None and value > high):
-            raise SettingError(name, f"{name} must be {span}, got {shown(int(value))}")
+        check_int(name, value, meta["low"], meta["high"])
     elif base is float:
-        _check_float(name, value, meta["low"], meta["high"], meta["low_open"])
+        check_number(name, value, meta["low"], meta["high"], meta["low_open"])
     elif base is str:
-        if not isinstance(value, str):
+        if meta["choices"] is not None:
+            check_choice(name, value, meta["choices"])
+        elif not isinstance(value, str):
             raise SettingError(name, f"{name} must be a string, got {shown(value)}")
-        if meta["choices"] is not None and value not in meta["choices"]:
-            raise SettingError(name, f"{name} must be one of {', '.join(meta['choices'])}, got {shown(value)}")
     elif base is tuple:
         if isinstance(value, str) or not isinstance(value, (tuple, list)) or not value:
             raise SettingError(name, f"{name} must be a non-empty list, got {shown(value)}")
         kind = {int: _is_int, str: lambda v: isinstance(v, str)}.get(element, lambda v: True)
         if not all(map(kind, value)):
             raise SettingError(name, f"{name} must be a list of {element.__name__}, got {shown(value)}")
-
-
-def _check_float(name, value, low, high, low_open) -> None:
-    ok = _is_number(value) and (low is None or (value > low if low_open else value >= low)) and (
-        high is None or value <= high)
-    if not ok:
-        bracket = "(" if low_open else "["
-        raise SettingError(name, f"{name} must be a number in {bracket}{low}, {high}], got {shown(value)}")
 
 
 def check_settings(config) -> None:
@@ -170,23 +211,22 @@ def int_in(low: int, high: int):
         try:
             value = int(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"expected an integer from {low:,} to {high:,}, got {text!r}") from None
+            raise argparse.ArgumentTypeError(f"expected an integer {span(low, high)}, got {text!r}") from None
         if not low <= value <= high:
-            raise argparse.ArgumentTypeError(f"must be from {low:,} to {high:,}, got {shown(value)}")
+            raise argparse.ArgumentTypeError(f"must be {span(low, high)}, got {shown(value)}")
         return value
     return parse
 
 
 def float_in(low: float, high: float, low_open: bool = False):
-    """An argparse type: a finite number in [low, high] (or (low, high]), else a message naming the range."""
+    """An argparse type: a finite number in its range (`low_open`: above low), else a message naming the range."""
     def parse(text: str) -> float:
         try:
             value = float(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
         if not math.isfinite(value) or not (low < value if low_open else low <= value) or value > high:
-            raise argparse.ArgumentTypeError(f"must be a number in {'(' if low_open else '['}{low:g}, {high:g}], "
-                                             f"got {text!r}")
+            raise argparse.ArgumentTypeError(f"must be a number {span(low, high, low_open)}, got {text!r}")
         return value
     return parse
 
@@ -211,17 +251,17 @@ def _parse(element: type, name: str):
     return parse
 
 
-def add_flags(parser: argparse.ArgumentParser, cls, preset_fields=frozenset()) -> dict:
+def add_flags(parser: argparse.ArgumentParser, cls, preset_fields=frozenset(), only=None) -> dict:
     """One flag per declared field of `cls` with a generated flag; every default is None ("not given", so the
     dataclass's or a preset's value holds), and the help says the default. The flags of a group go in an
     argument group of that name (so the help reads by group); returns group -> where its flags went, for the
-    flags a CLI adds by hand."""
+    flags a CLI adds by hand. `only`: the fields to make flags of (default: every one with a flag)."""
     hints, sections = typing.get_type_hints(cls), {}
     for group, fields in grouped(cls).items():
         sections[group] = section = parser if group is None else parser.add_argument_group(
             _group_title(group), getattr(cls, "GROUPS", {}).get(group))
         for f in fields:
-            if f.metadata["flag"] and f.metadata["generated"]:
+            if f.metadata["flag"] and f.metadata["generated"] and (only is None or f.name in only):
                 section.add_argument(f.metadata["flag"], **_flag_options(f, hints[f.name], preset_fields))
     return sections
 

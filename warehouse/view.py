@@ -21,6 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from .maps import MapPool
+from .settings import SettingError, check_int, shown
 
 CHANNELS = ("shelf", "robot", "carrying", "field", "intent")
 N_SCALARS = 4  # status, goal drow, goal dcol, goal distance
@@ -32,9 +33,10 @@ _NEIGHBOUR_STEPS = ((-1, 0), (1, 0), (0, -1), (0, 1))  # up, down, left, right, 
 
 def check_view(view, channels=None) -> tuple[str, ...]:
     """The channel names in use; ValueError naming `view` or `view_channels` if either is wrong."""
-    if isinstance(view, bool) or not isinstance(view, (int, np.integer)) or not (
-            view == 0 or (3 <= view <= MAX_VIEW and view % 2 == 1)):
-        raise ValueError(f"view must be 0 (no view) or an odd window size in 3..{MAX_VIEW}, got {view!r}")
+    expected = f"0 (no view) or an odd window size in 3..{MAX_VIEW}"
+    number = check_int("view", view, 0, MAX_VIEW, expected=expected)
+    if number != 0 and (number < 3 or number % 2 == 0):
+        raise SettingError("view", f"view must be {expected}, got {shown(view)}")
     if channels is None:
         return CHANNELS
     if isinstance(channels, str) or not isinstance(channels, (tuple, list)) or not channels:
