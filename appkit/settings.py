@@ -1,11 +1,17 @@
-"""Limits, paths and the choices the controls offer; server-wide limits come from environment variables."""
+"""Limits, paths and the choices the controls offer; server-wide limits come from environment variables, each
+declared once below with what it bounds (`python -m appkit.settings` prints the README's table of them)."""
 from __future__ import annotations
 
 import os
 from pathlib import Path
 
+LIMITS: dict[str, tuple[str, str]] = {}  # variable -> (its default in words, what it bounds), in the README's order
 
-def _env_int(name: str, default: int, low: int = 1, high: int = 2**62) -> int:
+
+def _env_int(name: str, default: int, what: str, low: int = 1, high: int = 2**62, default_said: str = "") -> int:
+    """The integer `name` from the environment, else `default`; recorded in LIMITS with `what` it bounds. A bad
+    value stops the server at its start, naming the variable."""
+    LIMITS[name] = (default_said or str(default), what)
     text = os.environ.get(name, "").strip()
     if not text:
         return default
@@ -18,44 +24,66 @@ def _env_int(name: str, default: int, low: int = 1, high: int = 2**62) -> int:
     return value
 
 
+def limits_table() -> str:
+    """The README's table of the server's environment variables."""
+    rows = ["| variable | default | what it bounds |", "|---|---|---|"]
+    return "\n".join(rows + [f"| `{name}` | {default} | {what} |" for name, (default, what) in LIMITS.items()])
+
+
 ROOT = Path(__file__).resolve().parents[1]
 # where the shipped models live; tests point this elsewhere (read at call time, never cached)
 CHECKPOINT_DIR = Path(os.environ.get("WAREHOUSE_CHECKPOINT_DIR", ROOT / "assets" / "checkpoints"))
+_CORES = os.cpu_count() or 1
 
 # ----- server-wide limits (a 2-core Space by default) -----
-MAX_TRAININGS = _env_int("WAREHOUSE_MAX_TRAININGS", 2)  # trainings running at once; more wait in line
-MAX_WAITING_TRAININGS = _env_int("WAREHOUSE_MAX_WAITING_TRAININGS", 6, low=0)  # in our line; beyond, Gradio's queue
-MAX_TRAIN_SECONDS = _env_int("WAREHOUSE_MAX_TRAIN_SECONDS", 600)  # the most one run may ask for
-MAX_TRAIN_TIMESTEPS = _env_int("WAREHOUSE_MAX_TRAIN_TIMESTEPS", 10_000_000)
-MAX_SIMULATIONS = _env_int("WAREHOUSE_MAX_SIMULATIONS", 8)  # simulations streaming at once; more wait in line
-MAX_WAITING_SIMULATIONS = _env_int("WAREHOUSE_MAX_WAITING_SIMULATIONS", 8, low=0)  # in our line; beyond, Gradio's queue
-MAX_SIMULATION_SECONDS = _env_int("WAREHOUSE_MAX_SIMULATION_SECONDS", 300)  # one playback ends after this long
-# an uploaded model (shipped ones are < 2 MB); the model cache holds at most 8, so this also bounds its memory
-MAX_UPLOAD_BYTES = _env_int("WAREHOUSE_MAX_UPLOAD_BYTES", 8 * 1024 * 1024)
-MAX_SESSIONS = _env_int("WAREHOUSE_MAX_SESSIONS", 1000)  # sessions the server keeps; only empty idle ones make room
-RELOAD_GRACE_S = _env_int("WAREHOUSE_RELOAD_GRACE_SECONDS", 30)  # a training whose page went away waits this long for it
-MODEL_HISTORY = _env_int("WAREHOUSE_MODEL_HISTORY", 3, high=20)  # trained models a session keeps (the oldest go first)
-SESSION_IDLE_S = _env_int("WAREHOUSE_SESSION_IDLE_SECONDS", 6 * 3600)  # a session unseen this long goes, files too
-MAX_NEW_SESSIONS_PER_MINUTE = _env_int("WAREHOUSE_MAX_NEW_SESSIONS_PER_MINUTE", 60)  # per client address
-# behind a proxy (a Space, nginx) every request comes from its address: then the client is X-Forwarded-For's first
-TRUST_FORWARDED_FOR = _env_int("WAREHOUSE_TRUST_FORWARDED_FOR", 0, low=0, high=1) == 1
-CACHE_SWEEP_S = _env_int("WAREHOUSE_CACHE_SWEEP_SECONDS", 600)  # how often Gradio's cache is swept
-CACHE_MAX_AGE_S = _env_int("WAREHOUSE_CACHE_MAX_AGE_SECONDS", 1800)  # files older than this go at a sweep
-MAX_QUEUE = _env_int("WAREHOUSE_MAX_QUEUE", 64)  # requests waiting in Gradio's queue; beyond, "queue is full"
-MAX_QUEUED_PER_SESSION = _env_int("WAREHOUSE_MAX_QUEUED_PER_SESSION", 4)  # one tab's share of that queue
-MAX_QUEUED_PER_CLIENT = _env_int("WAREHOUSE_MAX_QUEUED_PER_CLIENT", MAX_QUEUE // 2)  # one address's share
-MAX_BENCHMARKS = _env_int("WAREHOUSE_MAX_BENCHMARKS", 1)  # benchmarks and fleet curves running at once
-MAX_BENCHMARK_SECONDS = _env_int("WAREHOUSE_MAX_BENCHMARK_SECONDS", 60)  # strategies left after this are skipped
-MAX_UPLOADS = _env_int("WAREHOUSE_MAX_UPLOADS", 2)  # model files being checked at once
-MAX_GIFS = _env_int("WAREHOUSE_MAX_GIFS", 2)  # GIFs being made at once
-MAX_CACHE_BYTES = _env_int("WAREHOUSE_MAX_CACHE_BYTES", 2 * 2**30)  # Gradio's cache; oldest files go beyond it
-MAX_SESSION_BYTES = _env_int("WAREHOUSE_MAX_SESSION_BYTES", 2 * 2**30)  # all sessions' models, uploads, GIFs
-# torch threads per training: trainings in parallel must not oversubscribe the cores (with 2 runs x 2
-# threads on 2 cores, OpenMP threads spin against each other and an update takes 50x longer)
-TRAIN_THREADS = _env_int("WAREHOUSE_TRAIN_THREADS", max(1, (os.cpu_count() or 1) // MAX_TRAININGS),
-                         high=4 * (os.cpu_count() or 1))  # torch refuses far more threads than cores at the first run
-
-SERVER_PORT = _env_int("GRADIO_SERVER_PORT", 7860, high=65535)  # where `python app.py` listens
+MAX_TRAININGS = _env_int("WAREHOUSE_MAX_TRAININGS", 2, "trainings at once; more wait in line, told their place")
+MAX_WAITING_TRAININGS = _env_int("WAREHOUSE_MAX_WAITING_TRAININGS", 6, "trainings in that line (beyond, Gradio's "
+                                 "queue)", low=0)
+MAX_TRAIN_SECONDS = _env_int("WAREHOUSE_MAX_TRAIN_SECONDS", 600, "the longest one training may ask for")
+MAX_TRAIN_TIMESTEPS = _env_int("WAREHOUSE_MAX_TRAIN_TIMESTEPS", 10_000_000, "the most timesteps one training may ask "
+                               "for", default_said="10 M")
+MAX_TRAIN_MEMORY_BYTES = _env_int("WAREHOUSE_MAX_TRAIN_MEMORY_BYTES", 2**30, "one training's estimated peak memory "
+                                  "(more envs, steps or robots are refused before anything is built)",
+                                  default_said="1 GiB")
+# trainings in parallel must not oversubscribe the cores (with 2 runs x 2 threads on 2 cores, OpenMP threads spin
+# against each other and an update takes 50x longer); torch refuses far more threads than cores at the first run
+TRAIN_THREADS = _env_int("WAREHOUSE_TRAIN_THREADS", max(1, _CORES // MAX_TRAININGS), "torch threads per training "
+                         "(oversubscribed OpenMP threads slow an update fifty-fold)", high=4 * _CORES,
+                         default_said="cores / trainings")
+RELOAD_GRACE_S = _env_int("WAREHOUSE_RELOAD_GRACE_SECONDS", 30, "a training whose page went away waits this long "
+                          "for the page to come back, then stops (keeping its model)")
+MODEL_HISTORY = _env_int("WAREHOUSE_MODEL_HISTORY", 3, "trained models a session keeps (the oldest go first, with "
+                         "their files)", high=20)
+MAX_SIMULATIONS = _env_int("WAREHOUSE_MAX_SIMULATIONS", 8, "simulations streaming at once; more wait in line")
+MAX_WAITING_SIMULATIONS = _env_int("WAREHOUSE_MAX_WAITING_SIMULATIONS", 8, "simulations in that line", low=0)
+MAX_SIMULATION_SECONDS = _env_int("WAREHOUSE_MAX_SIMULATION_SECONDS", 300, "one playback ends after this long")
+# shipped models are < 2 MB; the model cache holds at most 8, so this also bounds its memory
+MAX_UPLOAD_BYTES = _env_int("WAREHOUSE_MAX_UPLOAD_BYTES", 8 * 2**20, "an uploaded model file", default_said="8 MiB")
+MAX_SESSIONS = _env_int("WAREHOUSE_MAX_SESSIONS", 1000, "browser sessions the server keeps; only idle ones with no "
+                        "model or run make room, never one with files")
+SESSION_IDLE_S = _env_int("WAREHOUSE_SESSION_IDLE_SECONDS", 6 * 3600, "a session unseen this long goes, with its "
+                          "files", default_said="21600 (6 h)")
+MAX_NEW_SESSIONS_PER_MINUTE = _env_int("WAREHOUSE_MAX_NEW_SESSIONS_PER_MINUTE", 60, "new sessions one client address "
+                                       "may open a minute")
+TRUST_FORWARDED_FOR = _env_int("WAREHOUSE_TRUST_FORWARDED_FOR", 0, "1 behind a proxy (a Space, nginx): the client's "
+                               "address is X-Forwarded-For's first, not the proxy's", low=0, high=1) == 1
+MAX_SESSION_BYTES = _env_int("WAREHOUSE_MAX_SESSION_BYTES", 2 * 2**30, "all sessions' models, uploads and GIFs "
+                             "together", default_said="2 GiB")
+MAX_QUEUE = _env_int("WAREHOUSE_MAX_QUEUE", 64, "requests waiting in Gradio's queue (beyond: \"queue is full\")")
+MAX_QUEUED_PER_SESSION = _env_int("WAREHOUSE_MAX_QUEUED_PER_SESSION", 4, "of those, from one page")
+MAX_QUEUED_PER_CLIENT = _env_int("WAREHOUSE_MAX_QUEUED_PER_CLIENT", MAX_QUEUE // 2, "of those, from one client "
+                                 "address", default_said="queue / 2")
+MAX_BENCHMARKS = _env_int("WAREHOUSE_MAX_BENCHMARKS", 1, "benchmarks and fleet curves running at once")
+MAX_BENCHMARK_SECONDS = _env_int("WAREHOUSE_MAX_BENCHMARK_SECONDS", 60, "a benchmark starts no strategy after this "
+                                 "long (the rest are listed as left out)")
+MAX_UPLOADS = _env_int("WAREHOUSE_MAX_UPLOADS", 2, "model files being checked at once")
+MAX_GIFS = _env_int("WAREHOUSE_MAX_GIFS", 2, "GIFs being made at once")
+CACHE_SWEEP_S = _env_int("WAREHOUSE_CACHE_SWEEP_SECONDS", 600, "how often the cache is swept")
+CACHE_MAX_AGE_S = _env_int("WAREHOUSE_CACHE_MAX_AGE_SECONDS", 1800, "cache files older than this go at a sweep")
+MAX_CACHE_BYTES = _env_int("WAREHOUSE_MAX_CACHE_BYTES", 2 * 2**30, "Gradio's cache: oldest files go beyond it, and "
+                           "uploads are refused (507) while it is full", default_said="2 GiB")
+SERVER_PORT = _env_int("GRADIO_SERVER_PORT", 7860, "where `python app.py` listens (with `GRADIO_SERVER_NAME`, "
+                       "default 127.0.0.1)", high=65535, default_said="7860")
 
 # ----- what the controls allow -----
 ROBOTS = (2, 16)  # a layout too small for the count is refused (with the field named) when a run starts
@@ -67,7 +95,6 @@ FLEET_EPISODES = (1, 20)  # the Benchmark tab's live fleet curve: a quick look, 
 # the Training tab's learner settings (appkit/controls.py) within these on this server, else as declared in TrainConfig
 TRAIN_RANGES = {"lr": (1e-5, 0.05), "entropy_coef": (0.0, 0.5), "n_envs": (1, 256), "rollout_steps": (10, 1000),
                 "epochs": (1, 20), "minibatches": (1, 256), "max_steps": STEPS}
-MAX_TRAIN_MEMORY_BYTES = _env_int("WAREHOUSE_MAX_TRAIN_MEMORY_BYTES", 2**30)  # one run's estimated peak (agents.train's)
 
 VIEW_STRATEGY = "Learned coordinator (sees the map)"  # the shipped view model: any layout, any robot count
 STRATEGIES = {  # label in the app -> policy
@@ -103,3 +130,7 @@ REFERENCE_SEED = 99
 def layout_name(layout: str, map_seed: int) -> str:
     """The warehouse.layouts name of a layout choice ('random' takes the map seed)."""
     return f"random-12x12-s{int(map_seed)}" if layout == "random" else layout
+
+
+if __name__ == "__main__":  # python -m appkit.settings: the README's table of the server's limits
+    print(limits_table())

@@ -220,3 +220,14 @@ def test_the_evaluate_cli_takes_the_world_settings_as_the_world_declares_them(ca
         evaluate.main(["--robots", "1001", "--episodes", "1"])
     assert "argument --robots: must be from 1 to 1,000, got 1,001" in capsys.readouterr().err
     assert flags(WorldConfig)["n_robots"] == flags(TrainConfig)["n_robots"]  # one flag for one setting, everywhere
+
+
+def test_the_servers_limits_are_declared_once_and_the_readme_shows_them():
+    import re
+
+    from appkit import settings as app_settings
+
+    assert app_settings.limits_table() in (ROOT / "README.md").read_text(), "paste `python -m appkit.settings`"
+    read = {name for path in (ROOT / "appkit").glob("*.py") for name in re.findall(
+        r"""_env_int\(\s*["'](\w+)["']""", path.read_text())}
+    assert read == set(app_settings.LIMITS) and len(read) >= 25  # every limit read goes into the table
