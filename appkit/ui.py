@@ -15,6 +15,7 @@ from . import benchmark, controls, docs, fleet, inputs, settings, simulation, st
 from .cache import UploadRoom
 from .limits import calm_the_queue, guard_the_queue
 from .session import attach_page, on_state_deleted, on_unload
+from .updates import outputs
 
 SYSTEM_FONTS = ["ui-sans-serif", "system-ui", "-apple-system", "Segoe UI", "Roboto", "Helvetica Neue", "Arial",
                 "sans-serif"]
@@ -54,29 +55,35 @@ def _unload(request: gr.Request):
     on_unload(request)
 
 
-def _attach(token, request: gr.Request):
-    """Page load: join this tab's Session if the tab had one before a reload (its models, its training);
-    returns (token to keep, session, strategy choices, selected tab)."""
+Attached = outputs("token state strategy tabs")  # a page's load: its tab token, session, strategies, open tab
+Preview = outputs("image counters note")  # a changed world: its first picture, the last run's words cleared
+
+
+def _attach(token, request: gr.Request) -> Attached:
+    """Page load: join this tab's Session if the tab had one before a reload (its models, its training): the token
+    to keep, and the session, its strategy choices and (training again after a reload) the Training tab."""
     session, token, again = attach_page(token, request)
     if session is None:
-        return token, gr.skip(), gr.skip(), gr.skip()
-    choices = strategies.dropdown(session) if session.models or session.upload_path else gr.skip()
-    run = session.training
-    tab = gr.Tabs(selected="training") if again and run is not None and run.active else gr.skip()
-    return token, session, choices, tab
+        return Attached(token=token)
+    shown = {"token": token, "state": session}
+    if session.models or session.upload_path:
+        shown["strategy"] = strategies.dropdown(session)
+    if again and session.training is not None and session.training.active:
+        shown["tabs"] = gr.Tabs(selected="training")
+    return Attached(**shown)
 
 
-def _preview(robots, layout, map_seed, seed):
+def _preview(robots, layout, map_seed, seed) -> Preview:
     """A changed world: its first picture, and the counters and note of the last run cleared (they were the old
-    world's). Returns (picture, counters, note)."""
+    world's)."""
     try:
         robots = inputs.integer(robots, "robots", settings.ROBOTS)
         layout = inputs.choice(layout, "layout", settings.LAYOUTS)
         picture = simulation.first_frame(robots, layout, inputs.integer(map_seed, "map seed", settings.SEED),
                                          inputs.integer(seed, "seed", settings.SEED))
     except gr.Error:
-        return gr.skip(), gr.skip(), gr.skip()  # a half-typed number: keep the picture
-    return picture, PRESS_RUN, ""
+        return Preview()  # a half-typed number: keep the picture
+    return Preview(image=picture, counters=PRESS_RUN, note="")
 
 
 def _legend_html() -> str:
@@ -177,8 +184,8 @@ def _simulation_tab(state):
         upload.Uploaded.wired(status=upload_status, strategy=strategy, state=state), api_name="upload_model",
         preprocess=False, concurrency_limit=2, concurrency_id="upload")
     gr.on([layout.change, robots.release, map_seed.submit, seed.submit], _preview, [robots, layout, map_seed, seed],
-          [image, counters, note], api_visibility="private", show_progress="hidden", trigger_mode="always_last",
-          concurrency_limit=None)
+          Preview.wired(image=image, counters=counters, note=note), api_visibility="private", show_progress="hidden",
+          trigger_mode="always_last", concurrency_limit=None)
     strategy.change(_shield_box, [strategy], [shield], api_visibility="private", show_progress="hidden",
                     concurrency_limit=None, queue=False)
     return strategy
@@ -338,7 +345,8 @@ def build_demo() -> gr.Blocks:
         demo.unload(_unload)
         # a reload finds the tab's Session again (by the token in sessionStorage) and shows its training, which
         # went on meanwhile; a new tab gets a token to keep
-        demo.load(_attach, [tab_token], [tab_token, state, strategy, tabs], js=READ_TOKEN, api_visibility="private",
+        demo.load(_attach, [tab_token], Attached.wired(token=tab_token, state=state, strategy=strategy, tabs=tabs),
+                  js=READ_TOKEN, api_visibility="private",
                   show_progress="hidden", concurrency_limit=None, queue=False) \
             .then(None, [tab_token], None, js=KEEP_TOKEN, api_visibility="private") \
             .then(training.reattach, [state], train_outputs, api_visibility="private", show_progress="hidden",

@@ -47,7 +47,7 @@ def declared(handler) -> type | None:
 def test_every_event_shows_each_output_where_its_handler_names_it():
     """An event's outputs are its handler's fields, in order: a State for `state`, otherwise the component whose
     elem_id ends with the field's name (`per_delivery`: 'train-per-delivery'). A tab's handler with several
-    outputs names them (ui.py's own small handlers may return plain tuples)."""
+    outputs names them."""
     from appkit.ui import build_demo
 
     checked = set()
@@ -57,7 +57,7 @@ def test_every_event_shows_each_output_where_its_handler_names_it():
             continue
         shown = declared(handler)
         if shown is None:
-            assert len(event.outputs) < 2 or handler.__module__ == "appkit.ui", f"{handler.__name__}: outputs unnamed"
+            assert len(event.outputs) < 2, f"{handler.__name__}: outputs unnamed"
             continue
         assert len(event.outputs) == len(shown._fields), handler.__name__
         for field, component in zip(shown._fields, event.outputs):
@@ -69,4 +69,4 @@ def test_every_event_shows_each_output_where_its_handler_names_it():
                 assert elem_id == dashed or elem_id.endswith(f"-{dashed}"), f"{handler.__name__}: {field} {elem_id}"
         checked.add(handler.__name__)
     assert {"simulate", "stop", "train", "reattach", "benchmark", "fleet_curve", "family_controls", "shipped_picture",
-            "upload_model", "upload_on_page"} <= checked
+            "upload_model", "upload_on_page", "_attach", "_preview"} <= checked
