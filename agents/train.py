@@ -13,10 +13,10 @@ import tempfile
 import threading
 from pathlib import Path
 
+from warehouse.settings import add_flags, flags, float_in, given
 from warehouse.tasks import task_class
 
 from .checkpoint import MAX_CHECKPOINT_BYTES, CheckpointError
-from warehouse.settings import add_flags, flags, float_in, given
 from .networks import parameter_count
 from .trainer import PRESETS, TrainConfig, Trainer, TrainingDiverged
 

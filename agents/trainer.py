@@ -14,6 +14,18 @@ import torch
 
 from warehouse.engine import MAX_FLEET, Engine, WorldConfig
 from warehouse.layouts import get_layout
+from warehouse.settings import (
+    SEED_RANGE,
+    SettingError,
+    check_int,
+    check_settings,
+    field_help,
+    grouped,
+    like,
+    markdown_table,
+    setting,
+    shown,
+)
 from warehouse.tasks import TASKS, reward_names, task_class, task_rewards
 from warehouse.view import check_view
 
@@ -21,8 +33,6 @@ from . import ppo
 from .checkpoint import load_checkpoint, save_checkpoint
 from .networks import ARCHS, check_arch, clip_grad_norm_per_robot, log_prob_and_entropy, make_network, sample_actions
 from .planner import PIBTPolicy
-from warehouse.settings import (SEED_RANGE, SettingError, check_int, check_settings, field_help, grouped, like, markdown_table,
-                                setting, shown)
 from .shield import preference_order
 
 # Named settings: ours (the TrainConfig defaults), the paper's (Yi et al.'s PPO settings), and the

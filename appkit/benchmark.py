@@ -78,7 +78,6 @@ def chart(results: list[dict]):
     """A matplotlib figure: deliveries and collisions per episode, mean with a one-std error bar; one
     horizontal bar per strategy (long labels read across), the first strategy on top."""
     from matplotlib.figure import Figure  # not pyplot: no global figure registry to leak into
-
     from matplotlib.patches import Patch
 
     fig = Figure(figsize=(9, 1.7 + 0.32 * max(len(results), 1)), layout="constrained")

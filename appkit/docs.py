@@ -119,8 +119,8 @@ The entropy $H$ term keeps the robots exploring; a larger coefficient keeps them
 
 def how_it_works_markdown() -> str:
     """The tab's text: the rules, then IPPO with the trainer's own defaults, then every training setting."""
-    from warehouse.settings import markdown_table
     from agents.trainer import TrainConfig
+    from warehouse.settings import markdown_table
 
     ippo = IPPO_MARKDOWN
     for name, value in dataclasses.asdict(TrainConfig()).items():

@@ -11,7 +11,8 @@ from pathlib import Path
 import gradio as gr
 import pandas as pd
 
-from agents.coordination import FAMILIES, fleet_curve as coordination_curve, plot_curves, ratios
+from agents.coordination import FAMILIES, plot_curves, ratios
+from agents.coordination import fleet_curve as coordination_curve
 
 from . import inputs, settings, strategies, updates
 from .benchmark import BENCHMARKS

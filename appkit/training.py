@@ -29,7 +29,8 @@ import pandas as pd
 
 from warehouse.render import render_env
 
-from . import controls, inputs, memory, session as sessions, settings, strategies, updates
+from . import controls, inputs, memory, settings, strategies, updates
+from . import session as sessions
 from .session import SessionModel, get_session, known_session
 from .slots import Slots
 from .text import failure

@@ -20,9 +20,9 @@ from agents.ippo_policy import IPPOPolicy
 from agents.policies import make_policy
 from agents.shield import ShieldedPolicy
 from agents.trainer import TrainConfig, Trainer
+from benchmarks.progress import log, start_clock
 from warehouse.engine import WorldConfig
 from warehouse.view import CHANNELS
-from benchmarks.progress import log, start_clock
 
 PROGRESS_EVERY_S = 10.0  # a training says how far it is at most this often
 

@@ -21,7 +21,6 @@ from agents.shield import ShieldedPolicy
 from agents.train import check_resources
 from agents.trainer import PRESETS, TrainConfig, Trainer, TrainingDiverged
 
-
 # fields the benchmark's own flags set: --set cannot (they were a TypeError, 'multiple values for keyword')
 FLAG_FIELDS = {"time_budget_s": "--seconds", "total_timesteps": "--seconds (the benchmark trains for a time)",
                "solver_features": "--solver-features"}

@@ -15,8 +15,8 @@ from pathlib import Path
 
 from agents.evaluate import SEED_RANGE, check_budget, check_world, evaluate, int_in
 from agents.policies import make_policy
-from warehouse.engine import WorldConfig
 from benchmarks.progress import log, start_clock
+from warehouse.engine import WorldConfig
 
 BASELINES = ("random", "greedy", "bfs", "pibt")
 CHECKPOINT_DIR = Path(__file__).resolve().parents[1] / "assets" / "checkpoints"

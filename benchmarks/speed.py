@@ -16,6 +16,7 @@ import numpy as np
 from benchmarks.progress import log, start_clock
 from warehouse.engine import Engine, WorldConfig
 
+
 def median_seconds(fn, repeats: int) -> float:
     """Median wall time of `repeats` calls of fn() after one warm-up call."""
     fn()

@@ -11,7 +11,8 @@ from PIL import Image
 
 from agents.checkpoint import load_checkpoint
 from agents.planner import PIBTPolicy
-from appkit import benchmark, docs, session as session_mod, settings, simulation, strategies, training
+from appkit import benchmark, docs, settings, simulation, strategies, training
+from appkit import session as session_mod
 from appkit.session import Session, on_state_deleted, on_unload
 from appkit.slots import Slots
 from warehouse.engine import Engine, WorldConfig
@@ -562,7 +563,6 @@ def test_training_the_view_arch_gives_a_session_model_that_plays_any_layout_and_
 
 def test_the_live_fleet_curve_comes_from_real_evaluations(with_models):
     from agents.coordination import FAMILIES, fleet_curve
-
     from appkit import fleet
 
     outputs = drain(fleet.fleet_curve("classic", [8, 2], 3, 5, Session()))
@@ -721,8 +721,8 @@ def test_a_changed_world_clears_the_old_runs_counters_under_its_new_picture():
 
 def test_the_picture_has_a_key_in_the_renderers_colours():
     from appkit.ui import _legend_html
-    from warehouse.render import CELL_COLOURS, PACKAGE_FILL, legend
     from warehouse.layouts import DROP, PICKUP
+    from warehouse.render import CELL_COLOURS, PACKAGE_FILL, legend
 
     marks = {item["mark"]: item for item in legend()}
     assert set(marks) == {"pickup", "drop", "shelf", "robot", "goal", "line", "package"}

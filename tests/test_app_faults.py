@@ -14,7 +14,8 @@ from conftest import FAST_RUNS
 from agents.checkpoint import load_checkpoint
 from agents.planner import PIBTPolicy
 from agents.trainer import Trainer
-from appkit import session as session_mod, settings, simulation, strategies, training
+from appkit import session as session_mod
+from appkit import settings, simulation, strategies, training
 from appkit.session import Session, on_state_deleted, on_unload
 from appkit.slots import Slots
 

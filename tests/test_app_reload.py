@@ -5,7 +5,8 @@ import time
 import pytest
 from conftest import FAST_RUNS
 
-from appkit import session as session_mod, settings, training
+from appkit import session as session_mod
+from appkit import settings, training
 from appkit.session import SessionStore
 
 

@@ -8,10 +8,17 @@ import torch
 
 from agents.checkpoint import load_checkpoint
 from agents.ippo_policy import IPPOPolicy
-from agents.networks import (ARCHS, CentralActorCritic, TeamObsActorCritic, decode_joint, encode_joint, make_network,
-                             team_observation)
-from agents.trainer import PRESETS, TrainConfig, Trainer
+from agents.networks import (
+    ARCHS,
+    CentralActorCritic,
+    TeamObsActorCritic,
+    decode_joint,
+    encode_joint,
+    make_network,
+    team_observation,
+)
 from agents.train import build_parser, config_from_args
+from agents.trainer import PRESETS, TrainConfig, Trainer
 from warehouse.engine import Engine, WorldConfig
 
 CLEANING = dict(task="cleaning", layout="paper12", max_steps=None)

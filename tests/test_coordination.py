@@ -49,8 +49,8 @@ def test_families_are_the_issue_s_and_unseen_maps_are_new():
     assert FAMILIES["classic"].robots[0] == 2 and FAMILIES["classic"].robots[-1] == 16
     assert FAMILIES["wide"].robots[0] == 4 and FAMILIES["wide"].robots[-1] == 48
     assert len(FAMILIES["unseen"].layouts) == 10 and FAMILIES["unseen"].robots == (8, 16, 24, 32)
-    from agents.policies import VIEW_CHECKPOINT
     from agents.checkpoint import load_checkpoint
+    from agents.policies import VIEW_CHECKPOINT
 
     trained_on = set(load_checkpoint(VIEW_CHECKPOINT)[1]["train_config"].get("layouts") or [])
     assert not trained_on & set(FAMILIES["unseen"].layouts)

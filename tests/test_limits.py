@@ -63,6 +63,7 @@ def test_the_client_address_is_the_peers_unless_a_trusted_proxy_says_otherwise(m
 
 def test_batch_work_runs_at_a_lower_priority_and_hands_back_its_result_and_errors():
     import os
+
     from appkit.limits import BATCH_NICENESS, at_batch_priority
 
     def niceness():
@@ -92,6 +93,7 @@ def test_a_bad_server_setting_stops_the_start_with_its_name(variable, value, say
 
 def test_the_queue_gives_each_page_and_each_address_its_share():
     import asyncio
+
     from appkit.limits import guard_the_queue
 
     def request(host):

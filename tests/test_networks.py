@@ -5,8 +5,16 @@ import pytest
 import torch
 from torch import nn
 
-from agents.networks import (IndependentActorCritic, SharedActorCritic, StackedLinear, clip_grad_norm_per_robot,
-                             log_prob_and_entropy, make_network, parameter_count, sample_actions)
+from agents.networks import (
+    IndependentActorCritic,
+    SharedActorCritic,
+    StackedLinear,
+    clip_grad_norm_per_robot,
+    log_prob_and_entropy,
+    make_network,
+    parameter_count,
+    sample_actions,
+)
 
 N_ROBOTS, OBS, HIDDEN = 3, 13, 16
 

@@ -8,9 +8,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from warehouse import settings
-from warehouse.settings import SettingError, add_flags, check_settings, field_help, flags, given, markdown_table, setting
 from agents.trainer import TrainConfig
+from warehouse import settings
+from warehouse.settings import (
+    SettingError,
+    add_flags,
+    check_settings,
+    field_help,
+    flags,
+    given,
+    markdown_table,
+    setting,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -6,8 +6,8 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agents.networks import make_network
 from agents.ippo_policy import IPPOPolicy
+from agents.networks import make_network
 from agents.planner import PIBTPolicy
 from agents.shield import ShieldedPolicy, preference_order
 from warehouse.engine import Engine, WorldConfig

@@ -10,8 +10,8 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from .engine import Engine, WorldConfig
-from .settings import shown
 from .paths import N_ACTIONS
+from .settings import shown
 
 RENDER_MODES = ("rgb_array", "ansi")
 # Map characters for robots 0..35; more robots than that share '@'.
