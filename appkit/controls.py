@@ -81,7 +81,7 @@ def controls(shown_first: bool, defaults: dict, cls=None) -> dict[str, gr.Compon
 
 
 def the_others(cls=None) -> list[str]:
-    """The offered fields after SHOWN_FIRST, in the order the train event passes their values."""
+    """The offered fields other than SHOWN_FIRST (the train event passes them by name, as keyword arguments)."""
     return [f.name for f in offered(cls) if f.name not in SHOWN_FIRST]
 
 

@@ -58,7 +58,7 @@ def test_a_declared_setting_is_checked_and_its_error_names_it():
 
 
 def test_a_declared_setting_appears_in_the_docs_table_and_the_help_lines():
-    assert "| `warp` | `--warp` | `1.5` | [0.0, 9.0] | how fast the warehouse warps |" in markdown_table(Extended)
+    assert "| `warp` | `--warp` | `1.5` | from 0 to 9 | how fast the warehouse warps |" in markdown_table(Extended)
     assert field_help(Extended)["crew"] == "robots on the night shift" and flags(Extended)["crew"] == "--crew"
 
 

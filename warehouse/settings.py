@@ -313,9 +313,9 @@ def markdown_table(cls) -> str:
 
 def _table_row(f: dataclasses.Field) -> str:
     meta = f.metadata
-    span = (f"{'(' if meta['low_open'] else '['}{meta['low']}, {meta['high']}]" if meta["low"] is not None
-            or meta["high"] is not None else ", ".join(meta["choices"]) if meta["choices"] else "")
+    limits = (span(meta["low"], meta["high"], meta["low_open"]) if meta["low"] is not None or meta["high"] is not None
+              else ", ".join(meta["choices"]) if meta["choices"] else "")  # in the words every error uses
     flag = f"`{meta['flag']}`" if meta["flag"] else ""
     meaning = meta["help"].replace("|", "\\|")
-    return f"| `{f.name}` | {flag} | `{f.default}` | {span} | {meaning} |"
+    return f"| `{f.name}` | {flag} | `{f.default}` | {limits} | {meaning} |"
 
