@@ -34,6 +34,21 @@ def run_main(main, argv, capsys) -> tuple[int, str, str]:
     return code, captured.out, captured.err
 
 
+@pytest.fixture(autouse=True)
+def stray_signals():
+    """A signal that reaches no handler of the run (one landing after main put the old handlers back) is noted and
+    fails its test, instead of ending the whole pytest session as a KeyboardInterrupt (seen once in CI)."""
+    strays = []
+    old = {sig: signal.signal(sig, lambda signum, frame: strays.append(signal.Signals(signum).name))
+           for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield strays
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+    assert not strays, f"a signal reached no handler of the run: {strays}"
+
+
 @pytest.fixture
 def trained(tmp_path, capsys):
     """A trained keep.pt (and keep.csv) in tmp_path; returns the path and both files' bytes."""
