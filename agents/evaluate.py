@@ -11,7 +11,7 @@ import time
 import numpy as np
 
 from warehouse.engine import Engine, WorldConfig
-from warehouse.settings import SEED_RANGE, add_flags, float_in, given, int_in  # noqa: F401  (the CLIs' range types)
+from warehouse.settings import SEED_RANGE, add_flags, given, int_in
 from warehouse.tasks import task_class
 
 from .policies import LEARNED_POLICIES, POLICY_NAMES, Policy, make_policy, world_options

@@ -15,13 +15,14 @@ import sys
 import time
 from pathlib import Path
 
-from agents.evaluate import evaluate, float_in, int_in
+from agents.evaluate import evaluate
 from agents.ippo_policy import IPPOPolicy
 from agents.policies import make_policy
 from agents.shield import ShieldedPolicy
 from agents.trainer import TrainConfig, Trainer
 from benchmarks.progress import log, start_clock
 from warehouse.engine import WorldConfig
+from warehouse.settings import float_in, int_in
 from warehouse.view import CHANNELS
 
 PROGRESS_EVERY_S = 10.0  # a training says how far it is at most this often

@@ -18,9 +18,9 @@ import time
 from pathlib import Path
 
 from agents.coordination import FAMILIES, fleet_curve, plot_curves, ratios
-from agents.evaluate import SEED_RANGE, int_in
 from agents.policies import VIEW_CHECKPOINT, make_policy
 from benchmarks.progress import log, start_clock
+from warehouse.settings import SEED_RANGE, int_in
 
 POLICIES = ("bfs", "pibt", "shared-classic", "view", "shielded")
 # today's 13-number model, trained on classic with 2-8 robots: the line the view policy must rise above

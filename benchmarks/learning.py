@@ -14,12 +14,13 @@ import sys
 from dataclasses import fields
 
 from agents.checkpoint import CheckpointError
-from agents.evaluate import SEED_RANGE, check_map_size, evaluate, float_in, int_in
+from agents.evaluate import check_map_size, evaluate
 from agents.ippo_policy import IPPOPolicy
 from agents.policies import make_policy
 from agents.shield import ShieldedPolicy
 from agents.train import check_resources
 from agents.trainer import PRESETS, TrainConfig, Trainer, TrainingDiverged
+from warehouse.settings import SEED_RANGE, float_in, int_in
 
 # fields the benchmark's own flags set: --set cannot (they were a TypeError, 'multiple values for keyword')
 FLAG_FIELDS = {"time_budget_s": "--seconds", "total_timesteps": "--seconds (the benchmark trains for a time)",

@@ -25,11 +25,12 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.evaluate import SEED_RANGE, int_in, run_episodes
+from agents.evaluate import run_episodes
 from agents.networks import ARCHS
 from agents.policies import make_policy
 from agents.trainer import PRESETS, TrainConfig, Trainer
 from benchmarks.progress import log, start_clock
+from warehouse.settings import SEED_RANGE, int_in
 
 CURVE_FIELDS = ("timesteps", "team_reward", "episode_length", "episodes")
 FULL = {"timesteps": 500_000, "scaling_timesteps": 1_000_000, "seeds": (0, 1, 2)}

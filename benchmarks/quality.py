@@ -13,10 +13,11 @@ import sys
 import time
 from pathlib import Path
 
-from agents.evaluate import SEED_RANGE, check_budget, check_world, evaluate, int_in
+from agents.evaluate import check_budget, check_world, evaluate
 from agents.policies import make_policy
 from benchmarks.progress import log, start_clock
 from warehouse.engine import WorldConfig
+from warehouse.settings import SEED_RANGE, int_in
 
 BASELINES = ("random", "greedy", "bfs", "pibt")
 CHECKPOINT_DIR = Path(__file__).resolve().parents[1] / "assets" / "checkpoints"
