@@ -68,3 +68,19 @@ def test_sizes_and_bounds():
     for _ in range(100):
         obs = engine.step(rng.integers(0, 5, size=(64, 8))).obs
         assert obs.min() >= -1.0 and obs.max() <= 1.0
+
+
+@pytest.mark.parametrize("n_robots, layout", [(200, "wide"), (245, "wide"), (160, "random-32x32-s1")])
+def test_a_big_fleet_looks_near_each_robot_and_finds_what_the_full_sort_finds(n_robots, layout):
+    # dense (245 of 252 free cells: every window full) and sparse (160 on 32 x 32: some robots have fewer than 4
+    # within the window and are sorted against the whole fleet), several envs
+    engine = Engine(WorldConfig(n_robots=n_robots, layout=layout), n_envs=3, seed=n_robots)
+    parts = engine.observer._shapes.get(engine.cells.shape) or engine.observer._new_shape_parts(*engine.cells.shape)
+    assert parts.window is not None  # the window path is the one under test
+    h, w = engine.layout.grid.shape
+    for _ in range(3):
+        obs = engine.observe()
+        for env in range(3):
+            expected = brute_force_neighbours(engine.positions[env].tolist(), h, w)
+            assert obs[env, :, 5:13] == pytest.approx(expected, abs=1e-6)
+        engine.step(np.random.default_rng(0).integers(0, 5, size=(3, n_robots)))

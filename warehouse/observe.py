@@ -6,6 +6,8 @@ import numpy as np
 from .layouts import Layout
 
 N_NEIGHBOURS = 4
+EMPTY = np.int32(np.iinfo(np.int32).max)  # no robot here (the window's occupancy grid)
+NEAR_HITS = 3 * N_NEIGHBOURS  # a window is sized to hold about this many robots at the fleet's density
 BASE_SIZE = 5 + 2 * N_NEIGHBOURS  # own (2), goal (2), has_package (1), neighbours (8)
 SOLVER_SIZE = 4
 ABSENT = 1.0  # value of an empty neighbour slot
@@ -23,13 +25,14 @@ class Observer:
 
     def __init__(self, layout: Layout, solver_features: bool = False):
         h, w = layout.grid.shape
-        self.width = w
+        self.height, self.width = h, w
         self.solver_features = solver_features
         self.size = observation_size(solver_features)
         rows, cols = np.divmod(np.arange(h * w), w)
         # own and goal (row, col) scaled to [-1, 1], by cell
         self.scaled = np.stack([2 * rows / max(h - 1, 1) - 1, 2 * cols / max(w - 1, 1) - 1], -1).astype(np.float32)
         self.packed, self.manhattan, self.offset_pairs = _offset_tables(h, w)
+        self.free_cells = len(layout.free_cells)
         self._shapes: dict[tuple[int, int], _ShapeParts] = {}
 
     def __call__(self, cells: np.ndarray, goals: np.ndarray, status: np.ndarray,
@@ -54,6 +57,11 @@ class Observer:
         e, n = cells.shape
         k = parts.k
         packed = self.packed[cells]
+        if parts.window is not None:  # a big fleet: look only near each robot (E x N x window, not E x N x N)
+            nearest = parts.window.nearest(cells, packed, self.manhattan, k)
+            pairs = self.offset_pairs[packed[np.arange(e)[:, None, None], nearest] - packed[..., None]]
+            out[...] = pairs.view(np.float32).reshape(e, n, 2 * k)
+            return
         offset = packed[:, None, :] - packed[:, :, None]  # [env, robot, other]: one code per (drow, dcol)
         # (distance << bits) | flat index: unique, sorts by distance then by other robot; a robot
         # itself (distance 0: two robots never share a cell) sorts first and is dropped
@@ -72,7 +80,8 @@ class Observer:
     def _new_shape_parts(self, e: int, n: int) -> "_ShapeParts":
         if len(self._shapes) > 8:  # a few shapes recur (all envs, the envs that just ended)
             self._shapes.clear()
-        parts = self._shapes[(e, n)] = _ShapeParts(e, n, self.size, self.manhattan)
+        window = _Window.for_fleet(self.height, self.width, e, n, self.free_cells)
+        parts = self._shapes[(e, n)] = _ShapeParts(e, n, self.size, self.manhattan, window)
         return parts
 
 
@@ -81,16 +90,75 @@ class _ShapeParts:
     slots filled in) and the pieces of the neighbour sort key, in int32 where it fits (sorting
     int32 is faster)."""
 
-    def __init__(self, e: int, n: int, size: int, manhattan: np.ndarray):
+    def __init__(self, e: int, n: int, size: int, manhattan: np.ndarray, window: "_Window | None" = None):
         self.k = k = max(0, min(N_NEIGHBOURS, n - 1))
         self.blank = np.zeros((e, n, size), dtype=np.float32)
         self.blank[..., 5 + 2 * k : BASE_SIZE] = ABSENT
+        self.window = window  # a fleet big enough to look near each robot: no E x N x N sort key below
+        if window is not None:
+            return
         bits = max(1, (e * n * n - 1).bit_length())  # of a flat index into (E, N, N)
         fits = (int(manhattan.max()) + 1) << bits <= np.iinfo(np.int32).max
         dtype = np.int32 if fits else np.int64
         self.distance_key = manhattan.astype(dtype) << bits
         self.index = np.arange(e * n * n, dtype=dtype).reshape(e, n, n)
         self.mask = (1 << bits) - 1
+
+
+class _Window:
+    """The k nearest other robots, found among those within Manhattan distance R of each robot: an occupancy grid
+    padded by R (so every offset stays inside it), read at the window's offsets. Exact: a robot with at least k
+    robots within R has its k nearest among them (any other is farther than R), ties by index as in the full
+    sort; the few with fewer are sorted against the whole fleet. Costs E x N x (2R(R+1)) instead of E x N x N."""
+
+    def __init__(self, h: int, w: int, e: int, radius: int):
+        self.radius, pw = radius, w + 2 * radius
+        rows, cols = np.divmod(np.arange(h * w), w)
+        self.padded = (rows + radius) * pw + cols + radius  # cell -> its index in the padded grid
+        dr, dc = np.mgrid[-radius:radius + 1, -radius:radius + 1].reshape(2, -1)
+        distance = np.abs(dr) + np.abs(dc)
+        keep = (distance >= 1) & (distance <= radius)
+        self.offsets = dr[keep] * pw + dc[keep]
+        self.distance = distance[keep].astype(np.int32)
+        stride = (h + 2 * radius) * pw
+        self.env_base = (np.arange(e) * stride)[:, None]
+        # every env's padded grid in one flat array: robot index, or EMPTY (all bits set, so an empty cell's sort
+        # key is EMPTY whatever is ORed in, and sorts last); cleaned where written
+        self.occupant = np.full(e * stride, EMPTY, dtype=np.int32)
+
+    @classmethod
+    def for_fleet(cls, h: int, w: int, e: int, n: int, free_cells: int) -> "_Window | None":
+        """A window that holds about NEAR_HITS robots at this density, or None where the full sort is cheaper
+        (a window of N cells or more: small or sparse fleets)."""
+        density = n / max(free_cells, 1)
+        radius = max(2, int(np.ceil((np.sqrt(1 + 2 * NEAR_HITS / density) - 1) / 2)))  # 2R(R+1) cells ~ hits
+        return cls(h, w, e, radius) if 2 * radius * (radius + 1) < n // 2 else None
+
+    def nearest(self, cells: np.ndarray, packed: np.ndarray, manhattan: np.ndarray, k: int) -> np.ndarray:
+        """(E, N, k) indices of each robot's k nearest other robots, nearest first, ties by index."""
+        e, n = cells.shape
+        here = self.padded[cells] + self.env_base[:e]
+        self.occupant[here] = np.arange(n, dtype=np.int32)
+        other = self.occupant.take(here[..., None] + self.offsets)  # (E, N, window)
+        self.occupant[here] = EMPTY
+        bits = max(1, int(n).bit_length())
+        key = (self.distance << bits) | other  # distance first, then the robot's index; EMPTY where nobody
+        key.partition(k - 1, axis=2)
+        key = np.sort(key[..., :k], axis=2)
+        short = key[..., -1] == EMPTY  # fewer than k robots within the window
+        if short.any():
+            key[short] = self._whole_fleet(packed, manhattan, short, k, bits)
+        return key & ((1 << bits) - 1)
+
+    @staticmethod
+    def _whole_fleet(packed: np.ndarray, manhattan: np.ndarray, short: np.ndarray, k: int, bits: int) -> np.ndarray:
+        """(M, k) sort keys of the k nearest of the M robots marked `short`, against every robot of their env."""
+        env, robot = short.nonzero()
+        distance = manhattan[packed[env] - packed[env, robot][:, None]].astype(np.int32)  # (M, N)
+        key = (distance << bits) | np.arange(packed.shape[1], dtype=np.int32)
+        key[np.arange(len(robot)), robot] = EMPTY  # not itself
+        key.partition(k - 1, axis=1)
+        return np.sort(key[:, :k], axis=1)
 
 
 def _offset_tables(h: int, w: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
