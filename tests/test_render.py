@@ -272,3 +272,46 @@ def test_a_gif_from_a_generator_is_the_gif_from_a_list(tmp_path):
     assert open(listed, "rb").read() == open(streamed, "rb").read()
     with pytest.raises(ValueError, match="frame 2 is"):
         frames_to_gif((f if i != 2 else f[:, :5] for i, f in enumerate(frames)), fps=10, path=tmp_path / "x.gif")
+
+
+def drawn_one_robot_at_a_time(renderer, pos, goal, carry):
+    """The literal reference: each robot's goal line, goal box, sprite and package, one robot at a time, with
+    np.linspace for the line's points (the drawing as it was before it was done for all robots at once)."""
+    frame = renderer.draw(np.zeros((0, 2), int), np.zeros((0, 2), int), np.zeros(0, bool))  # background, HUD
+    half = renderer.cell // 2
+    for i in range(len(pos)):
+        if renderer.goal_lines and (pos[i] != goal[i]).any():
+            (ya, _, xa, _), (yb, _, xb, _) = renderer.cell_box(*pos[i]), renderer.cell_box(*goal[i])
+            n = max(abs(yb - ya), abs(xb - xa)) + 1
+            ys = np.rint(np.linspace(ya, yb, n)).astype(np.intp) + half
+            xs = np.rint(np.linspace(xa, xb, n)).astype(np.intp) + half
+            for k in range(renderer.line_width):
+                frame[ys + k, xs] = robot_colour(i)
+                frame[ys, xs + k] = robot_colour(i)
+    for i in range(len(pos)):
+        y0, y1, x0, x1 = renderer.cell_box(*goal[i])
+        frame[y0:y1, x0:x1][renderer._ring] = robot_colour(i)
+    for i in range(len(pos)):
+        package = [(renderer._package, renderer._package_mask)] if carry[i] else []
+        for sprite, mask in [renderer._robot_sprite(i)] + package:
+            y0, y1, x0, x1 = renderer.cell_box(*pos[i])
+            np.copyto(frame[y0:y1, x0:x1], sprite, where=mask[..., None])
+    return frame
+
+
+@pytest.mark.parametrize("n_robots, lines", [(3, True), (40, False), (200, False)])
+def test_the_whole_fleet_drawn_at_once_is_the_fleet_drawn_one_robot_at_a_time(n_robots, lines):
+    layout = get_layout("random-32x32-s2")
+    renderer = Renderer(layout, width=640, goal_lines=lines)
+    rng = np.random.default_rng(n_robots)
+    free = layout.free_cells
+    cells = free[rng.choice(len(free), n_robots, replace=False)]
+    pos = np.stack(np.divmod(cells, layout.width), 1)
+    if lines:  # lines that never cross: the order in which crossing lines are drawn is the one difference
+        pos = np.array([[3, 2], [15, 4], [27, 3]])
+        goal = np.array([[3, 20], [15, 28], [28, 25]])
+    else:
+        goal = np.stack(np.divmod(free[rng.choice(len(free), n_robots)], layout.width), 1)  # shared goals too
+    carry = rng.random(n_robots) < 0.5
+    expected = drawn_one_robot_at_a_time(renderer, pos, goal, carry)
+    assert np.array_equal(renderer.draw(pos, goal, carry), expected)

@@ -44,6 +44,7 @@ GRID_LINE = (208, 208, 202)
 HUD_BACK, HUD_TEXT = (32, 32, 38), (245, 245, 245)
 PACKAGE_FILL, PACKAGE_EDGE = (196, 140, 72), (70, 45, 20)
 MIN_CELL = 8
+MAX_GOAL_LINES = 64  # robots whose goal lines are drawn; a larger fleet's lines would hide the floor
 
 # 3x5 glyphs of only the characters the frames need ('1' = ink).
 _FONT_ROWS = {
@@ -98,6 +99,7 @@ class Renderer:
         self._ring = _ring_mask(c, max(1, c // 20))
         self._package, self._package_mask = self._package_sprite()
         self._robots: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._stacked = (np.zeros((0, c, c, 3), np.uint8), np.zeros((0, c, c), bool))  # see _sprites
         self.background = self._background()
         self.background.setflags(write=False)
         self._floor_tile = np.empty((c, c, 3), dtype=np.uint8)  # a floor cell with its grid lines
@@ -129,32 +131,56 @@ class Renderer:
         if clean_cells is not None:
             self._draw_clean(frame, clean_cells)
         self._draw_hud(frame, *counts)
-        # goals first, so that robots standing on someone's goal stay on top
-        for i in range(len(pos)):
-            if self.goal_lines and (pos[i] != goal[i]).any():
-                self._draw_line(frame, pos[i], goal[i], robot_colour(i))
-        for i in range(len(pos)):
-            y0, y1, x0, x1 = self.cell_box(*goal[i])
-            frame[y0:y1, x0:x1][self._ring] = robot_colour(i)
-        for i in range(len(pos)):
-            self._blit(frame, pos[i], *self._robot_sprite(i))
-            if carry[i]:
-                self._blit(frame, pos[i], self._package, self._package_mask)
+        # goals first, so that robots standing on someone's goal stay on top; every robot at once (a fleet of a
+        # thousand is drawn in a few numpy operations, not a Python loop per robot)
+        colours = ROBOT_COLOURS[np.arange(len(pos)) % len(ROBOT_COLOURS)]
+        moving = (pos != goal).any(axis=1)
+        if self.goal_lines and len(pos) <= MAX_GOAL_LINES:
+            self._draw_lines(frame, pos[moving], goal[moving], colours[moving])
+        self._stamp(frame, goal, self._ring, colours)
+        sprites, masks = self._sprites(len(pos))
+        tops, lefts = self._corners(pos)
+        span = np.arange(self.cell)
+        ys = np.broadcast_to(tops[:, None, None] + span[None, :, None], masks.shape)
+        xs = np.broadcast_to(lefts[:, None, None] + span[None, None, :], masks.shape)
+        frame[ys[masks], xs[masks]] = sprites[masks]
+        if carry.any():
+            self._stamp(frame, pos[carry], self._package_mask, self._package[self._package_mask][None])
         return frame
 
-    def _blit(self, frame: np.ndarray, rc, sprite: np.ndarray, mask: np.ndarray) -> None:
-        y0, y1, x0, x1 = self.cell_box(*rc)
-        np.copyto(frame[y0:y1, x0:x1], sprite, where=mask[..., None])
+    def _corners(self, rc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Top and left pixel of each cell (row, col) of `rc`, (M, 2)."""
+        return self.hud_height + rc[:, 0] * self.cell, rc[:, 1] * self.cell
 
-    def _draw_line(self, frame: np.ndarray, start, end, colour) -> None:
+    def _stamp(self, frame: np.ndarray, rc: np.ndarray, mask: np.ndarray, colours: np.ndarray) -> None:
+        """Paint the pixels of `mask` (a cell's c x c) in each cell of `rc`: colours (M, 3) one per cell, or
+        (1, P, 3) one per pixel of the mask."""
+        dy, dx = np.nonzero(mask)
+        tops, lefts = self._corners(rc)
+        frame[tops[:, None] + dy, lefts[:, None] + dx] = colours if colours.ndim == 3 else colours[:, None, :]
+
+    def _draw_lines(self, frame: np.ndarray, start: np.ndarray, end: np.ndarray, colours: np.ndarray) -> None:
+        """A thin line from each robot's cell centre to its goal's, all at once (points as np.linspace makes them,
+        each line up to its own length)."""
+        if not len(start):
+            return
+        (ya, xa), (yb, xb) = self._corners(start), self._corners(end)
+        n = np.maximum(np.abs(yb - ya), np.abs(xb - xa)) + 1
+        i = np.arange(n.max())[None, :]
+        on = i < n[:, None]
+        last = i == (n - 1)[:, None]
         half = self.cell // 2
-        (ya, _, xa, _), (yb, _, xb, _) = self.cell_box(*start), self.cell_box(*end)
-        n = max(abs(yb - ya), abs(xb - xa)) + 1
-        ys = np.rint(np.linspace(ya, yb, n)).astype(np.intp) + half
-        xs = np.rint(np.linspace(xa, xb, n)).astype(np.intp) + half
+
+        def along(a, b):
+            step = (b - a) / np.maximum(n - 1, 1)
+            points = np.rint(i * step[:, None] + a[:, None]).astype(np.intp)
+            return np.where(last, b[:, None], points)[on] + half
+
+        ys, xs = along(ya, yb), along(xa, xb)
+        ink = np.broadcast_to(colours[:, None, :], (*on.shape, 3))[on]
         for k in range(self.line_width):
-            frame[ys + k, xs] = colour
-            frame[ys, xs + k] = colour
+            frame[ys + k, xs] = ink
+            frame[ys, xs + k] = ink
 
     def _draw_clean(self, frame: np.ndarray, clean_cells) -> None:
         cells = np.asarray(clean_cells, dtype=np.int64).reshape(-1)
@@ -196,6 +222,14 @@ class Renderer:
         hud = np.empty((self.hud_height, cells.shape[1], 3), dtype=np.uint8)
         hud[:] = HUD_BACK
         return np.concatenate([hud, cells], axis=0)
+
+    def _sprites(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """(n, c, c, 3) sprites and (n, c, c) masks of robots 0..n-1, stacked (made once, for the largest fleet
+        drawn yet; a smaller one takes the first n)."""
+        if self._stacked[0].shape[0] < n:
+            pairs = [self._robot_sprite(i) for i in range(n)]
+            self._stacked = (np.stack([p[0] for p in pairs]), np.stack([p[1] for p in pairs]))
+        return self._stacked[0][:n], self._stacked[1][:n]
 
     def _robot_sprite(self, index: int) -> tuple[np.ndarray, np.ndarray]:
         if index not in self._robots:
