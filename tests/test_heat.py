@@ -1,0 +1,59 @@
+"""Where the fleet goes (issue 11 item 4): visits and refused moves per cell, evenness, the heat picture."""
+from collections import Counter
+
+import numpy as np
+import pytest
+
+from warehouse.engine import Engine, WorldConfig
+from warehouse.heat import COLD, HOT, SHELF_COLOUR, FloorUse, heat_picture
+from warehouse.layouts import SHELF, get_layout
+
+
+def test_floor_use_counts_what_a_literal_per_step_count_counts():
+    engine = Engine(WorldConfig(n_robots=40, layout="wide"), n_envs=3, seed=1)
+    floor, visits, refused = FloorUse(engine.layout), Counter(), Counter()
+    rng = np.random.default_rng(0)
+    for _ in range(60):  # episodes end at 100 steps: a reset is recorded too, once 40 robots crowd 252 cells
+        engine.step(rng.integers(0, 5, size=(3, 40)))
+        floor.record(engine)
+        for env in range(3):
+            for robot in range(40):
+                cell = int(engine.cells[env, robot])
+                visits[cell] += 1
+                refused[cell] += bool(engine.last_collided[env, robot])
+    assert floor.visits.tolist() == [visits[c] for c in range(engine.layout.n_cells)]
+    assert floor.refused.tolist() == [refused[c] for c in range(engine.layout.n_cells)]
+    assert floor.refused.sum() > 0 and floor.visits.sum() == 60 * 3 * 40 and floor.steps == 60
+    assert not floor.visits[engine.layout.grid.ravel() == SHELF].any()
+
+
+def test_evenness_is_one_for_a_floor_used_evenly_and_zero_for_one_cell():
+    layout = get_layout("classic")
+    free = np.flatnonzero(layout.grid.ravel() != SHELF)
+    floor = FloorUse(layout)
+    assert floor.evenness() == {"floor_visited": 0.0, "visit_evenness": 0.0}
+    floor.visits[free] = 7
+    assert floor.evenness() == pytest.approx({"floor_visited": 1.0, "visit_evenness": 1.0})
+    floor.visits[:] = 0
+    floor.visits[free[3]] = 50
+    assert floor.evenness() == pytest.approx({"floor_visited": 1 / len(free), "visit_evenness": 0.0})
+    floor.visits[free[: len(free) // 2]] = 1  # half the floor, one of them busy: between the two
+    assert 0.0 < floor.evenness()["visit_evenness"] < 1.0 and floor.evenness()["floor_visited"] == 0.5
+
+
+def test_the_heat_picture_goes_from_cold_to_hot_and_shelves_stay_dark():
+    layout = get_layout("classic")
+    counts = np.zeros(layout.n_cells)
+    free = np.flatnonzero(layout.grid.ravel() != SHELF)
+    counts[free[0]], counts[free[1]] = 100, 25
+    picture = heat_picture(layout, counts, cell=4)
+    assert picture.shape == (layout.height * 4, layout.width * 4, 3) and picture.dtype == np.uint8
+    at = lambda cell: picture[(cell // layout.width) * 4, (cell % layout.width) * 4]  # noqa: E731
+    assert at(free[0]).tolist() == HOT.astype(np.uint8).tolist() and at(free[2]).tolist() == COLD.tolist()
+    assert at(free[1]).tolist() == (COLD + (HOT - COLD) * 0.5).astype(np.uint8).tolist()  # sqrt(25 / 100)
+    assert at(int(np.flatnonzero(layout.grid.ravel() == SHELF)[0])).tolist() == SHELF_COLOUR.tolist()
+
+
+def test_a_floor_refuses_an_engine_of_another_shape():
+    with pytest.raises(ValueError, match="20x20 map, but this floor is 12x12"):
+        FloorUse(get_layout("classic")).record(Engine(WorldConfig(layout="wide")))
