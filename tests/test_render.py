@@ -10,6 +10,7 @@ from warehouse.layouts import DROP, FLOOR, PICKUP, SHELF, get_layout
 from warehouse.render import (
     CELL_COLOURS,
     HUD_BACK,
+    MAX_GOAL_MARKS,
     ROBOT_COLOURS,
     Renderer,
     frames_to_gif,
@@ -278,8 +279,8 @@ def drawn_one_robot_at_a_time(renderer, pos, goal, carry):
     """The literal reference: each robot's goal line, goal box, sprite and package, one robot at a time, with
     np.linspace for the line's points (the drawing as it was before it was done for all robots at once)."""
     frame = renderer.draw(np.zeros((0, 2), int), np.zeros((0, 2), int), np.zeros(0, bool))  # background, HUD
-    half = renderer.cell // 2
-    for i in range(len(pos)):
+    half, marked = renderer.cell // 2, len(pos) <= MAX_GOAL_MARKS  # a bigger fleet's goal marks are left out
+    for i in range(len(pos) if marked else 0):
         if renderer.goal_lines and (pos[i] != goal[i]).any():
             (ya, _, xa, _), (yb, _, xb, _) = renderer.cell_box(*pos[i]), renderer.cell_box(*goal[i])
             n = max(abs(yb - ya), abs(xb - xa)) + 1
@@ -288,7 +289,7 @@ def drawn_one_robot_at_a_time(renderer, pos, goal, carry):
             for k in range(renderer.line_width):
                 frame[ys + k, xs] = robot_colour(i)
                 frame[ys, xs + k] = robot_colour(i)
-    for i in range(len(pos)):
+    for i in range(len(pos) if marked else 0):
         y0, y1, x0, x1 = renderer.cell_box(*goal[i])
         frame[y0:y1, x0:x1][renderer._ring] = robot_colour(i)
     for i in range(len(pos)):
@@ -315,3 +316,17 @@ def test_the_whole_fleet_drawn_at_once_is_the_fleet_drawn_one_robot_at_a_time(n_
     carry = rng.random(n_robots) < 0.5
     expected = drawn_one_robot_at_a_time(renderer, pos, goal, carry)
     assert np.array_equal(renderer.draw(pos, goal, carry), expected)
+
+
+def test_a_big_fleet_on_a_big_floor_is_drawn_as_dots_without_goal_marks():
+    layout = get_layout("random-48x48-s0")
+    renderer = Renderer(layout, width=480)  # 10 px cells: too small for a number
+    pos, goal = (np.stack(np.divmod(layout.free_cells[part], layout.width), 1) for part in (slice(100), slice(100, 200)))
+    frame = renderer.draw(pos, goal, np.zeros(100, bool))
+    robot = cell_pixels(frame, renderer, pos[7])
+    assert (robot == robot_colour(7)).all(axis=2).sum() == renderer._disc.sum()  # a plain dot: no digits in it
+    empty = renderer.draw(np.zeros((0, 2), int), np.zeros((0, 2), int), np.zeros(0, bool))
+    away = np.ones(layout.grid.shape, bool)
+    away[pos[:, 0], pos[:, 1]] = False
+    ys, xs = np.nonzero(away.repeat(renderer.cell, 0).repeat(renderer.cell, 1))
+    assert np.array_equal(frame[renderer.hud_height + ys, xs], empty[renderer.hud_height + ys, xs])  # no lines, boxes

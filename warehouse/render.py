@@ -44,7 +44,8 @@ GRID_LINE = (208, 208, 202)
 HUD_BACK, HUD_TEXT = (32, 32, 38), (245, 245, 245)
 PACKAGE_FILL, PACKAGE_EDGE = (196, 140, 72), (70, 45, 20)
 MIN_CELL = 8
-MAX_GOAL_LINES = 64  # robots whose goal lines are drawn; a larger fleet's lines would hide the floor
+MAX_GOAL_MARKS = 64  # fleets whose goal lines and boxes are drawn; a larger fleet's would hide the floor
+MIN_NUMBERED_CELL = 12  # pixels: a robot in a smaller cell is a plain dot (its number would not be legible)
 
 # 3x5 glyphs of only the characters the frames need ('1' = ink).
 _FONT_ROWS = {
@@ -135,9 +136,10 @@ class Renderer:
         # thousand is drawn in a few numpy operations, not a Python loop per robot)
         colours = ROBOT_COLOURS[np.arange(len(pos)) % len(ROBOT_COLOURS)]
         moving = (pos != goal).any(axis=1)
-        if self.goal_lines and len(pos) <= MAX_GOAL_LINES:
-            self._draw_lines(frame, pos[moving], goal[moving], colours[moving])
-        self._stamp(frame, goal, self._ring, colours)
+        if len(pos) <= MAX_GOAL_MARKS:
+            if self.goal_lines:
+                self._draw_lines(frame, pos[moving], goal[moving], colours[moving])
+            self._stamp(frame, goal, self._ring, colours)
         sprites, masks = self._sprites(len(pos))
         tops, lefts = self._corners(pos)
         span = np.arange(self.cell)
@@ -238,7 +240,7 @@ class Renderer:
             sprite[:] = colour
             mask = self._disc.copy()
             # the number sits just above the centre patch so that the patch keeps the robot colour
-            digits = text_mask(str(index), max(1, c // 20))[:, :c]
+            digits = text_mask(str(index), max(1, c // 20))[:, :c] if c >= MIN_NUMBERED_CELL else np.zeros((0, 0), bool)
             h, w = digits.shape
             top = c // 2 - self.patch - 1 - h
             top = top if top >= 0 else (c - h) // 2
