@@ -70,12 +70,17 @@ def test_sizes_and_bounds():
         assert obs.min() >= -1.0 and obs.max() <= 1.0
 
 
-@pytest.mark.parametrize("n_robots, layout", [(200, "wide"), (245, "wide"), (160, "random-32x32-s1")])
-def test_a_big_fleet_looks_near_each_robot_and_finds_what_the_full_sort_finds(n_robots, layout):
-    # dense (245 of 252 free cells: every window full) and sparse (160 on 32 x 32: some robots have fewer than 4
-    # within the window and are sorted against the whole fleet), several envs
+@pytest.mark.parametrize("n_robots, layout, radius", [(200, "wide", None), (245, "wide", None),
+                                                     (300, "random-32x32-s1", None), (150, "random-32x32-s1", 2)])
+def test_a_big_fleet_looks_near_each_robot_and_finds_what_the_full_sort_finds(n_robots, layout, radius):
+    # dense (245 of 252 free cells: every window full), the window the Observer picks, and one too small for
+    # some robots (radius 2: they have fewer than 4 within it and are sorted against the whole fleet); 3 envs
+    from warehouse.observe import _Window
+
     engine = Engine(WorldConfig(n_robots=n_robots, layout=layout), n_envs=3, seed=n_robots)
     parts = engine.observer._shapes.get(engine.cells.shape) or engine.observer._new_shape_parts(*engine.cells.shape)
+    if radius is not None:
+        parts.window = _Window(*engine.layout.grid.shape, 3, radius)
     assert parts.window is not None  # the window path is the one under test
     h, w = engine.layout.grid.shape
     for _ in range(3):

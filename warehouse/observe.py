@@ -7,7 +7,9 @@ from .layouts import Layout
 
 N_NEIGHBOURS = 4
 EMPTY = np.int32(np.iinfo(np.int32).max)  # no robot here (the window's occupancy grid)
-NEAR_HITS = 3 * N_NEIGHBOURS  # a window is sized to hold about this many robots at the fleet's density
+# a window is sized to hold about this many robots at the fleet's density (8, 10, 12 measured 0.74, 0.61 and
+# 0.98 us a robot-step at 1,000 robots on fulfilment-100x100: too small a window sends more robots to the full sort)
+NEAR_HITS = 10
 BASE_SIZE = 5 + 2 * N_NEIGHBOURS  # own (2), goal (2), has_package (1), neighbours (8)
 SOLVER_SIZE = 4
 ABSENT = 1.0  # value of an empty neighbour slot
@@ -32,7 +34,6 @@ class Observer:
         # own and goal (row, col) scaled to [-1, 1], by cell
         self.scaled = np.stack([2 * rows / max(h - 1, 1) - 1, 2 * cols / max(w - 1, 1) - 1], -1).astype(np.float32)
         self.packed, self.manhattan, self.offset_pairs = _offset_tables(h, w)
-        self.free_cells = len(layout.free_cells)
         self._shapes: dict[tuple[int, int], _ShapeParts] = {}
 
     def __call__(self, cells: np.ndarray, goals: np.ndarray, status: np.ndarray,
@@ -80,7 +81,7 @@ class Observer:
     def _new_shape_parts(self, e: int, n: int) -> "_ShapeParts":
         if len(self._shapes) > 8:  # a few shapes recur (all envs, the envs that just ended)
             self._shapes.clear()
-        window = _Window.for_fleet(self.height, self.width, e, n, self.free_cells)
+        window = _Window.for_fleet(self.height, self.width, e, n)
         parts = self._shapes[(e, n)] = _ShapeParts(e, n, self.size, self.manhattan, window)
         return parts
 
@@ -127,10 +128,11 @@ class _Window:
         self.occupant = np.full(e * stride, EMPTY, dtype=np.int32)
 
     @classmethod
-    def for_fleet(cls, h: int, w: int, e: int, n: int, free_cells: int) -> "_Window | None":
+    def for_fleet(cls, h: int, w: int, e: int, n: int) -> "_Window | None":
         """A window that holds about NEAR_HITS robots at this density, or None where the full sort is cheaper
-        (a window of N cells or more: small or sparse fleets)."""
-        density = n / max(free_cells, 1)
+        (a window of N/2 cells or more: small or sparse fleets). The density is over all the map's cells, shelves
+        too, as a window holds them (on a floor of shelf blocks, robots per free cell would make it too small)."""
+        density = n / (h * w)
         radius = max(2, int(np.ceil((np.sqrt(1 + 2 * NEAR_HITS / density) - 1) / 2)))  # 2R(R+1) cells ~ hits
         return cls(h, w, e, radius) if 2 * radius * (radius + 1) < n // 2 else None
 
