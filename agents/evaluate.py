@@ -83,9 +83,9 @@ def evaluate(policy: Policy, world: WorldConfig | None = None, episodes: int = 1
     return summarise(run_episodes(policy, config, episodes, seed), policy.name)
 
 
-# the largest map the CLIs accept: building a random map and its BFS table (cells^2) grows fast (~7 s at 48x48,
-# ~1 min at 64x64, hours beyond), so the size in the name is checked before anything is built
-MAX_CELLS = 48 * 48
+# the largest map the CLIs accept: the engine's scale (random and fulfilment maps build in under a second at
+# 128x128); the size in the name is checked before anything is built, so a huge name costs nothing
+MAX_CELLS = 128 * 128
 _SIZE_IN_NAME = re.compile(r"-(\d+)x(\d+)")
 MAX_EPISODE_STEPS = 100_000_000  # episodes x steps of one evaluation: minutes, not days
 MAX_ROBOT_STEPS = 1_000_000_000  # episodes x steps x robots: ~25 min for pibt (0.66 M robot-steps/s on 2 cores)
@@ -96,7 +96,7 @@ def check_map_size(parser: argparse.ArgumentParser, layout: str, flag: str = "--
     size = _SIZE_IN_NAME.search(layout) if isinstance(layout, str) else None
     if size and int(size[1]) * int(size[2]) > MAX_CELLS:
         parser.error(f"argument {flag}: {layout!r} has {int(size[1]) * int(size[2]):,} cells; at most "
-                     f"{MAX_CELLS:,} (e.g. random-48x48) are accepted")
+                     f"{MAX_CELLS:,} (e.g. random-128x128) are accepted")
 
 
 def check_world(parser: argparse.ArgumentParser, layout: str, robot_counts) -> None:
@@ -110,7 +110,7 @@ def check_world(parser: argparse.ArgumentParser, layout: str, robot_counts) -> N
         parser.error(f"argument --layout: {err if isinstance(err, ValueError) else 'map too large to build'}")
     if world.n_cells > MAX_CELLS:
         parser.error(f"argument --layout: {layout!r} has {world.n_cells:,} cells; at most {MAX_CELLS:,} "
-                     f"(e.g. random-48x48) are accepted")
+                     f"(e.g. random-128x128) are accepted")
     for n in robot_counts:
         try:
             world.check_robot_count(n)

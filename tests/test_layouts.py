@@ -84,8 +84,8 @@ def test_move_table_stays_put_when_blocked():
 
 
 @pytest.mark.parametrize("name, message", [
-    ("random-300x300", r"random layout: at most 2,304 cells \(e.g. 48x48\), got 300x300"),
-    ("random-100000x100000-s1", "at most 2,304 cells"),
+    ("random-300x300", r"random layout: at most 16,384 cells \(e.g. 128x128\), got 300x300"),
+    ("random-100000x100000-s1", "at most 16,384 cells"),
     ("clean-65x65", r"cleaning map: at most 4,096 cells \(e.g. 64x64\), got 65x65"),
 ])
 def test_huge_maps_are_refused_before_anything_is_built(name, message):
