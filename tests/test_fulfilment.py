@@ -1,6 +1,7 @@
-"""Big floors: random maps up to 128x128, the fast generator checked against a literal slow
-reference (a BFS after every wall)."""
+"""Big floors: random maps up to 128x128 and goal-only distance tables, each fast path checked
+against a literal slow reference."""
 import time
+from collections import deque
 
 import numpy as np
 import pytest
@@ -16,6 +17,7 @@ from warehouse.layouts import (
     get_layout,
     random_layout,
 )
+from warehouse.paths import UNREACHABLE, GoalDistances, distance_matrix, distances_from, goal_distances
 
 # ----- random maps up to 128x128: the same maps as before, fast -----
 
@@ -91,3 +93,57 @@ def test_the_clis_accept_the_big_floors():
 def test_random_maps_over_128x128_are_refused():
     with pytest.raises(ValueError, match=r"random layout: at most 16,384 cells \(e.g. 128x128\), got 129x128"):
         get_layout("random-129x128")
+
+
+# ----- distances: from chosen cells only, equal to a BFS per source -----
+
+def _bfs(grid: np.ndarray, source: int) -> np.ndarray:
+    """The literal reference: one Python BFS from `source` (UNREACHABLE where it cannot go)."""
+    h, w = grid.shape
+    dist = np.full(h * w, UNREACHABLE, dtype=np.int64)
+    if grid.ravel()[source] == SHELF:
+        return dist
+    dist[source] = 0
+    queue = deque([divmod(source, w)])
+    while queue:
+        r, c = queue.popleft()
+        for nr, nc in ((r - 1, c), (r + 1, c), (r, c - 1), (r, c + 1)):
+            if 0 <= nr < h and 0 <= nc < w and grid[nr, nc] != SHELF and dist[nr * w + nc] == UNREACHABLE:
+                dist[nr * w + nc] = dist[r * w + c] + 1
+                queue.append((nr, nc))
+    return dist
+
+
+SMALL = ["classic", "wide", "random-12x12-s3", "random-16x16-s1", "paper12"]
+
+
+@pytest.mark.parametrize("name", SMALL)
+def test_distances_from_equal_a_bfs_from_each_source(name):
+    layout = get_layout(name)
+    sources = np.arange(layout.n_cells)  # shelves too: they reach nothing
+    dist = distances_from(layout, sources)
+    assert dist.dtype == np.int32
+    assert np.array_equal(dist, np.stack([_bfs(layout.grid, s) for s in sources]))
+
+
+@pytest.mark.parametrize("name", SMALL[:-1])
+def test_goal_tables_equal_all_pairs_bfs_for_every_goal(name):
+    layout = get_layout(name)
+    table, everything = goal_distances(layout), distance_matrix(layout)
+    goals = np.concatenate([layout.pickup_cells, layout.drop_cells])
+    assert table.dtype == np.int16 and table.unreachable == np.iinfo(np.int16).max
+    assert sorted(table.cells.tolist()) == sorted(goals.tolist())
+    query = np.broadcast_to(np.arange(layout.n_cells), (len(goals), layout.n_cells))
+    got = table(goals, query)
+    expected = np.where(everything[goals] == UNREACHABLE, table.unreachable, everything[goals])
+    assert got.dtype == np.int16 and np.array_equal(got, expected)
+
+
+def test_a_goal_set_by_hand_gets_its_row_when_first_asked_for():
+    layout = get_layout("classic")
+    table = GoalDistances(layout, layout.pickup_cells)
+    everything = distance_matrix(layout)
+    goals = np.array([[layout.free_cells[40], layout.pickup_cells[0]], [layout.drop_cells[1], layout.free_cells[3]]])
+    query = np.stack([layout.free_cells[:7]] * 4).reshape(2, 2, 7)
+    assert np.array_equal(table(goals, query), everything[goals[..., None], query])
+    assert len(table.cells) == len(layout.pickup_cells) + 3

@@ -16,7 +16,7 @@ from typing import ClassVar, Protocol
 import numpy as np
 
 from .maps import FAR, MapPool
-from .paths import N_ACTIONS, distance_matrix, move_table
+from .paths import N_ACTIONS, goal_distances, move_table
 
 _MOVES = np.arange(1, N_ACTIONS)  # up, down, left, right: the actions solver features judge
 
@@ -139,13 +139,15 @@ class DeliveryTask:
         return descent_of(self, self._next_cells[cells], cells, goals, map_base, envs)
 
     def goal_distance(self, query: np.ndarray, goals: np.ndarray, map_base=0, envs=None) -> np.ndarray:
-        """(E, N, M) BFS steps from each robot's goal to its M `query` cells (large for shelves)."""
-        return self._distances[(goals * self.layout.n_cells)[..., None] + query]
+        """(E, N, M) BFS steps from each robot's goal to its M `query` cells (int16 on maps up to
+        181x181; shelves read its largest value)."""
+        return self._distances(goals, query)
 
     @cached_property
-    def _distances(self) -> np.ndarray:
-        """All-pairs BFS distances, flat by goal * cells + cell; made only if solver features are asked for."""
-        return distance_matrix(self.layout).ravel()
+    def _distances(self):
+        """Distances from the pickup and drop cells only; made when a policy or an observation
+        first asks for one (random actions on the 13 numbers never do)."""
+        return goal_distances(self.layout)
 
     def advance(self, rng, cells, goals, carrying, collided, map_base=0) -> tuple[np.ndarray, TaskEvents]:
         """Pick up and deliver where robots stand on their goals (goals, carrying updated in place);
