@@ -1,5 +1,5 @@
-"""Big floors: random maps up to 128x128 and goal-only distance tables, each fast path checked
-against a literal slow reference."""
+"""Big floors: the fulfilment layouts, random maps up to 128x128, and goal-only distance tables,
+each fast path checked against a literal slow reference."""
 import time
 from collections import deque
 
@@ -7,17 +7,95 @@ import numpy as np
 import pytest
 
 from agents.evaluate import MAX_CELLS
+from agents.policies import make_policy
+from warehouse.engine import Engine, WorldConfig
 from warehouse.layouts import (
     DROP,
     FLOOR,
+    FULFILMENT_SIDES,
+    HIGHWAY_LANES,
     PICKUP,
     SHELF,
     _neighbours_still_meet,
     _unreachable_cells,
+    fulfilment_layout,
     get_layout,
     random_layout,
 )
 from warehouse.paths import UNREACHABLE, GoalDistances, distance_matrix, distances_from, goal_distances
+
+SIZES = [(20, 20), (23, 31), (20, 128), (57, 41), (100, 100), (128, 128)]
+
+
+# ----- the fulfilment floor -----
+
+@pytest.mark.parametrize("height, width", SIZES)
+def test_every_free_cell_is_reachable_from_every_station(height, width):
+    floor = fulfilment_layout(height, width)
+    stations = np.concatenate([floor.pickup_cells, floor.drop_cells])
+    dist = distances_from(floor, stations)
+    assert (dist[:, floor.free_cells] < UNREACHABLE).all()
+
+
+@pytest.mark.parametrize("height, width", SIZES)
+def test_pickups_line_the_top_wall_and_drops_the_bottom_one(height, width):
+    grid = fulfilment_layout(height, width).grid
+    assert set(np.argwhere(grid == PICKUP)[:, 0]) == {0} and set(np.argwhere(grid == DROP)[:, 0]) == {height - 1}
+    top, bottom = np.flatnonzero(grid[0] == PICKUP), np.flatnonzero(grid[-1] == DROP)
+    assert np.array_equal(top, bottom) and len(top) >= 7
+    assert (np.diff(top) == 2).all()  # one alcove every other column: wall between stations
+    wall = np.ones(grid.shape, dtype=bool)
+    wall[1:-1, 1:-1] = False
+    assert (grid[wall & (grid != PICKUP) & (grid != DROP)] == SHELF).all()  # the rest of the edge is wall
+
+
+@pytest.mark.parametrize("height, width", SIZES)
+def test_a_two_lane_highway_runs_round_the_edge(height, width):
+    grid = fulfilment_layout(height, width).grid
+    edge = 1 + HIGHWAY_LANES
+    ring = np.zeros(grid.shape, dtype=bool)
+    ring[1:-1, 1:-1] = True
+    ring[edge:-edge, edge:-edge] = False
+    assert (grid[ring] == FLOOR).all()
+    # the next ring in is the blocks' edge, broken only by aisles one cell wide: the highway is
+    # exactly two lanes wide
+    for line in (grid[edge, edge:-edge], grid[-edge - 1, edge:-edge], grid[edge:-edge, edge], grid[edge:-edge, -edge - 1]):
+        free = line != SHELF
+        assert line[0] == SHELF and line[-1] == SHELF and not (free[1:] & free[:-1]).any()
+
+
+@pytest.mark.parametrize("height, width", SIZES)
+def test_aisles_between_the_blocks_are_one_cell_wide(height, width):
+    grid = fulfilment_layout(height, width).grid
+    edge = 1 + HIGHWAY_LANES
+    free = grid[edge:-edge, edge:-edge] != SHELF
+    # no 2x2 square of free cells among the blocks: every aisle is one cell wide
+    assert not (free[1:, 1:] & free[:-1, 1:] & free[1:, :-1] & free[:-1, :-1]).any()
+    assert 0.5 < (~free).mean() < 0.8  # mostly shelves, as a storage floor is
+    aisle_rows, aisle_cols = free.all(axis=1), free.all(axis=0)
+    assert np.array_equal(free, aisle_rows[:, None] | aisle_cols[None, :])  # straight aisles, the whole way across
+    assert aisle_rows.any() and aisle_cols.any()
+
+
+@pytest.mark.parametrize("name", ["fulfilment-19x50", "fulfilment-50x19", "fulfilment-129x129", "fulfilment-20x200",
+                                  "fulfilment-0x0"])
+def test_sizes_out_of_range_are_refused_naming_the_size(name):
+    size = name.split("-")[1]
+    low, high = FULFILMENT_SIDES
+    with pytest.raises(ValueError, match=rf"fulfilment layout: each side must be from {low} to {high} cells "
+                                         rf"\({low}x{low} to {high}x{high}\), got {size}$"):
+        get_layout(name)
+
+
+def test_the_names_parse_are_cached_and_are_listed_in_the_error():
+    floor = get_layout("fulfilment-100x100")
+    assert floor is get_layout("fulfilment-100x100") and floor.name == "fulfilment-100x100"
+    assert floor.grid.shape == (100, 100) and len(floor.free_cells) > 4000
+    assert get_layout("fulfilment") is floor  # the named floor, as 'random' is random-12x12
+    with pytest.raises(ValueError, match=r"'fulfilment\[-HxW\]' \(e.g. 'fulfilment-100x100'\)"):
+        get_layout("fulfillment-100x100")
+    assert "fulfilment[-HxW]" in WorldConfig.__dataclass_fields__["layout"].metadata["help"]
+
 
 # ----- random maps up to 128x128: the same maps as before, fast -----
 
@@ -114,7 +192,7 @@ def _bfs(grid: np.ndarray, source: int) -> np.ndarray:
     return dist
 
 
-SMALL = ["classic", "wide", "random-12x12-s3", "random-16x16-s1", "paper12"]
+SMALL = ["classic", "wide", "random-12x12-s3", "random-16x16-s1", "fulfilment-20x20", "fulfilment-23x31", "paper12"]
 
 
 @pytest.mark.parametrize("name", SMALL)
@@ -147,3 +225,24 @@ def test_a_goal_set_by_hand_gets_its_row_when_first_asked_for():
     query = np.stack([layout.free_cells[:7]] * 4).reshape(2, 2, 7)
     assert np.array_equal(table(goals, query), everything[goals[..., None], query])
     assert len(table.cells) == len(layout.pickup_cells) + 3
+
+
+def test_the_goal_table_of_a_100x100_floor_is_a_couple_of_megabytes():
+    floor = get_layout("fulfilment-100x100")
+    table = goal_distances(floor)
+    stations = len(floor.pickup_cells) + len(floor.drop_cells)
+    assert table.nbytes == stations * floor.n_cells * 2 + floor.n_cells * 8 < 2.5 * 2**20  # all pairs: 400 MB
+
+
+def test_robots_never_share_a_cell_with_a_thousand_on_a_100x100_floor():
+    engine = Engine(WorldConfig(n_robots=1000, layout="fulfilment-100x100", solver_features=True), n_envs=1, seed=3)
+    obs = engine.reset()
+    assert obs.shape == (1, 1000, 17)
+    shelf = engine.layout.grid.ravel() == SHELF
+    rng = np.random.default_rng(0)
+    for policy in (None, make_policy("bfs", seed=1), make_policy("pibt", seed=1)):
+        for _ in range(5):
+            actions = rng.integers(0, 5, size=(1, 1000)) if policy is None else policy.act(engine)
+            engine.step(actions)
+            assert len(np.unique(engine.cells)) == 1000 and not shelf[engine.cells].any()
+    assert engine.observe().shape == (1, 1000, 17)

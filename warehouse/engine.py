@@ -27,8 +27,8 @@ class WorldConfig:
     """Everything that defines a world: robots, map, episode length, task, observation, rewards."""
 
     n_robots: int = setting(4, "robots in each warehouse", flag="--robots", low=1, high=MAX_FLEET)
-    layout: "str | Layout" = setting("classic", "map: classic, wide, random[-HxW][-sSEED]; cleaning: paper12, "
-                                     "clean[-HxW][-sSEED]", flag="--layout")
+    layout: "str | Layout" = setting("classic", "map: classic, wide, random[-HxW][-sSEED], fulfilment[-HxW] (20 to 128 a "
+                                     "side); cleaning: paper12, clean[-HxW][-sSEED]", flag="--layout")
     max_steps: int | None = setting(100, "steps per episode (a time limit, bootstrapped); None: none (cleaning "
                                     "only: its episodes end by themselves)", flag="--max-steps", low=1,
                                     high=MAX_EPISODE_STEPS)

@@ -221,6 +221,46 @@ def _neighbours_still_meet(free: list, width: int, cell: int) -> bool:
     return True
 
 
+FULFILMENT_SIDES = (20, 128)  # the shortest and longest side of a fulfilment floor, in cells
+HIGHWAY_LANES = 2  # the ring road inside the wall
+SHELF_BLOCK = (2, 5)  # rows x cols of a block of shelves: two deep, so every shelf faces an aisle (as pods do)
+
+
+@lru_cache(maxsize=16)
+def fulfilment_layout(height: int = 100, width: int = 100) -> Layout:
+    """A goods-to-person floor: blocks of shelves separated by one-cell aisles, a two-lane highway
+    round the edge inside the wall, pickup stations in alcoves of the top wall and drop stations in
+    alcoves of the bottom wall, one every other column (in an alcove a robot at its station stands
+    out of the highway's traffic)."""
+    low, high = FULFILMENT_SIDES
+    if not (low <= height <= high and low <= width <= high):
+        raise ValueError(f"fulfilment layout: each side must be from {low} to {high} cells "
+                         f"({low}x{low} to {high}x{high}), got {height}x{width}")
+    grid = np.full((height, width), FLOOR, dtype=np.int8)
+    grid[0, :] = grid[-1, :] = grid[:, 0] = grid[:, -1] = SHELF
+    edge = 1 + HIGHWAY_LANES  # the first row and column of the blocks
+    rows, cols = _blocks(height - 2 * edge, SHELF_BLOCK[0]), _blocks(width - 2 * edge, SHELF_BLOCK[1])
+    grid[edge:-edge, edge:-edge][np.ix_(rows, cols)] = SHELF
+    stations = np.arange(edge, width - edge, 2)
+    grid[0, stations] = PICKUP
+    grid[-1, stations] = DROP
+    return Layout(grid, f"fulfilment-{height}x{width}")
+
+
+def _blocks(length: int, block: int) -> np.ndarray:
+    """(length,) bool, True on shelves: blocks of at least `block` cells with one-cell aisles between
+    them, filling `length` exactly (both ends are shelf: the highway beyond is their aisle, so it
+    stays two lanes wide); the cells left over lengthen the first blocks by one each."""
+    n = max(1, (length + 1) // (block + 1))
+    spare = length + 1 - n * (block + 1)
+    sizes = block + spare // n + (np.arange(n) < spare % n)
+    mask = np.zeros(length, dtype=bool)
+    starts = np.concatenate([[0], np.cumsum(sizes + 1)[:-1]])
+    for start, size in zip(starts, sizes):
+        mask[start:start + size] = True
+    return mask
+
+
 def cleaning_map(height: int = 12, width: int = 12, walls: int | None = None, dirty: int = 72,
                  seed: int = 0, name: str | None = None) -> Layout:
     """A seeded random cleaning map (the paper's kind: no border): `walls` shelves that never cut
@@ -283,6 +323,7 @@ def _is_simple(grid: np.ndarray, r: int, c: int) -> bool:
 MAX_RANDOM_CELLS = 128 * 128  # a random delivery map: under a second to build at 128x128 (the engine's scale)
 MAX_CLEANING_CELLS = 64 * 64  # a cleaning map builds in O(cells), but its BFS tables grow with cells x tiles
 _RANDOM_NAME = re.compile(r"^random(?:-(\d+)x(\d+))?(?:-s?(\d+))?$")
+_FULFILMENT_NAME = re.compile(r"^fulfilment(?:-(\d+)x(\d+))?$")
 _CLEANING_NAME = re.compile(r"^clean(?:-(\d+)x(\d+))?(?:-w(\d+))?(?:-d(\d+))?(?:-s?(\d+))?$")
 PRESETS = {"classic": CLASSIC, "wide": _wide_map()}
 PAPER12_SEED = 12  # the seed that fixes `paper12`: 12x12, 36 walls, 72 dirty tiles
@@ -290,8 +331,9 @@ CLEANING_PRESETS = ("paper12",)
 
 
 def get_layout(spec: "str | Layout") -> Layout:
-    """A Layout from a preset name ('classic', 'wide', 'paper12'), 'random[-HxW][-sSEED]' (a
-    delivery map), 'clean[-HxW][-wWALLS][-dDIRTY][-sSEED]' (a cleaning map), or a Layout itself."""
+    """A Layout from a preset name ('classic', 'wide', 'paper12'), 'random[-HxW][-sSEED]' or
+    'fulfilment[-HxW]' (delivery maps), 'clean[-HxW][-wWALLS][-dDIRTY][-sSEED]' (a cleaning map), or a
+    Layout itself."""
     if isinstance(spec, Layout):
         return spec
     if not isinstance(spec, str):
@@ -302,6 +344,10 @@ def get_layout(spec: "str | Layout") -> Layout:
     if match:
         h, w, seed = match.groups()
         return random_layout(int(h or 12), int(w or 12), seed=int(seed or 0))
+    match = _FULFILMENT_NAME.match(spec)
+    if match:
+        h, w = match.groups()
+        return fulfilment_layout(int(h or 100), int(w or 100))
     match = _CLEANING_NAME.match(spec)
     if match:
         h, w, walls, dirty, seed = match.groups()
@@ -309,7 +355,8 @@ def get_layout(spec: "str | Layout") -> Layout:
                                     72 if dirty is None else int(dirty), int(seed or 0))
     raise ValueError(
         f"unknown layout {spec!r}; choose one of {sorted(PRESETS) + list(CLEANING_PRESETS)}, "
-        "'random[-HxW][-sSEED]' (e.g. 'random-32x32-s7') or 'clean[-HxW][-wWALLS][-dDIRTY][-sSEED]' (e.g. 'clean-20x20-s3')"
+        "'random[-HxW][-sSEED]' (e.g. 'random-32x32-s7'), 'fulfilment[-HxW]' (e.g. 'fulfilment-100x100') or "
+        "'clean[-HxW][-wWALLS][-dDIRTY][-sSEED]' (e.g. 'clean-20x20-s3')"
     )
 
 
