@@ -101,7 +101,7 @@ def chart(results: list[dict]):
 def benchmark(robots, layout, map_seed, episodes, steps, seed, state=None, request: gr.Request = None) -> Results:
     """Run button of the Benchmark tab."""
     session = get_session(state, request)
-    robots = inputs.integer(robots, "robots", settings.ROBOTS)
+    robots = inputs.integer(robots, "robots", settings.FLEET)
     layout = settings.layout_name(inputs.choice(layout, "layout", settings.LAYOUTS),
                                   inputs.integer(map_seed, "map seed", settings.SEED))
     episodes = inputs.integer(episodes, "episodes", settings.BENCH_EPISODES)

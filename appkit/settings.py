@@ -86,7 +86,8 @@ SERVER_PORT = _env_int("GRADIO_SERVER_PORT", 7860, "where `python app.py` listen
                        "default 127.0.0.1)", high=65535, default_said="7860")
 
 # ----- what the controls allow -----
-ROBOTS = (2, 16)  # a layout too small for the count is refused (with the field named) when a run starts
+ROBOTS = (2, 16)  # a training's robots (and an independent model's, a network each); the layout may fit fewer
+FLEET = (2, 1000)  # robots a simulation or a benchmark plays: the layout's free cells may cap it (the slider follows)
 STEPS = (10, 500)
 FPS = (1, 30)
 SEED = (0, 2**31 - 1)
@@ -111,7 +112,8 @@ SESSION_STRATEGY = "IPPO (this session)"  # offered once this browser session ha
 UPLOADED_STRATEGY = "IPPO (uploaded)"  # offered once this browser session has uploaded a model
 SHIELD_LABEL = "Collision shield: PIBT resolves conflicts, so robots never collide"
 SHIELD_SUFFIX = " + shield"  # a strategy's label when it plays through the shield (benchmark rows, summaries)
-LAYOUTS = ("classic", "wide", "random")  # "random" is a 12x12 map made from the map seed
+LAYOUTS = ("classic", "wide", "random", "fulfilment")  # "random": a 12x12 map from the map seed; "fulfilment": below
+FULFILMENT = "fulfilment-100x100"  # the fulfilment centre: shelf blocks, one-cell aisles, stations on two sides
 VIEW_ARCH = "shared + view (sees the map)"
 ARCHS = {  # label -> the TrainConfig fields it sets ("preset": a name of agents.trainer.PRESETS, applied first)
     "independent IPPO": {"arch": "independent"},
@@ -129,7 +131,13 @@ REFERENCE_SEED = 99
 
 def layout_name(layout: str, map_seed: int) -> str:
     """The warehouse.layouts name of a layout choice ('random' takes the map seed)."""
-    return f"random-12x12-s{int(map_seed)}" if layout == "random" else layout
+    return {"random": f"random-12x12-s{int(map_seed)}", "fulfilment": FULFILMENT}.get(layout, layout)
+
+
+def fleet_limit(layout: str, high: int = FLEET[1]) -> int:
+    """The most robots a world on `layout` (a warehouse.layouts name) may have: `high`, or its free cells."""
+    from warehouse.layouts import get_layout
+    return min(high, len(get_layout(layout).free_cells))
 
 
 if __name__ == "__main__":  # python -m appkit.settings: the README's table of the server's limits

@@ -140,7 +140,7 @@ def check_inputs(strategy, robots, layout, map_seed, steps, seed, fps, shield, s
                            f"models); pick one of the Strategy list")
         options.append(strategy)
     strategy = inputs.choice(strategy, "strategy", options)
-    robots = inputs.integer(robots, "robots", settings.ROBOTS)
+    robots = inputs.integer(robots, "robots", settings.FLEET)
     layout = inputs.choice(layout, "layout", settings.LAYOUTS)
     map_seed = inputs.integer(map_seed, "map seed", settings.SEED)
     steps = inputs.integer(steps, "episode length (steps)", settings.STEPS)

@@ -77,10 +77,11 @@ def _preview(robots, layout, map_seed, seed) -> Preview:
     """A changed world: its first picture, and the counters and note of the last run cleared (they were the old
     world's)."""
     try:
-        robots = inputs.integer(robots, "robots", settings.ROBOTS)
+        robots = inputs.integer(robots, "robots", settings.FLEET)
         layout = inputs.choice(layout, "layout", settings.LAYOUTS)
-        picture = simulation.first_frame(robots, layout, inputs.integer(map_seed, "map seed", settings.SEED),
-                                         inputs.integer(seed, "seed", settings.SEED))
+        map_seed = inputs.integer(map_seed, "map seed", settings.SEED)
+        robots = min(robots, settings.fleet_limit(settings.layout_name(layout, map_seed)))  # as the slider will be
+        picture = simulation.first_frame(robots, layout, map_seed, inputs.integer(seed, "seed", settings.SEED))
     except gr.Error:
         return Preview()  # a half-typed number: keep the picture
     return Preview(image=picture, counters=PRESS_RUN, note="")
@@ -119,13 +120,34 @@ def _shield_box(strategy):
                        "strategies go through the shield")
 
 
-def _world_inputs(prefix: str, robots: int = 4):
-    robots_ = gr.Slider(*settings.ROBOTS, value=robots, step=1, label="Robots", elem_id=f"{prefix}-robots")
+def _world_inputs(prefix: str, robots: int = 4, fleet: tuple[int, int] = settings.ROBOTS):
+    """Robots, layout and map seed; the robots slider's top follows the layout (its free cells, at most fleet's)."""
+    high = settings.fleet_limit(settings.layout_name("classic", 0), fleet[1])
+    robots_ = gr.Slider(fleet[0], high, value=robots, step=1, label="Robots", elem_id=f"{prefix}-robots")
     layout = gr.Dropdown(list(settings.LAYOUTS), value="classic", label="Layout", elem_id=f"{prefix}-layout",
-                         info="classic 12x12, wide 20x20, or a random 12x12 map")
+                         info=f"classic 12x12, wide 20x20, a random 12x12 map, or the {settings.FULFILMENT} fulfilment "
+                              "centre")
     map_seed = gr.Number(0, precision=0, minimum=settings.SEED[0], maximum=settings.SEED[1],
                          label="Map seed (random layout)", elem_id=f"{prefix}-map-seed")
+
+    def robots_range(layout_choice, seed, count):
+        return _robots_range(layout_choice, seed, count, fleet[1])
+
+    layout.change(robots_range, [layout, map_seed, robots_], [robots_], api_visibility="private",
+                  show_progress="hidden", concurrency_limit=None, queue=False)
     return robots_, layout, map_seed
+
+
+def _robots_range(layout, map_seed, robots, high: int):
+    """The robots slider for a chosen layout: up to its free cells (at most `high`), the count kept if it fits."""
+    try:
+        name = settings.layout_name(inputs.choice(layout, "layout", settings.LAYOUTS),
+                                    inputs.integer(map_seed, "map seed", settings.SEED))
+    except gr.Error:
+        return gr.skip()
+    top = settings.fleet_limit(name, high)
+    count = robots if isinstance(robots, (int, float)) and not isinstance(robots, bool) else settings.FLEET[0]
+    return gr.Slider(maximum=top, value=min(int(count), top))
 
 
 def _simulation_tab(state):
@@ -136,7 +158,7 @@ def _simulation_tab(state):
                                    info=f"'{settings.SESSION_STRATEGY}' appears once you train a model")
             shield = gr.Checkbox(False, label=settings.SHIELD_LABEL, elem_id="sim-shield", info=SHIELD_INFO,
                                  interactive=strategies.is_learned(settings.DEFAULT_STRATEGY))
-            robots, layout, map_seed = _world_inputs("sim")
+            robots, layout, map_seed = _world_inputs("sim", fleet=settings.FLEET)
             steps = gr.Slider(*settings.STEPS, value=100, step=10, label="Episode length (steps)", elem_id="sim-steps")
             seed = gr.Number(0, precision=0, minimum=settings.SEED[0], maximum=settings.SEED[1], label="Seed",
                              elem_id="sim-seed")
@@ -270,7 +292,7 @@ def _table(label: str, columns, elem_id: str) -> gr.Dataframe:
 def _benchmark_tab(state):
     with gr.Row():
         with gr.Column(scale=1, min_width=280):
-            robots, layout, map_seed = _world_inputs("bench")
+            robots, layout, map_seed = _world_inputs("bench", fleet=settings.FLEET)
             episodes = gr.Slider(*settings.BENCH_EPISODES, value=20, step=1, label="Episodes per strategy",
                                  elem_id="bench-episodes")
             steps = gr.Slider(*settings.STEPS, value=100, step=10, label="Episode length (steps)",

@@ -155,8 +155,8 @@ def test_a_corrupt_independent_model_falls_back_to_the_shared_one(monkeypatch, t
 
 
 @pytest.mark.parametrize("field, value, message", [
-    ("strategy", "Telepathy", "strategy must be one of"), ("robots", 17, "robots must be from 2 to 16"),
-    ("robots", 2.5, "robots must be an integer from 2 to 16, got 2.5"), ("layout", "moon", "layout must be one of"),
+    ("strategy", "Telepathy", "strategy must be one of"), ("robots", 1001, "robots must be from 2 to 1,000"),
+    ("robots", 2.5, "robots must be an integer from 2 to 1,000, got 2.5"), ("layout", "moon", "layout must be one of"),
     ("steps", 0, "episode length"), ("seed", -1, "seed must be from 0"), ("fps", 31, "frames per second"),
     ("fps", "fast", "must be a number"), ("map_seed", float("nan"), "map seed must be an integer from 0 to .*, got nan"),
     ("shield", "maybe", "collision shield must be true or false"), ("shield", None, "collision shield must be"),
@@ -473,7 +473,8 @@ def test_the_learned_coordinator_is_the_default_and_first_learned_strategy():
     assert settings.STRATEGIES[settings.VIEW_STRATEGY] == "view"
     shield = _component(demo, "sim-shield")
     assert isinstance(shield, gr.Checkbox) and shield.value is False and shield.label == settings.SHIELD_LABEL
-    assert _component(demo, "sim-robots").maximum == settings.ROBOTS[1] == 16
+    assert _component(demo, "sim-robots").maximum == 80  # classic's free cells: the slider follows the layout
+    assert _component(demo, "train-robots").maximum == settings.ROBOTS[1] == 16  # a training's robots
 
 
 @pytest.mark.parametrize("robots, layout, map_seed", [(16, "classic", 0), (12, "wide", 0), (3, "random", 11)])

@@ -39,6 +39,19 @@ def test_client_simulate_frames_arrive_one_by_one(app_url):
     assert "step** 15 / 15" in job.outputs()[-1][1]
 
 
+@pytest.mark.parametrize("strategy", ["PIBT planner", settings.VIEW_STRATEGY])
+def test_client_plays_a_thousand_robots_on_the_fulfilment_floor(app_url, strategy):
+    started = time.perf_counter()
+    job = client(app_url).submit(**sim_args(strategy=strategy, robots=1000, layout="fulfilment", steps=30, fps=30),
+                                 api_name="/simulate")
+    frames = [Image.open(output[0]) for output in job if isinstance(output[0], str)]
+    assert len(frames) == 31 and frames[-1].size[0] >= 800  # every frame, 8 px a cell at least
+    counters = job.outputs()[-1][1]
+    assert "step** 30 / 30" in counters
+    assert strategy != "PIBT planner" or "**collisions** 0 " in counters  # PIBT plans around every collision
+    assert time.perf_counter() - started < 60  # at 30 fps asked: a few seconds when the server keeps up
+
+
 def test_client_train_streams_records_and_cancel_ends_it_keeping_the_model(app_url):
     c = client(app_url)
     job = c.submit(**train_args(), api_name="/train")

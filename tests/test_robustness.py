@@ -133,11 +133,11 @@ def blows_up(folder):
 
 # ----------------------------------------------------------------- the table
 
-SIMULATE = [("robots", 0, "robots must be from 2 to 16, got 0"), ("robots", 1, "robots must be from 2 to 16"),
-            ("robots", 17, "robots must be from 2 to 16, got 17"), ("robots", 10_000, "robots must be from 2 to 16"),
-            ("robots", -1, "robots must be from 2 to 16"), ("robots", 2.5, "robots must be an integer from 2"),
+SIMULATE = [("robots", 0, "robots must be from 2 to 1,000, got 0"), ("robots", 1, "robots must be from 2 to 1,000"),
+            ("robots", 1001, "robots must be from 2 to 1,000, got 1,001"), ("robots", 10_000, "robots must be from 2 to 1,000"),
+            ("robots", -1, "robots must be from 2 to 1,000"), ("robots", 2.5, "robots must be an integer from 2"),
             ("robots", "many", "robots must be a number, got 'many'"), ("robots", None, "robots must be a number"),
-            ("robots", [4], r"robots must be a number, got \[4\]"), ("robots", "nan", "robots must be an integer from 2 to 16, got nan"),
+            ("robots", [4], r"robots must be a number, got \[4\]"), ("robots", "nan", "robots must be an integer from 2 to 1,000, got nan"),
             ("robots", True, "robots must be a number, got True"),
             ("strategy", "Telepathy", "strategy must be one of 'Random'"),
             ("strategy", None, "strategy must be one of"), ("strategy", 3, "strategy must be one of.*got 3"),
@@ -145,7 +145,7 @@ SIMULATE = [("robots", 0, "robots must be from 2 to 16, got 0"), ("robots", 1, "
             ("strategy", "x" * 100_000, r"strategy must be one of.*\(100,002 characters\)"),
             ("strategy", settings.SESSION_STRATEGY, "needs a model trained in this session"),
             ("strategy", settings.UPLOADED_STRATEGY, "needs a model uploaded in this session"),
-            ("layout", "moon", "layout must be one of 'classic', 'wide', 'random'; got 'moon'"),
+            ("layout", "moon", "layout must be one of 'classic', 'wide', 'random', 'fulfilment'; got 'moon'"),
             ("layout", "random-2000x2000", "layout must be one of"), ("layout", None, "layout must be one of"),
             ("map_seed", -1, "map seed must be from 0 to 2,147,483,647"), ("map_seed", 2**31, "map seed must be from 0"),
             ("map_seed", 1.5, "map seed must be an integer from"), ("map_seed", "abc", "map seed must be a number"),
@@ -181,7 +181,7 @@ TRAIN = [("robots", 0, "robots must be from 2 to 16, got 0"), ("robots", 10_000,
          ("seed", "abc", "seed must be a number"),
          ("shield", "maybe", "train through the collision shield must be true or false"),
          ("shield", 7, "train through the collision shield must be true or false, got 7")]
-BENCHMARK = [("robots", 1, "robots must be from 2 to 16"), ("robots", 10_000, "robots must be from 2 to 16"),
+BENCHMARK = [("robots", 1, "robots must be from 2 to 1,000"), ("robots", 10_000, "robots must be from 2 to 1,000"),
              ("layout", "moon", "layout must be one of"), ("map_seed", "x", "map seed must be a number"),
              ("episodes", 0, "episodes must be from 1 to 200, got 0"), ("episodes", 10**6, "episodes must be from 1"),
              ("episodes", 2.5, "episodes must be an integer from"), ("steps", 0, r"episode length \(steps\)"),
@@ -198,8 +198,8 @@ FLEET = [("family", "moon", "map family must be one of 'classic', 'wide', 'unsee
 FLEET_ARGS = dict(family="classic", robots=[2], episodes=1, seed=0)
 # Integers past the float range in the integer fields (issue 15.4): each must get its field's range, not "must
 # be a number" (float(10**400) is an OverflowError: the checks compare such an int as it is).
-HUGE = [("simulate", "robots", 10**400, "robots must be from 2 to 16, got"),
-        ("simulate", "robots", -10**400, "robots must be from 2 to 16, got"),
+HUGE = [("simulate", "robots", 10**400, "robots must be from 2 to 1,000, got"),
+        ("simulate", "robots", -10**400, "robots must be from 2 to 1,000, got"),
         ("simulate", "steps", 10**400, r"episode length \(steps\) must be from 10 to 500, got"),
         ("simulate", "seed", 10**400, "seed must be from 0 to 2,147,483,647, got"),
         ("simulate", "map_seed", 10**400, "map seed must be from 0 to 2,147,483,647, got"),
@@ -220,7 +220,7 @@ def request(endpoint: str, field: str, value) -> dict:
 LEARNER_DEFAULTS = ", ".join(json.dumps(f.default) for f in controls.offered() if f.name in controls.the_others())
 TABLE = (
     [Bad("simulate", sim_args(**{field: value}), message, f"{field}={value!r}") for field, value, message in SIMULATE]
-    + [Bad("simulate", Raw('["PIBT planner", NaN, "classic", 0, 10, 0, 30, false]'), "robots must be an integer from 2 to 16, got nan"),
+    + [Bad("simulate", Raw('["PIBT planner", NaN, "classic", 0, 10, 0, 30, false]'), "robots must be an integer from 2 to 1,000, got nan"),
        Bad("simulate", Raw('["PIBT planner", 4, "classic", 0, 10, 0, Infinity, false]'),
            r"frames per second\) must be a finite number from 1 to 30, got inf"),
        Bad("simulate", Raw('["PIBT planner", 4]'), "didn't receive enough input values"),
@@ -240,8 +240,8 @@ TABLE = (
            "episodes must be at least 10 for the unseen family", "unseen-with-3-episodes")]
     + [Bad(endpoint, request(endpoint, field, value), message, f"{field}={'-' if value == -10**400 else ''}10**400")
        for endpoint, field, value, message in HUGE]
-    + [Bad("simulate", sim_args(robots=1e300), r"robots must be from 2 to 16, got (?!\d{70})", "robots=1e300"),
-       Bad("simulate", sim_args(robots="1e400"), "robots must be an integer from 2 to 16, got inf", "robots='1e400'"),
+    + [Bad("simulate", sim_args(robots=1e300), r"robots must be from 2 to 1,000, got (?!\d{70})", "robots=1e300"),
+       Bad("simulate", sim_args(robots="1e400"), "robots must be an integer from 2 to 1,000, got inf", "robots='1e400'"),
        Bad("simulate", Raw('["PIBT planner", %s, "classic", 0, 10, 0, 30, false]' % ("9" * 5000)),
            "error parsing the body", "robots-of-5000-digits")]  # an int Python will not even print: refused by Gradio
     + [Bad("make_gif", (), "Run a simulation first: the GIF is made from the last episode", "before-any-run"),
