@@ -175,7 +175,9 @@ def test_an_ordinary_input_error_leaves_no_traceback_in_the_servers_log(app_url,
 
     c = client(app_url)
     capfd.readouterr()
-    with pytest.raises(AppError, match="robots must be from 2 to 16, got 99"):
+    with pytest.raises(AppError, match="robots must be from 2 to 1,000, got 1,001"):
+        c.predict(**sim_args(robots=1001), api_name="/simulate")
+    with pytest.raises(AppError, match="robots: layout 'classic': 99 robots do not fit on its 80 free cells"):
         c.predict(**sim_args(robots=99), api_name="/simulate")
     with pytest.raises(AppError, match="needs a model trained in this session"):
         c.predict(**sim_args(strategy=settings.SESSION_STRATEGY), api_name="/simulate")
