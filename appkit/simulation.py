@@ -20,6 +20,7 @@ import numpy as np
 import pandas as pd
 
 from warehouse.engine import Engine, WorldConfig
+from warehouse.heat import FloorUse, heat_picture
 from warehouse.render import Renderer, frames_to_gif, render_env
 
 from . import inputs, settings, strategies, updates
@@ -30,15 +31,16 @@ from .text import failure
 
 SUMMARY_COLUMNS = ("strategy", "robots", "layout", "seed", "steps", "deliveries", "collisions", "bumps", "team reward",
                    "deliveries / 100 steps", "fps asked", "fps played")
+HEAT_PIXELS = 320  # the width of the pictures of where the robots went
 GIF_WIDTH = 360  # pixels; smaller than the live view so a GIF of 500 steps stays light
 SLOTS = Slots(settings.MAX_SIMULATIONS)
 log = logging.getLogger(__name__)
 GIFS = Gate(settings.MAX_GIFS, "GIFs being made")
 
 
-class Shown(updates.outputs("image counters note summary state")):
-    """What Run shows of an episode: its picture, the counters under it, the note, the summary table, and the
-    session (given to the page once)."""
+class Shown(updates.outputs("image counters note summary state heat jams")):
+    """What Run shows of an episode: its picture, the counters under it, the note, the summary table, the
+    session (given to the page once), and at its end where the robots went and where their moves were refused."""
 
 
 class Stopped(updates.outputs("summary note")):
@@ -55,6 +57,7 @@ class Recording:
         self.shield = shield  # asked for; `shielded` says whether it applied
         self.shielded = False
         self.states: list[tuple] = []  # (positions, goals, carrying, step, deliveries, collisions)
+        self.floor: FloorUse | None = None  # visits and refused moves per cell, of the states recorded
         self.totals = {"deliveries": 0.0, "collisions": 0.0, "bumps": 0.0, "team_reward": 0.0}
         self.started = time.perf_counter()
         self.first_frame_s: float | None = None
@@ -75,6 +78,9 @@ class Recording:
         return self._stop.wait(seconds) if seconds > 0 else self._stop.is_set()
 
     def add(self, engine: Engine) -> None:
+        if self.floor is None:
+            self.floor = FloorUse(engine.layout)
+        self.floor.record(engine)
         stats = engine.episode
         for key in self.totals:
             self.totals[key] = float(stats[key][0])
@@ -123,6 +129,22 @@ class Recording:
             "deliveries / 100 steps": round(100 * t["deliveries"] / max(self.step, 1), 2),
             "fps asked": self.fps, "fps played": round(played / span, 1) if played > 0 and span > 0 else None,
         }], columns=list(SUMMARY_COLUMNS))
+
+    def floor_note(self) -> str:
+        """How the fleet used the floor, said under the picture at the end (the summary table keeps to 1366 px)."""
+        if self.floor is None or self.stopped_by_user:  # Stop says its own note, which this must not contradict
+            return ""
+        use = self.floor.evenness()
+        return (f" The fleet visited {100 * use['floor_visited']:.0f}% of the free cells, evenness "
+                f"{use['visit_evenness']:.2f} (1: every cell as often; the heat maps below show where).")
+
+    def heat_pictures(self) -> tuple:
+        """Where the robots went (visits) and where their moves were refused, as pictures of the floor."""
+        if self.floor is None:
+            return None, None
+        layout = self.floor.layout
+        cell = max(2, HEAT_PIXELS // layout.width)
+        return heat_picture(layout, self.floor.visits, cell), heat_picture(layout, self.floor.refused, cell)
 
     def frames(self, width: int = GIF_WIDTH):
         renderer = Renderer(self.layout, width=width)
@@ -209,7 +231,7 @@ def _play(rec: Recording, session, first_yield_has_state: bool) -> Iterator[Show
     note = choice.note or f"{rec.strategy}: {choice.n_robots} robots on {rec.layout}, seed {rec.seed}."
     note += rec.replacing
     rec.first_frame_s = time.perf_counter() - rec.started
-    yield Shown(image=render_env(engine), counters=rec.counters(), note=note,
+    yield Shown(image=render_env(engine), counters=rec.counters(), note=note, heat=None, jams=None,
                 state=session if first_yield_has_state else gr.skip())
     if choice.policy is None:  # said why in the note; the world is shown, nothing moves
         rec.finished_s = time.perf_counter()
@@ -243,7 +265,9 @@ def _play(rec: Recording, session, first_yield_has_state: bool) -> Iterator[Show
     rec.finished_s = time.perf_counter()
     if rec.replaced:
         return  # a newer Run of this session shows its own episode now
-    yield Shown(counters=rec.counters(), note=rec.end_note(note), summary=rec.summary())
+    heat, jams = rec.heat_pictures()
+    yield Shown(counters=rec.counters(), note=rec.end_note(note) + rec.floor_note(), summary=rec.summary(), heat=heat,
+                jams=jams)
 
 
 def stop(state=None, request: gr.Request = None) -> Stopped:

@@ -24,7 +24,8 @@ CSS = """
 #sim-image img, #train-frame img { image-rendering: pixelated; object-fit: contain; }
 #sim-counters, #train-status { min-height: 2.2em; }
 .train-chart { min-height: 300px; }
-.results-table th *, .results-table td * { word-break: normal !important; overflow-wrap: normal !important; }
+.results-table th *, .results-table td * { word-break: normal !important; overflow-wrap: normal !important;
+  font-size: var(--text-sm); }
 .picture-key { display: flex; flex-wrap: wrap; gap: 4px 14px; font-size: var(--text-sm); color: var(--body-text-color-subdued); }
 .picture-key .key { display: inline-flex; align-items: center; gap: 5px; }
 .picture-key .swatch { display: inline-block; width: 14px; height: 14px; box-sizing: border-box; font: bold 9px/14px
@@ -177,6 +178,11 @@ def _simulation_tab(state):
             gr.HTML(_legend_html(), elem_id="sim-legend")
             counters = gr.Markdown(PRESS_RUN, label="Counters", elem_id="sim-counters")
             note = gr.Markdown("", label="Note", elem_id="sim-note")
+            with gr.Row():  # drawn when an episode ends (warehouse.heat): does the fleet spread out, or crowd?
+                heat = gr.Image(None, label="Where the robots went (visits)",
+                                interactive=False, elem_id="sim-heat", height=260, buttons=["fullscreen"])
+                jams = gr.Image(None, label="Where moves were refused", interactive=False,
+                                elem_id="sim-jams", height=260, buttons=["fullscreen"])
     summary = _table("Summary of the last run", simulation.SUMMARY_COLUMNS, "sim-summary")
     with gr.Row():
         make_gif = gr.Button("Make a GIF of the last episode", elem_id="sim-make-gif", scale=0, min_width=320)
@@ -187,7 +193,8 @@ def _simulation_tab(state):
     # its field (Gradio's own checks say "Value 40 is greater than maximum value 8." of no field)
     run_event = run.click(simulation.simulate, [strategy, robots, layout, map_seed, steps, seed, fps, shield, state],
                           simulation.Shown.wired(image=image, counters=counters, note=note, summary=summary,
-                                                 state=state), api_name="simulate", show_progress="hidden",
+                                                 state=state, heat=heat, jams=jams), api_name="simulate",
+                          show_progress="hidden",
                           preprocess=False, concurrency_id="simulate", trigger_mode="multiple",
                           concurrency_limit=settings.MAX_SIMULATIONS + settings.MAX_WAITING_SIMULATIONS)
     stop.click(simulation.stop, [state], simulation.Stopped.wired(summary=summary, note=note), cancels=[run_event],

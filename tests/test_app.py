@@ -62,7 +62,8 @@ def test_simulate_yields_every_step_as_simulated_paced_at_the_asked_fps():
     state = Session()
     gen = sim(steps=24, fps=30, state=state)
     start = time.perf_counter()
-    frame0, counters, note, summary, session = next(gen)
+    shown = next(gen)
+    frame0, session = shown.image, shown.state
     first = time.perf_counter() - start
     outputs = [next(gen) for _ in range(24)]
     span = time.perf_counter() - start
@@ -761,3 +762,20 @@ def test_collisions_per_delivery_are_charted_beside_the_raw_count():
 
     train_fn = next(fn for fn in build_demo().fns.values() if fn.api_name == "train")
     assert [getattr(o, "elem_id", None) for o in train_fn.outputs][8] == "train-per-delivery"
+
+
+def test_a_run_ends_with_where_the_robots_went_and_where_they_waited():
+    from warehouse.heat import heat_picture
+    from warehouse.layouts import get_layout
+
+    state = Session()
+    outputs = drain(sim(strategy="BFS solver", robots=8, steps=30, state=state))
+    assert outputs[0].heat is None and outputs[0].jams is None  # a new run clears the last run's pictures
+    last, floor = outputs[-1], state.recording.floor
+    assert floor.visits.sum() == 8 * 31 and floor.refused.sum() > 0  # bfs robots push into each other
+    layout = get_layout("classic")
+    cell = max(2, simulation.HEAT_PIXELS // layout.width)
+    assert np.array_equal(last.heat, heat_picture(layout, floor.visits, cell))
+    assert np.array_equal(last.jams, heat_picture(layout, floor.refused, cell))
+    use = floor.evenness()
+    assert f"visited {100 * use['floor_visited']:.0f}% of the free cells, evenness {use['visit_evenness']:.2f}" in last.note
