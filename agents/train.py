@@ -218,16 +218,17 @@ def _check_writable(folder: Path) -> None:
         raise ValueError(f"argument --out: cannot write in the folder {folder} ({err.strerror})") from None
 
 
-def check_resources(config: TrainConfig, flags: dict | None = FIELD_FLAGS) -> None:
-    """ValueError if the run would hold more than MAX_TRAIN_MEMORY_BYTES or its model could not be saved
-    (MAX_CHECKPOINT_BYTES): both estimated by arithmetic, before anything is built. The message names the
-    fields by `flags` (this CLI's flags; None: TrainConfig's field names)."""
+def check_resources(config: TrainConfig, flags: dict | None = FIELD_FLAGS,
+                    memory_limit: int = MAX_TRAIN_MEMORY_BYTES) -> None:
+    """ValueError if the run would hold more than `memory_limit` bytes (a server may allow less than this CLI) or
+    its model could not be saved (MAX_CHECKPOINT_BYTES): both estimated by arithmetic, before anything is built.
+    The message names the fields by `flags` (this CLI's flags; None: TrainConfig's field names)."""
     robots = "robot_counts" if config.robot_counts else "n_robots"
     need = training_memory(config)
-    if need > MAX_TRAIN_MEMORY_BYTES:
+    if need > memory_limit:
         raise ValueError(f"{_named(flags, 'n_envs', robots)}: {config.n_envs:,} envs of {_robots_text(config)} robots, "
                          f"{config.rollout_steps} steps a rollout, need about {need / GIB:.1f} GiB to train; at most "
-                         f"{MAX_TRAIN_MEMORY_BYTES / GIB:.0f} GiB (use fewer envs or robots)")
+                         f"{memory_limit / GIB:g} GiB (use fewer envs, steps or robots)")
     weights = _weight_bytes(config)
     if weights + CHECKPOINT_OVERHEAD_BYTES > MAX_CHECKPOINT_BYTES:
         raise ValueError(f"{_named(flags, 'n_robots', 'arch', 'hidden')}: {config.n_robots} robots with arch "

@@ -266,7 +266,7 @@ def check_inputs(robots, layout, map_seed, arch, solver_features, budget_kind, b
                  shield=False, more=None):
     """A validated TrainConfig and a one-line description of its budget; gr.Error names a bad value. `more`: the
     other learner settings by field name (one not given: the architecture's preset or TrainConfig's default)."""
-    from agents.train import check_resources, training_memory
+    from agents.train import check_resources
 
     robots = inputs.integer(robots, "robots", settings.ROBOTS)
     layout = settings.layout_name(inputs.choice(layout, "layout", settings.LAYOUTS),
@@ -285,14 +285,9 @@ def check_inputs(robots, layout, map_seed, arch, solver_features, budget_kind, b
         seed=inputs.integer(seed, "seed", settings.SEED), total_timesteps=steps, time_budget_s=seconds)
     try:
         config.validate()
-        check_resources(config, flags=None)
+        check_resources(config, flags=None, memory_limit=settings.MAX_TRAIN_MEMORY_BYTES)  # this server's own limit
     except ValueError as err:
         raise inputs.Refusal(f"training settings: {err}") from None
-    need = training_memory(config)
-    if need > settings.MAX_TRAIN_MEMORY_BYTES:
-        raise inputs.Refusal(f"training settings: n_envs/rollout_steps: this run would need about "
-                             f"{need / 2**30:.1f} GiB; this server allows "
-                             f"{settings.MAX_TRAIN_MEMORY_BYTES / 2**30:.1f} GiB a run (fewer envs, steps or robots)")
     return config, f"{describe(config)}, {text}"
 
 

@@ -90,5 +90,5 @@ def test_a_bad_learner_setting_is_refused_naming_it(more, message):
 
 def test_a_run_too_big_for_the_server_is_refused_before_anything_is_built(monkeypatch):
     monkeypatch.setattr(settings, "MAX_TRAIN_MEMORY_BYTES", 2**20)
-    with pytest.raises(Refusal, match=r"n_envs/rollout_steps: this run would need about .* GiB"):
+    with pytest.raises(Refusal, match=r"n_envs/n_robots: .* need about .* GiB to train; at most 0.000976562 GiB"):
         training.check_inputs(*GOOD, more={"n_envs": 256, "rollout_steps": 1000})
