@@ -7,6 +7,7 @@ import json
 import re
 import sys
 import time
+from typing import Callable
 
 import numpy as np
 
@@ -21,8 +22,10 @@ WORLD_FLAGS = ("n_robots", "layout", "task", "map_pool")  # the world settings t
 MAX_BATCH = 256  # envs stepped together; more episodes run in several batches
 
 
-def run_episodes(policy: Policy, config: WorldConfig, episodes: int, seed: int = 0) -> dict[str, np.ndarray]:
-    """Play `episodes` full episodes (batched over envs) and return their statistics arrays."""
+def run_episodes(policy: Policy, config: WorldConfig, episodes: int, seed: int = 0,
+                 after_step: Callable[[Engine], None] | None = None) -> dict[str, np.ndarray]:
+    """Play `episodes` full episodes (batched over envs) and return their statistics arrays; `after_step(engine)`,
+    if given, sees the world after every step (e.g. warehouse.heat.FloorUse.record, to say where robots went)."""
     if episodes < 1:
         raise ValueError(f"episodes must be at least 1, got {episodes}")
     chunks = []
@@ -32,19 +35,24 @@ def run_episodes(policy: Policy, config: WorldConfig, episodes: int, seed: int =
         if config.max_steps is not None and not task_class(config.task).ends_itself:  # all end at max_steps
             for _ in range(config.max_steps):
                 engine.step(policy.act(engine))
+                if after_step is not None:
+                    after_step(engine)
             chunks.append(engine.pop_finished())
         else:
-            chunks.append(_first_episodes(policy, engine))
+            chunks.append(_first_episodes(policy, engine, after_step))
     return {name: np.concatenate([c[name] for c in chunks]) for name in chunks[0]}
 
 
-def _first_episodes(policy: Policy, engine: Engine, max_steps: int = 1_000_000) -> dict[str, np.ndarray]:
+def _first_episodes(policy: Policy, engine: Engine, after_step: Callable[[Engine], None] | None = None,
+                    max_steps: int = 1_000_000) -> dict[str, np.ndarray]:
     """Statistics of each env's first episode, for episodes of any length (cleaning). Taking the
     first episode of every env, not the first episodes to end, keeps long episodes in the sample."""
     first: dict[str, np.ndarray] = {}
     pending = np.ones(engine.n_envs, dtype=bool)
     for _ in range(max_steps):
         result = engine.step(policy.act(engine))
+        if after_step is not None:
+            after_step(engine)
         ended = np.flatnonzero(result.terminated | result.truncated)
         if not len(ended):
             continue
@@ -75,12 +83,14 @@ def summarise(stats: dict[str, np.ndarray], policy_name: str) -> dict:
     }
 
 
-def evaluate(policy: Policy, world: WorldConfig | None = None, episodes: int = 100, seed: int = 0) -> dict:
+def evaluate(policy: Policy, world: WorldConfig | None = None, episodes: int = 100, seed: int = 0,
+             after_step: Callable[[Engine], None] | None = None) -> dict:
     """Mean and spread of deliveries (tiles cleaned), collisions and team reward of `policy` over `episodes` in
     `world` (default WorldConfig(): 4 robots on classic for 100 steps; max_steps None lets cleaning episodes run
-    to their own end), observed as the policy needs: its world_options replace the world's."""
+    to their own end), observed as the policy needs: its world_options replace the world's; `after_step` as in
+    run_episodes."""
     config = dataclasses.replace(WorldConfig() if world is None else world, **world_options(policy))
-    return summarise(run_episodes(policy, config, episodes, seed), policy.name)
+    return summarise(run_episodes(policy, config, episodes, seed, after_step), policy.name)
 
 
 # the largest map the CLIs accept: the engine's scale (random and fulfilment maps build in under a second at

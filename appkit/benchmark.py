@@ -6,10 +6,13 @@ import logging
 import time
 
 import gradio as gr
+import numpy as np
 import pandas as pd
 
 from agents.evaluate import evaluate
 from warehouse.engine import WorldConfig
+from warehouse.heat import FloorUse
+from warehouse.layouts import get_layout
 
 from . import inputs, settings, strategies, updates
 from .limits import Gate, at_batch_priority
@@ -20,8 +23,9 @@ log = logging.getLogger(__name__)
 BENCHMARKS = Gate(settings.MAX_BENCHMARKS, "benchmarks or fleet curves")  # the tab's two buttons share it
 
 
-class Results(updates.outputs("chart table notes state")):
-    """What a benchmark shows: the bar chart, the table, notes on strategies left out, and the session."""
+class Results(updates.outputs("chart table notes state floors")):
+    """What a benchmark shows: the bar chart, the table, notes on strategies left out, the session, and per
+    strategy where its robots went and where their moves were refused (a gallery of heat maps)."""
 
 
 def run_all(robots: int, layout: str, episodes: int, steps: int, seed: int,
@@ -49,18 +53,21 @@ def run_all(robots: int, layout: str, episodes: int, steps: int, seed: int,
                 notes.append(f"{name} left out: a benchmark may run for {settings.MAX_BENCHMARK_SECONDS} s on this "
                              f"server (fewer episodes or steps fit more strategies).")
                 continue
+            floor = FloorUse(get_layout(layout))
             try:
-                result = evaluate(variant.policy, WorldConfig(n_robots=robots, layout=layout, max_steps=steps), episodes, seed)
+                result = evaluate(variant.policy, WorldConfig(n_robots=robots, layout=layout, max_steps=steps),
+                                  episodes, seed, after_step=floor.record)
             except Exception as err:  # noqa: BLE001  (one strategy that fails, e.g. an odd uploaded model, is skipped)
                 log.exception("benchmark of %s failed", name)
                 notes.append(f"{name} failed and is left out ({failure(err)}).")
                 continue
-            results.append({"strategy": name, "learned": strategies.is_learned(label), **result})
+            results.append({"strategy": name, "learned": strategies.is_learned(label), "floor": floor,
+                            **result, **floor.evenness()})
     return results, notes
 
 
 COLUMNS = ("strategy", "episodes", "deliveries mean", "deliveries std", "collisions mean", "collisions std",
-           "team reward mean", "team reward std")
+           "team reward mean", "team reward std", "floor visited %", "evenness")
 LEARNED_COLOUR, BASELINE_COLOUR = "#1f5fbf", "#8a8f99"
 
 
@@ -71,7 +78,22 @@ def table(results: list[dict]) -> pd.DataFrame:
         "deliveries mean": round(r["deliveries_mean"], 2), "deliveries std": round(r["deliveries_std"], 2),
         "collisions mean": round(r["collisions_mean"], 1), "collisions std": round(r["collisions_std"], 1),
         "team reward mean": round(r["team_reward_mean"], 2), "team reward std": round(r["team_reward_std"], 2),
+        "floor visited %": round(100 * r["floor_visited"], 1), "evenness": round(r["visit_evenness"], 3),
     } for r in results], columns=list(COLUMNS))
+
+
+GAP = np.full((1, 6, 3), 255, dtype=np.uint8)  # white pixels between a strategy's two heat maps
+
+
+def floor_gallery(results: list[dict]) -> list[tuple]:
+    """Per strategy, in the table's order, one picture captioned with its name: its heat map of visits on the
+    left and of refused moves on the right."""
+    pictures = []
+    for r in results:
+        visits, refused = r["floor"].pictures(settings.HEAT_PIXELS)
+        gap = GAP.repeat(len(visits), axis=0)
+        pictures.append((np.concatenate([visits, gap, refused], axis=1), r["strategy"]))
+    return pictures
 
 
 def chart(results: list[dict]):
@@ -111,5 +133,8 @@ def benchmark(robots, layout, map_seed, episodes, steps, seed, state=None, reque
     with BENCHMARKS.entered():
         results, notes = at_batch_priority(run_all, robots, layout, episodes, steps, seed, session)
     title = f"{robots} robots on {layout}, {episodes} episodes of {steps} steps, seeds from {seed} (same for all)"
-    text = "\n".join([f"**{title}.**", *(f"- {n}" for n in notes)])
-    return Results(chart=chart(results), table=table(results), notes=text, state=session)
+    text = "\n".join([f"**{title}.** Evenness: the entropy of the robots' visits over the free cells, 1 when every "
+                      "cell is used as often; the heat maps below show where each strategy's robots went.",
+                      *(f"- {n}" for n in notes)])
+    return Results(chart=chart(results), table=table(results), notes=text, state=session,
+                   floors=floor_gallery(results))

@@ -124,6 +124,8 @@ BUDGET_KINDS = ("seconds", "timesteps")
 # the shipped coordination figure (benchmarks.coordination's PNG, copied here); read each time the page loads
 COORDINATION_PNG = ROOT / "assets" / "coordination.png"
 
+HEAT_PIXELS = 320  # about how wide a picture of where the robots went is (Simulation's end, Benchmark's gallery)
+
 # bfs and pibt reference levels on the training charts: episodes evaluated, once per world
 REFERENCE_EPISODES = 20
 REFERENCE_SEED = 99

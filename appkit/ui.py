@@ -23,6 +23,7 @@ MONO_FONTS = ["ui-monospace", "SFMono-Regular", "Menlo", "Consolas", "Liberation
 CSS = """
 #sim-image img, #train-frame img { image-rendering: pixelated; object-fit: contain; }
 #sim-counters, #train-status { min-height: 2.2em; }
+#bench-floors .thumbnail-item { aspect-ratio: 2 / 1; image-rendering: pixelated; }  /* a pair of maps side by side */
 .train-chart { min-height: 300px; }
 .results-table th *, .results-table td * { word-break: normal !important; overflow-wrap: normal !important;
   font-size: var(--text-sm); }
@@ -314,8 +315,14 @@ def _benchmark_tab(state):
             notes = gr.Markdown("Every strategy plays the same episodes (same seeds).", label="Notes",
                                 elem_id="bench-notes")
     table = _table("Mean and spread per strategy", benchmark.COLUMNS, "bench-table")
+    # does each strategy spread its robots over the floor, or crowd one part of it? (warehouse.heat); four a
+    # row, two rows in view (330 px): the eight shipped strategies, each picture wide enough for its caption
+    floors = gr.Gallery(None, label="Where each strategy's robots went (left) and where their moves were refused "
+                                    "(right)", columns=4, height=330, object_fit="contain", format="png",
+                        elem_id="bench-floors", interactive=False)
     run.click(benchmark.benchmark, [robots, layout, map_seed, episodes, steps, seed, state],
-              benchmark.Results.wired(chart=chart, table=table, notes=notes, state=state), api_name="benchmark",
+              benchmark.Results.wired(chart=chart, table=table, notes=notes, state=state, floors=floors),
+              api_name="benchmark",
               concurrency_limit=1, concurrency_id="benchmark", preprocess=False)
     return _coordination_section(state)
 

@@ -16,6 +16,8 @@ from appkit import session as session_mod
 from appkit.session import Session, on_state_deleted, on_unload
 from appkit.slots import Slots
 from warehouse.engine import Engine, WorldConfig
+from warehouse.heat import FloorUse
+from warehouse.layouts import get_layout
 
 
 @pytest.fixture(autouse=True)
@@ -284,7 +286,7 @@ def test_a_second_training_keeps_the_first_model_selectable(with_models):
     assert "shared model" in next(sim(strategy=settings.SESSION_STRATEGY, robots=5, steps=10, state=state))[2]
     assert strategies.is_learned(earlier)
     # the Benchmark plays both
-    _, table, _, _ = benchmark.benchmark(2, "classic", 0, 2, 10, 0, state)
+    table = benchmark.benchmark(2, "classic", 0, 2, 10, 0, state).table
     assert {earlier, settings.SESSION_STRATEGY} <= set(table["strategy"])
     # the session keeps its last MODEL_HISTORY models: two more runs let the first one go, with its file
     for _ in range(settings.MODEL_HISTORY - 1):
@@ -387,7 +389,7 @@ def test_training_slots_are_first_come_first_served():
 
 
 def test_benchmark_runs_every_strategy_on_the_same_seeds(with_models):
-    fig, table, notes, _ = benchmark.benchmark(2, "classic", 0, 3, 20, 7, Session())
+    fig, table, notes, _, floors = benchmark.benchmark(2, "classic", 0, 3, 20, 7, Session())
     view, shielded = settings.VIEW_STRATEGY, settings.VIEW_STRATEGY + " + shield"
     assert list(table["strategy"]) == ["Random", "Greedy", "BFS solver", "PIBT planner", view, shielded,
                                        "IPPO pretrained", "IPPO pretrained + shield"]
@@ -401,13 +403,26 @@ def test_benchmark_runs_every_strategy_on_the_same_seeds(with_models):
     assert errorbars and len(errorbars[0].lines[2][0].get_segments()) == 8  # an error bar on every bar
     pibt = table.set_index("strategy").loc["PIBT planner"]
     from agents.evaluate import evaluate
-    again = evaluate(PIBTPolicy(7), WorldConfig(n_robots=2, max_steps=20), 3, 7)
+    floor = FloorUse(get_layout("classic"))
+    again = evaluate(PIBTPolicy(7), WorldConfig(n_robots=2, max_steps=20), 3, 7, after_step=floor.record)
     assert pibt["deliveries mean"] == round(again["deliveries_mean"], 2)
+    # where each strategy's robots went: its two heat maps, captioned, in the table's order, and the evenness
+    # columns, both from the episodes benchmarked (the same seeds played again give the same counts)
+    assert [caption for _, caption in floors] == list(table["strategy"])
+    visits, refused = floor.pictures(settings.HEAT_PIXELS)
+    pibt_picture = floors[list(table["strategy"]).index("PIBT planner")][0]
+    assert np.array_equal(pibt_picture[:, :visits.shape[1]], visits)
+    assert np.array_equal(pibt_picture[:, -refused.shape[1]:], refused)
+    use = floor.evenness()
+    assert floor.visits.sum() == 3 * 20 * 2 and 0 < use["visit_evenness"] < 1
+    assert (pibt["floor visited %"], pibt["evenness"]) == (round(100 * use["floor_visited"], 1),
+                                                          round(use["visit_evenness"], 3))
+    assert rows.loc["Greedy", "evenness"] != rows.loc["Random", "evenness"]  # each row its own floor, not one shared
 
 
 def test_benchmark_without_shipped_models_says_so(monkeypatch, tmp_path):
     monkeypatch.setattr(settings, "CHECKPOINT_DIR", tmp_path)
-    _, table, notes, _ = benchmark.benchmark(4, "classic", 0, 2, 10, 0)
+    _, table, notes, _, _ = benchmark.benchmark(4, "classic", 0, 2, 10, 0)
     assert "IPPO pretrained" not in list(table["strategy"]) and "No pretrained IPPO model" in notes
     assert settings.VIEW_STRATEGY not in list(table["strategy"]) and "view.pt is not in" in notes
     assert list(table["strategy"]) == ["Random", "Greedy", "BFS solver", "PIBT planner"]

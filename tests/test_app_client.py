@@ -97,8 +97,9 @@ def test_client_benchmark_and_gif_endpoints(app_url):
     c.predict(**sim_args(steps=10, fps=30), api_name="/simulate")
     with Image.open(c.predict(api_name="/make_gif")) as gif:
         assert gif.n_frames > 5
-    _, table, notes = c.predict(2, "classic", 0, 2, 10, 0, api_name="/benchmark")
+    _, table, notes, floors = c.predict(2, "classic", 0, 2, 10, 0, api_name="/benchmark")
     assert [row[0] for row in table["data"]][:4] == ["Random", "Greedy", "BFS solver", "PIBT planner"]
+    assert [f["caption"] for f in floors] == [row[0] for row in table["data"]]  # a heat map pair per strategy
 
 
 def test_trainings_on_other_threads_do_not_block_a_simulation(app_url):

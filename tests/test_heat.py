@@ -57,3 +57,17 @@ def test_the_heat_picture_goes_from_cold_to_hot_and_shelves_stay_dark():
 def test_a_floor_refuses_an_engine_of_another_shape():
     with pytest.raises(ValueError, match="20x20 map, but this floor is 12x12"):
         FloorUse(get_layout("classic")).record(Engine(WorldConfig(layout="wide")))
+
+
+@pytest.mark.parametrize("task, max_steps", [("delivery", 30), ("cleaning", None)])
+def test_an_evaluation_records_every_step_of_every_env_it_plays(task, max_steps):
+    from agents.evaluate import evaluate
+    from agents.policies import make_policy
+
+    layout = "paper12" if task == "cleaning" else "classic"
+    floor, steps = FloorUse(get_layout(layout)), []
+    result = evaluate(make_policy("bfs"), WorldConfig(n_robots=2, layout=layout, task=task, max_steps=max_steps),
+                      episodes=3, seed=4, after_step=lambda engine: (floor.record(engine), steps.append(1)))
+    # cleaning episodes end at their own pace: envs keep stepping until the slowest first episode ends
+    assert floor.steps == len(steps) >= result["length_mean"] and floor.visits.sum() == len(steps) * 3 * 2
+    assert len(steps) == 30 if max_steps else len(steps) >= 1

@@ -317,7 +317,7 @@ def good_request(c, endpoint: str, folder: Path) -> None:
         result = c.predict(**train_args(budget_kind="timesteps", budget=800), api_name="/train")
         assert result[0].startswith("Done after") and "800 timesteps, 1 updates" in result[0]
     if endpoint == "benchmark":
-        _, table, _ = c.predict(*BENCH_ARGS.values(), api_name="/benchmark")
+        _, table, _, _ = c.predict(*BENCH_ARGS.values(), api_name="/benchmark")
         assert [row[0] for row in table["data"]][:4] == ["Random", "Greedy", "BFS solver", "PIBT planner"]
     if endpoint == "fleet_curve":
         _, table, notes = c.predict(**FLEET_ARGS, api_name="/fleet_curve")

@@ -51,6 +51,11 @@ class FloorUse:
         return {"floor_visited": float((visits > 0).mean()),
                 "visit_evenness": entropy / np.log(len(visits)) if len(visits) > 1 else 1.0}
 
+    def pictures(self, width: int) -> tuple[np.ndarray, np.ndarray]:
+        """Visits and refused moves as heat pictures about `width` pixels wide (at least 2 pixels a cell)."""
+        cell = max(2, width // self.layout.width)
+        return heat_picture(self.layout, self.visits, cell), heat_picture(self.layout, self.refused, cell)
+
 
 def heat_picture(layout: Layout, counts: np.ndarray, cell: int = 8) -> np.ndarray:
     """(H * cell, W * cell, 3) uint8: each free cell coloured from COLD (never) to HOT (the most), by the square
