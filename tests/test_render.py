@@ -10,6 +10,7 @@ from warehouse.layouts import DROP, FLOOR, PICKUP, SHELF, get_layout
 from warehouse.render import (
     CELL_COLOURS,
     HUD_BACK,
+    HUD_TEXT,
     MAX_GOAL_MARKS,
     ROBOT_COLOURS,
     Renderer,
@@ -330,3 +331,16 @@ def test_a_big_fleet_on_a_big_floor_is_drawn_as_dots_without_goal_marks():
     away[pos[:, 0], pos[:, 1]] = False
     ys, xs = np.nonzero(away.repeat(renderer.cell, 0).repeat(renderer.cell, 1))
     assert np.array_equal(frame[renderer.hud_height + ys, xs], empty[renderer.hud_height + ys, xs])  # no lines, boxes
+
+
+@pytest.mark.parametrize("layout, width", [("classic", 480), ("wide", 480), ("fulfilment-100x100", 480),
+                                           ("fulfilment-100x100", 1000)])
+def test_the_counters_grow_with_the_frame_so_a_big_floor_keeps_them_legible(layout, width):
+    renderer = Renderer(layout, width=width)
+    frame = renderer.draw(*([[0, 0]],) * 2, [False], step=123, deliveries=45, collisions=6)
+    lit = np.argwhere((frame[: renderer.hud_height] == HUD_TEXT).all(axis=2))
+    text_height = lit[:, 0].max() - lit[:, 0].min() + 1
+    # 5 rows of the 3x5 font at text_scale: a 48th of the frame's width (an 800-pixel 100x100 frame: 15 pixels)
+    assert text_height == 5 * renderer.text_scale >= frame.shape[1] // 48 - 4 and text_height >= 5
+    assert lit[:, 1].max() < frame.shape[1]  # the long form fits: "STEP 123  DELIVERED 45  COLLISIONS 6"
+    assert renderer.hud_height < frame.shape[0] // 10  # and the strip leaves the floor its room

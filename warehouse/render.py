@@ -44,6 +44,9 @@ GRID_LINE = (208, 208, 202)
 HUD_BACK, HUD_TEXT = (32, 32, 38), (245, 245, 245)
 PACKAGE_FILL, PACKAGE_EDGE = (196, 140, 72), (70, 45, 20)
 MIN_CELL = 8
+# frame pixels per step of the counters' text size: the text is about a 48th of the frame's width tall whatever
+# the map, so an 800-pixel frame of a 100x100 floor (8-pixel cells) reads as well as a 480-pixel one of classic
+HUD_PIXELS_PER_TEXT_SCALE = 240
 MAX_GOAL_MARKS = 64  # fleets whose goal lines and boxes are drawn; a larger fleet's would hide the floor
 MIN_NUMBERED_CELL = 12  # pixels: a robot in a smaller cell is a plain dot (its number would not be legible)
 
@@ -88,8 +91,8 @@ class Renderer:
         check_int("width", width, 1, expected="a positive integer number of pixels")
         self.cell = c = max(MIN_CELL, int(width) // self.layout.width)
         self.goal_lines = bool(goal_lines)
-        self.text_scale = max(1, c // 20)
-        self.hud_pad = max(2, c // 8)
+        self.text_scale = max(1, c * self.layout.width // HUD_PIXELS_PER_TEXT_SCALE)
+        self.hud_pad = max(2, 2 * self.text_scale)
         self.hud_height = 5 * self.text_scale + 2 * self.hud_pad
         self.shape = (self.hud_height + c * self.layout.height, c * self.layout.width, 3)
         # geometry inside one cell, shared by every sprite
