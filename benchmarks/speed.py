@@ -80,10 +80,16 @@ def render_ms_per_frame(layout="classic", n_robots=4, frames=200, repeats=5) -> 
 
 def planner_us_per_robot_step(n_robots=4, layout="classic", n_envs=64, steps=100, repeats=3) -> float:
     """Microseconds the PIBT planner spends per robot per step (planning only)."""
-    from agents.planner import PIBTPolicy
+    return policy_us_per_robot_step("pibt", n_robots, layout, n_envs, steps, repeats)
 
-    engine = Engine(WorldConfig(n_robots=n_robots, layout=layout), n_envs=n_envs, seed=0)
-    policy = PIBTPolicy(seed=0)
+
+def policy_us_per_robot_step(name: str, n_robots=4, layout="classic", n_envs=64, steps=100, repeats=3) -> float:
+    """Microseconds policy `name` (agents.policies: the shipped model for a learned one) spends choosing the moves
+    of one robot for one step, in a world observed as it needs; the engine's own step is not counted."""
+    from agents.policies import make_policy, world_options
+
+    policy = make_policy(name, seed=0)
+    engine = Engine(WorldConfig(n_robots=n_robots, layout=layout, **world_options(policy)), n_envs=n_envs, seed=0)
     spent = []
 
     def run():
@@ -94,6 +100,7 @@ def planner_us_per_robot_step(n_robots=4, layout="classic", n_envs=64, steps=100
             engine.step(actions)
             start = time.perf_counter()
 
+    run()  # warm-up: first calls build tables (and, for a learned policy, torch's kernels)
     times = []
     for _ in range(repeats):
         spent.clear()

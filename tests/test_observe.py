@@ -70,19 +70,26 @@ def test_sizes_and_bounds():
         assert obs.min() >= -1.0 and obs.max() <= 1.0
 
 
-@pytest.mark.parametrize("n_robots, layout, radius", [(200, "wide", None), (245, "wide", None),
-                                                     (300, "random-32x32-s1", None), (150, "random-32x32-s1", 2)])
-def test_a_big_fleet_looks_near_each_robot_and_finds_what_the_full_sort_finds(n_robots, layout, radius):
-    # dense (245 of 252 free cells: every window full), the window the Observer picks, and one too small for
-    # some robots (radius 2: they have fewer than 4 within it and are sorted against the whole fleet); 3 envs
+@pytest.mark.parametrize("n_robots, layout, radius, first", [
+    (200, "wide", None, None), (245, "wide", None, None), (300, "random-32x32-s1", None, None),
+    (150, "random-32x32-s1", 2, None), (150, "random-32x32-s1", 4, 2), (1000, "fulfilment-100x100", None, None)])
+def test_a_big_fleet_looks_near_each_robot_and_finds_what_the_full_sort_finds(n_robots, layout, radius, first):
+    # dense (245 of 252 free cells: every window full), the window the Observer picks, one too small for some
+    # robots (radius 2: they have fewer than 4 within it and are sorted against the whole fleet), two stages where
+    # each is needed (within 2, else within 4, else the whole fleet), and the big floor's own; 3 envs
     from warehouse.observe import _Window
 
     engine = Engine(WorldConfig(n_robots=n_robots, layout=layout), n_envs=3, seed=n_robots)
     parts = engine.observer._shapes.get(engine.cells.shape) or engine.observer._new_shape_parts(*engine.cells.shape)
     if radius is not None:
-        parts.window = _Window(*engine.layout.grid.shape, 3, radius)
+        parts.window = _Window(*engine.layout.grid.shape, 3, radius, first)
     assert parts.window is not None  # the window path is the one under test
     h, w = engine.layout.grid.shape
+    if first is not None:  # every stage has robots to serve
+        rows, cols = engine.positions[..., 0], engine.positions[..., 1]
+        apart = np.abs(rows[:, :, None] - rows[:, None, :]) + np.abs(cols[:, :, None] - cols[:, None, :])
+        within = lambda r: ((apart >= 1) & (apart <= r)).sum(axis=2) >= 4  # noqa: E731
+        assert within(first).any() and (within(radius) & ~within(first)).any() and (~within(radius)).any()
     for _ in range(3):
         obs = engine.observe()
         for env in range(3):

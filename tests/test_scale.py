@@ -11,7 +11,10 @@ def test_the_scale_table_has_a_row_per_fleet_with_every_cost(capsys):
     result = json.loads(capsys.readouterr().out)
     assert [r["robots"] for r in result["rows"]] == [2, 6] and len(result["load_average"]) == 2
     for row in result["rows"]:
-        assert all(row[key] > 0 for key in ("engine_us", "engine_one_env_us", "pibt_us", "render_ms"))
+        assert all(row[key] > 0 for key in scale.COSTS + ("render_ms",))
+    growth = result["growth"]
+    assert (growth["from"], growth["to"]) == (2, 6)  # no 16-robot row: from the smallest fleet
+    assert growth["view_us"] == pytest.approx(result["rows"][1]["view_us"] / result["rows"][0]["view_us"])
 
 
 @pytest.mark.parametrize("argv, message", [

@@ -10,6 +10,8 @@ EMPTY = np.int32(np.iinfo(np.int32).max)  # no robot here (the window's occupanc
 # a window is sized to hold about this many robots at the fleet's density (8, 10, 12 measured 0.74, 0.61 and
 # 0.98 us a robot-step at 1,000 robots on fulfilment-100x100: too small a window sends more robots to the full sort)
 NEAR_HITS = 10
+NEAR_HITS_FIRST = 5  # the first, smaller look (see _Window): 4, 5, 6, 7 and 10 (one stage) measured 0.57, 0.50, 0.50,
+# 0.57 and 0.57 us a robot-step at 1,000 robots on fulfilment-100x100, 0.93, 0.80, 1.07, 1.07 and 1.11 at 500
 BASE_SIZE = 5 + 2 * N_NEIGHBOURS  # own (2), goal (2), has_package (1), neighbours (8)
 SOLVER_SIZE = 4
 ABSENT = 1.0  # value of an empty neighbour slot
@@ -108,19 +110,24 @@ class _ShapeParts:
 
 class _Window:
     """The k nearest other robots, found among those within Manhattan distance R of each robot: an occupancy grid
-    padded by R (so every offset stays inside it), read at the window's offsets. Exact: a robot with at least k
-    robots within R has its k nearest among them (any other is farther than R), ties by index as in the full
-    sort; the few with fewer are sorted against the whole fleet. Costs E x N x (2R(R+1)) instead of E x N x N."""
+    padded by R (so every offset stays inside it), read at the window's offsets, nearest offsets first. Exact: a
+    robot with at least k robots within a radius has its k nearest among them (any other is farther), ties by index
+    as in the full sort. Two stages: every robot looks within a first, smaller radius (about NEAR_HITS_FIRST robots
+    at the fleet's density), the few with fewer than k there look within R, and the fewer still are sorted against
+    the whole fleet. Costs about E x N x 2r(r+1) cells, not E x N x N."""
 
-    def __init__(self, h: int, w: int, e: int, radius: int):
+    def __init__(self, h: int, w: int, e: int, radius: int, first: int | None = None):
         self.radius, pw = radius, w + 2 * radius
         rows, cols = np.divmod(np.arange(h * w), w)
         self.padded = (rows + radius) * pw + cols + radius  # cell -> its index in the padded grid
         dr, dc = np.mgrid[-radius:radius + 1, -radius:radius + 1].reshape(2, -1)
         distance = np.abs(dr) + np.abs(dc)
-        keep = (distance >= 1) & (distance <= radius)
+        keep = np.flatnonzero((distance >= 1) & (distance <= radius))
+        keep = keep[np.argsort(distance[keep], kind="stable")]  # nearest first: a stage reads a prefix
         self.offsets = dr[keep] * pw + dc[keep]
         self.distance = distance[keep].astype(np.int32)
+        first = radius if first is None else min(max(1, first), radius)
+        self.first = int(np.searchsorted(self.distance, first, side="right"))  # offsets within the first radius
         stride = (h + 2 * radius) * pw
         self.env_base = (np.arange(e) * stride)[:, None]
         # every env's padded grid in one flat array: robot index, or EMPTY (all bits set, so an empty cell's sort
@@ -132,25 +139,32 @@ class _Window:
         """A window that holds about NEAR_HITS robots at this density, or None where the full sort is cheaper
         (a window of N/2 cells or more: small or sparse fleets). The density is over all the map's cells, shelves
         too, as a window holds them (on a floor of shelf blocks, robots per free cell would make it too small)."""
-        density = n / (h * w)
-        radius = max(2, int(np.ceil((np.sqrt(1 + 2 * NEAR_HITS / density) - 1) / 2)))  # 2R(R+1) cells ~ hits
-        return cls(h, w, e, radius) if 2 * radius * (radius + 1) < n // 2 else None
+        radius, first = _radius_for(NEAR_HITS, n / (h * w)), _radius_for(NEAR_HITS_FIRST, n / (h * w))
+        return cls(h, w, e, radius, first) if 2 * radius * (radius + 1) < n // 2 else None
 
     def nearest(self, cells: np.ndarray, packed: np.ndarray, manhattan: np.ndarray, k: int) -> np.ndarray:
         """(E, N, k) indices of each robot's k nearest other robots, nearest first, ties by index."""
         e, n = cells.shape
         here = self.padded[cells] + self.env_base[:e]
-        self.occupant[here] = np.arange(n, dtype=np.int32)
-        other = self.occupant.take(here[..., None] + self.offsets)  # (E, N, window)
-        self.occupant[here] = EMPTY
         bits = max(1, int(n).bit_length())
-        key = (self.distance << bits) | other  # distance first, then the robot's index; EMPTY where nobody
-        key.partition(k - 1, axis=2)
-        key = np.sort(key[..., :k], axis=2)
-        short = key[..., -1] == EMPTY  # fewer than k robots within the window
+        self.occupant[here] = np.arange(n, dtype=np.int32)
+        key = self._keys(here, self.first, k, bits)
+        short = key[..., -1] == EMPTY  # fewer than k robots within the first radius
+        if short.any() and self.first < len(self.offsets):
+            key[short] = self._keys(here[short], len(self.offsets), k, bits)
+            short = key[..., -1] == EMPTY  # fewer than k within R
+        self.occupant[here] = EMPTY
         if short.any():
             key[short] = self._whole_fleet(packed, manhattan, short, k, bits)
         return key & ((1 << bits) - 1)
+
+    def _keys(self, here: np.ndarray, width: int, k: int, bits: int) -> np.ndarray:
+        """(..., k) sort keys (distance, then robot index; EMPTY where nobody) of the k nearest robots among the
+        window's first `width` offsets round each padded cell `here`."""
+        other = self.occupant.take(here[..., None] + self.offsets[:width])
+        key = (self.distance[:width] << bits) | other
+        key.sort(axis=-1)  # rows this short sort faster whole than partitioned (numpy's SIMD sort), measured
+        return key[..., :k]
 
     @staticmethod
     def _whole_fleet(packed: np.ndarray, manhattan: np.ndarray, short: np.ndarray, k: int, bits: int) -> np.ndarray:
@@ -161,6 +175,11 @@ class _Window:
         key[np.arange(len(robot)), robot] = EMPTY  # not itself
         key.partition(k - 1, axis=1)
         return np.sort(key[:, :k], axis=1)
+
+
+def _radius_for(hits: int, density: float) -> int:
+    """The smallest radius (at least 2) whose 2r(r+1) cells hold about `hits` robots at `density` per cell."""
+    return max(2, int(np.ceil((np.sqrt(1 + 2 * hits / density) - 1) / 2)))
 
 
 def _offset_tables(h: int, w: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
