@@ -6,6 +6,10 @@ the app's Benchmark tab both draw this picture).
 - wide: the 20x20 warehouse, 4-48 robots, 200 steps;
 - unseen: 10 random 16x16 maps that no shipped model trained on, 8-32 robots, 200 steps (the
   episodes of a point are split evenly between the maps).
+
+FULFILMENT (the 100x100 floor, 50-1,000 robots) is the throughput curve at scale that
+`benchmarks.throughput` draws; it is not in FAMILIES, which must stay quick (the Benchmark tab and
+the default coordination run).
 """
 from __future__ import annotations
 
@@ -37,6 +41,14 @@ FAMILIES = {
     "wide": Family("wide", ("wide",), (4, 8, 16, 32, 48), 200),
     "unseen": Family("unseen", tuple(f"random-16x16-s{s}" for s in UNSEEN_SEEDS), (8, 16, 24, 32), 200),
 }
+
+# 500 steps: pickups are on the top wall and drops on the bottom one, ~100 rows apart, so a robot's
+# first delivery takes 100-200 steps (pibt delivers nothing in a 100-step episode, at 50 or 1,000
+# robots); 500 steps hold that first trip and two or three more, while 1,000 robots for 500 steps
+# stay about a second an episode for pibt. The start still weighs at 500-1,000 robots (pibt at
+# 1,000: 0.03 deliveries per robot per 100 steps in steps 1-250, ~0.17 after), so read the curve as
+# an episode's from a cold start. Not in FAMILIES: a point costs seconds, not milliseconds.
+FULFILMENT = Family("fulfilment", ("fulfilment-100x100",), (50, 100, 200, 500, 1000), 500)
 
 
 def fleet_curve(policies: dict[str, Callable[[], object]], family: Family, episodes: int = 100, seed: int = 0,
@@ -82,9 +94,13 @@ def ratios(rows: list[dict], reference: str = "pibt") -> dict[tuple[str, int, st
             for r in rows if base.get((r["family"], r["robots"]))}
 
 
-def plot_curves(rows: list[dict], title: str = "Deliveries per episode against fleet size"):
+def plot_curves(rows: list[dict], title: str = "Deliveries per episode against fleet size",
+                columns: tuple[str, str, str] = ("deliveries_mean", "deliveries_p10", "deliveries_p90"),
+                ylabel: str = "deliveries / episode"):
     """A matplotlib Figure: one panel per family, a line per policy, a band from its 10th to 90th
-    percentile episode."""
+    percentile episode. `columns` names the rows' mean, 10th and 90th percentile (another
+    measure than deliveries per episode, e.g. per robot), `ylabel` says what it is."""
+    mean, low, high = columns
     import matplotlib
 
     matplotlib.use("Agg")
@@ -98,12 +114,13 @@ def plot_curves(rows: list[dict], title: str = "Deliveries per episode against f
         for policy in dict.fromkeys(r["policy"] for r in mine):
             line = sorted((r for r in mine if r["policy"] == policy), key=lambda r: r["robots"])
             x = [r["robots"] for r in line]
-            ax.plot(x, [r["deliveries_mean"] for r in line], marker="o", label=policy)
-            ax.fill_between(x, [r["deliveries_p10"] for r in line], [r["deliveries_p90"] for r in line], alpha=0.15)
-        steps = FAMILIES[family].steps if family in FAMILIES else None
+            ax.plot(x, [r[mean] for r in line], marker="o", label=policy)
+            ax.fill_between(x, [r[low] for r in line], [r[high] for r in line], alpha=0.15)
+        known = {**FAMILIES, FULFILMENT.name: FULFILMENT}
+        steps = known[family].steps if family in known else None
         ax.set_title(f"{family}" + (f" ({steps} steps)" if steps else ""))
         ax.set_xlabel("robots")
-        ax.set_ylabel("deliveries / episode")
+        ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
     fig.suptitle(title, fontsize=10)
