@@ -137,10 +137,12 @@ class _Window:
     @classmethod
     def for_fleet(cls, h: int, w: int, e: int, n: int) -> "_Window | None":
         """A window that holds about NEAR_HITS robots at this density, or None where the full sort is cheaper
-        (a window of N/2 cells or more: small or sparse fleets). The density is over all the map's cells, shelves
-        too, as a window holds them (on a floor of shelf blocks, robots per free cell would make it too small)."""
+        (a first stage of N/2 cells or more: small or sparse fleets; on fulfilment-100x100 the window measured 1.18
+        us a robot-step at 400 robots against the sort's 1.69, and 1.48 against 1.20 at 250). The density is over
+        all the map's cells, shelves too, as a window holds them (on a floor of shelf blocks, robots per free cell
+        would make it too small)."""
         radius, first = _radius_for(NEAR_HITS, n / (h * w)), _radius_for(NEAR_HITS_FIRST, n / (h * w))
-        return cls(h, w, e, radius, first) if 2 * radius * (radius + 1) < n // 2 else None
+        return cls(h, w, e, radius, first) if 2 * first * (first + 1) < n // 2 else None
 
     def nearest(self, cells: np.ndarray, packed: np.ndarray, manhattan: np.ndarray, k: int) -> np.ndarray:
         """(E, N, k) indices of each robot's k nearest other robots, nearest first, ties by index."""
