@@ -5,6 +5,9 @@ os.environ.setdefault("GRADIO_ANALYTICS_ENABLED", "False")  # before gradio is i
 os.environ.setdefault("HF_HUB_OFFLINE", "1")  # gradio_client would otherwise ask the Hub about the app
 # every test client comes from 127.0.0.1: the per-address cap on new sessions is tested on its own store
 os.environ.setdefault("WAREHOUSE_MAX_NEW_SESSIONS_PER_MINUTE", "1000000")
+# torch on one thread in every test, before torch is imported: OpenMP threads busy-wait, and two of them on a
+# busy 2-core CI machine slowed PPO tenfold (a test sets its own count where threads are what it checks)
+os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import contextlib
 import socket

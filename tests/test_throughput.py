@@ -17,16 +17,6 @@ from warehouse.engine import WorldConfig
 SMALL = ["--layout", "fulfilment-20x20", "--steps", "60", "--episodes", "3", "--seed", "5"]
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_torch_thread():
-    import torch
-
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 def direct(name, n_robots, episodes=3, steps=60, seed=5):
     """Deliveries and collisions of `name` on fulfilment-20x20, episode by episode, evaluated by hand."""
     config = WorldConfig(n_robots=n_robots, layout="fulfilment-20x20", max_steps=steps)
