@@ -3,9 +3,10 @@
 The generator yields each rendered frame the moment its deadline comes (frame k at start + k / fps),
 so playback holds the chosen rate whatever one step costs, and the first frame (step 0) leaves
 before any policy has acted. The run records only the robots' states, not frames, so memory stays
-flat; the GIF is drawn from that record when asked for. A server-wide line (`SLOTS`) caps how many
-simulations stream at once (the others see their place in line), a playback ends after
-MAX_SIMULATION_SECONDS, and a strategy that fails mid-episode ends that episode with a message.
+flat; the GIF is drawn from that record when asked for (every s-th step of a big floor, so that its frames
+fit GIF_FRAME_BYTES). A server-wide line (`SLOTS`) caps how many simulations stream at once (the others see
+their place in line), a playback ends after MAX_SIMULATION_SECONDS, and a strategy that fails mid-episode
+ends that episode with a message.
 """
 from __future__ import annotations
 
@@ -23,7 +24,7 @@ from warehouse.engine import Engine, WorldConfig
 from warehouse.heat import FloorUse, heat_picture
 from warehouse.render import Renderer, frames_to_gif, render_env
 
-from . import inputs, settings, strategies, updates
+from . import inputs, memory, settings, strategies, updates
 from .limits import Gate
 from .session import get_session, known_session
 from .slots import Slots
@@ -33,6 +34,13 @@ SUMMARY_COLUMNS = ("strategy", "robots", "layout", "seed", "steps", "deliveries"
                    "deliveries / 100 steps", "fps asked", "fps played")
 HEAT_PIXELS = 320  # the width of the pictures of where the robots went
 GIF_WIDTH = 360  # pixels; smaller than the live view so a GIF of 500 steps stays light
+# The frames one GIF may hold while it is written (one byte a pixel, as palette images; Pillow's writer copies each
+# once more, so a GIF being made costs about twice this). A map drawn at GIF_WIDTH (360 px wide, ~370 high) keeps
+# every frame of the longest episode (501 frames: 64 MiB); a big floor is drawn at 8 px a cell at least
+# (fulfilment-100x100: 800 px wide, 0.6 MiB a frame), so its GIF keeps every s-th step (every 4th of 500), each
+# frame shown s steps long. Unbounded, 1,000 robots x 500 steps held ~310 MiB of frames and raised the server's
+# memory by 660 MB (for an 8 MB file: the floor hardly changes from frame to frame).
+GIF_FRAME_BYTES = 80 * 2**20
 SLOTS = Slots(settings.MAX_SIMULATIONS)
 log = logging.getLogger(__name__)
 GIFS = Gate(settings.MAX_GIFS, "GIFs being made")
@@ -56,7 +64,9 @@ class Recording:
         self.steps, self.seed, self.fps = steps, seed, fps
         self.shield = shield  # asked for; `shielded` says whether it applied
         self.shielded = False
-        self.states: list[tuple] = []  # (positions, goals, carrying, step, deliveries, collisions)
+        # (positions, goals, carrying, step, deliveries, collisions); rows and columns as int16 (the app's sides are
+        # at most 128), not the engine's int64: 1,000 robots x 500 steps keep 4.5 MB in the session, not 16.5 MB
+        self.states: list[tuple] = []
         self.floor: FloorUse | None = None  # visits and refused moves per cell, of the states recorded
         self.totals = {"deliveries": 0.0, "collisions": 0.0, "bumps": 0.0, "team_reward": 0.0}
         self.started = time.perf_counter()
@@ -80,11 +90,14 @@ class Recording:
     def add(self, engine: Engine) -> None:
         if self.floor is None:
             self.floor = FloorUse(engine.layout)
+            side = max(engine.layout.height, engine.layout.width)
+            self._cells = np.int16 if side <= np.iinfo(np.int16).max else np.int64
         self.floor.record(engine)
         stats = engine.episode
         for key in self.totals:
             self.totals[key] = float(stats[key][0])
-        self.states.append((engine.positions[0].copy(), engine.goals[0].copy(), engine.carrying[0].copy(),
+        self.states.append((engine.positions[0].astype(self._cells), engine.goals[0].astype(self._cells),
+                            engine.carrying[0].copy(),
                             int(engine.t[0]), int(stats["deliveries"][0]), int(stats["collisions"][0])))
 
     @property
@@ -146,10 +159,37 @@ class Recording:
         cell = max(2, HEAT_PIXELS // layout.width)
         return heat_picture(layout, self.floor.visits, cell), heat_picture(layout, self.floor.refused, cell)
 
-    def frames(self, width: int = GIF_WIDTH):
+    def gif_stride(self, width: int = GIF_WIDTH) -> int:
+        """Every how many recorded states this episode's GIF shows one, its frames drawn `width` pixels wide."""
+        height, wide, _ = Renderer(self.layout, width=width).shape
+        return gif_stride(len(self.states), height * wide)
+
+    def frames(self, width: int = GIF_WIDTH, stride: int = 1):
+        """The recorded states drawn `width` pixels wide: those gif_states keeps (every `stride`-th, the last last)."""
         renderer = Renderer(self.layout, width=width)
-        for positions, goals, carrying, step, deliveries, collisions in self.states:
-            yield renderer.draw(positions, goals, carrying, step=step, deliveries=deliveries, collisions=collisions)
+        for i in gif_states(len(self.states), stride):
+            positions, goals, carrying, step, deliveries, collisions = self.states[i]
+            yield renderer.draw(positions.astype(np.int64), goals.astype(np.int64), carrying, step=step,
+                                deliveries=deliveries, collisions=collisions)
+
+
+def gif_states(states: int, stride: int) -> list[int]:
+    """The indices of the recorded states a GIF shows, one for each run of `stride` states (each frame shown
+    `stride` steps long): the first of each run, 0, stride, 2 * stride, ..., but the episode's last state for the
+    last run, so the GIF ends where the episode did and lasts as long, give or take one frame's `stride` steps."""
+    kept = list(range(0, states, stride))
+    kept[-1] = states - 1
+    return kept
+
+
+def gif_stride(states: int, frame_bytes: int, budget: int | None = None) -> int:
+    """Every how many recorded states a GIF keeps one: 1 while all `states` frames of `frame_bytes` fit the
+    `budget` (GIF_FRAME_BYTES), else the smallest stride whose frames do (at most states - 1: the first and last)."""
+    budget = GIF_FRAME_BYTES if budget is None else budget
+    stride = 1
+    while stride < states - 1 and len(gif_states(states, stride)) * frame_bytes > budget:
+        stride += 1
+    return stride
 
 
 def check_inputs(strategy, robots, layout, map_seed, steps, seed, fps, shield, session) -> tuple:
@@ -214,6 +254,7 @@ def simulate(strategy, robots, layout, map_seed, steps, seed, fps, shield=False,
         SLOTS.release(rec)
         if rec.finished_s is None:
             rec.finished_s = time.perf_counter()
+        memory.give_back()  # a big fleet's per-step arrays were freed on this worker thread: return its free pages
 
 
 def _play(rec: Recording, session, first_yield_has_state: bool) -> Iterator[Shown]:
@@ -288,12 +329,31 @@ def make_gif(state=None, request: gr.Request = None):
     rec = session.recording if session is not None else None
     if rec is None or len(rec.states) < 2:
         raise inputs.Refusal("Run a simulation first: the GIF is made from the last episode.")
+    stride = rec.gif_stride(GIF_WIDTH)
     with GIFS.entered():
-        path = frames_to_gif(rec.frames(), fps=min(rec.fps, 50), path=session.next_gif_path())
+        try:  # a stride s shows each frame s steps long, so the GIF plays as long as the episode did
+            path = frames_to_gif(rec.frames(GIF_WIDTH, stride), fps=min(rec.fps, 50) / stride,
+                                 path=session.next_gif_path())
+        finally:
+            memory.give_back()  # the frames were freed on this worker thread: hand its pages back to the system
     previous, session.last_gif = session.last_gif, Path(path)
     if previous is not None and previous != session.last_gif:
         previous.unlink(missing_ok=True)  # Gradio served its own copy; one GIF per session on disk
+    if stride > 1:
+        gr.Info(gif_note(stride, len(rec.states)), title="GIF")
     return path
+
+
+def gif_note(stride: int, states: int) -> str:
+    """Said on the page when a GIF skips steps (a big floor's frames would not fit GIF_FRAME_BYTES)."""
+    return (f"The GIF shows every {_ordinal(stride)} step ({len(gif_states(states, stride))} frames of {states}, the "
+            f"last included), each {stride} steps long, so it plays as long as the episode: a GIF holds at most "
+            f"{GIF_FRAME_BYTES // 2**20} MiB of frames while it is made.")
+
+
+def _ordinal(n: int) -> str:
+    suffix = "th" if 10 <= n % 100 <= 20 else {1: "st", 2: "nd", 3: "rd"}.get(n % 10, "th")
+    return f"{n}{suffix}"
 
 
 def first_frame(robots, layout, map_seed, seed) -> np.ndarray:
