@@ -21,7 +21,7 @@ import numpy as np
 import pandas as pd
 
 from warehouse.engine import Engine, WorldConfig
-from warehouse.heat import FloorUse, heat_picture
+from warehouse.heat import FloorUse
 from warehouse.render import Renderer, frames_to_gif, render_env
 
 from . import inputs, memory, settings, strategies, updates
@@ -32,7 +32,6 @@ from .text import failure
 
 SUMMARY_COLUMNS = ("strategy", "robots", "layout", "seed", "steps", "deliveries", "collisions", "bumps", "team reward",
                    "deliveries / 100 steps", "fps asked", "fps played")
-HEAT_PIXELS = 320  # the width of the pictures of where the robots went
 GIF_WIDTH = 360  # pixels; smaller than the live view so a GIF of 500 steps stays light
 # The frames one GIF may hold while it is written (one byte a pixel, as palette images; Pillow's writer copies each
 # once more, so a GIF being made costs about twice this). A map drawn at GIF_WIDTH (360 px wide, ~370 high) keeps
@@ -153,11 +152,7 @@ class Recording:
 
     def heat_pictures(self) -> tuple:
         """Where the robots went (visits) and where their moves were refused, as pictures of the floor."""
-        if self.floor is None:
-            return None, None
-        layout = self.floor.layout
-        cell = max(2, HEAT_PIXELS // layout.width)
-        return heat_picture(layout, self.floor.visits, cell), heat_picture(layout, self.floor.refused, cell)
+        return (None, None) if self.floor is None else self.floor.pictures(settings.HEAT_PIXELS)
 
     def gif_stride(self, width: int = GIF_WIDTH) -> int:
         """Every how many recorded states this episode's GIF shows one, its frames drawn `width` pixels wide."""

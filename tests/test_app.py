@@ -789,7 +789,7 @@ def test_a_run_ends_with_where_the_robots_went_and_where_they_waited():
     last, floor = outputs[-1], state.recording.floor
     assert floor.visits.sum() == 8 * 31 and floor.refused.sum() > 0  # bfs robots push into each other
     layout = get_layout("classic")
-    cell = max(2, simulation.HEAT_PIXELS // layout.width)
+    cell = max(2, settings.HEAT_PIXELS // layout.width)
     assert np.array_equal(last.heat, heat_picture(layout, floor.visits, cell))
     assert np.array_equal(last.jams, heat_picture(layout, floor.refused, cell))
     use = floor.evenness()
