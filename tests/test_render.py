@@ -344,3 +344,17 @@ def test_the_counters_grow_with_the_frame_so_a_big_floor_keeps_them_legible(layo
     assert text_height == 5 * renderer.text_scale >= frame.shape[1] // 48 - 4 and text_height >= 5
     assert lit[:, 1].max() < frame.shape[1]  # the long form fits: "STEP 123  DELIVERED 45  COLLISIONS 6"
     assert renderer.hud_height < frame.shape[0] // 10  # and the strip leaves the floor its room
+
+
+@pytest.mark.parametrize("fps, n_frames", [(30, 30), (30, 101), (7, 15), (50, 40), (80, 40)])
+def test_a_gif_lasts_its_frames_at_the_asked_rate_though_delays_are_hundredths(tmp_path, renderer, fps, n_frames):
+    frames = [renderer.draw(POS, GOALS, CARRY, step=t) for t in range(n_frames)]  # each differs: none merged
+    delays = []
+    with Image.open(frames_to_gif(frames, fps=fps, path=tmp_path / "run.gif")) as gif:
+        for i in range(gif.n_frames):
+            gif.seek(i)
+            delays.append(gif.info["duration"])
+    assert len(delays) == n_frames and all(d % 10 == 0 and d >= 20 for d in delays)
+    # within 5 ms of n / fps (rates over 50 fps are played at 50: viewers slow shorter delays)
+    assert abs(sum(delays) - n_frames * 1000 / min(fps, 50)) <= 5
+    assert max(delays) - min(delays) <= 10  # evenly spread, not one long frame at the end

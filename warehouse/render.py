@@ -368,7 +368,15 @@ def frames_to_gif(frames, fps: float, path: "str | os.PathLike | None" = None) -
     if path is None:
         fd, path = tempfile.mkstemp(prefix="warehouse-", suffix=".gif")
         os.close(fd)
-    # GIF delays are in hundredths of a second, and viewers slow delays under 20 ms to 100 ms
-    duration = max(20, int(round(1000 / float(fps))))
-    images[0].save(path, format="GIF", save_all=True, append_images=images[1:], duration=duration, loop=0)
+    images[0].save(path, format="GIF", save_all=True, append_images=images[1:],
+                   duration=gif_delays(len(images), fps), loop=0)
     return os.fspath(path)
+
+
+def gif_delays(n_frames: int, fps: float) -> list[int]:
+    """Each frame's delay in ms. GIF delays are whole hundredths of a second (Pillow drops the rest: 33 ms would be
+    30, a 30 fps GIF 10% fast), so each frame gets its share of the running total rounded to 10 ms and the GIF
+    lasts n_frames / fps; at least 20 ms a frame, as viewers slow shorter delays to 100 ms."""
+    step = max(20.0, 1000 / float(fps))
+    ends = np.round(np.arange(1, n_frames + 1) * step / 10).astype(np.int64) * 10
+    return np.diff(ends, prepend=0).tolist()
