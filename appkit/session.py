@@ -58,6 +58,7 @@ class Session:
         self.id = session_id or f"local-{uuid.uuid4().hex[:12]}"
         self.lock = threading.Lock()
         self.recording = None  # the last simulation (appkit.simulation.Recording)
+        self.recording_dropped = False  # the server let it go to keep within MAX_RECORDING_BYTES (said at GIF)
         self.training = None  # the current or last run (appkit.training.TrainingRun)
         self.models: list[SessionModel] = []  # the models trained here, oldest first, at most MODEL_HISTORY
         self.token: str | None = None  # the tab's token (sessionStorage), set once a page attached
@@ -244,6 +245,23 @@ class SessionStore:
         """Forget `session` (Gradio dropped its State); a later call of its hash starts afresh."""
         with self._lock:
             self._forget(session)
+
+    def trim_recordings(self, budget: int) -> int:
+        """Let the last episodes of sessions go, those that ended longest ago first, until all sessions' episodes
+        hold at most `budget` bytes (one still playing is never let go); how many went."""
+        with self._lock:
+            kept = [s for s in {id(s): s for s in self._sessions.values()}.values() if s.recording is not None]
+            total = sum(s.recording.nbytes for s in kept)
+            ended = sorted((s for s in kept if s.recording.finished_s is not None),
+                           key=lambda s: s.recording.finished_s)
+            dropped = 0
+            for session in ended:
+                if total <= budget:
+                    break
+                total -= session.recording.nbytes
+                session.recording, session.recording_dropped = None, True
+                dropped += 1
+            return dropped
 
     def disk_bytes(self) -> int:
         """Bytes in all sessions' folders (models, uploads, GIFs)."""

@@ -69,6 +69,9 @@ TRUST_FORWARDED_FOR = _env_int("WAREHOUSE_TRUST_FORWARDED_FOR", 0, "1 behind a p
                                "address is X-Forwarded-For's first, not the proxy's", low=0, high=1) == 1
 MAX_SESSION_BYTES = _env_int("WAREHOUSE_MAX_SESSION_BYTES", 2 * 2**30, "all sessions' models, uploads and GIFs "
                              "together", default_said="2 GiB")
+MAX_RECORDING_BYTES = _env_int("WAREHOUSE_MAX_RECORDING_BYTES", 512 * 2**20, "all sessions' last episodes, kept in "
+                               "memory for their GIFs (1,000 robots x 500 steps: 4.5 MB); beyond it the episodes "
+                               "that ended longest ago go", default_said="512 MiB")
 MAX_QUEUE = _env_int("WAREHOUSE_MAX_QUEUE", 64, "requests waiting in Gradio's queue (beyond: \"queue is full\")")
 MAX_QUEUED_PER_SESSION = _env_int("WAREHOUSE_MAX_QUEUED_PER_SESSION", 4, "of those, from one page")
 MAX_QUEUED_PER_CLIENT = _env_int("WAREHOUSE_MAX_QUEUED_PER_CLIENT", MAX_QUEUE // 2, "of those, from one client "

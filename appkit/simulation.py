@@ -26,12 +26,15 @@ from warehouse.render import Renderer, frames_to_gif, render_env
 
 from . import inputs, memory, settings, strategies, updates
 from .limits import Gate
-from .session import get_session, known_session
+from .session import STORE, get_session, known_session
 from .slots import Slots
 from .text import failure
 
 SUMMARY_COLUMNS = ("strategy", "robots", "layout", "seed", "steps", "deliveries", "collisions", "bumps", "team reward",
                    "deliveries / 100 steps", "fps asked", "fps played")
+# Python's own share of one recorded state beside its arrays' data: the tuple, three array headers and three ints
+# (sys.getsizeof: 88 + 144 + 144 + 116 + 3 x 28 less the data, 540 bytes)
+STATE_OVERHEAD_BYTES = 540
 GIF_WIDTH = 360  # pixels; smaller than the live view so a GIF of 500 steps stays light
 # The frames one GIF may hold while it is written (one byte a pixel, as palette images; Pillow's writer copies each
 # once more, so a GIF being made costs about twice this). A map drawn at GIF_WIDTH (360 px wide, ~370 high) keeps
@@ -67,6 +70,7 @@ class Recording:
         # at most 128), not the engine's int64: 1,000 robots x 500 steps keep 4.5 MB in the session, not 16.5 MB
         self.states: list[tuple] = []
         self.floor: FloorUse | None = None  # visits and refused moves per cell, of the states recorded
+        self.nbytes = 0  # what the states hold (the server keeps all sessions' within MAX_RECORDING_BYTES)
         self.totals = {"deliveries": 0.0, "collisions": 0.0, "bumps": 0.0, "team_reward": 0.0}
         self.started = time.perf_counter()
         self.first_frame_s: float | None = None
@@ -89,6 +93,7 @@ class Recording:
     def add(self, engine: Engine) -> None:
         if self.floor is None:
             self.floor = FloorUse(engine.layout)
+            self.nbytes += self.floor.visits.nbytes + self.floor.refused.nbytes
             side = max(engine.layout.height, engine.layout.width)
             self._cells = np.int16 if side <= np.iinfo(np.int16).max else np.int64
         self.floor.record(engine)
@@ -98,6 +103,7 @@ class Recording:
         self.states.append((engine.positions[0].astype(self._cells), engine.goals[0].astype(self._cells),
                             engine.carrying[0].copy(),
                             int(engine.t[0]), int(stats["deliveries"][0]), int(stats["collisions"][0])))
+        self.nbytes += sum(a.nbytes for a in self.states[-1][:3]) + STATE_OVERHEAD_BYTES
 
     @property
     def stop_asked(self) -> bool:
@@ -230,6 +236,7 @@ def simulate(strategy, robots, layout, map_seed, steps, seed, fps, shield=False,
         earlier.stop()
         replaced = f" (The episode that was playing stopped at step {earlier.step} of {earlier.steps} for this one.)"
     rec = session.recording = Recording(strategy, robots, layout, steps, seed, fps, shield)
+    session.recording_dropped = False
     rec.replacing = replaced
     try:
         said = False
@@ -249,6 +256,7 @@ def simulate(strategy, robots, layout, map_seed, steps, seed, fps, shield=False,
         SLOTS.release(rec)
         if rec.finished_s is None:
             rec.finished_s = time.perf_counter()
+        STORE.trim_recordings(settings.MAX_RECORDING_BYTES)  # before the pages go back: what it lets go too
         memory.give_back()  # a big fleet's per-step arrays were freed on this worker thread: return its free pages
 
 
@@ -322,6 +330,10 @@ def make_gif(state=None, request: gr.Request = None):
     """'Make GIF' button: the last episode (as far as it went) as an animated GIF file."""
     session = known_session(state, request)
     rec = session.recording if session is not None else None
+    if rec is None and session is not None and session.recording_dropped:
+        raise inputs.Refusal("Your last episode is no longer kept: this server keeps the latest episodes of all its "
+                             "visitors within a memory budget, and yours ended longest ago. Run it again (same seed, "
+                             "same episode) to make its GIF.")
     if rec is None or len(rec.states) < 2:
         raise inputs.Refusal("Run a simulation first: the GIF is made from the last episode.")
     stride = rec.gif_stride(GIF_WIDTH)

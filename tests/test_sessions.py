@@ -122,3 +122,47 @@ def test_a_session_in_use_is_seen_and_does_not_expire(monkeypatch):
         assert session_mod.get_session(user, request) is user
     store.get("newcomer")  # expiry runs: the user was seen 50 s ago, not 250
     assert store.find("busy-user") is user and user.model_path.is_file()
+
+
+def played(store, session_id, robots=40, steps=20, layout="wide"):
+    """A session of `store` whose simulation (PIBT) played to its end."""
+    from appkit import simulation
+
+    session = store.get(session_id, "10.0.0.1")
+    for _ in simulation.simulate("PIBT planner", robots, layout, 0, steps, 0, 30, state=session):
+        pass
+    assert session.recording.finished_s is not None
+    return session
+
+
+def test_a_recording_counts_the_bytes_its_states_hold():
+    from appkit import simulation
+
+    session = played(SessionStore(capacity=10, idle_s=3600, new_per_minute=10**9), "counted", robots=40, steps=20)
+    rec = session.recording
+    per_state = 40 * 2 * 2 * 2 + 40 + simulation.STATE_OVERHEAD_BYTES  # int16 positions and goals, bool carrying
+    assert len(rec.states) == 21 and rec.nbytes == 21 * per_state + 2 * 8 * 20 * 20  # and the floor's counts
+    assert rec.nbytes == sum(a.nbytes for s in rec.states for a in s[:3]) + 21 * simulation.STATE_OVERHEAD_BYTES \
+        + rec.floor.visits.nbytes + rec.floor.refused.nbytes
+
+
+def test_the_episodes_kept_stay_within_the_budget_the_oldest_going_first(monkeypatch):
+    from appkit import inputs, simulation
+
+    store = SessionStore(capacity=10, idle_s=3600, new_per_minute=10**9)
+    monkeypatch.setattr(session_mod, "STORE", store)
+    monkeypatch.setattr(simulation, "STORE", store)
+    first = played(store, "first")
+    one = first.recording.nbytes
+    monkeypatch.setattr(session_mod.settings, "MAX_RECORDING_BYTES", int(2.5 * one))
+    second, third = played(store, "second"), played(store, "third")
+    assert first.recording is None and first.recording_dropped  # ended longest ago: let go
+    assert second.recording is not None and third.recording is not None and not second.recording_dropped
+    with pytest.raises(inputs.Refusal, match="no longer kept.*Run it again"):
+        simulation.make_gif(first)
+    assert simulation.make_gif(second).endswith(".gif")
+    # one still playing is never let go, even over the budget; its own run again clears the mark
+    third.recording.finished_s = None
+    assert store.trim_recordings(0) == 1 and second.recording is None and third.recording is not None
+    again = played(store, "first")
+    assert again is first and not first.recording_dropped and first.recording is not None
