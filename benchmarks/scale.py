@@ -13,6 +13,7 @@ import os
 import sys
 import time
 
+from agents.evaluate import check_world
 from benchmarks.progress import log, start_clock
 from benchmarks.speed import engine_agent_steps_per_s, policy_us_per_robot_step, render_ms_per_frame
 from warehouse.layouts import get_layout
@@ -53,12 +54,7 @@ def main(argv=None) -> int:
     parser.add_argument("--robots", type=int_in(1, 1000), nargs="+", default=list(FLEETS), help="fleet sizes")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args(argv)
-    try:
-        layout = get_layout(args.layout)
-        for n in args.robots:
-            layout.check_robot_count(n)
-    except ValueError as err:
-        parser.error(f"argument --layout: {err}")
+    check_world(parser, args.layout, args.robots)  # exits 2 naming --layout or --robots
     import torch
 
     torch.set_num_threads(1)  # the view model: one thread, as a training or a busy server runs it

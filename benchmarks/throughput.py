@@ -18,10 +18,10 @@ import time
 from pathlib import Path
 
 from agents.coordination import FULFILMENT, Family, fleet_curve, plot_curves, ratios
+from agents.evaluate import check_world
 from benchmarks.coordination import CSV_FIELDS as COORDINATION_FIELDS
 from benchmarks.coordination import POLICIES, policy_makers
 from benchmarks.progress import log, start_clock
-from warehouse.layouts import get_layout
 from warehouse.settings import SEED_RANGE, int_in
 
 PER_ROBOT = ("per_robot_per_100", "per_robot_per_100_p10", "per_robot_per_100_p90")
@@ -131,12 +131,7 @@ def main(argv=None) -> int:
     start_clock()
     parser = build_parser()
     args = parser.parse_args(argv)
-    try:
-        layout = get_layout(args.layout)
-        for n in args.robots:
-            layout.check_robot_count(n)
-    except ValueError as err:
-        parser.error(f"argument --layout: {err}")
+    check_world(parser, args.layout, args.robots)  # exits 2 naming --layout or --robots
     family = family_for(args.layout, args.steps, args.robots)
     load = os.getloadavg()[0]
     start = time.perf_counter()

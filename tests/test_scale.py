@@ -18,7 +18,7 @@ def test_the_scale_table_has_a_row_per_fleet_with_every_cost(capsys):
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["--layout", "classic", "--robots", "81"], "argument --layout: layout 'classic': 81 robots do not fit"),
+    (["--layout", "classic", "--robots", "81"], "argument --robots: layout 'classic': 81 robots do not fit"),
     (["--layout", "moon"], "argument --layout: unknown layout"),
     (["--robots", "0"], "argument --robots: must be from 1 to 1,000, got 0"),
 ])
