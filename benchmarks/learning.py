@@ -11,8 +11,8 @@ import argparse
 import json
 import os
 import sys
-from dataclasses import fields
 
+from agents import overrides
 from agents.checkpoint import CheckpointError
 from agents.evaluate import check_map_size, evaluate
 from agents.ippo_policy import IPPOPolicy
@@ -25,45 +25,12 @@ from warehouse.settings import SEED_RANGE, float_in, int_in
 # fields the benchmark's own flags set: --set cannot (they were a TypeError, 'multiple values for keyword')
 FLAG_FIELDS = {"time_budget_s": "--seconds", "total_timesteps": "--seconds (the benchmark trains for a time)",
                "solver_features": "--solver-features"}
-_TYPES = (("tuple", tuple), ("bool", bool), ("str", str), ("int", int), ("float", float))  # by annotation
-
-
-def field_types() -> dict[str, type]:
-    """TrainConfig field -> what its --set value is read as, from its annotation ('str | None': a str)."""
-    return {f.name: next(kind for name, kind in _TYPES if str(f.type).startswith(name))
-            for f in fields(TrainConfig) if f.name not in FLAG_FIELDS}
 
 
 def parse_overrides(pairs: list[str]) -> dict:
-    """TrainConfig overrides from KEY=VALUE strings, typed by the field's annotation (ValueError names a bad
-    one); a list field takes comma-separated values (layouts=classic,wide); an optional field takes none."""
-    types, optional = field_types(), {f.name for f in fields(TrainConfig) if "None" in str(f.type)}
-    out = {}
-    for pair in pairs:
-        key, sep, value = pair.partition("=")
-        if not sep:
-            raise ValueError(f"{pair!r} is not KEY=VALUE")
-        if key in FLAG_FIELDS:
-            raise ValueError(f"{key} is set by {FLAG_FIELDS[key]}, not --set")
-        if key not in types:
-            raise ValueError(f"unknown TrainConfig field {key!r}; --set takes: {', '.join(types)}")
-        out[key] = None if key in optional and value.lower() == "none" else _typed(key, value, types[key])
-    return out
-
-
-def _typed(key: str, value: str, kind: type):
-    """`value` read as `kind`, else a ValueError naming the field and what it takes."""
-    try:
-        if kind is tuple:
-            return tuple(int(v) if v.isdigit() else v for v in value.split(","))
-        if kind is bool:
-            if value.lower() not in ("1", "true", "yes", "0", "false", "no"):
-                raise ValueError
-            return value.lower() in ("1", "true", "yes")
-        return kind(value)
-    except ValueError:
-        what = {bool: "true or false", int: "an int", float: "a float"}.get(kind, f"a {kind.__name__}")
-        raise ValueError(f"{key} must be {what}, got {value!r}") from None
+    """TrainConfig overrides from --set KEY=VALUE strings (agents.overrides), the benchmark's own flags' fields
+    refused."""
+    return overrides.parse_overrides(pairs, exclude=FLAG_FIELDS)
 
 
 def time_to_competence(trainer: Trainer, eval_every: float, episodes: int):
