@@ -18,9 +18,9 @@ from pathlib import Path
 from agents.evaluate import evaluate
 from agents.ippo_policy import IPPOPolicy
 from agents.policies import make_policy
+from agents.progress import log, start_clock
 from agents.shield import ShieldedPolicy
 from agents.trainer import TrainConfig, Trainer
-from benchmarks.progress import log, start_clock
 from warehouse.engine import WorldConfig
 from warehouse.settings import float_in, int_in
 from warehouse.view import CHANNELS

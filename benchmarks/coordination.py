@@ -19,7 +19,7 @@ from pathlib import Path
 
 from agents.coordination import FAMILIES, fleet_curve, plot_curves, ratios
 from agents.policies import VIEW_CHECKPOINT, make_policy
-from benchmarks.progress import log, start_clock
+from agents.progress import log, start_clock
 from warehouse.settings import SEED_RANGE, int_in
 
 POLICIES = ("bfs", "pibt", "shared-classic", "view", "shielded")

@@ -28,8 +28,8 @@ import numpy as np
 from agents.evaluate import run_episodes
 from agents.networks import ARCHS
 from agents.policies import make_policy
+from agents.progress import log, start_clock
 from agents.trainer import PRESETS, TrainConfig, Trainer
-from benchmarks.progress import log, start_clock
 from warehouse.settings import SEED_RANGE, int_in
 
 CURVE_FIELDS = ("timesteps", "team_reward", "episode_length", "episodes")

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from agents.evaluate import check_budget, check_world, evaluate
 from agents.policies import make_policy
-from benchmarks.progress import log, start_clock
+from agents.progress import log, start_clock
 from warehouse.engine import WorldConfig
 from warehouse.settings import SEED_RANGE, int_in
 

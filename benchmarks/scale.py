@@ -14,7 +14,7 @@ import sys
 import time
 
 from agents.evaluate import check_world
-from benchmarks.progress import log, start_clock
+from agents.progress import log, start_clock
 from benchmarks.speed import engine_agent_steps_per_s, policy_us_per_robot_step, render_ms_per_frame
 from warehouse.layouts import get_layout
 from warehouse.settings import int_in

@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-from benchmarks.progress import log, start_clock
+from agents.progress import log, start_clock
 from warehouse.engine import Engine, WorldConfig
 
 

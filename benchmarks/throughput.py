@@ -19,9 +19,9 @@ from pathlib import Path
 
 from agents.coordination import FULFILMENT, Family, fleet_curve, plot_curves, ratios
 from agents.evaluate import check_world
+from agents.progress import log, start_clock
 from benchmarks.coordination import CSV_FIELDS as COORDINATION_FIELDS
 from benchmarks.coordination import POLICIES, policy_makers
-from benchmarks.progress import log, start_clock
 from warehouse.settings import SEED_RANGE, int_in
 
 PER_ROBOT = ("per_robot_per_100", "per_robot_per_100_p10", "per_robot_per_100_p90")
