@@ -462,6 +462,24 @@ class Trainer:
         return {"solver_features": cfg.solver_features, "view": cfg.view,
                 "view_channels": None if cfg.view_channels is None else list(cfg.view_channels)}
 
+    def state(self) -> dict:
+        """What a run resumes from (agents.sweep's checkpoints): the weights, the optimizer, the sampling generator
+        and the counters; tensors and plain values only, so torch.load(weights_only=True) reads it back. The
+        worlds are not in it: a resumed run starts fresh episodes (its budget and updates carry on)."""
+        return {"model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
+                "generator": self.generator.get_state(), "timesteps": self.timesteps, "updates": self.updates,
+                "wall_time": self.wall_time, "config": asdict(self.config)}
+
+    def restore(self, state: dict) -> None:
+        """Carry on from `state` (Trainer.state of a run of the same config; a ValueError otherwise)."""
+        if state.get("config") != asdict(self.config):
+            changed = sorted(k for k, v in asdict(self.config).items() if state.get("config", {}).get(k) != v)
+            raise ValueError(f"this state is of another run (its {', '.join(changed) or 'config'} differ)")
+        self.model.load_state_dict(state["model"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.generator.set_state(state["generator"])
+        self.timesteps, self.updates, self.wall_time = state["timesteps"], state["updates"], state["wall_time"]
+
     def save(self, path) -> dict:
         """Write a checkpoint of the current model (atomically); returns its metadata."""
         self._check_weights_finite()

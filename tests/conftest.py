@@ -8,6 +8,7 @@ os.environ.setdefault("WAREHOUSE_MAX_NEW_SESSIONS_PER_MINUTE", "1000000")
 # torch on one thread in every test, before torch is imported: OpenMP threads busy-wait, and two of them on a
 # busy 2-core CI machine slowed PPO tenfold (a test sets its own count where threads are what it checks)
 os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # Ray would report usage to its makers: nothing calls out
 
 import contextlib
 import socket

@@ -1,0 +1,222 @@
+"""Sweeps (issue 12): the trials of a sweep and their refusals before Ray starts, a trainer's resumable state, and
+on a local Ray (num_cpus=2) a sweep end to end, the same curve as the serial path, a killed trial resumed from its
+checkpoint, and an interrupted sweep carried on."""
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+from conftest import FAST_RUNS
+
+from agents import sweep, sweep_plan
+from agents.sweep_plan import Range
+from agents.trainer import TrainConfig, Trainer
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = dict(n_robots=2, **FAST_RUNS)  # ~0.05 s an update
+TINY_SET = [f"{k}={v}" for k, v in TINY.items()]
+
+
+def test_a_grid_makes_every_combination_once_per_seed_each_config_checked():
+    trials = sweep_plan.plan({"n_robots": 2}, {"lr": [1e-3, 3e-3], "arch": ["shared", "independent"]}, {}, 1,
+                             (0, 5))
+    assert len(trials) == 2 * 2 * 2 and len({t.name for t in trials}) == 8
+    assert {(t.config.lr, t.config.arch, t.config.seed) for t in trials} == {
+        (lr, arch, seed) for lr in (1e-3, 3e-3) for arch in ("shared", "independent") for seed in (0, 5)}
+    assert all(t.config.n_robots == 2 and t.config.torch_threads == 1 for t in trials)
+    assert trials[0].name == "t000-lr=0.001-arch=shared-seed=0" and trials[0].params == {
+        "lr": 1e-3, "arch": "shared", "seed": 0}
+
+
+def test_random_draws_are_the_sweeps_own_reproducible_and_within_their_ranges():
+    ranges = {"lr": Range(1e-4, 1e-2, log=True), "entropy_coef": Range(0.0, 0.05)}
+    first = sweep_plan.plan({}, {}, ranges, 6, (0,), sample_seed=3)
+    again = sweep_plan.plan({}, {}, ranges, 6, (0,), sample_seed=3)
+    other = sweep_plan.plan({}, {}, ranges, 6, (0,), sample_seed=4)
+    assert [t.params for t in first] == [t.params for t in again] != [t.params for t in other]
+    assert all(1e-4 <= t.config.lr <= 1e-2 and 0 <= t.config.entropy_coef <= 0.05 for t in first)
+    assert len({round(t.config.lr, 12) for t in first}) == 6
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--grid", "speed=1,2"], "argument --grid: unknown TrainConfig field 'speed'"),
+    (["--grid", "lr="], "argument --grid: lr needs at least one value.*an empty grid has no trials"),
+    (["--grid", "lr=0.001,"], "argument --grid: lr needs at least one value"),
+    (["--grid", "lr=fast"], "argument --grid: lr must be a float, got 'fast'"),
+    (["--grid", "lr=5"], r"trial t000-lr=5-seed=0: lr must be above 0 and at most 1, got 5.0"),
+    (["--grid", "seed=1,2"], "argument --grid: seed is set by --seeds, not --grid"),
+    (["--grid", "lr=0.1", "lr=0.2"], "argument --grid: lr is given twice"),
+    (["--uniform", "lr=0.01:0.001"], "argument --uniform: lr needs LOW:HIGH with LOW below HIGH"),
+    (["--uniform", "lr=0.01"], "argument --uniform: lr needs LOW:HIGH, two numbers"),
+    (["--uniform", "arch=1:2"], "argument --uniform: arch is not a number setting"),
+    (["--log-uniform", "lr=0:0.01"], "argument --log-uniform: lr: a log-uniform range must be above 0"),
+    (["--set", "lr=0.001", "--grid", "lr=0.002,0.003"], "lr is both fixed and varied"),
+    (["--set", "torch_threads=2"], "argument --set: torch_threads is set by the sweep"),
+    (["--grid", "n_robots=" + ",".join(map(str, range(2, 102))), "arch=" + ",".join(["shared"] * 101)],
+     "the sweep has 10,100 trials; at most 10,000"),
+    (["--seeds", "-1"], "argument --seeds"),
+])
+def test_a_bad_sweep_is_refused_naming_the_field_before_ray_starts(argv, message, capsys, monkeypatch):
+    monkeypatch.setattr(sweep, "connect", lambda *a: pytest.fail("Ray was started for a bad sweep"))
+    with pytest.raises(SystemExit) as exit:
+        sweep.main(argv + ["--out", "/tmp/never-written"])
+    import re
+
+    assert exit.value.code == 2 and re.search(message, capsys.readouterr().err)
+
+
+def test_a_trainer_resumes_from_its_state_and_ends_at_the_same_update():
+    config = TrainConfig(**TINY, total_timesteps=5 * 800, torch_threads=1)
+    whole = Trainer(config)
+    assert len(list(whole.run())) == 5
+    first = Trainer(config)
+    for _ in range(2):
+        first.train_step()
+    state = first.state()
+    path = Path(os.environ.get("TMPDIR", "/tmp")) / f"trainer-state-{os.getpid()}.pt"
+    torch.save(state, path)  # as a checkpoint holds it: read back with weights_only
+    resumed = Trainer(config)
+    resumed.restore(torch.load(path, weights_only=True))
+    path.unlink()
+    assert (resumed.updates, resumed.timesteps) == (2, 1600)
+    assert all(torch.equal(a, b) for a, b in zip(resumed.model.state_dict().values(),
+                                                 first.model.state_dict().values()))
+    assert resumed.optimizer.state_dict()["state"][0]["step"] == first.optimizer.state_dict()["state"][0]["step"]
+    assert [r["update"] for r in resumed.run()] == [3, 4, 5]  # the same budget: ends where the whole run did
+    with pytest.raises(ValueError, match="another run .*lr"):
+        Trainer(TrainConfig(**TINY, lr=1e-3, torch_threads=1)).restore(state)
+
+
+def test_the_serial_path_writes_a_curve_a_row_per_update_and_the_summary(tmp_path, capsys):
+    assert sweep.main(["--set", *TINY_SET, "total_timesteps=2400", "--grid", "lr=0.001,0.003", "--serial",
+                       "--out", str(tmp_path), "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert [row["updates"] for row in result["trials"]] == [3, 3] and result["serial"]
+    rows = list(csv.DictReader(open(tmp_path / "runs" / "t000-lr=0.001-seed=0.csv")))
+    assert [int(r["update"]) for r in rows] == [1, 2, 3] and rows[-1]["timesteps"] == "2400"
+    summary = list(csv.DictReader(open(tmp_path / "sweep.csv")))
+    assert [s["lr"] for s in summary] == ["0.001", "0.003"] and (tmp_path / "sweep.png").stat().st_size > 0
+
+
+# ----------------------------------------------------------------- on Ray
+
+@pytest.fixture(scope="module")
+def local_ray():
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
+             runtime_env={"env_vars": {"PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}})
+    yield ray
+    ray.shutdown()
+
+
+def curve(folder: Path, trial: str) -> list[dict]:
+    return [{k: r[k] for k in sweep.LEARNING_FIELDS} for r in csv.DictReader(open(folder / "runs" / f"{trial}.csv"))]
+
+
+@pytest.mark.slow
+def test_a_sweep_on_ray_gives_the_serial_paths_curves(local_ray, tmp_path):
+    argv = ["--set", *TINY_SET, "total_timesteps=1600", "--grid", "lr=0.001,0.003", "--checkpoint-every", "1"]
+    assert sweep.main(argv + ["--out", str(tmp_path / "ray")]) == 0
+    assert sweep.main(argv + ["--out", str(tmp_path / "serial"), "--serial"]) == 0
+    for trial in ("t000-lr=0.001-seed=0", "t001-lr=0.003-seed=0"):
+        on_ray = curve(tmp_path / "ray", trial)
+        assert len(on_ray) == 2 and on_ray == curve(tmp_path / "serial", trial)
+        assert len(list((tmp_path / "ray" / "tune" / "sweep" / trial).glob("checkpoint_*"))) == 2
+    assert local_ray.is_initialized()  # a Ray it did not start is left running
+
+
+@pytest.mark.slow
+def test_the_runner_turns_rays_usage_reports_off_and_leaves_a_running_ray_alone(local_ray, monkeypatch):
+    monkeypatch.delenv("RAY_USAGE_STATS_ENABLED", raising=False)
+    assert sweep.connect() is False and local_ray.is_initialized()
+    assert os.environ["RAY_USAGE_STATS_ENABLED"] == "0"
+
+
+def start_sweep(out: Path, *extra) -> subprocess.Popen:
+    """`python -m agents.sweep` in its own process (its own local Ray), its output to out/log."""
+    out.mkdir(parents=True, exist_ok=True)
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    return subprocess.Popen([sys.executable, "-m", "agents.sweep", "--out", str(out), *extra], cwd=ROOT, env=env,
+                            stdout=open(out / "log", "w"), stderr=subprocess.STDOUT, start_new_session=True)
+
+
+def results(trial_folder: Path) -> list[dict]:
+    path = trial_folder / "result.json"
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.exists() else []
+
+
+def wait_for(condition, seconds: float, what: str):
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        value = condition()
+        if value:
+            return value
+        time.sleep(0.2)
+    raise AssertionError(f"gave up waiting for {what} after {seconds} s")
+
+
+SLOW_UPDATES = dict(n_robots=4, n_envs=32, rollout_steps=100, minibatches=4, epochs=2)  # ~0.3 s an update
+
+
+def trial_process(session: int) -> int | None:
+    """The pid of the Ray worker running a trial (Tune's 'ray::ImplicitFunc') in this process session, if any."""
+    for entry in Path("/proc").iterdir():
+        try:
+            if int((entry / "stat").read_text().rsplit(")", 1)[1].split()[3]) == session and \
+                    (entry / "cmdline").read_bytes().startswith(b"ray::ImplicitFunc"):
+                return int(entry.name)
+        except (OSError, ValueError, IndexError):
+            continue
+    return None
+
+
+@pytest.mark.slow
+def test_a_killed_trial_resumes_from_its_last_checkpoint_and_runs_every_update_once(tmp_path):
+    updates = 20
+    setting = [f"{k}={v}" for k, v in SLOW_UPDATES.items()] + [f"total_timesteps={updates * 3200}"]
+    process = start_sweep(tmp_path, "--set", *setting, "--checkpoint-every", "4", "--max-failures", "2")
+    trial = tmp_path / "tune" / "sweep" / "t000-seed=0"
+    try:
+        # killed once its second checkpoint (update 8) is written, before the end
+        wait_for(lambda: (trial / "checkpoint_000001").exists(), 240, "the trial's second checkpoint")
+        killed = wait_for(lambda: trial_process(process.pid), 10, "the trial's worker process")
+        os.kill(killed, signal.SIGKILL)
+        assert process.wait(timeout=300) == 0, (tmp_path / "log").read_text()[-3000:]
+    finally:
+        if process.poll() is None:
+            os.killpg(process.pid, signal.SIGKILL)
+    rows = curve(tmp_path, "t000-seed=0")
+    assert [int(r["update"]) for r in rows] == list(range(1, updates + 1))  # each once, none lost
+    assert rows[-1]["timesteps"] == str(updates * 3200)
+    reports = results(trial)
+    pids = list(dict.fromkeys(r["pid"] for r in reports))
+    assert len(pids) == 2 and pids[0] == killed  # the killed process, then the one that resumed
+    resumed_at = next(r["update"] for r in reports if r["pid"] == pids[1])
+    assert resumed_at in (9, 13)  # right after a checkpoint (8, or 12 if it came first), not from the start
+
+
+@pytest.mark.slow
+def test_an_interrupted_sweep_carries_on_with_resume_without_training_again_what_had_ended(tmp_path):
+    setting = ["--set", *TINY_SET, "total_timesteps=8000", "--grid", "lr=0.001,0.002,0.003", "--concurrent", "1",
+               "--checkpoint-every", "2"]
+    first = start_sweep(tmp_path, *setting)
+    done = tmp_path / "tune" / "sweep" / "t000-lr=0.001-seed=0"
+    try:
+        wait_for(lambda: any(r["update"] == 10 for r in results(done)), 240, "the first trial's end")
+        os.killpg(first.pid, signal.SIGINT)  # as Ctrl-C would: Tune saves the experiment's state and stops
+        first.wait(timeout=120)
+    finally:
+        if first.poll() is None:
+            os.killpg(first.pid, signal.SIGKILL)
+    ended_reports = len(results(done))
+    again = start_sweep(tmp_path, *setting, "--resume")
+    assert again.wait(timeout=300) == 0, (tmp_path / "log").read_text()[-3000:]
+    summary = list(csv.DictReader(open(tmp_path / "sweep.csv")))
+    assert [int(s["updates"]) for s in summary] == [10, 10, 10]
+    assert len(results(done)) == ended_reports  # the trial that had ended was not trained again
