@@ -129,8 +129,7 @@ def architectures(args, solver: dict, solver_features: bool = False) -> dict:
     """Figure 8 (Figure 9 with solver features): reward per episode vs timesteps for each architecture."""
     table, rows, curves = [], [], {}
     for arch in args.archs:
-        runs = [Run(arch, solver_features, robots=args.robots, seed=s, timesteps=args.timesteps, preset=args.preset)
-                for s in args.seeds]
+        runs = architecture_runs(args, arch, solver_features)
         per_seed = [train_curve(run, args.runs_dir, args.fresh, args.threads) for run in runs]
         rows += [{"arch": arch, "solver_features": solver_features, "seed": run.seed, **row}
                  for run, curve in zip(runs, per_seed) for row in curve]
@@ -138,6 +137,55 @@ def architectures(args, solver: dict, solver_features: bool = False) -> dict:
         table.append({"arch": arch, "final_reward": _tail_mean(reward), "timesteps_to_solver":
                       first_reach(steps, reward, solver["team_reward"])})
     return {"solver": solver, "table": table, "rows": rows, "curves": curves}
+
+
+def architecture_runs(args, arch: str, solver_features: bool) -> list[Run]:
+    """The runs of one architecture in experiments 1-2: one per seed, on paper12."""
+    return [Run(arch, solver_features, robots=args.robots, seed=s, timesteps=args.timesteps, preset=args.preset)
+            for s in args.seeds]
+
+
+def scaling_runs(args, layout: str) -> list[Run]:
+    """The runs of experiment 3 on one map pool: one per seed."""
+    return [Run(args.scaling_arch, True, layout, MAP_POOL, args.robots, s, args.scaling_timesteps, args.preset)
+            for s in args.seeds]
+
+
+def planned_runs(args, names: list[str]) -> list[Run]:
+    """Every training run the experiments `names` read, each once (solver-features shares architectures')."""
+    runs = []
+    for name in names:
+        if name in ("architectures", "solver-features"):
+            for solver_features in (False, True) if name == "solver-features" else (False,):
+                runs += [run for arch in args.archs for run in architecture_runs(args, arch, solver_features)]
+        if name == "scaling":
+            runs += [run for _, layout in SCALING_WORLDS for run in scaling_runs(args, layout)]
+    return list(dict.fromkeys(runs))
+
+
+def train_on_ray(args, runs: list[Run]) -> None:
+    """Train the runs not already kept (all with --fresh) as one sweep on Ray (agents.sweep), each on one torch
+    thread, and keep each curve as train_curve would, so the experiments then read them back."""
+    from agents import sweep
+    from agents.sweep_plan import Trial
+
+    todo = [run for run in runs if args.fresh or not (args.runs_dir / f"{run.key}.csv").exists()]
+    log(f"{len(runs) - len(todo)} of {len(runs)} runs kept already; training {len(todo)} on Ray")
+    if not todo:
+        return
+    trials = [Trial(run.key, {}, run.config(threads=1)) for run in todo]
+    ours = sweep.connect(args.address)
+    try:
+        curves = sweep.run_on_ray(trials, "paper", args.out, checkpoint_every=10, resume=args.resume)
+    finally:
+        if ours:
+            import ray
+
+            ray.shutdown()
+    for run in todo:
+        rows = [{k: float(row.get(k, float("nan"))) for k in CURVE_FIELDS} for row in curves[run.key]]
+        _write_csv(args.runs_dir / f"{run.key}.csv", rows, CURVE_FIELDS)
+        _TRAINED_NOW.add(run.key)
 
 
 def run_architectures(args) -> dict:
@@ -175,8 +223,7 @@ def run_scaling(args) -> dict:
     """Experiment 3: `--scaling-arch` with solver features on random 12x12 and 20x20 map pools."""
     rows, table, gaps = [], [], {"team_reward": {}, "episode_length": {}}
     for label, layout in SCALING_WORLDS:
-        runs = [Run(args.scaling_arch, True, layout, MAP_POOL, args.robots, s, args.scaling_timesteps, args.preset)
-                for s in args.seeds]
+        runs = scaling_runs(args, layout)
         solver = solver_average(runs[0], args.solver_episodes)
         per_seed = [train_curve(run, args.runs_dir, args.fresh, args.threads) for run in runs]
         for key in gaps:
@@ -298,6 +345,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=Path("results/paper"))
     p.add_argument("--fresh", action="store_true", help="retrain runs even if their CSV exists")
     p.add_argument("--json", action="store_true", help="print one JSON object of the tables")
+    p.add_argument("--ray", action="store_true",
+                   help="train the runs as one sweep on Ray first, as many at once as it has cores (agents.sweep; "
+                        "each on one torch thread: the same curves as --threads 1 without it)")
+    p.add_argument("--address", default=None, help="with --ray: a Ray cluster to join (default: RAY_ADDRESS, else "
+                                                   "this machine)")
+    p.add_argument("--resume", action="store_true", help="with --ray: carry on an interrupted sweep (--out/tune/paper)")
     return p
 
 
@@ -331,6 +384,8 @@ def main(argv=None) -> int:
                 "load_average": round(os.getloadavg()[0], 2)}
     log(f"settings: {settings}")
     try:
+        if args.ray:
+            train_on_ray(args, planned_runs(args, names))
         results = {}
         for number, name in enumerate(names, 1):
             log(f"experiment {number} of {len(names)}: {name}")

@@ -129,3 +129,13 @@ def wait_done(job, timeout=30.0) -> None:
     while not job.done() and time.time() < deadline:
         time.sleep(0.05)
     assert job.done(), f"job still running after {timeout} s: {job.outputs()[-1:]}"
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    """A local Ray for the tests of one module (2 CPUs, no dashboard), its workers finding the project."""
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
+             runtime_env={"env_vars": {"PYTHONPATH": str(Path(__file__).resolve().parents[1]), "OMP_NUM_THREADS": "1"}})
+    yield ray
+    ray.shutdown()

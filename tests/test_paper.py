@@ -107,3 +107,17 @@ def test_fresh_retrains_a_run_once_per_command(tmp_path, monkeypatch, capsys):
     sf0, sf1 = (f"shared-sf{flag}-paper12-pool0-r2-s0-t6400-default" for flag in (0, 1))
     assert said.count(f"training {sf0} (6,400 timesteps)") == 1 and said.count(f"training {sf1} (6,400 timesteps)") == 1
     assert sum(s.startswith(f"reusing {sf0}") for s in said) == 1
+
+
+def test_on_ray_the_runs_train_as_one_sweep_and_equal_the_serial_ones(results, local_ray, tmp_path, capsys):
+    # the architectures experiment trained here on a local Ray: every run's curve and the experiment's CSV equal
+    # the serial path's (results: the same flags, --threads 1)
+    assert paper.main(["architectures", *TINY, "--out", str(tmp_path), "--ray", "--json"]) == 0
+    assert "0 of 4 runs kept already; training 4 on Ray" in capsys.readouterr().err
+    for path in sorted((tmp_path / "runs").glob("*.csv")):
+        assert read_rows(path) == read_rows(results / "runs" / path.name), path.name
+    assert len(list((tmp_path / "runs").glob("*.csv"))) == 4
+    assert read_rows(tmp_path / "architectures.csv") == read_rows(results / "architectures.csv")
+    assert (tmp_path / "tune" / "paper").is_dir()  # Tune's own folder of the sweep
+    assert paper.main(["architectures", *TINY, "--out", str(tmp_path), "--ray"]) == 0  # kept: nothing to train
+    assert "4 of 4 runs kept already; training 0 on Ray" in capsys.readouterr().err

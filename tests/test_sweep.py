@@ -106,15 +106,6 @@ def test_the_serial_path_writes_a_curve_a_row_per_update_and_the_summary(tmp_pat
 
 # ----------------------------------------------------------------- on Ray
 
-@pytest.fixture(scope="module")
-def local_ray():
-    ray = pytest.importorskip("ray")
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
-             runtime_env={"env_vars": {"PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}})
-    yield ray
-    ray.shutdown()
-
-
 def curve(folder: Path, trial: str) -> list[dict]:
     return [{k: r[k] for k in sweep.LEARNING_FIELDS} for r in csv.DictReader(open(folder / "runs" / f"{trial}.csv"))]
 
