@@ -19,10 +19,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -30,9 +28,6 @@ from warehouse.settings import SEED_RANGE, int_in
 
 MODULE = "shared"  # the one RLModule every robot maps to
 ENV_NAME = "warehouse"
-ROOT = Path(__file__).resolve().parents[1]
-# Ray's workers find our packages, and run torch on one thread (OpenMP threads busy-wait)
-WORKER_ENV = {"PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
 
 
 def make_env(env_config):
@@ -118,6 +113,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--eval-episodes", type=int_in(0, 10_000), default=100,
                    help="episodes the trained module plays at the end, greedy and sampled; 0: none (default 100)")
     p.add_argument("--seed", type=int_in(*SEED_RANGE), default=0)
+    p.add_argument("--address", default=None, help="a Ray cluster to join (default: RAY_ADDRESS, else this machine)")
     p.add_argument("--json", action="store_true", help="print one JSON object at the end, no per-iteration lines")
     return p
 
@@ -142,12 +138,12 @@ def main(argv=None) -> int:
     )
     from ray.tune.registry import register_env
 
+    from agents.sweep import connect
     from warehouse import WorldConfig
 
     torch.set_num_threads(1)  # the learner runs here
-    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # Ray would report usage to its makers: nothing calls out
     start = time.perf_counter()
-    ray.init(num_cpus=2, include_dashboard=False, runtime_env={"env_vars": WORKER_ENV})
+    ours = connect(args.address)  # the sweeps' Ray: this machine's (usage reports off), or the cluster given
     try:
         register_env(ENV_NAME, make_env)
         algo = build_config(args).build_algo()
@@ -185,7 +181,8 @@ def main(argv=None) -> int:
                                                         "collisions_mean", "team_reward_mean")}
         algo.stop()
     finally:
-        ray.shutdown()
+        if ours:
+            ray.shutdown()
     if args.json:
         print(json.dumps({**summary, "history": history}))
     else:
