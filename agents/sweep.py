@@ -17,6 +17,7 @@ code travels to the workers in Ray's runtime environment. Results: --out/sweep.c
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import json
 import os
@@ -125,12 +126,14 @@ def run_on_ray(trials: list[Trial], name: str, out: Path, *, concurrent: int | N
         tuner = tune.Tuner(
             trainable, param_space={"trial": tune.grid_search([t.name for t in trials])},
             tune_config=tune.TuneConfig(max_concurrent_trials=concurrent, scheduler=scheduler,
+                                        reuse_actors=True,  # a trial after the first skips the process start
                                         trial_name_creator=lambda t: t.config["trial"],
                                         trial_dirname_creator=lambda t: t.config["trial"]),
             run_config=tune.RunConfig(name=name, storage_path=str(folder), verbose=0, callbacks=[_Progress()],
                                       failure_config=tune.FailureConfig(max_failures=max_failures),
                                       checkpoint_config=tune.CheckpointConfig(num_to_keep=2)))
-    grid = tuner.fit()
+    with contextlib.redirect_stdout(sys.stderr):  # Tune's own tables: stdout keeps to our table or JSON object
+        grid = tuner.fit()
     return {result.config["trial"]: _curve(result) for result in grid}
 
 

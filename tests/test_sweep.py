@@ -111,9 +111,11 @@ def curve(folder: Path, trial: str) -> list[dict]:
 
 
 @pytest.mark.slow
-def test_a_sweep_on_ray_gives_the_serial_paths_curves(local_ray, tmp_path):
+def test_a_sweep_on_ray_gives_the_serial_paths_curves(local_ray, tmp_path, capsys):
     argv = ["--set", *TINY_SET, "total_timesteps=1600", "--grid", "lr=0.001,0.003", "--checkpoint-every", "1"]
-    assert sweep.main(argv + ["--out", str(tmp_path / "ray")]) == 0
+    assert sweep.main(argv + ["--out", str(tmp_path / "ray"), "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)  # Tune's own tables went to stderr: stdout is one JSON object
+    assert not result["serial"] and [row["updates"] for row in result["trials"]] == [2, 2]
     assert sweep.main(argv + ["--out", str(tmp_path / "serial"), "--serial"]) == 0
     for trial in ("t000-lr=0.001-seed=0", "t001-lr=0.003-seed=0"):
         on_ray = curve(tmp_path / "ray", trial)
@@ -211,3 +213,12 @@ def test_an_interrupted_sweep_carries_on_with_resume_without_training_again_what
     summary = list(csv.DictReader(open(tmp_path / "sweep.csv")))
     assert [int(s["updates"]) for s in summary] == [10, 10, 10]
     assert len(results(done)) == ended_reports  # the trial that had ended was not trained again
+
+
+@pytest.mark.slow
+def test_asha_stops_poor_trials_early_and_lets_the_best_run_its_budget(local_ray, tmp_path, capsys):
+    # 6 seeds, 6 updates each, judged after the first: ASHA keeps about the best quarter at each rung
+    assert sweep.main(["--set", *TINY_SET, "total_timesteps=4800", "--seeds", *map(str, range(6)), "--asha",
+                       "--grace-updates", "1", "--out", str(tmp_path), "--json"]) == 0
+    updates = [row["updates"] for row in json.loads(capsys.readouterr().out)["trials"]]
+    assert max(updates) == 6 and min(updates) < 6, updates
