@@ -96,7 +96,7 @@ def run_serial(trials: list[Trial], checkpoint_every: int = 5) -> dict[str, list
         started = time.perf_counter()
         train_trial(trial.config, lambda metrics, _state: rows.append(metrics), None, checkpoint_every)
         log(f"trial {number} of {len(trials)} ({trial.name}): {len(rows)} updates in "
-             f"{time.perf_counter() - started:.1f} s")
+            f"{time.perf_counter() - started:.1f} s")
     return curves
 
 

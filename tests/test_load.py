@@ -164,15 +164,28 @@ def load_model_from(file_url: str, out: dict) -> dict:
     return load_checkpoint(path)[1]
 
 
+def cache_files(folder: Path) -> list[tuple[Path, os.stat_result]]:
+    """The files of the server's Gradio cache with their stats, read while the server's sweep may be removing
+    some (a file or folder gone between listing and reading is skipped, not an error)."""
+    found = []
+    for where, _, names in os.walk(folder / "gradio"):  # os.walk skips a folder that vanished under it
+        for name in names:
+            try:
+                found.append((Path(where) / name, (Path(where) / name).stat()))
+            except FileNotFoundError:
+                continue
+    return found
+
+
 def cache_mb(folder: Path) -> float:
     """Size of the server's Gradio cache (streamed frames, GIFs, downloads, uploads)."""
-    return sum(f.stat().st_size for f in (folder / "gradio").rglob("*") if f.is_file()) / 2**20
+    return sum(stat.st_size for _, stat in cache_files(folder)) / 2**20
 
 
 def stale_files(folder: Path, since: float) -> list[Path]:
     """Cache files written since `since` (the load's start) that a sweep should have removed by now."""
     cutoff = time.time() - CACHE_MAX_AGE_S - 2  # two sweeps of slack
-    return [f for f in (folder / "gradio").rglob("*") if f.is_file() and since <= f.stat().st_mtime < cutoff]
+    return [path for path, stat in cache_files(folder) if since <= stat.st_mtime < cutoff]
 
 
 def wait_for_release(server: dict, since: float, timeout: float) -> dict:
