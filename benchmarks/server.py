@@ -41,8 +41,9 @@ class Server:
     def __enter__(self):
         import httpx
 
+        self.log = open(self.folder / "server.log", "w")  # the server's stderr; closed on exit
         self.process = subprocess.Popen([sys.executable, "app.py"], cwd=ROOT, env=self.env,
-                                        stdout=subprocess.DEVNULL, stderr=open(self.folder / "server.log", "w"))
+                                        stdout=subprocess.DEVNULL, stderr=self.log)
         deadline = time.time() + 120
         while time.time() < deadline:
             try:
@@ -55,6 +56,7 @@ class Server:
     def __exit__(self, *exc):
         self.process.terminate()
         self.process.wait(timeout=60)
+        self.log.close()
         shutil.rmtree(self.folder, ignore_errors=True)
 
     def rss_mb(self) -> float:
