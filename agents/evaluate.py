@@ -80,6 +80,7 @@ def summarise(stats: dict[str, np.ndarray], policy_name: str) -> dict:
         "bumps_mean": float(stats["bumps"].mean()),
         "cleaned_mean": float(stats["cleaned"].mean()),
         "length_mean": float(stats["length"].mean()),
+        "completion_rate": float(stats["completed"].mean()),  # cleaning: the share that cleaned every tile
     }
 
 

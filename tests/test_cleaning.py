@@ -125,7 +125,7 @@ def test_lives_running_out_truncate_exactly_at_zero_then_all_is_restored():
     result = step(engine, STAY)
     assert result.truncated[0] and not result.terminated[0]
     ended = engine.pop_finished()
-    assert ended["length"].tolist() == [6] and ended["cleaned"].tolist() == [0]
+    assert ended["length"].tolist() == [6] and ended["cleaned"].tolist() == [0] and ended["completed"].tolist() == [0]
     assert ended["team_reward"].tolist() == pytest.approx([-3.0])
     assert engine.task.lives[0] == 6 and engine.t[0] == 0 and engine.dirty_cells(0).tolist() == [1]
 
@@ -141,7 +141,7 @@ def test_the_last_tile_terminates_even_on_the_step_that_uses_the_last_life():
     assert result.terminated[0] and not result.truncated[0]
     assert result.rewards[0].tolist() == pytest.approx([IDLE, 10.0])  # 5 * 4 ** (1/2)
     ended = engine.pop_finished()
-    assert ended["cleaned"].tolist() == [2] and ended["length"].tolist() == [7]
+    assert ended["cleaned"].tolist() == [2] and ended["length"].tolist() == [7] and ended["completed"].tolist() == [1]
     assert ended["team_reward"].tolist() == pytest.approx([5 - 0.5 - 5 * 1.0 - 0.5 + 10])
     # final_obs: robots at (0,1), (0,2); nothing left, so goal = own cell; slot 4 = 0 dirty
     final = result.final_obs[0]
@@ -155,14 +155,15 @@ def test_cleaning_the_last_tile_on_the_last_allowed_step_is_a_termination():
     assert not step(engine, RIGHT, STAY).terminated[0]
     result = step(engine, STAY, UP)
     assert result.terminated[0] and not result.truncated[0]
-    assert engine.pop_finished()["length"].tolist() == [2]
+    ended = engine.pop_finished()
+    assert ended["length"].tolist() == [2] and ended["completed"].tolist() == [1]
 
 
 def test_max_steps_truncates_a_cleaning_episode_when_set():
     engine = world(TWO_BY_TWO, [(1, 1)], max_steps=3)
     assert [bool(step(engine, STAY).truncated[0]) for _ in range(3)] == [False, False, True]
     ended = engine.pop_finished()
-    assert ended["length"].tolist() == [3] and engine.task.lives[0] == 6
+    assert ended["length"].tolist() == [3] and engine.task.lives[0] == 6 and ended["completed"].tolist() == [0]
 
 
 # ----- observations -----
@@ -243,6 +244,33 @@ def test_bfs_cleans_all_72_tiles_of_paper12_in_every_episode_paid_by_the_formula
         assert gains[-1] == pytest.approx(20 * 4 ** (-1 / 72), rel=1e-6) and 19.6 < gains[-1] < 20
         assert all(r == IDLE for r in paid[e] if r <= 0)
         assert sum(paid[e]) == pytest.approx(sum(gains) + IDLE * (len(paid[e]) - 72), rel=1e-5)
+
+
+# tiles at (0, 2) and (1, 0); the junction (1, 2) is the one way from (1, 3) and from (2, 2) to the nearer tile
+JUNCTION = Layout.from_text("##*##\n*....\n##.##", "junction")
+
+
+def test_two_bfs_robots_lock_at_a_junction_and_pibt_resolves_it_and_finishes():
+    # both bfs robots want the junction, both are refused every step (a contested cell), and nothing changes
+    # until the team's 30 lives ((1.5 + 0.5) x 3 x 5) run out: the lock behind bfs finishing 61% of paper12's
+    # episodes; pibt, the collision-aware solver, gives way to one robot and cleans both tiles
+    locked = world(JUNCTION, [(1, 3), (2, 2)])
+    bfs = BFSPolicy(seed=0)
+    for _ in range(15):
+        result = locked.step(bfs.act(locked))
+    assert result.truncated[0] and not result.terminated[0]
+    ended = locked.pop_finished()
+    assert ended["cleaned"].tolist() == [0] and ended["collisions"].tolist() == [30] and ended["completed"] == [0]
+    from agents.planner import PIBTPolicy
+
+    solved, pibt = world(JUNCTION, [(1, 3), (2, 2)]), PIBTPolicy(seed=0)
+    for steps in range(1, 10):
+        result = solved.step(pibt.act(solved))
+        if result.terminated[0]:
+            break
+    ended = solved.pop_finished()
+    assert ended["completed"].tolist() == [1] and ended["cleaned"].tolist() == [2] and ended["collisions"] == [0]
+    assert steps == 4  # one robot waits a step at the junction, then both tiles are clean at step 4
 
 
 # ----- the PettingZoo env -----

@@ -19,7 +19,10 @@ _ACTIONS = np.arange(N_ACTIONS)
 MAX_ENV_CELLS = 2**24  # envs x cells of one engine: ~440 MB of resolver scratch at most
 MAX_FLEET = 1000  # the most robots a world's settings ask for (the layout may allow fewer)
 MAX_EPISODE_STEPS = 10**9  # the longest time limit (None, for cleaning, is no limit at all)
-STAT_NAMES = ("deliveries", "cleaned", "collisions", "bumps", "team_reward", "length")
+TALLIED = ("deliveries", "cleaned", "collisions", "bumps", "team_reward")  # summed over robots and steps
+# per episode: the tallies, its length, and whether it completed its task (cleaning: every tile clean; a delivery
+# episode only ends by its time limit, so never)
+STAT_NAMES = TALLIED + ("length", "completed")
 
 
 @dataclass
@@ -159,7 +162,8 @@ class Engine:
         self.goal_cells = np.zeros(shape, dtype=np.int64)
         self.carrying = np.zeros(shape, dtype=bool)
         self.t = np.zeros(self.n_envs, dtype=np.int64)
-        self._tally = {name: np.zeros(shape, dtype=np.float64) for name in STAT_NAMES[:-1]}
+        self._tally = {name: np.zeros(shape, dtype=np.float64) for name in TALLIED}
+        self._completed = np.zeros(self.n_envs, dtype=bool)  # the episode ended by finishing its task
         self.last_collided = np.zeros(shape, dtype=bool)
         self.last_bumped = np.zeros(shape, dtype=bool)
         self.last_delivered = np.zeros(shape, dtype=bool)
@@ -265,6 +269,7 @@ class Engine:
         cells = self.cells[envs] = np.take_along_axis(spawn, order, axis=1)
         self.goal_cells[envs], self.carrying[envs] = self.task.reset(self.rng, envs, cells, base)
         self.t[envs] = 0
+        self._completed[envs] = False
         for tally in self._tally.values():
             tally[envs] = 0
 
@@ -310,6 +315,7 @@ class Engine:
             terminated = events.terminated
             truncated = (truncated | events.exhausted) & ~terminated
             done = truncated | terminated
+            self._completed |= terminated
         obs = self.observe()
         final_obs = obs
         if np.count_nonzero(done):
@@ -359,6 +365,7 @@ class Engine:
         """Running statistics of the current episode of every env, (E,) arrays by name."""
         stats = {name: tally.sum(axis=1) for name, tally in self._tally.items()}
         stats["length"] = self.t.astype(np.float64)
+        stats["completed"] = self._completed.astype(np.float64)
         return stats
 
     def _finish(self, done: np.ndarray) -> None:
