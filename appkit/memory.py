@@ -36,3 +36,9 @@ def give_back() -> bool:
             return False
         trim(0)
         return True
+
+
+def give_back_soon() -> None:
+    """give_back() on a thread of its own: a stream that ends (Stop) ends at once, not after a collection of the
+    whole heap (~0.1-0.2 s in a busy server)."""
+    threading.Thread(target=give_back, name="give-back", daemon=True).start()
