@@ -26,19 +26,22 @@ def _libc():
     return _LIBC
 
 
-def give_back() -> bool:
-    """Collect garbage and trim the C heap (glibc only; elsewhere a no-op); True if the heap was trimmed."""
+def give_back(collect: bool = True) -> bool:
+    """Collect garbage (unless not `collect`) and trim the C heap (glibc only; elsewhere a no-op); True if the heap
+    was trimmed."""
     with _LOCK:  # one trim at a time: two would only repeat each other's work
-        gc.collect()
+        if collect:
+            gc.collect()
         libc = _libc()
         trim = getattr(libc, "malloc_trim", None) if libc else None
         if trim is None:
             return False
-        trim(0)
+        trim(0)  # a ctypes call: the GIL is released while glibc trims
         return True
 
 
-def give_back_soon() -> None:
-    """give_back() on a thread of its own: a stream that ends (Stop) ends at once, not after a collection of the
-    whole heap (~0.1-0.2 s in a busy server)."""
-    threading.Thread(target=give_back, name="give-back", daemon=True).start()
+def trim_soon() -> None:
+    """Trim the C heap on a thread of its own, without a garbage collection: what a finished simulation frees (its
+    arrays) is freed by reference counting already, and a collection holds the GIL (~0.2 s of a busy server's heap),
+    so a stream that ends (Stop) would not end at once."""
+    threading.Thread(target=give_back, args=(False,), name="trim", daemon=True).start()

@@ -257,7 +257,7 @@ def simulate(strategy, robots, layout, map_seed, steps, seed, fps, shield=False,
         if rec.finished_s is None:
             rec.finished_s = time.perf_counter()
         STORE.trim_recordings(settings.MAX_RECORDING_BYTES)  # before the pages go back: what it lets go too
-        memory.give_back_soon()  # a big fleet's per-step arrays were freed on this worker thread: return its pages
+        memory.trim_soon()  # a big fleet's per-step arrays were freed on this worker thread: return its pages
 
 
 def _play(rec: Recording, session, first_yield_has_state: bool) -> Iterator[Shown]:
