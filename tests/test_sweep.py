@@ -171,7 +171,7 @@ def trial_process(session: int) -> int | None:
 
 @pytest.mark.slow
 def test_a_killed_trial_resumes_from_its_last_checkpoint_and_runs_every_update_once(tmp_path):
-    updates = 20
+    updates = 40  # ~12 s: the kill after update 8 comes long before the end
     setting = [f"{k}={v}" for k, v in SLOW_UPDATES.items()] + [f"total_timesteps={updates * 3200}"]
     process = start_sweep(tmp_path, "--set", *setting, "--checkpoint-every", "4", "--max-failures", "2")
     trial = tmp_path / "tune" / "sweep" / "t000-seed=0"
@@ -191,7 +191,9 @@ def test_a_killed_trial_resumes_from_its_last_checkpoint_and_runs_every_update_o
     pids = list(dict.fromkeys(r["pid"] for r in reports))
     assert len(pids) == 2 and pids[0] == killed  # the killed process, then the one that resumed
     resumed_at = next(r["update"] for r in reports if r["pid"] == pids[1])
-    assert resumed_at in (9, 13)  # right after a checkpoint (8, or 12 if it came first), not from the start
+    # right after a checkpoint Tune had registered (the one at 8 may still have been on its way: then 4), not from
+    # the start
+    assert resumed_at > 1 and (resumed_at - 1) % 4 == 0, resumed_at
 
 
 @pytest.mark.slow
