@@ -187,10 +187,8 @@ def gif_stride(states: int, frame_bytes: int, budget: int | None = None) -> int:
     """Every how many recorded states a GIF keeps one: 1 while all `states` frames of `frame_bytes` fit the
     `budget` (GIF_FRAME_BYTES), else the smallest stride whose frames do (at most states - 1: the first and last)."""
     budget = GIF_FRAME_BYTES if budget is None else budget
-    stride = 1
-    while stride < states - 1 and len(gif_states(states, stride)) * frame_bytes > budget:
-        stride += 1
-    return stride
+    fit = max(1, budget // frame_bytes)  # frames that fit; a stride s keeps ceil(states / s) of them
+    return max(1, min(-(-states // fit), states - 1))
 
 
 def check_inputs(strategy, robots, layout, map_seed, steps, seed, fps, shield, session) -> tuple:

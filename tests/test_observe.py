@@ -73,7 +73,8 @@ def test_sizes_and_bounds():
 @pytest.mark.parametrize("n_robots, layout, radius, first", [
     (200, "wide", None, None), (245, "wide", None, None), (300, "random-32x32-s1", None, None),
     (150, "random-32x32-s1", 2, None), (150, "random-32x32-s1", 4, 2), (1000, "fulfilment-100x100", None, None)])
-def test_a_big_fleet_looks_near_each_robot_and_finds_what_the_full_sort_finds(n_robots, layout, radius, first):
+def test_a_big_fleet_looks_near_each_robot_and_finds_what_the_full_sort_finds(n_robots, layout, radius, first,
+                                                                              monkeypatch):
     # dense (245 of 252 free cells: every window full), the window the Observer picks, one too small for some
     # robots (radius 2: they have fewer than 4 within it and are sorted against the whole fleet), two stages where
     # each is needed (within 2, else within 4, else the whole fleet), and the big floor's own; 3 envs
@@ -90,6 +91,14 @@ def test_a_big_fleet_looks_near_each_robot_and_finds_what_the_full_sort_finds(n_
         apart = np.abs(rows[:, :, None] - rows[:, None, :]) + np.abs(cols[:, :, None] - cols[:, None, :])
         within = lambda r: ((apart >= 1) & (apart <= r)).sum(axis=2) >= 4  # noqa: E731
         assert within(first).any() and (within(radius) & ~within(first)).any() and (~within(radius)).any()
+        # only the robots short of 4 within R go to the whole-fleet sort: those short within the first radius
+        # alone were served by the second stage
+        sorted_whole, whole_fleet = [], _Window._whole_fleet
+        monkeypatch.setattr(_Window, "_whole_fleet", staticmethod(
+            lambda packed, manhattan, short, k, bits: sorted_whole.append(int(short.sum()))
+            or whole_fleet(packed, manhattan, short, k, bits)))
+        engine.observe()
+        assert sorted_whole == [int((~within(radius)).sum())]
     for _ in range(3):
         obs = engine.observe()
         for env in range(3):
