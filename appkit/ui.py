@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import os
 import threading
+from pathlib import Path
 
 import gradio as gr
 import pandas as pd
@@ -23,6 +24,7 @@ SYSTEM_FONTS = ["ui-sans-serif", "system-ui", "-apple-system", "Segoe UI", "Robo
 MONO_FONTS = ["ui-monospace", "SFMono-Regular", "Menlo", "Consolas", "Liberation Mono", "monospace"]
 CSS = """
 #sim-image img, #train-frame img { image-rendering: pixelated; object-fit: contain; }
+.frame-fetched { display: none !important; }  /* Gradio's <img> of a streamed image: STREAMED_FRAMES shows its frames */
 #sim-counters, #train-status { min-height: 2.2em; }
 #bench-floors .thumbnail-item { aspect-ratio: 2 / 1; image-rendering: pixelated; }  /* a pair of maps side by side */
 .train-chart { min-height: 300px; }
@@ -33,6 +35,8 @@ CSS = """
 .picture-key .swatch { display: inline-block; width: 14px; height: 14px; box-sizing: border-box; font: bold 9px/14px
   monospace; text-align: center; color: rgba(0, 0, 0, 0.55); }
 """
+# run on page load: a streamed image shows every frame that arrives, not only those that load before the next
+STREAMED_FRAMES = (Path(__file__).parent / "streamed_frames.js").read_text()
 PRESS_RUN = "Press **Run** to watch an episode."
 LATEX = [{"left": "$$", "right": "$$", "display": True}, {"left": "$", "right": "$", "display": False}]
 INTRO = """# MARL Warehouse Coordinator
@@ -209,7 +213,8 @@ def _simulation_tab(state):
             upload_status = gr.Markdown("", elem_id="sim-upload-status")
         with gr.Column(scale=2):
             image = gr.Image(simulation.first_frame(4, FIRST_LAYOUT, 0, 0), format="png", label="Warehouse",
-                             interactive=False, elem_id="sim-image", buttons=["fullscreen"], height=520)
+                             interactive=False, elem_id="sim-image", buttons=["fullscreen"], height=520,
+                             elem_classes=["streamed-frames"])
             gr.HTML(_legend_html(), elem_id="sim-legend")
             counters = gr.Markdown(PRESS_RUN, label="Counters", elem_id="sim-counters")
             note = gr.Markdown("", label="Note", elem_id="sim-note")
@@ -458,7 +463,7 @@ def launch_kwargs(**overrides) -> dict:
     """Arguments of demo.launch: address from GRADIO_SERVER_NAME / _PORT, the theme, nothing external."""
     kwargs = dict(server_name=os.environ.get("GRADIO_SERVER_NAME", "127.0.0.1"),
                   server_port=settings.SERVER_PORT,
-                  theme=theme(), css=CSS, footer_links=["api", "settings"], run_history=False, show_error=True,
+                  theme=theme(), css=CSS, js=STREAMED_FRAMES, footer_links=["api", "settings"], run_history=False, show_error=True,
                   max_file_size=settings.MAX_UPLOAD_BYTES, state_session_capacity=settings.MAX_SESSIONS,
                   app_kwargs={"middleware": [Middleware(UploadRoom, max_bytes=settings.MAX_CACHE_BYTES)]})
     kwargs.update(overrides)

@@ -72,20 +72,32 @@ def set_number(page, elem_id: str, value) -> None:
 
 
 WATCH_FRAMES = """() => {
-    // frames the page received (the <img> source changed) and frames it painted (the image loaded)
+    // frames the page received (Gradio's <img> got a new src) and frames it showed (on each animation frame, the
+    // picture of the <img> on screen, if it changed): what a person watching sees, whichever <img> shows it
     const root = document.querySelector('#sim-image');
-    const still = root.querySelector('img');
+    const received = () => root.querySelector('img:not(.frame-shown)');
+    const still = received();
     window.__srcs = [[0, still ? still.src : '']]; window.__frames = [];  // [0] is the picture before Run
     new MutationObserver(() => {
-        const img = root.querySelector('img');
+        const img = received();
         const last = window.__srcs[window.__srcs.length - 1];
         if (img && (!last || last[1] !== img.src)) window.__srcs.push([performance.now(), img.src]);
     }).observe(root, {subtree: true, childList: true, attributes: true, attributeFilter: ['src']});
-    root.addEventListener('load', (e) => {
-        if (e.target.tagName === 'IMG') window.__frames.push([performance.now(), e.target.currentSrc]);
-    }, true);
+    const watch = () => {
+        const img = [...root.querySelectorAll('img')].find((i) => i.checkVisibility() && i.complete && i.naturalWidth);
+        const last = window.__frames[window.__frames.length - 1];
+        if (img && (!last || last[1] !== img.currentSrc)) window.__frames.push([performance.now(), img.currentSrc]);
+        requestAnimationFrame(watch);
+    };
+    requestAnimationFrame(watch);
     document.querySelector('#sim-run').addEventListener('click', () => { window.__click = performance.now(); }, true);
 }"""
+
+
+def received_order(shown, received) -> list[int]:
+    """Where each picture shown stands among the frames received (a ValueError: one was never received)."""
+    sources = [src for _, src in received]
+    return [sources.index(src) for src in shown]
 
 
 def rate(times) -> float:
@@ -139,9 +151,36 @@ def test_run_streams_frames_into_the_image_at_the_asked_fps(page):
     # room for a loaded 2-core machine, where the server and the browser share the cores
     assert 15 < fps_received < 33
     assert latency < 1.0  # the goal is 0.5 s; slack for a loaded test machine
-    # ... and the browser painted them as they came (one may be overtaken by the next before it loads)
+    # ... and the page showed them as they came, in order (a frame overtaken by the next within one animation
+    # frame is never on screen; test_frames_that_load_slower... checks that none is dropped for a slow load)
+    order = received_order(sources, received)
+    assert order == sorted(order), order
     assert len(set(sources)) >= 30 and fps > 10
     assert "Learned coordinator (sees the map)" in page.inner_text("#sim-summary")  # the default strategy
+
+
+def test_frames_that_load_slower_than_they_arrive_are_all_shown_in_order(page):
+    # every frame's picture takes 150 ms to arrive while frames come every 33-66 ms: Gradio's <img> alone, whose
+    # next src cancels the load in flight, showed next to none of them; each frame fetched apart shows them all
+    cdp = page.context.new_cdp_session(page)
+    cdp.send("Network.enable")
+    cdp.send("Network.emulateNetworkConditions", {"offline": False, "latency": 150, "downloadThroughput": -1,
+                                                  "uploadThroughput": -1})
+    set_number(page, "sim-fps", 30)
+    set_number(page, "sim-steps", 60)
+    page.fill("#sim-seed input", "7")  # a world unlike the still shown on load, so frame 0 is a new picture
+    page.press("#sim-seed input", "Tab")
+    page.evaluate(WATCH_FRAMES)
+    first_src = page.get_attribute("#sim-image img", "src")
+    page.click("#sim-run")
+    page.wait_for_function("document.querySelector('#sim-summary').innerText.includes('60 / 60')", timeout=30_000)
+    page.wait_for_timeout(1_000)  # the last pictures land 150 ms after their frames
+    frames, received = page.evaluate("[window.__frames, window.__srcs.slice(1)]")
+    order = received_order([src for _, src in frames if src != first_src], received)
+    print("\nFIGURES " + json.dumps({"frames_received": len(received), "frames_shown": len(order)}))
+    assert len(received) == 61 and order == sorted(order) and order[-1] == 60  # the last frame stays on screen
+    # 44-54 of 61 at load 4, 30 at load 5 (the browser starved of animation frames); 1 without streamed_frames.js
+    assert len(order) >= len(received) / 3
 
 
 def test_the_shield_box_follows_the_strategy_and_ends_collisions(page):

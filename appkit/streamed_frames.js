@@ -1,0 +1,43 @@
+() => {
+    // A streamed frame reaches the page as a new src on Gradio's <img>, a file the page then fetches
+    // (35-45 ms here). Chromium drops a picture still loading when the next src lands, so at 30 fps asked
+    // the page painted 8-12 of the 15-30 frames a second it received. Here every frame is fetched and
+    // decoded by an Image of its own, and an <img> beside Gradio's (which is hidden and, being lazy,
+    // never fetches) shows the newest frame that is ready: no frame is dropped for a later one still
+    // in flight, and none is shown out of order.
+    const SHOWN = 'frame-shown', FETCHED = 'frame-fetched';
+    const frames = new WeakMap();  // Gradio's <img> -> {shown: our <img>, asked: frames asked, painted: newest shown}
+
+    const follow = (img) => {
+        let frame = frames.get(img);
+        if (!frame) {
+            const shown = document.createElement('img');
+            shown.className = `${img.className} ${SHOWN}`;  // Gradio's own (scoped) classes size it as theirs
+            shown.alt = img.alt;
+            img.classList.add(FETCHED);
+            img.after(shown);
+            frame = {shown, asked: 0, painted: 0, src: ''};
+            frames.set(img, frame);
+        }
+        const src = img.getAttribute('src');
+        if (!src || src === frame.src) return;
+        frame.src = src;
+        const order = ++frame.asked, next = new Image();
+        next.src = src;
+        // once decoded, the image is in the page's list of available images: our <img> shows it at once
+        next.decode().then(() => {
+            if (order > frame.painted) { frame.painted = order; frame.shown.src = src; }
+        }, () => {});  // a frame that failed to load is skipped; the next one follows
+    };
+
+    const streamed = (node) => node.tagName === 'IMG' && !node.classList.contains(SHOWN)
+        && node.closest('.streamed-frames');
+    new MutationObserver((records) => {
+        for (const record of records) {
+            const nodes = record.type === 'attributes' ? [record.target]
+                : [...record.addedNodes].flatMap((n) => n.querySelectorAll ? [n, ...n.querySelectorAll('img')] : []);
+            nodes.filter(streamed).forEach(follow);
+        }
+    }).observe(document.body, {subtree: true, childList: true, attributes: true, attributeFilter: ['src']});
+    document.querySelectorAll('.streamed-frames img').forEach((img) => { if (streamed(img)) follow(img); });
+}
