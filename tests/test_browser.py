@@ -179,7 +179,7 @@ def test_frames_that_load_slower_than_they_arrive_are_all_shown_in_order(page):
     order = received_order([src for _, src in frames if src != first_src], received)
     print("\nFIGURES " + json.dumps({"frames_received": len(received), "frames_shown": len(order)}))
     assert len(received) == 61 and order == sorted(order) and order[-1] == 60  # the last frame stays on screen
-    # 44-54 of 61 at load 4, 30 at load 5 (the browser starved of animation frames); 1 without streamed_frames.js
+    # 34-56 of 61 at load 0.3-2.5, 30 at load 5 (the browser starved of animation frames); 1 without streamed_frames.js
     assert len(order) >= len(received) / 3
 
 
