@@ -125,18 +125,26 @@ def test_a_thousand_robots_on_the_fulfilment_floor_stream_at_fifteen_frames_a_se
     assert fps_received >= 12
 
 
-def test_run_streams_frames_into_the_image_at_the_asked_fps(page):
+def play_watched(page, steps: int, settle_ms: int, timeout_ms: int) -> tuple[list, list, float]:
+    """Run a classic episode (seed 7) at 30 fps asked, watching frames: (frames shown, frames received, click time).
+
+    Seed 7 is a world unlike the still shown on load, so frame 0 is a new picture; the still is left out."""
     set_number(page, "sim-fps", 30)
-    set_number(page, "sim-steps", 90)
-    page.fill("#sim-seed input", "7")  # a world unlike the still shown on load, so frame 0 is a new picture
+    set_number(page, "sim-steps", steps)
+    page.fill("#sim-seed input", "7")
     page.press("#sim-seed input", "Tab")
     page.evaluate(WATCH_FRAMES)
     first_src = page.get_attribute("#sim-image img", "src")
     page.click("#sim-run")
-    page.wait_for_function("document.querySelector('#sim-summary').innerText.includes('90 / 90')", timeout=20_000)
-    page.wait_for_timeout(200)  # the last frame's picture may land just after the summary
+    page.wait_for_function(f"document.querySelector('#sim-summary').innerText.includes('{steps} / {steps}')",
+                           timeout=timeout_ms)
+    page.wait_for_timeout(settle_ms)  # the last frame's picture may land just after the summary
     frames, received, click = page.evaluate("[window.__frames, window.__srcs.slice(1), window.__click]")
-    frames = [(t, src) for t, src in frames if src != first_src]  # not a re-mount of the still
+    return [(t, src) for t, src in frames if src != first_src], received, click
+
+
+def test_run_streams_frames_into_the_image_at_the_asked_fps(page):
+    frames, received, click = play_watched(page, 90, settle_ms=200, timeout_ms=20_000)
     times = [t for t, _ in frames]
     sources = [src for _, src in frames]
     latency = (times[0] - click) / 1000
@@ -146,7 +154,7 @@ def test_run_streams_frames_into_the_image_at_the_asked_fps(page):
                                      "fps_received_at_30": round(fps_received, 1), "fps_shown_at_30": round(fps, 1),
                                      "frames_received": len(received), "frames_shown": len(times)}))
     # every frame reached the page as a new picture, paced at ~30 fps (not a burst at the end) ...
-    assert len(received) == 91 and len({src for _, src in received} - {first_src}) == 91
+    assert len(received) == 91 and len({src for _, src in received}) == 91
     # the upper bound catches unpaced bursts; the lower one a pacing bug (e.g. seconds for frames) with
     # room for a loaded 2-core machine, where the server and the browser share the cores
     assert 15 < fps_received < 33
@@ -166,17 +174,8 @@ def test_frames_that_load_slower_than_they_arrive_are_all_shown_in_order(page):
     cdp.send("Network.enable")
     cdp.send("Network.emulateNetworkConditions", {"offline": False, "latency": 150, "downloadThroughput": -1,
                                                   "uploadThroughput": -1})
-    set_number(page, "sim-fps", 30)
-    set_number(page, "sim-steps", 60)
-    page.fill("#sim-seed input", "7")  # a world unlike the still shown on load, so frame 0 is a new picture
-    page.press("#sim-seed input", "Tab")
-    page.evaluate(WATCH_FRAMES)
-    first_src = page.get_attribute("#sim-image img", "src")
-    page.click("#sim-run")
-    page.wait_for_function("document.querySelector('#sim-summary').innerText.includes('60 / 60')", timeout=30_000)
-    page.wait_for_timeout(1_000)  # the last pictures land 150 ms after their frames
-    frames, received = page.evaluate("[window.__frames, window.__srcs.slice(1)]")
-    order = received_order([src for _, src in frames if src != first_src], received)
+    frames, received, _ = play_watched(page, 60, settle_ms=1_000, timeout_ms=30_000)  # 1 s: the last lands late
+    order = received_order([src for _, src in frames], received)
     print("\nFIGURES " + json.dumps({"frames_received": len(received), "frames_shown": len(order)}))
     assert len(received) == 61 and order == sorted(order) and order[-1] == 60  # the last frame stays on screen
     # 34-56 of 61 at load 0.3-2.5, 30 at load 5 (the browser starved of animation frames); 1 without streamed_frames.js
