@@ -1,9 +1,9 @@
 () => {
     // A streamed frame reaches the page as a new src on Gradio's <img>, a file the page then fetches
     // (35-45 ms here). Chromium drops a picture still loading when the next src lands: at 30 fps asked
-    // Gradio's <img> showed 43-49 of 91 frames, and 1 of 61 with 150 ms added to every fetch. Here every
+    // Gradio's <img> showed 38-49 of 91 frames, and 1 of 61 with 150 ms added to every fetch. Here every
     // frame is fetched and decoded by an Image of its own, and an <img> beside Gradio's (which is hidden
-    // and, being lazy, makes no request of its own) shows the newest frame that is ready: 72-77 of 91, and
+    // and, being lazy, makes no request of its own) shows the newest frame that is ready: 72-82 of 91, and
     // 34-56 of 61 at 150 ms. No frame is dropped for a later one still in flight; none is shown out of order.
     const SHOWN = 'frame-shown', FETCHED = 'frame-fetched';
     const frames = new WeakMap();  // Gradio's <img> -> {shown: our <img>, asked: frames asked, painted: newest shown}
