@@ -167,9 +167,9 @@ def test_run_streams_frames_into_the_image_at_the_asked_fps(page):
     assert "Learned coordinator (sees the map)" in page.inner_text("#sim-summary")  # the default strategy
 
 
-def test_frames_that_load_slower_than_they_arrive_are_all_shown_in_order(page):
+def test_frames_that_load_slower_than_they_arrive_are_still_shown_in_order(page):
     # every frame's picture takes 150 ms to arrive while frames come every 33-66 ms: Gradio's <img> alone, whose
-    # next src cancels the load in flight, showed next to none of them; each frame fetched apart shows them all
+    # next src cancels the load in flight, showed next to none of them; each frame fetched apart shows most, in order
     cdp = page.context.new_cdp_session(page)
     cdp.send("Network.enable")
     cdp.send("Network.emulateNetworkConditions", {"offline": False, "latency": 150, "downloadThroughput": -1,
