@@ -5,7 +5,7 @@
     // frame is fetched and decoded by an Image of its own, and an <img> beside Gradio's (which is hidden
     // and, being lazy, makes no request of its own) shows the newest frame that is ready: 72-82 of 91, and
     // 34-56 of 61 at 150 ms. No frame is dropped for a later one still in flight; none is shown out of order.
-    const SHOWN = 'frame-shown', FETCHED = 'frame-fetched';
+    const SHOWN = 'frame-shown';
     const frames = new WeakMap();  // Gradio's <img> -> {shown: our <img>, asked: frames asked, painted: newest shown}
 
     const follow = (img) => {
@@ -14,7 +14,7 @@
             const shown = document.createElement('img');
             shown.className = `${img.className} ${SHOWN}`;  // Gradio's own (scoped) classes size it as theirs
             shown.alt = img.alt;
-            img.classList.add(FETCHED);
+            img.style.setProperty('display', 'none', 'important');  // over Gradio's own display: block
             img.after(shown);
             frame = {shown, asked: 0, painted: 0, src: ''};
             frames.set(img, frame);
@@ -39,5 +39,5 @@
             nodes.filter(streamed).forEach(follow);
         }
     }).observe(document.body, {subtree: true, childList: true, attributes: true, attributeFilter: ['src']});
-    document.querySelectorAll('.streamed-frames img').forEach((img) => { if (streamed(img)) follow(img); });
+    [...document.querySelectorAll('.streamed-frames img')].filter(streamed).forEach(follow);
 }

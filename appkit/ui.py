@@ -24,7 +24,6 @@ SYSTEM_FONTS = ["ui-sans-serif", "system-ui", "-apple-system", "Segoe UI", "Robo
 MONO_FONTS = ["ui-monospace", "SFMono-Regular", "Menlo", "Consolas", "Liberation Mono", "monospace"]
 CSS = """
 #sim-image img, #train-frame img { image-rendering: pixelated; object-fit: contain; }
-.frame-fetched { display: none !important; }  /* Gradio's <img> of a streamed image: STREAMED_FRAMES shows its frames */
 #sim-counters, #train-status { min-height: 2.2em; }
 #bench-floors .thumbnail-item { aspect-ratio: 2 / 1; image-rendering: pixelated; }  /* a pair of maps side by side */
 .train-chart { min-height: 300px; }
@@ -463,7 +462,8 @@ def launch_kwargs(**overrides) -> dict:
     """Arguments of demo.launch: address from GRADIO_SERVER_NAME / _PORT, the theme, nothing external."""
     kwargs = dict(server_name=os.environ.get("GRADIO_SERVER_NAME", "127.0.0.1"),
                   server_port=settings.SERVER_PORT,
-                  theme=theme(), css=CSS, js=STREAMED_FRAMES, footer_links=["api", "settings"], run_history=False, show_error=True,
+                  theme=theme(), css=CSS, js=STREAMED_FRAMES, footer_links=["api", "settings"], run_history=False,
+                  show_error=True,
                   max_file_size=settings.MAX_UPLOAD_BYTES, state_session_capacity=settings.MAX_SESSIONS,
                   app_kwargs={"middleware": [Middleware(UploadRoom, max_bytes=settings.MAX_CACHE_BYTES)]})
     kwargs.update(overrides)
