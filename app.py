@@ -12,8 +12,8 @@ os.environ.setdefault("GRADIO_ANALYTICS_ENABLED", "False")  # before gradio is i
 os.environ.setdefault("GRADIO_TEMP_DIR", os.path.join(tempfile.gettempdir(), "warehouse-app-cache"))
 
 from appkit import settings  # noqa: E402
-from appkit.cache import sweep_in_background  # noqa: E402
-from appkit.session import STORE, clear_stale_session_folders  # noqa: E402
+from appkit.server.cache import sweep_in_background  # noqa: E402
+from appkit.server.session import STORE, clear_stale_session_folders  # noqa: E402
 from appkit.ui import build_demo, launch_kwargs, warm_up_in_background  # noqa: E402
 
 demo = build_demo()

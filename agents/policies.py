@@ -38,7 +38,7 @@ def make_policy(name: str, seed: int | None = 0, checkpoint: str | None = None, 
     """Build the policy called `name` (one of POLICY_NAMES); `ippo` needs a checkpoint path; `view`
     (a model that sees the map) and `shielded` (its moves resolved by PIBT: no collisions) take one
     too, by default the shipped view model trained that way (view.pt, view-shield.pt)."""
-    from . import baselines
+    from agents.planning import baselines
 
     if name == "random":
         return baselines.RandomPolicy(seed)
@@ -47,18 +47,18 @@ def make_policy(name: str, seed: int | None = 0, checkpoint: str | None = None, 
     if name == "bfs":
         return baselines.BFSPolicy(seed)
     if name == "pibt":
-        from .planner import PIBTPolicy
+        from agents.planning.planner import PIBTPolicy
 
         return PIBTPolicy(seed)
     if name == "ippo":
         if checkpoint is None:
             raise ValueError("policy 'ippo' needs a checkpoint path (--checkpoint PATH)")
-        from .ippo_policy import load_ippo_policy  # torch only when a learned policy is asked for
+        from agents.learners.ippo_policy import load_ippo_policy  # torch only when a learned policy is asked for
 
         return load_ippo_policy(checkpoint, seed=seed, deterministic=deterministic)
     if name in ("view", "shielded"):
-        from .ippo_policy import load_view_policy
-        from .shield import ShieldedPolicy
+        from agents.learners.ippo_policy import load_view_policy
+        from agents.planning.shield import ShieldedPolicy
 
         shipped = VIEW_CHECKPOINT if name == "view" else SHIELD_CHECKPOINT
         learned = load_view_policy(checkpoint or shipped, seed=seed, deterministic=deterministic)

@@ -1,4 +1,4 @@
-"""The Training tab's learner settings, made from TrainConfig's declarations (agents/trainer.py).
+"""The Training tab's learner settings, made from TrainConfig's declarations (agents/learners/trainer.py).
 
 A setting declared there appears here with its default, range and help, and is checked and handed to the
 run, with nothing else edited. Only what the tab sets with its own controls (the world, the architecture,
@@ -12,31 +12,30 @@ import dataclasses
 
 import gradio as gr
 
+from appkit import inputs, settings
 from warehouse.settings import declared, field_kinds, span
-
-from . import inputs, settings
 
 SET_BY_THE_TAB = ("n_robots", "layout", "arch", "solver_features", "shield", "seed", "total_timesteps",
                   "time_budget_s")  # by the tab's own controls; and the Architecture's presets' fields (see below)
-NOT_OFFERED = {  # field -> why this app does not offer it (agents.train does)
+NOT_OFFERED = {  # field -> why this app does not offer it (agents.experiments.train does)
     "torch_threads": "the server sets it (WAREHOUSE_TRAIN_THREADS)",
     "init_checkpoint": "it names a file on the server",
 }
-# and lists (robot_counts, layouts, view_channels, ...): one value per box here; agents.train takes them
+# and lists (robot_counts, layouts, view_channels, ...): one value per box here; agents.experiments.train takes them
 SHOWN_FIRST = ("lr", "entropy_coef")  # beside the budget; the others in the "More settings" accordion
 BESIDE_THE_MAP = ("task",)  # above the Layout, whose maps follow the task; passed by name, as the accordion's are
 
 
 def config_class():
-    """TrainConfig (imported when the tab is built: agents.trainer brings torch)."""
-    from agents.trainer import TrainConfig
+    """TrainConfig (imported when the tab is built: agents.learners.trainer brings torch)."""
+    from agents.learners.trainer import TrainConfig
     return TrainConfig
 
 
 def set_by_the_tab() -> set[str]:
     """The fields the tab's own controls set: SET_BY_THE_TAB, and what an Architecture's preset sets (the view
     model's view and width), so that no second box can disagree with the choice."""
-    from agents.trainer import PRESETS
+    from agents.learners.trainer import PRESETS
     presets = {name for fields in settings.ARCHS.values() if "preset" in fields for name in PRESETS[fields["preset"]]}
     return set(SET_BY_THE_TAB) | presets
 

@@ -135,10 +135,10 @@ CLEANING_LAYOUTS = ("paper12", "clean-12x12", "clean-20x20")
 TASK_LAYOUTS = {"delivery": LAYOUTS, "cleaning": CLEANING_LAYOUTS}
 ALL_LAYOUTS = LAYOUTS + CLEANING_LAYOUTS  # what the Simulation and Training tabs offer (the Benchmark: LAYOUTS)
 VIEW_ARCH = "shared + view (sees the map)"
-# the central network picks one joint move out of 5^N: 125 for 3 robots, 625 for 4 (agents.networks' cap), whose
+# the central network picks one joint move out of 5^N: 125 for 3 robots, 625 for 4 (agents.learners.networks' cap), whose
 # output layer and exploration make a run slower than a browser session's few minutes are worth; so 3 here
 CENTRAL_ROBOTS = 3
-ARCHS = {  # label -> the TrainConfig fields it sets ("preset": a name of agents.trainer.PRESETS, applied first)
+ARCHS = {  # label -> the TrainConfig fields it sets ("preset": a name of agents.learners.trainer.PRESETS, applied first)
     "independent IPPO": {"arch": "independent"},
     "shared": {"arch": "shared"},
     VIEW_ARCH: {"preset": "view"},  # shared, 7x7 view, 64 wide: as the shipped view model was trained

@@ -17,10 +17,9 @@ from pathlib import Path
 
 from agents.evaluate import run_episodes
 from agents.policies import SHIELD_CHECKPOINT, VIEW_CHECKPOINT, make_policy, world_options
+from appkit import settings
+from appkit.text import plain
 from warehouse.engine import WorldConfig
-
-from . import settings
-from .text import plain
 
 _MODEL_CACHE: "OrderedDict[tuple, tuple]" = OrderedDict()
 _MODEL_LOCK = threading.Lock()
@@ -92,7 +91,7 @@ def view_path(shield: bool = False) -> Path:
 
 def load_model(path: Path):
     """(model, metadata) of a checkpoint, cached by path and file version; CheckpointError if unusable."""
-    from agents.checkpoint import load_checkpoint
+    from agents.learners.checkpoint import load_checkpoint
 
     path = Path(path)
     stat = path.stat() if path.is_file() else None
@@ -110,7 +109,7 @@ def load_model(path: Path):
 
 
 def _ippo(model, meta, seed):
-    from agents.ippo_policy import IPPOPolicy
+    from agents.learners.ippo_policy import IPPOPolicy
 
     return IPPOPolicy(model, meta, seed=seed)
 
@@ -126,7 +125,7 @@ def _sees(meta: dict) -> str:
 
 def _shipped(path: Path, label: str, advice: str, n_robots: int) -> "tuple | Choice":
     """(model, metadata) of a shipped model file, or the Choice that says why it cannot play (missing, unreadable)."""
-    from agents.checkpoint import CheckpointError
+    from agents.learners.checkpoint import CheckpointError
 
     if not path.is_file():
         return Choice(None, n_robots, f"{label}: its model {path.name} is not in {settings.CHECKPOINT_DIR}. {advice}")
@@ -180,7 +179,7 @@ def cleaning_model(n_robots: int, seed: int) -> Choice:
 
 def pretrained(n_robots: int, seed: int) -> Choice:
     """The shipped model for `n_robots`: its independent model, else the shared one, else none (said so)."""
-    from agents.checkpoint import CheckpointError
+    from agents.learners.checkpoint import CheckpointError
 
     problems = []
     indep = independent_path(n_robots)
@@ -210,7 +209,7 @@ def pretrained(n_robots: int, seed: int) -> Choice:
 
 def _learned(path: Path, label: str, n_robots: int, seed: int, missing: str) -> Choice:
     """A session's own model (trained or uploaded); an independent model runs with the robot count it was made for."""
-    from agents.checkpoint import CheckpointError
+    from agents.learners.checkpoint import CheckpointError
 
     if path is None:
         return Choice(None, n_robots, missing)
@@ -364,7 +363,7 @@ def with_shield(choice: Choice, label: str, seed: int) -> Choice:
     if not shieldable(choice.policy):
         return _with_note(choice, "The collision shield needs each robot's ranking of its moves; this central model "
                                   "picks one joint move for the team, so it plays without the shield.")
-    from agents.shield import ShieldedPolicy
+    from agents.planning.shield import ShieldedPolicy
 
     return Choice(ShieldedPolicy(choice.policy, seed), choice.n_robots, f"{choice.note} {SHIELD_NOTE}".strip(),
                   shielded=True)
@@ -422,9 +421,9 @@ def warm_up() -> None:
     import matplotlib  # noqa: F401
     import matplotlib.figure  # noqa: F401  (the Benchmark tab's chart)
 
-    import agents.ippo_policy  # noqa: F401  (pulls in torch)
-    import agents.trainer  # noqa: F401
-    from agents.checkpoint import CheckpointError
+    import agents.learners.ippo_policy  # noqa: F401  (pulls in torch)
+    import agents.learners.trainer  # noqa: F401
+    from agents.learners.checkpoint import CheckpointError
 
     robots = range(settings.ROBOTS[0], settings.ROBOTS[1] + 1)
     for path in [view_path(), view_path(shield=True), shared_path(), cleaning_path(),

@@ -9,15 +9,15 @@ import gradio as gr
 import pandas as pd
 from starlette.middleware import Middleware
 
-from agents.coordination import FAMILIES
+from agents.experiments.coordination import FAMILIES
+from appkit import controls, inputs, settings, strategies
+from appkit.server.cache import UploadRoom
+from appkit.server.limits import calm_the_queue, guard_the_queue
+from appkit.server.session import attach_page, get_session, on_state_deleted, on_unload
+from appkit.tabs import benchmark, docs, fleet, simulation, training, upload
+from appkit.updates import outputs
 from warehouse.render import legend
 from warehouse.tasks import task_class
-
-from . import benchmark, controls, docs, fleet, inputs, settings, simulation, strategies, training, upload
-from .cache import UploadRoom
-from .limits import calm_the_queue, guard_the_queue
-from .session import attach_page, get_session, on_state_deleted, on_unload
-from .updates import outputs
 
 SYSTEM_FONTS = ["ui-sans-serif", "system-ui", "-apple-system", "Segoe UI", "Roboto", "Helvetica Neue", "Arial",
                 "sans-serif"]
@@ -299,7 +299,7 @@ def _training_tab(state, strategy):
                 learner = controls.controls(shown_first=True, defaults=training.RUN_DEFAULTS)
             seed = gr.Number(0, precision=0, minimum=settings.SEED[0], maximum=settings.SEED[1], label="Seed",
                              elem_id="train-seed")
-            with gr.Accordion("More settings (each one agents.train takes, at its default)", open=False,
+            with gr.Accordion("More settings (each one agents.experiments.train takes, at its default)", open=False,
                               elem_id="train-more"):
                 learner.update(controls.controls(shown_first=False, defaults=training.RUN_DEFAULTS))
             with gr.Row():

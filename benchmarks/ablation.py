@@ -16,11 +16,11 @@ import time
 from pathlib import Path
 
 from agents.evaluate import evaluate
-from agents.ippo_policy import IPPOPolicy
+from agents.experiments.progress import log, start_clock
+from agents.learners.ippo_policy import IPPOPolicy
+from agents.learners.trainer import TrainConfig, Trainer
+from agents.planning.shield import ShieldedPolicy
 from agents.policies import make_policy
-from agents.progress import log, start_clock
-from agents.shield import ShieldedPolicy
-from agents.trainer import TrainConfig, Trainer
 from warehouse.engine import WorldConfig
 from warehouse.settings import float_in, int_in
 from warehouse.view import CHANNELS

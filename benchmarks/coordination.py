@@ -17,9 +17,9 @@ import sys
 import time
 from pathlib import Path
 
-from agents.coordination import FAMILIES, fleet_curve, plot_curves, ratios
+from agents.experiments.coordination import FAMILIES, fleet_curve, plot_curves, ratios
+from agents.experiments.progress import log, start_clock
 from agents.policies import VIEW_CHECKPOINT, make_policy
-from agents.progress import log, start_clock
 from warehouse.settings import SEED_RANGE, int_in
 
 POLICIES = ("bfs", "pibt", "shared-classic", "view", "shielded")
@@ -116,7 +116,7 @@ def main(argv=None) -> int:
         if args.episodes < len(FAMILIES[family].layouts):
             parser.error(f"argument --episodes: family {family!r} needs at least {len(FAMILIES[family].layouts)} "
                          "(one per map)")
-    from agents.checkpoint import CheckpointError
+    from agents.learners.checkpoint import CheckpointError
 
     load = os.getloadavg()[0]
     start = time.perf_counter()

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.progress import log
+from agents.experiments.progress import log
 
 SMOOTH_UPDATES = 5  # a point is the mean of the (up to) this many updates ending there that saw episodes end
 BAND = "mean +- std over seeds"  # what the shaded band of a plot is

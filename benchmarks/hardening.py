@@ -32,8 +32,8 @@ BOMB_GB = 7.3  # the reported decompression bomb: 7.3 GB of zeros in a 7.3 MB fi
 def _payload(tmp: Path, change) -> Path:
     import torch
 
-    from agents.checkpoint import save_checkpoint
-    from agents.networks import make_network
+    from agents.learners.checkpoint import save_checkpoint
+    from agents.learners.networks import make_network
 
     good = tmp / "good.pt"
     save_checkpoint(good, make_network("independent", 2, 13, 16), layout="classic", solver_features=False,
@@ -95,7 +95,7 @@ def _bombs(tmp: Path) -> dict:
 
 CHILD = """
 import json, resource, sys, time
-from agents.checkpoint import CheckpointError, load_checkpoint
+from agents.learners.checkpoint import CheckpointError, load_checkpoint
 before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 start = time.perf_counter()
 try:
@@ -109,7 +109,7 @@ print(json.dumps({"s": time.perf_counter() - start, "said": said, "extra_mb": (p
 
 
 def bombs() -> None:
-    print(f"hostile model files through agents.checkpoint.load_checkpoint, each in a fresh process; {load_average()}")
+    print(f"hostile model files through agents.learners.checkpoint.load_checkpoint, each in a fresh process; {load_average()}")
     print(f"  {'file':40s} {'size':>10s} {'refused in':>10s} {'peak MB':>8s} {'+MB':>5s}  message")
     with tempfile.TemporaryDirectory() as folder:
         for name, build in _bombs(Path(folder)).items():

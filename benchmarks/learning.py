@@ -12,14 +12,15 @@ import json
 import os
 import sys
 
-from agents import overrides
-from agents.checkpoint import CheckpointError
-from agents.evaluate import check_map_size, evaluate
-from agents.ippo_policy import IPPOPolicy
+from agents.evaluate import evaluate
+from agents.experiments import overrides
+from agents.experiments.evaluate import check_map_size
+from agents.learners.checkpoint import CheckpointError
+from agents.learners.ippo_policy import IPPOPolicy
+from agents.learners.resources import check_resources
+from agents.learners.trainer import PRESETS, TrainConfig, Trainer, TrainingDiverged
+from agents.planning.shield import ShieldedPolicy
 from agents.policies import make_policy
-from agents.shield import ShieldedPolicy
-from agents.train import check_resources
-from agents.trainer import PRESETS, TrainConfig, Trainer, TrainingDiverged
 from warehouse.settings import SEED_RANGE, float_in, int_in
 
 # fields the benchmark's own flags set: --set cannot (they were a TypeError, 'multiple values for keyword')
@@ -28,7 +29,7 @@ FLAG_FIELDS = {"time_budget_s": "--seconds", "total_timesteps": "--seconds (the 
 
 
 def parse_overrides(pairs: list[str]) -> dict:
-    """TrainConfig overrides from --set KEY=VALUE strings (agents.overrides), the benchmark's own flags' fields
+    """TrainConfig overrides from --set KEY=VALUE strings (agents.experiments.overrides), the benchmark's own flags' fields
     refused."""
     return overrides.parse_overrides(pairs, exclude=FLAG_FIELDS)
 

@@ -32,10 +32,10 @@ from pathlib import Path
 import numpy as np
 
 from agents.evaluate import run_episodes
-from agents.networks import ARCHS, MAX_CENTRAL_ROBOTS
+from agents.experiments.progress import log, start_clock
+from agents.learners.networks import ARCHS, MAX_CENTRAL_ROBOTS
+from agents.learners.trainer import PRESETS, TrainConfig, Trainer
 from agents.policies import make_policy
-from agents.progress import log, start_clock
-from agents.trainer import PRESETS, TrainConfig, Trainer
 from benchmarks.curves import plot_bands, seed_band, seed_reaches, seed_tails, spread
 from warehouse.settings import SEED_RANGE, int_in
 
@@ -188,10 +188,10 @@ def planned_runs(args, names: list[str]) -> list[Run]:
 
 
 def train_on_ray(args, runs: list[Run]) -> None:
-    """Train the runs not already kept (all with --fresh) as one sweep on Ray (agents.sweep), each on one torch
+    """Train the runs not already kept (all with --fresh) as one sweep on Ray (agents.experiments.sweep), each on one torch
     thread, and keep each curve as train_curve would, so the experiments then read them back."""
-    from agents import sweep
-    from agents.sweep_plan import Trial
+    from agents.experiments import sweep
+    from agents.experiments.sweep_plan import Trial
 
     todo = [run for run in runs if args.fresh or not (args.runs_dir / f"{run.key}.csv").exists()]
     log(f"{len(runs) - len(todo)} of {len(runs)} runs kept already; training {len(todo)} on Ray")
@@ -425,7 +425,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fresh", action="store_true", help="retrain runs even if their CSV exists")
     p.add_argument("--json", action="store_true", help="print one JSON object of the tables")
     p.add_argument("--ray", action="store_true",
-                   help="train the runs as one sweep on Ray first, as many at once as it has cores (agents.sweep; "
+                   help="train the runs as one sweep on Ray first, as many at once as it has cores (agents.experiments.sweep; "
                         "each on one torch thread: the same curves as --threads 1 without it)")
     p.add_argument("--address", default=None, help="with --ray: a Ray cluster to join (default: RAY_ADDRESS, else "
                                                    "this machine)")

@@ -32,11 +32,11 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.dqn import DQNConfig, DQNTrainer
 from agents.evaluate import run_episodes
+from agents.experiments.progress import log, start_clock
+from agents.learners.dqn import DQNConfig, DQNTrainer
+from agents.learners.trainer import PRESETS, TrainConfig, Trainer
 from agents.policies import make_policy
-from agents.progress import log, start_clock
-from agents.trainer import PRESETS, TrainConfig, Trainer
 from benchmarks.curves import plot_bands, seed_band, seed_reaches, seed_tails, spread
 from benchmarks.paper import (
     PROGRESS_EVERY_S,

@@ -13,9 +13,10 @@ import sys
 import time
 from pathlib import Path
 
-from agents.evaluate import check_budget, check_world, evaluate
+from agents.evaluate import evaluate
+from agents.experiments.evaluate import check_budget, check_world
+from agents.experiments.progress import log, start_clock
 from agents.policies import make_policy
-from agents.progress import log, start_clock
 from warehouse.engine import WorldConfig
 from warehouse.settings import SEED_RANGE, int_in
 
@@ -33,7 +34,7 @@ def shipped_models(directory: Path, n_robots: int) -> list[tuple[str, Path]]:
 def quality_rows(robots: list[int], layout: str, episodes: int, steps: int, seed: int, directory: Path,
                  deterministic: bool = False) -> tuple[list[dict], list[str]]:
     """One row per (robot count, strategy); plus notes on models that could not be used."""
-    from agents.checkpoint import CheckpointError
+    from agents.learners.checkpoint import CheckpointError
 
     rows, notes = [], []
     for n in robots:

@@ -13,8 +13,8 @@ import os
 import sys
 import time
 
-from agents.evaluate import check_world
-from agents.progress import log, start_clock
+from agents.experiments.evaluate import check_world
+from agents.experiments.progress import log, start_clock
 from benchmarks.speed import engine_agent_steps_per_s, policy_us_per_robot_step, render_ms_per_frame
 from warehouse.layouts import get_layout
 from warehouse.settings import int_in

@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-from agents.progress import log, start_clock
+from agents.experiments.progress import log, start_clock
 from warehouse.engine import Engine, WorldConfig
 
 
@@ -111,7 +111,7 @@ def policy_us_per_robot_step(name: str, n_robots=4, layout="classic", n_envs=64,
 
 def train_agent_steps_per_s(**overrides):
     """End-to-end IPPO training throughput (TrainConfig defaults, or with `overrides`)."""
-    from agents.trainer import benchmark_throughput
+    from agents.learners.trainer import benchmark_throughput
 
     return round(benchmark_throughput(**overrides))
 
@@ -119,7 +119,7 @@ def train_agent_steps_per_s(**overrides):
 def view_training_figures() -> dict:
     """Training agent-steps/s at 16 robots on classic: the 13-number shared network, the view
     preset, and the view preset through the collision shield, alternated and reported as medians."""
-    from agents.trainer import PRESETS
+    from agents.learners.trainer import PRESETS
 
     runs = {"train_16_robots_13_numbers": dict(arch="shared", n_robots=16),
             "train_16_robots_view": dict(PRESETS["view"], n_robots=16),

@@ -4,7 +4,7 @@ trial (starting its process, reporting, checkpointing), both measured in one run
     python -m benchmarks.sweeps                 # 4 trials of ~30 s: serial vs Ray; then one 60 s trial each way
     python -m benchmarks.sweeps --json
 
-A trial is agents.sweep's: one Trainer on one torch thread (shared arch, 4 robots on classic), checkpointed every 5
+A trial is agents.experiments.sweep's: one Trainer on one torch thread (shared arch, 4 robots on classic), checkpointed every 5
 updates. A sweep's time beyond training is its wall-clock less its trainers' own wall_time; Ray's own cost per
 trial is what a second trial adds to that on Ray less what it adds serially (which builds worlds and a network too);
 the first trial of a sweep costs more (Tune starts, and the worker process starts and imports torch; Tune reuses
@@ -20,9 +20,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from agents import sweep
-from agents.progress import log, start_clock
-from agents.sweep_plan import plan
+from agents.experiments import sweep
+from agents.experiments.progress import log, start_clock
+from agents.experiments.sweep_plan import plan
 from warehouse.settings import int_in
 
 BASE = {"arch": "shared", "n_robots": 4, "layout": "classic"}

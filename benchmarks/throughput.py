@@ -1,6 +1,6 @@
 """Throughput at scale: deliveries per robot per 100 steps against fleet size (50 to 1,000 robots) on the
 fulfilment-100x100 floor, for bfs, pibt, today's 13-number shared model and the view policy alone and behind
-the collision shield, every policy on the same seeds (agents.coordination's FULFILMENT family).
+the collision shield, every policy on the same seeds (agents.experiments.coordination's FULFILMENT family).
 
 A flat line is a fleet that scales; a falling one is robots getting in each other's way. Writes
 `throughput.csv` and `throughput.png` under --out and prints the settings, a table, the load average and the
@@ -17,9 +17,9 @@ import sys
 import time
 from pathlib import Path
 
-from agents.coordination import FULFILMENT, Family, fleet_curve, plot_curves, ratios
-from agents.evaluate import check_world
-from agents.progress import log, start_clock
+from agents.experiments.coordination import FULFILMENT, Family, fleet_curve, plot_curves, ratios
+from agents.experiments.evaluate import check_world
+from agents.experiments.progress import log, start_clock
 from benchmarks.coordination import CSV_FIELDS as COORDINATION_FIELDS
 from benchmarks.coordination import POLICIES, policy_makers
 from warehouse.settings import SEED_RANGE, int_in

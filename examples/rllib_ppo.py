@@ -6,11 +6,11 @@ Every agent id ("robot_0", ...) maps to the one RLModule "shared" (parameter sha
 `--arch shared`). Each iteration prints env steps, agent steps/s, the mean episode return (summed
 over the robots, RLlib's measure) and deliveries per episode (read from the "episode" statistics
 our env puts in the last step's infos), both over the last 100 episodes. At the end the trained
-module plays `--eval-episodes` episodes through `agents.evaluate`, greedily (argmax) and sampled, on the
-same seeds as `python -m agents.evaluate --policy ippo` (with and without `--deterministic`), so the two
+module plays `--eval-episodes` episodes through `agents.experiments.evaluate`, greedily (argmax) and sampled, on the
+same seeds as `python -m agents.experiments.evaluate --policy ippo` (with and without `--deterministic`), so the two
 trainers are compared alike.
 
-PPO's settings are ours (`agents.trainer.TrainConfig`): 128 x 128 tanh actor and critic, lr 2.5e-3,
+PPO's settings are ours (`agents.learners.trainer.TrainConfig`): 128 x 128 tanh actor and critic, lr 2.5e-3,
 gamma 0.99, lambda 0.95, clip 0.2, entropy 0.01, critic weight 0.5, gradient clip 0.5, 4 epochs of
 8 minibatches over 6,400 env steps (our 64 warehouses x 100 steps); RLlib's KL penalty is off.
 Needs `pip install -r requirements-research.txt`.
@@ -122,7 +122,8 @@ def main(argv=None) -> int:
     """Train, print, evaluate; 0 on success, 2 (argparse's message naming the flag) on a bad flag."""
     parser = build_parser()
     args = parser.parse_args(argv)
-    from agents.evaluate import check_world, evaluate
+    from agents.evaluate import evaluate
+    from agents.experiments.evaluate import check_world
 
     check_world(parser, args.layout, [args.robots])  # exit 2 naming --layout or --robots
 
@@ -138,7 +139,7 @@ def main(argv=None) -> int:
     )
     from ray.tune.registry import register_env
 
-    from agents.sweep import connect
+    from agents.experiments.sweep import connect
     from warehouse import WorldConfig
 
     torch.set_num_threads(1)  # the learner runs here
@@ -172,7 +173,7 @@ def main(argv=None) -> int:
                    # who played and who learned: the steps each module sampled, the modules updated
                    "module_steps": {m: int(n) for m, n in runners[NUM_MODULE_STEPS_SAMPLED_LIFETIME].items()},
                    "modules_trained": sorted(set(result[LEARNER_RESULTS]) - {"__all_modules__"})}
-        if args.eval_episodes:  # the same episodes as agents.evaluate --seed (with --deterministic for greedy)
+        if args.eval_episodes:  # the same episodes as agents.experiments.evaluate --seed (with --deterministic for greedy)
             world = WorldConfig(n_robots=args.robots, layout=args.layout, max_steps=100)
             for mode in ("greedy", "sampled"):
                 policy = SharedModulePolicy(algo.get_module(MODULE), sample=mode == "sampled", seed=args.seed)

@@ -30,7 +30,7 @@ def free_port() -> int:
 
 def tiny_checkpoint(path: Path, arch: str = "independent", n_robots: int = 2) -> Path:
     """A real (untrained) checkpoint file, made in a fraction of a second."""
-    from agents.trainer import TrainConfig, Trainer
+    from agents.learners.trainer import TrainConfig, Trainer
 
     Trainer(TrainConfig(n_robots=n_robots, arch=arch, n_envs=4, rollout_steps=10, minibatches=1, epochs=1)).save(path)
     return path
@@ -59,8 +59,9 @@ def copy_view_models(folder: Path) -> Path:
 @contextlib.contextmanager
 def serve_app(checkpoint_dir: Path, port: int, training_slots: int = 2, **launch_overrides):
     """The app served in this process (fast training runs, `training_slots` slots); yields its URL."""
-    from appkit import settings, training
-    from appkit.slots import Slots
+    from appkit import settings
+    from appkit.server.slots import Slots
+    from appkit.tabs import training
     from appkit.ui import build_demo, launch_kwargs
 
     old = settings.CHECKPOINT_DIR, training.RUN_DEFAULTS, training.SLOTS

@@ -9,12 +9,13 @@ import pytest
 from conftest import FAST_RUNS, copy_view_models
 from PIL import Image
 
-from agents.checkpoint import load_checkpoint
-from agents.planner import PIBTPolicy
-from appkit import benchmark, docs, settings, simulation, strategies, training
-from appkit import session as session_mod
-from appkit.session import Session, on_state_deleted, on_unload
-from appkit.slots import Slots
+from agents.learners.checkpoint import load_checkpoint
+from agents.planning.planner import PIBTPolicy
+from appkit import settings, strategies
+from appkit.server import session as session_mod
+from appkit.server.session import Session, on_state_deleted, on_unload
+from appkit.server.slots import Slots
+from appkit.tabs import benchmark, docs, simulation, training
 from warehouse.engine import Engine, WorldConfig
 from warehouse.heat import FloorUse
 from warehouse.layouts import get_layout
@@ -519,7 +520,7 @@ def test_the_learned_coordinator_plays_on_every_layout_with_any_robot_count(with
 
 
 def test_the_shield_gives_zero_collisions_where_the_bare_model_collides(with_models):
-    from agents.shield import ShieldedPolicy
+    from agents.planning.shield import ShieldedPolicy
 
     choice = strategies.resolve(settings.VIEW_STRATEGY, 16, 0, Session(), shield=True)
     assert isinstance(choice.policy, ShieldedPolicy) and choice.shielded and choice.world["view"] == 7
@@ -537,7 +538,7 @@ def test_the_shield_gives_zero_collisions_where_the_bare_model_collides(with_mod
 def test_the_shield_note_says_when_it_does_not_apply(with_models, tmp_path):
     from conftest import tiny_checkpoint
 
-    from appkit import upload
+    from appkit.tabs import upload
 
     note = next(sim(strategy="PIBT planner", shield=True))[2]
     assert "applies to learned strategies only; PIBT planner plays as it is" in note
@@ -573,7 +574,7 @@ def test_training_the_view_arch_gives_a_session_model_that_plays_any_layout_and_
     records = [o[5] for o in outputs if isinstance(o[5], dict)]
     assert outputs[-1][0].startswith("Done") and [r["update"] for r in records[:2]] == [1, 2]
     meta = state.model_meta
-    from agents.trainer import PRESETS
+    from agents.learners.trainer import PRESETS
 
     assert PRESETS["view"] == {"arch": "shared", "view": 7, "hidden": 64}  # what the architecture choice trains
     assert meta["view"] == 7 and meta["arch"] == "shared" and meta["hidden"] == 64 and meta["n_robots"] is None
@@ -593,8 +594,8 @@ def test_training_the_view_arch_gives_a_session_model_that_plays_any_layout_and_
 
 
 def test_the_live_fleet_curve_comes_from_real_evaluations(with_models):
-    from agents.coordination import FAMILIES, fleet_curve
-    from appkit import fleet
+    from agents.experiments.coordination import FAMILIES, fleet_curve
+    from appkit.tabs import fleet
 
     outputs = drain(fleet.fleet_curve("classic", [8, 2], 3, 5, Session()))
     assert len(outputs) == 2  # one update per fleet size
@@ -614,7 +615,7 @@ def test_the_live_fleet_curve_comes_from_real_evaluations(with_models):
 
 
 def test_the_live_fleet_curve_draws_the_sessions_own_view_model_too(with_models):
-    from appkit import fleet
+    from appkit.tabs import fleet
 
     state = Session()
     drain(train(state, robots=2, arch=settings.VIEW_ARCH, budget=800))
@@ -633,14 +634,14 @@ def test_the_live_fleet_curve_draws_the_sessions_own_view_model_too(with_models)
     (("classic", [2], 3, -4), "seed must be from 0"),
 ])
 def test_the_live_fleet_curve_rejects_bad_inputs_naming_the_field(args, message):
-    from appkit import fleet
+    from appkit.tabs import fleet
 
     with pytest.raises(gr.Error, match=message):
         next(fleet.fleet_curve(*args, Session()))
 
 
 def test_the_family_choice_sets_its_robot_counts_and_fewest_episodes():
-    from appkit import fleet
+    from appkit.tabs import fleet
 
     counts, episodes = fleet.family_controls("unseen", 3)
     assert [value for _, value in counts.choices] == [8, 16, 24, 32] and counts.value == [8, 16, 24, 32]
@@ -649,7 +650,7 @@ def test_the_family_choice_sets_its_robot_counts_and_fewest_episodes():
 
 
 def test_the_shipped_coordination_figure_is_read_when_asked_and_its_absence_said(monkeypatch, tmp_path):
-    from appkit import fleet
+    from appkit.tabs import fleet
 
     path = tmp_path / "coordination.png"
     monkeypatch.setattr(settings, "COORDINATION_PNG", path)
@@ -668,7 +669,7 @@ def test_an_uploaded_view_model_plays_any_fleet_through_the_shield(tmp_path):
     import shutil
 
     from agents.policies import VIEW_CHECKPOINT
-    from appkit import upload
+    from appkit.tabs import upload
 
     state = Session()
     file = shutil.copyfile(VIEW_CHECKPOINT, tmp_path / "mine.pt")
@@ -682,8 +683,8 @@ def test_an_uploaded_view_model_plays_any_fleet_through_the_shield(tmp_path):
 
 
 def test_the_shield_plays_the_shield_trained_model_or_falls_back_to_the_plain_one(monkeypatch, tmp_path):
+    from agents.planning.shield import ShieldedPolicy
     from agents.policies import SHIELD_CHECKPOINT, VIEW_CHECKPOINT
-    from agents.shield import ShieldedPolicy
 
     monkeypatch.setattr(settings, "CHECKPOINT_DIR", copy_view_models(tmp_path))
     shielded = strategies.resolve(settings.VIEW_STRATEGY, 6, 0, None, shield=True)
@@ -696,7 +697,7 @@ def test_the_shield_plays_the_shield_trained_model_or_falls_back_to_the_plain_on
 
 
 def test_a_refused_upload_on_the_page_is_said_without_failing_the_event(tmp_path):
-    from appkit import upload
+    from appkit.tabs import upload
 
     junk = tmp_path / "junk.pt"
     junk.write_bytes(b"hello, not a model")

@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 from conftest import FAST_RUNS, tiny_checkpoint
 
-from appkit import controls, settings, simulation, strategies, training, ui
+from appkit import controls, settings, strategies, ui
 from appkit.inputs import Refusal
-from appkit.session import Session, SessionModel
+from appkit.server.session import Session, SessionModel
+from appkit.tabs import simulation, training
 
 SHIPPED = Path(__file__).resolve().parents[1] / "assets" / "checkpoints" / settings.CLEANING_CHECKPOINT
 BASELINES = ["Random", "Greedy", "BFS solver", "PIBT planner"]
@@ -54,7 +55,7 @@ def values(dropdown) -> list[str]:
 
 def cleaning_model(path: Path, arch: str = "shared") -> Path:
     """An untrained model of the cleaning task on paper12 (its saved settings say so)."""
-    from agents.trainer import TrainConfig, Trainer
+    from agents.learners.trainer import TrainConfig, Trainer
 
     config = TrainConfig(n_robots=2, arch=arch, task="cleaning", layout="paper12", max_steps=None, n_envs=2,
                          rollout_steps=10, minibatches=1, epochs=1)
@@ -63,7 +64,7 @@ def cleaning_model(path: Path, arch: str = "shared") -> Path:
 
 
 def keep(session: Session, path: Path, number: int) -> None:
-    from agents.checkpoint import load_checkpoint
+    from agents.learners.checkpoint import load_checkpoint
 
     session.keep_model(SessionModel(number, path, load_checkpoint(path)[1], f"run {number}"))
 
@@ -103,8 +104,8 @@ def test_choosing_a_cleaning_map_switches_the_strategy_list_and_back():
 
 
 def test_a_reloaded_page_lists_the_strategies_of_its_first_map_again(monkeypatch, tmp_path):
-    from appkit import session as session_mod
-    from appkit.session import SessionStore
+    from appkit.server import session as session_mod
+    from appkit.server.session import SessionStore
 
     class Request:  # what Gradio passes: the page's session hash (and its client)
         def __init__(self, session_hash):
@@ -142,7 +143,7 @@ def test_a_sessions_models_are_offered_on_the_maps_of_their_task(tmp_path):
 
 
 def test_an_uploaded_cleaning_model_is_offered_on_the_cleaning_maps_and_plays_there(tmp_path):
-    from appkit import upload
+    from appkit.tabs import upload
 
     state = Session()  # its Simulation tab shows classic
     status, dropdown, _ = upload.upload_model(str(cleaning_model(tmp_path / "mine.pt")), state)
@@ -268,7 +269,7 @@ def test_the_cleaner_missing_from_the_server_is_said_and_the_map_still_shows(mon
 
 
 def test_the_task_control_is_made_from_the_declaration(boxes):
-    from agents.trainer import TrainConfig
+    from agents.learners.trainer import TrainConfig
 
     declared = {f.name: f for f in dataclasses.fields(TrainConfig)}["task"]
     task = boxes["train-task"]
@@ -316,7 +317,7 @@ def test_central_trains_at_most_three_robots_here():
 
 
 def test_every_architecture_is_offered():
-    from agents.networks import ARCHS
+    from agents.learners.networks import ARCHS
 
     assert {fields.get("arch") for fields in settings.ARCHS.values()} - {None} == set(ARCHS)
 
@@ -375,7 +376,7 @@ def test_each_architecture_trains_on_cleaning(arch):
 
 
 def test_the_shipped_cleaning_model_is_small_and_trained_to_clean():
-    from agents.checkpoint import load_checkpoint
+    from agents.learners.checkpoint import load_checkpoint
 
     assert SHIPPED.stat().st_size < 200_000  # float16
     model, meta = load_checkpoint(SHIPPED)

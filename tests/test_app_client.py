@@ -113,7 +113,7 @@ def test_trainings_on_other_threads_do_not_block_a_simulation(app_url):
 
 
 def test_a_trainer_failing_in_one_session_leaves_the_others_running(app_url, monkeypatch):
-    from agents.trainer import Trainer
+    from agents.learners.trainer import Trainer
 
     real = Trainer.train_step
 

@@ -12,13 +12,14 @@ import pytest
 import torch
 from conftest import FAST_RUNS
 
-from agents.checkpoint import load_checkpoint
-from agents.planner import PIBTPolicy
-from agents.trainer import Trainer
-from appkit import session as session_mod
-from appkit import settings, simulation, strategies, training
-from appkit.session import Session, on_state_deleted, on_unload
-from appkit.slots import Slots
+from agents.learners.checkpoint import load_checkpoint
+from agents.learners.trainer import Trainer
+from agents.planning.planner import PIBTPolicy
+from appkit import settings, strategies
+from appkit.server import session as session_mod
+from appkit.server.session import Session, on_state_deleted, on_unload
+from appkit.server.slots import Slots
+from appkit.tabs import simulation, training
 
 
 @pytest.fixture(autouse=True)
@@ -264,7 +265,7 @@ def aged(path, seconds: float):
 
 
 def test_the_cache_sweep_removes_old_files_and_spares_the_pages_own(tmp_path):
-    from appkit.cache import sweep
+    from appkit.server.cache import sweep
 
     old_frame, page_picture, young_frame = (gradio_folder(tmp_path, i) / "image.png" for i in range(3))
     for path in (old_frame, page_picture, young_frame):
@@ -279,7 +280,7 @@ def test_the_cache_sweep_removes_old_files_and_spares_the_pages_own(tmp_path):
 def test_the_cache_sweep_spares_a_folder_gradio_has_just_made(tmp_path):
     """Gradio makes a frame's folder, then writes the frame into it: a sweep in between must not
     take the empty folder (that failed a streamed frame with FileNotFoundError); an old one goes."""
-    from appkit.cache import sweep
+    from appkit.server.cache import sweep
 
     fresh, stale = gradio_folder(tmp_path, 1), aged(gradio_folder(tmp_path, 2), 100)
     assert sweep(tmp_path, max_age_s=50, kept=set()) == 0
@@ -288,7 +289,7 @@ def test_the_cache_sweep_spares_a_folder_gradio_has_just_made(tmp_path):
 
 def test_the_cache_sweep_touches_only_gradios_folders(tmp_path):
     # GRADIO_TEMP_DIR may be the TMPDIR every program shares: other files (a session's models) stay
-    from appkit.cache import sweep
+    from appkit.server.cache import sweep
 
     others = [tmp_path / "warehouse-sessions-0" / "123" / "model.pt", tmp_path / "notes.txt",
               tmp_path / ("z" * 64) / "x.bin"]  # 64 characters but not hex: not Gradio's
@@ -301,7 +302,7 @@ def test_the_cache_sweep_touches_only_gradios_folders(tmp_path):
 
 
 def test_the_cache_byte_cap_removes_the_oldest_files_first_but_spares_fresh_ones(tmp_path):
-    from appkit.cache import GRACE_S, cache_bytes, sweep
+    from appkit.server.cache import GRACE_S, cache_bytes, sweep
 
     files = [gradio_folder(tmp_path, i) / "f.bin" for i in range(5)]
     for age, path in zip((500, 400, 300, 200, 0), files):
@@ -316,7 +317,7 @@ def test_the_cache_byte_cap_removes_the_oldest_files_first_but_spares_fresh_ones
 def test_an_upload_is_refused_while_the_cache_is_full(tmp_path):
     import asyncio
 
-    from appkit.cache import UploadRoom
+    from appkit.server.cache import UploadRoom
 
     calls = []
 
@@ -341,7 +342,7 @@ def test_an_upload_is_refused_while_the_cache_is_full(tmp_path):
 
 def test_the_sweep_spares_gradios_copy_of_a_model_a_session_still_offers(tmp_path):
     # the Download link gave 403 once the sweep took Gradio's copy while the session still held the model
-    from appkit.cache import held_copies, sweep
+    from appkit.server.cache import held_copies, sweep
 
     model = tmp_path / "session" / "ippo-shared-classic-2robots-run3.pt"
     model.parent.mkdir()

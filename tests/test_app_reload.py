@@ -5,9 +5,10 @@ import time
 import pytest
 from conftest import FAST_RUNS
 
-from appkit import session as session_mod
-from appkit import settings, training
-from appkit.session import SessionStore
+from appkit import settings
+from appkit.server import session as session_mod
+from appkit.server.session import SessionStore
+from appkit.tabs import training
 
 
 class Request:  # what Gradio passes: the page's session hash (and its client)

@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 import torch
 
-from agents.checkpoint import load_checkpoint
-from agents.ippo_policy import IPPOPolicy
-from agents.networks import (
+from agents.experiments.train import build_parser, config_from_args
+from agents.learners.checkpoint import load_checkpoint
+from agents.learners.ippo_policy import IPPOPolicy
+from agents.learners.networks import (
     ARCHS,
     CentralActorCritic,
     TeamObsActorCritic,
@@ -17,8 +18,7 @@ from agents.networks import (
     make_network,
     team_observation,
 )
-from agents.train import build_parser, config_from_args
-from agents.trainer import PRESETS, TrainConfig, Trainer
+from agents.learners.trainer import PRESETS, TrainConfig, Trainer
 from warehouse.engine import Engine, WorldConfig
 
 CLEANING = dict(task="cleaning", layout="paper12", max_steps=None)

@@ -3,8 +3,9 @@ import json
 
 import numpy as np
 
-from agents.baselines import BFSPolicy, GreedyPolicy, RandomPolicy
-from agents.evaluate import evaluate, main
+from agents.evaluate import evaluate
+from agents.experiments.evaluate import main
+from agents.planning.baselines import BFSPolicy, GreedyPolicy, RandomPolicy
 from agents.policies import make_policy
 from warehouse.engine import Engine, WorldConfig
 from warehouse.layouts import Layout

@@ -272,7 +272,7 @@ CHART_TEXT = """(id) => {
 
 
 def test_training_draws_points_on_the_charts_and_offers_the_model(page):
-    from appkit.training import SERIES_COLOURS
+    from appkit.tabs.training import SERIES_COLOURS
 
     page.click("#tab-training-button")
     page.wait_for_selector("#train-collisions svg", state="visible")
@@ -297,7 +297,8 @@ def test_training_draws_points_on_the_charts_and_offers_the_model(page):
 
 
 def test_closing_the_tab_stops_its_training(browser, app_url, monkeypatch):
-    from appkit import settings, training
+    from appkit import settings
+    from appkit.tabs import training
 
     monkeypatch.setattr(settings, "RELOAD_GRACE_S", 2.0)  # the time a page has to come back (30 s served)
     context = browser.new_context()
@@ -320,7 +321,7 @@ UPDATE = r"""() => { const m = document.querySelector('#train-status').innerText
 
 
 def test_reloading_during_a_training_reattaches_to_the_run(page):
-    from appkit import training
+    from appkit.tabs import training
 
     page.click("#tab-training-button")
     set_number(page, "train-budget", 120)
@@ -421,7 +422,7 @@ def test_a_cleaning_map_offers_its_strategies_and_pibt_cleans_it(page):
 
 
 def test_training_on_cleaning_charts_tiles_cleaned_and_lives_left(page):
-    from appkit.training import CLEANING_CHART_TITLES, SERIES_COLOURS
+    from appkit.tabs.training import CLEANING_CHART_TITLES, SERIES_COLOURS
 
     page.click("#tab-training-button")
     page.click("#train-task input")

@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 import torch
 
-from agents import checkpoint
-from agents.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from agents.evaluate import main as evaluate_main
-from agents.ippo_policy import IPPOPolicy, load_ippo_policy
-from agents.networks import make_network
+from agents.experiments.evaluate import main as evaluate_main
+from agents.learners import checkpoint
+from agents.learners.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from agents.learners.ippo_policy import IPPOPolicy, load_ippo_policy
+from agents.learners.networks import make_network
 from agents.policies import make_policy
 from warehouse.engine import Engine, WorldConfig
 
@@ -432,7 +432,7 @@ def test_make_policy_loads_an_ippo_checkpoint(tmp_path):
 
 @pytest.mark.parametrize("solver_features", [False, True])
 def test_evaluate_cli_runs_a_freshly_saved_model(tmp_path, capsys, solver_features):
-    """`python -m agents.evaluate --policy ippo --checkpoint PATH --json` works; solver features give a 17-number world."""
+    """`python -m agents.experiments.evaluate --policy ippo --checkpoint PATH --json` works; solver features give a 17-number world."""
     obs_size = 17 if solver_features else 13
     save(tmp_path / "m.pt", model_for(obs_size=obs_size), solver_features=solver_features)
     rc = evaluate_main(["--policy", "ippo", "--checkpoint", str(tmp_path / "m.pt"),
@@ -457,8 +457,8 @@ def test_evaluate_cli_reports_a_bad_checkpoint(tmp_path, capsys):
 
 
 def test_compact_checkpoint_halves_the_file_and_keeps_the_policy(tmp_path):
-    from agents.checkpoint import compact_checkpoint, load_checkpoint, save_checkpoint
-    from agents.networks import make_network
+    from agents.learners.checkpoint import compact_checkpoint, load_checkpoint, save_checkpoint
+    from agents.learners.networks import make_network
 
     model = make_network("independent", 3, 13)
     save_checkpoint(tmp_path / "full.pt", model, layout="classic", solver_features=False, training_steps=5)

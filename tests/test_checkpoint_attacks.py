@@ -7,9 +7,9 @@ import zipfile
 import pytest
 import torch
 
-from agents import checkpoint
-from agents.checkpoint import MAX_HIDDEN, MAX_MODEL_ROBOTS, CheckpointError, load_checkpoint, save_checkpoint
-from agents.networks import make_network
+from agents.learners import checkpoint
+from agents.learners.checkpoint import MAX_HIDDEN, MAX_MODEL_ROBOTS, CheckpointError, load_checkpoint, save_checkpoint
+from agents.learners.networks import make_network
 
 REFUSE_SECONDS = 2.0  # the bar for refusing a bomb
 

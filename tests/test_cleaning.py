@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from pettingzoo.test import parallel_api_test
 
-from agents.baselines import BFSPolicy
+from agents.planning.baselines import BFSPolicy
 from warehouse.engine import Engine, WorldConfig
 from warehouse.env import parallel_env
 from warehouse.layouts import DIRTY, FLOOR, SHELF, Layout
@@ -264,7 +264,7 @@ def test_two_bfs_robots_lock_at_a_junction_and_pibt_resolves_it_and_finishes():
     assert result.truncated[0] and not result.terminated[0]
     ended = locked.pop_finished()
     assert ended["cleaned"].tolist() == [0] and ended["collisions"].tolist() == [30] and ended["completed"] == [0]
-    from agents.planner import PIBTPolicy
+    from agents.planning.planner import PIBTPolicy
 
     solved, pibt = world(JUNCTION, [(1, 3), (2, 2)]), PIBTPolicy(seed=0)
     for steps in range(1, 10):
@@ -336,7 +336,7 @@ def test_thirty_six_robots_fill_paper12s_clean_cells():
 
 
 def test_evaluate_cli_runs_cleaning_episodes_to_their_own_end(capsys):
-    from agents import evaluate
+    from agents.experiments import evaluate
 
     code = evaluate.main(["--policy", "bfs", "--task", "cleaning", "--layout", "paper12", "--robots", "1",
                           "--episodes", "12", "--json"])
@@ -388,7 +388,7 @@ def test_the_completion_bonus_is_paid_only_in_the_envs_that_finish():
 
 
 def test_the_completion_bonus_is_a_reward_training_may_change():
-    from agents.trainer import TrainConfig
+    from agents.learners.trainer import TrainConfig
 
     rewards = TrainConfig(task="cleaning", layout="paper12", reward_changes=("completion=50",)).rewards()
     assert rewards.completion == 50.0 and CleaningRewards().completion == 0.0

@@ -1,7 +1,7 @@
 """The command lines under attack (issue 15): each attack is refused or survived, then a good request still works.
 
 Signals are sent in this process from inside the trainer (a patched step), so the moment is exact; one row
-sends SIGTERM to a real `python -m agents.train` as a shell user would.
+sends SIGTERM to a real `python -m agents.experiments.train` as a shell user would.
 """
 import csv
 import json
@@ -15,9 +15,10 @@ from pathlib import Path
 import pytest
 import torch
 
-from agents import evaluate, train
-from agents.checkpoint import MAX_CHECKPOINT_BYTES, load_checkpoint
-from agents.trainer import TrainConfig, Trainer
+from agents.experiments import evaluate, train
+from agents.learners import resources
+from agents.learners.checkpoint import MAX_CHECKPOINT_BYTES, load_checkpoint
+from agents.learners.trainer import TrainConfig, Trainer
 from benchmarks import learning, paper
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -114,7 +115,7 @@ def test_a_signal_mid_update_keeps_the_last_complete_update_in_both_files(sig, t
 
 def test_sigterm_to_a_real_process_saves_a_checkpoint_and_csv_that_agree(tmp_path):
     out = tmp_path / "run.pt"
-    proc = subprocess.Popen([sys.executable, "-m", "agents.train", "--robots", "2", "--envs", "4", "--timesteps",
+    proc = subprocess.Popen([sys.executable, "-m", "agents.experiments.train", "--robots", "2", "--envs", "4", "--timesteps",
                              "100000000", "--json", "--out", str(out)], cwd=ROOT, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 120
@@ -130,7 +131,7 @@ def test_sigterm_to_a_real_process_saves_a_checkpoint_and_csv_that_agree(tmp_pat
 
 
 def test_a_run_that_diverges_writes_nothing(trained, monkeypatch, capsys):
-    from agents.trainer import TrainingDiverged
+    from agents.learners.trainer import TrainingDiverged
 
     keep, model_bytes, csv_bytes = trained
 
@@ -159,8 +160,8 @@ def test_out_must_be_a_pt_file_distinct_from_its_csv(tmp_path, capsys):
 def test_a_model_too_big_to_save_is_refused_before_training(capsys):
     with pytest.raises(ValueError, match=r"arguments --robots/--arch/--hidden: 460 robots .* 65\.6 MiB checkpoint; "
                                          r"at most 64 MiB"):
-        train.check_resources(TrainConfig(n_robots=460, layout="random-48x48"))  # the attack's config, not built
-    train.check_resources(TrainConfig(n_robots=440, layout="random-48x48"))  # 62.8 MiB: fits
+        resources.check_resources(TrainConfig(n_robots=460, layout="random-48x48"), train.FIELD_FLAGS)  # the attack's config, not built
+    resources.check_resources(TrainConfig(n_robots=440, layout="random-48x48"), train.FIELD_FLAGS)  # 62.8 MiB: fits
     code, _, err = run_main(train.main, ["--robots", "4", "--hidden", "2048", "--out", "/tmp/never-written/m.pt"],
                             capsys)
     assert code == 2 and "arguments --robots/--arch/--hidden: 4 robots with arch independent, 2048 wide" in err
@@ -173,26 +174,26 @@ def test_the_size_estimate_bounds_the_saved_file(arch, robots, tmp_path):
     trainer = Trainer(config)
     trainer.save(tmp_path / "m.pt")
     size = (tmp_path / "m.pt").stat().st_size
-    weights = train._weight_bytes(config)
+    weights = resources._weight_bytes(config)
     assert weights == 4 * sum(p.numel() for p in trainer.model.parameters())
-    assert weights < size <= weights + train.CHECKPOINT_OVERHEAD_BYTES
-    assert train.CHECKPOINT_OVERHEAD_BYTES < MAX_CHECKPOINT_BYTES // 100
+    assert weights < size <= weights + resources.CHECKPOINT_OVERHEAD_BYTES
+    assert resources.CHECKPOINT_OVERHEAD_BYTES < MAX_CHECKPOINT_BYTES // 100
 
 
 # 9. 4096 envs x 1000 robots asked for 30.5 GiB at the first allocation
 def test_a_run_too_big_for_memory_is_refused_before_anything_is_built(capsys):
     with pytest.raises(ValueError, match=r"arguments --envs/--robots: 4,096 envs of 1,000 robots, 100 steps a rollout,"
                                          r" need about 2\d\d\.\d GiB to train; at most 4 GiB"):
-        train.check_resources(TrainConfig(n_envs=4096, n_robots=1000, layout="random-48x48"))
+        resources.check_resources(TrainConfig(n_envs=4096, n_robots=1000, layout="random-48x48"), train.FIELD_FLAGS)
     code, _, err = run_main(train.main, ["--envs", "4096", "--robots", "80", "--out", "/tmp/never-written/m.pt"],
                             capsys)
     assert code == 2 and "arguments --envs/--robots: 4,096 envs of 80 robots" in err and "at most 4 GiB" in err
     many = TrainConfig(arch="shared", robot_counts=(2, 1000), n_envs=4096, layout="random-48x48")
     with pytest.raises(ValueError, match=r"arguments --envs/--robot-counts: 4,096 envs of 2/1000 robots"):
-        train.check_resources(many)
+        resources.check_resources(many, train.FIELD_FLAGS)
     shipped = "--preset view --layouts classic wide random-12x12-s11 random-16x16-s21 random-16x16-s22 " \
               "random-20x20-s31 --robot-counts 2 4 8 16 32 --envs 120 --out x.pt"  # how view.pt was trained
-    assert train.training_memory(train.config_from_args(train.build_parser().parse_args(shipped.split()))) < 2**30
+    assert resources.training_memory(train.config_from_args(train.build_parser().parse_args(shipped.split()))) < 2**30
 
 
 def test_the_memory_estimate_covers_what_the_trainer_allocates():
@@ -201,7 +202,7 @@ def test_the_memory_estimate_covers_what_the_trainer_allocates():
     buffers = sum(t.numel() * t.element_size() for r in trainer.rollouts for t in vars(r).values()
                   if isinstance(t, torch.Tensor) and t is not r.current_obs)
     pooled = sum(t.numel() * t.element_size() for t in trainer.training_samples()[0])
-    samples = train.training_memory(config) - 5 * train._weight_bytes(config)  # less the weights' copies
+    samples = resources.training_memory(config) - 5 * resources._weight_bytes(config)  # less the weights' copies
     assert buffers + pooled <= samples <= 20 * (buffers + pooled)
 
 
@@ -226,7 +227,7 @@ def test_the_largest_seed_still_trains_and_evaluates(tmp_path, capsys):
     assert code == 0 and json.loads(out)["episodes"] == 2
 
 
-# 9. agents.evaluate: episodes x steps x robots was unbounded
+# 9. agents.experiments.evaluate: episodes x steps x robots was unbounded
 def test_evaluate_bounds_the_total_robot_steps(capsys):
     code, _, err = run_main(evaluate.main, ["--robots", "60", "--episodes", "100000", "--steps", "1000"], capsys)
     assert code == 2 and "arguments --episodes x --steps x --robots: 100,000 x 1,000 x 60 = " \

@@ -1,14 +1,14 @@
-"""The paper's CNN (agents.networks.ImageEncoder) under every architecture: output shapes for each robot count,
+"""The paper's CNN (agents.learners.networks.ImageEncoder) under every architecture: output shapes for each robot count,
 weights counted by arithmetic, one CNN per independent robot that no other robot's image reaches, checkpoints
 that keep and check the image, and training on image observations."""
 import numpy as np
 import pytest
 import torch
 
-from agents.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from agents.ippo_policy import IPPOPolicy
-from agents.networks import ARCHS, CONV_WIDTHS, ImageEncoder, make_network, parameter_count, pooled_side
-from agents.trainer import TrainConfig, Trainer
+from agents.learners.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from agents.learners.ippo_policy import IPPOPolicy
+from agents.learners.networks import ARCHS, CONV_WIDTHS, ImageEncoder, make_network, parameter_count, pooled_side
+from agents.learners.trainer import TrainConfig, Trainer
 from warehouse.engine import Engine, WorldConfig
 from warehouse.view import image_observation_size
 
@@ -65,7 +65,7 @@ def test_each_independent_robot_has_its_own_cnn(arch):
 
 
 def test_per_robot_gradient_clipping_clips_each_robots_cnn_on_its_own():
-    from agents.networks import clip_grad_norm_per_robot
+    from agents.learners.networks import clip_grad_norm_per_robot
 
     model, obs_size = network("independent", 2, (4, 6, 6))
     logits, values = model(torch.randn(8, 2, obs_size))

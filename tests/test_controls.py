@@ -5,9 +5,10 @@ import dataclasses
 import gradio as gr
 import pytest
 
-from agents.trainer import PRESETS, TrainConfig
-from appkit import controls, settings, training, ui
+from agents.learners.trainer import PRESETS, TrainConfig
+from appkit import controls, settings, ui
 from appkit.inputs import Refusal
+from appkit.tabs import training
 from tests.test_settings import Extended  # TrainConfig + warp (a float in [0, 9]) and crew (an int in 1..12)
 
 GOOD = (2, "classic", 0, "independent IPPO", False, "seconds", 60, None, None, 0)

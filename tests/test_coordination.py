@@ -5,8 +5,8 @@ import csv
 import numpy as np
 import pytest
 
-from agents.coordination import FAMILIES, Family, fleet_curve, plot_curves, ratios
 from agents.evaluate import run_episodes
+from agents.experiments.coordination import FAMILIES, Family, fleet_curve, plot_curves, ratios
 from agents.policies import make_policy
 from benchmarks import coordination as bench
 from warehouse.engine import WorldConfig
@@ -49,7 +49,7 @@ def test_families_are_the_issue_s_and_unseen_maps_are_new():
     assert FAMILIES["classic"].robots[0] == 2 and FAMILIES["classic"].robots[-1] == 16
     assert FAMILIES["wide"].robots[0] == 4 and FAMILIES["wide"].robots[-1] == 48
     assert len(FAMILIES["unseen"].layouts) == 10 and FAMILIES["unseen"].robots == (8, 16, 24, 32)
-    from agents.checkpoint import load_checkpoint
+    from agents.learners.checkpoint import load_checkpoint
     from agents.policies import VIEW_CHECKPOINT
 
     trained_on = set(load_checkpoint(VIEW_CHECKPOINT)[1]["train_config"].get("layouts") or [])

@@ -1,4 +1,4 @@
-"""agents.dqn: the TD targets (plain and double), priorities, sampling probabilities and importance
+"""agents.learners.dqn: the TD targets (plain and double), priorities, sampling probabilities and importance
 weights against hand-worked numbers, the epsilon schedule, the sum-tree against a literal slow
 reference, the replay, a short training run, and settings refused naming the field.
 
@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-from agents.dqn import (
+from agents.evaluate import run_episodes
+from agents.learners.dqn import (
     DQNConfig,
     DQNTrainer,
     ReplayBuffer,
@@ -18,7 +19,6 @@ from agents.dqn import (
     sampling_probabilities,
     td_targets,
 )
-from agents.evaluate import run_episodes
 from agents.policies import make_policy
 from warehouse.settings import SettingError
 

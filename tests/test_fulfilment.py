@@ -6,7 +6,7 @@ from collections import deque
 import numpy as np
 import pytest
 
-from agents.evaluate import MAX_CELLS
+from agents.experiments.evaluate import MAX_CELLS
 from agents.policies import make_policy
 from warehouse.engine import Engine, WorldConfig
 from warehouse.layouts import (

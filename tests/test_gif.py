@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from agents.planner import PIBTPolicy
-from appkit import simulation
-from appkit.session import Session
-from appkit.simulation import GIF_FRAME_BYTES, GIF_WIDTH, Recording, gif_note, gif_states, gif_stride
+from agents.planning.planner import PIBTPolicy
+from appkit.server.session import Session
+from appkit.tabs import simulation
+from appkit.tabs.simulation import GIF_FRAME_BYTES, GIF_WIDTH, Recording, gif_note, gif_states, gif_stride
 from warehouse.engine import Engine, WorldConfig
 from warehouse.render import Renderer
 

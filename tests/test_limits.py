@@ -4,8 +4,9 @@ import threading
 import gradio as gr
 import pytest
 
-from appkit import benchmark, settings
-from appkit.limits import Gate, names_an_address
+from appkit import settings
+from appkit.server.limits import Gate, names_an_address
+from appkit.tabs import benchmark
 
 
 def test_a_full_gate_refuses_at_once_and_opens_again():
@@ -53,7 +54,7 @@ def test_files_given_as_addresses_are_found(data, expected):
 
 
 def test_the_client_address_is_the_peers_unless_a_trusted_proxy_says_otherwise(monkeypatch):
-    from appkit.limits import client_address
+    from appkit.server.limits import client_address
     request = type("R", (), {"client": type("C", (), {"host": "10.0.0.9"})(),
                              "headers": {"x-forwarded-for": "203.0.113.7, 10.0.0.9"}})()
     assert client_address(request) == "10.0.0.9"  # a header anyone can send is not believed by default
@@ -64,7 +65,7 @@ def test_the_client_address_is_the_peers_unless_a_trusted_proxy_says_otherwise(m
 def test_batch_work_runs_at_a_lower_priority_and_hands_back_its_result_and_errors():
     import os
 
-    from appkit.limits import BATCH_NICENESS, at_batch_priority
+    from appkit.server.limits import BATCH_NICENESS, at_batch_priority
 
     def niceness():
         return os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
@@ -94,7 +95,7 @@ def test_a_bad_server_setting_stops_the_start_with_its_name(variable, value, say
 def test_the_queue_gives_each_page_and_each_address_its_share():
     import asyncio
 
-    from appkit.limits import guard_the_queue
+    from appkit.server.limits import guard_the_queue
 
     def request(host):
         return type("Request", (), {"client": type("C", (), {"host": host})(), "headers": {}})()

@@ -18,8 +18,8 @@ import httpx
 import pytest
 from conftest import tiny_checkpoint, wait_until_served
 
-from agents.checkpoint import load_checkpoint
-from agents.planner import PIBTPolicy
+from agents.learners.checkpoint import load_checkpoint
+from agents.planning.planner import PIBTPolicy
 from warehouse.engine import Engine, WorldConfig
 
 pytestmark = pytest.mark.slow  # eight sessions against a live server
@@ -39,8 +39,9 @@ SERVER = """
 import json, os, sys, threading, time
 sys.path.insert(0, os.getcwd())
 import app
-from agents.trainer import Trainer
-from appkit import session, simulation
+from agents.learners.trainer import Trainer
+from appkit.server import session
+from appkit.tabs import simulation
 
 import weakref
 

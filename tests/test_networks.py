@@ -5,7 +5,7 @@ import pytest
 import torch
 from torch import nn
 
-from agents.networks import (
+from agents.learners.networks import (
     IndependentActorCritic,
     SharedActorCritic,
     StackedLinear,

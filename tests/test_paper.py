@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from agents.trainer import Trainer
+from agents.learners.trainer import Trainer
 from benchmarks import paper
 
 pytestmark = pytest.mark.slow  # the paper's experiments, trained

@@ -2,8 +2,8 @@
 import numpy as np
 import pytest
 
-from agents.baselines import BFSPolicy
-from agents.planner import PIBTPolicy, plan_env
+from agents.planning.baselines import BFSPolicy
+from agents.planning.planner import PIBTPolicy, plan_env
 from warehouse.engine import Engine, WorldConfig
 from warehouse.layouts import Layout
 from warehouse.paths import move_table

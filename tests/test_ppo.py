@@ -4,7 +4,7 @@ import math
 import pytest
 import torch
 
-from agents import ppo
+from agents.learners import ppo
 
 T = torch.tensor
 

@@ -6,7 +6,7 @@ import re
 
 import pytest
 
-from agents.coordination import Family
+from agents.experiments.coordination import Family
 from benchmarks import ablation, coordination, quality, speed
 
 STAMP = re.compile(r"^\[\s*\d+\.\d s\] +\S")

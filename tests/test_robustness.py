@@ -24,8 +24,8 @@ import torch
 from conftest import client, serve_app, sim_args, train_args
 from PIL import Image
 
-from agents.checkpoint import load_checkpoint, save_checkpoint
-from agents.networks import make_network
+from agents.learners.checkpoint import load_checkpoint, save_checkpoint
+from agents.learners.networks import make_network
 from appkit import controls, settings
 
 UPLOAD_CAP = 600_000  # the app's own limit on an uploaded model, in bytes, for this module
@@ -424,8 +424,8 @@ def test_a_refused_upload_keeps_the_sessions_previous_model(app_url, tmp_path):
 
 SAVER = """
 import sys, torch
-from agents.checkpoint import save_checkpoint
-from agents.networks import make_network
+from agents.learners.checkpoint import save_checkpoint
+from agents.learners.networks import make_network
 with torch.device("meta"):  # shapes first: the random init of a network this big takes half a minute
     model = make_network("independent", 48, 13, 256)
 model = model.to_empty(device="cpu")

@@ -7,8 +7,8 @@ import sys
 import gradio as gr
 import pytest
 
-from appkit import session as session_mod
-from appkit.session import SessionStore
+from appkit.server import session as session_mod
+from appkit.server.session import SessionStore
 
 
 class Clock:
@@ -81,7 +81,7 @@ def test_an_idle_session_expires_with_its_files_but_not_while_it_trains():
 
 
 def test_stop_and_gif_calls_of_unknown_sessions_make_no_session():
-    from appkit import simulation, training
+    from appkit.tabs import simulation, training
     before = session_mod.live_sessions()
     for i in range(20):
         request = type("R", (), {"session_hash": f"never-seen-{i}"})()
@@ -126,7 +126,7 @@ def test_a_session_in_use_is_seen_and_does_not_expire(monkeypatch):
 
 def played(store, session_id, robots=40, steps=20, layout="wide"):
     """A session of `store` whose simulation (PIBT) played to its end."""
-    from appkit import simulation
+    from appkit.tabs import simulation
 
     session = store.get(session_id, "10.0.0.1")
     for _ in simulation.simulate("PIBT planner", robots, layout, 0, steps, 0, 30, state=session):
@@ -136,7 +136,7 @@ def played(store, session_id, robots=40, steps=20, layout="wide"):
 
 
 def test_a_recording_counts_the_bytes_its_states_hold():
-    from appkit import simulation
+    from appkit.tabs import simulation
 
     session = played(SessionStore(capacity=10, idle_s=3600, new_per_minute=10**9), "counted", robots=40, steps=20)
     rec = session.recording
@@ -147,7 +147,8 @@ def test_a_recording_counts_the_bytes_its_states_hold():
 
 
 def test_the_episodes_kept_stay_within_the_budget_the_oldest_going_first(monkeypatch):
-    from appkit import inputs, simulation
+    from appkit import inputs
+    from appkit.tabs import simulation
 
     store = SessionStore(capacity=10, idle_s=3600, new_per_minute=10**9)
     monkeypatch.setattr(session_mod, "STORE", store)

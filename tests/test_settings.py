@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agents.trainer import TrainConfig
+from agents.learners.trainer import TrainConfig
 from warehouse import settings
 from warehouse.settings import (
     SettingError,
@@ -64,7 +64,7 @@ def test_a_declared_setting_appears_in_the_docs_table_and_the_help_lines():
 
 
 def test_every_training_setting_can_be_set_from_the_command_line():
-    from agents.train import build_parser
+    from agents.experiments.train import build_parser
 
     text = build_parser().format_help()
     missing = [f"{name} ({flag})" for name, flag in flags(TrainConfig).items() if flag not in text]
@@ -72,15 +72,15 @@ def test_every_training_setting_can_be_set_from_the_command_line():
 
 
 def test_the_readme_and_the_app_show_the_declared_table():
-    from appkit.docs import how_it_works_markdown
+    from appkit.tabs.docs import how_it_works_markdown
 
     table = markdown_table(TrainConfig)
-    assert table in (ROOT / "README.md").read_text(), "run `python -m agents.trainer` and paste it in the README"
+    assert table in (ROOT / "README.md").read_text(), "run `python -m agents.learners.trainer` and paste it in the README"
     assert table in how_it_works_markdown()
 
 
 def test_the_app_explains_ppo_with_the_trainers_own_defaults():
-    from appkit.docs import how_it_works_markdown
+    from appkit.tabs.docs import how_it_works_markdown
 
     text, defaults = how_it_works_markdown(), TrainConfig()
     assert f"$\\gamma = {defaults.gamma:g}$" in text and f"\\epsilon = {defaults.clip:g}$$" in text
@@ -88,14 +88,15 @@ def test_the_app_explains_ppo_with_the_trainers_own_defaults():
 
 
 def test_a_cli_error_names_the_flag_by_the_errors_field_not_its_first_word(tmp_path, capsys):
-    from agents.train import main
+    from agents.experiments.train import main
 
     assert main(["--robots", "81", "--out", str(tmp_path / "m.pt")]) == 2  # "layout 'classic': 81 robots..."
     assert capsys.readouterr().err.startswith("error: argument --robots: layout 'classic': 81 robots do not fit")
 
 
 def test_the_seed_range_is_said_once():
-    from agents import evaluate, trainer
+    from agents.experiments import evaluate
+    from agents.learners import trainer
     assert evaluate.SEED_RANGE is settings.SEED_RANGE and flags(trainer.TrainConfig)["seed"] == "--seed"
     assert TrainConfig.__dataclass_fields__["seed"].metadata["high"] == settings.SEED_RANGE[1]
 
@@ -128,7 +129,7 @@ def _sections(text: str, titles: list[str]) -> dict[str, str]:
 
 
 def test_every_training_setting_says_its_group_and_the_help_and_the_table_show_them_by_group():
-    from agents.train import build_parser
+    from agents.experiments.train import build_parser
 
     groups = {f.name: f.metadata["group"] for f in settings.declared(TrainConfig)}
     assert set(groups.values()) == set(TrainConfig.GROUPS), groups  # each in a described group, none left out
@@ -144,7 +145,7 @@ def test_every_training_setting_says_its_group_and_the_help_and_the_table_show_t
 
 
 def test_a_world_setting_reaches_the_engine_through_world_config_with_nothing_else_edited(monkeypatch):
-    from agents import trainer
+    from agents.learners import trainer
     from warehouse.engine import WorldConfig
 
     @dataclass
@@ -162,7 +163,7 @@ def test_a_world_setting_reaches_the_engine_through_world_config_with_nothing_el
 
 
 def test_every_world_setting_of_the_trainer_reaches_its_engines():
-    from agents.trainer import Trainer
+    from agents.learners.trainer import Trainer
     from warehouse.engine import WorldConfig
     from warehouse.tasks import CleaningRewards
 
@@ -184,9 +185,9 @@ def test_every_world_setting_of_the_trainer_reaches_its_engines():
 
 
 def test_the_reward_flag_changes_the_engines_reward_table_and_the_model_file_records_it(tmp_path):
-    from agents.checkpoint import load_checkpoint
-    from agents.train import build_parser, config_from_args, main
-    from agents.trainer import Trainer
+    from agents.experiments.train import build_parser, config_from_args, main
+    from agents.learners.checkpoint import load_checkpoint
+    from agents.learners.trainer import Trainer
     from warehouse.tasks import Rewards
 
     config = config_from_args(build_parser().parse_args(["--reward", "delivery=5", "step=-0.02", "--own-deliveries",
@@ -216,7 +217,7 @@ def test_the_reward_flag_changes_the_engines_reward_table_and_the_model_file_rec
      r"argument --reward: reward_changes: growth must be positive .*got -2.0"),
 ])
 def test_a_bad_reward_change_is_refused_naming_the_flag(argv, message, tmp_path, capsys):
-    from agents.train import main
+    from agents.experiments.train import main
 
     assert main([*argv, "--out", str(tmp_path / "m.pt")]) == 2
     err = capsys.readouterr().err.strip()
@@ -225,7 +226,7 @@ def test_a_bad_reward_change_is_refused_naming_the_flag(argv, message, tmp_path,
 
 
 def test_the_evaluate_cli_takes_the_world_settings_as_the_world_declares_them(capsys):
-    from agents import evaluate
+    from agents.experiments import evaluate
     from warehouse.engine import WorldConfig
 
     text = " ".join(evaluate.build_parser().format_help().split())

@@ -6,10 +6,10 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agents.ippo_policy import IPPOPolicy
-from agents.networks import make_network
-from agents.planner import PIBTPolicy
-from agents.shield import ShieldedPolicy, preference_order
+from agents.learners.ippo_policy import IPPOPolicy
+from agents.learners.networks import make_network, preference_order
+from agents.planning.planner import PIBTPolicy
+from agents.planning.shield import ShieldedPolicy
 from warehouse.engine import Engine, WorldConfig
 
 

@@ -14,9 +14,9 @@ import pytest
 import torch
 from conftest import FAST_RUNS
 
-from agents import sweep, sweep_plan
-from agents.sweep_plan import Range
-from agents.trainer import TrainConfig, Trainer
+from agents.experiments import sweep, sweep_plan
+from agents.experiments.sweep_plan import Range
+from agents.learners.trainer import TrainConfig, Trainer
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = dict(n_robots=2, **FAST_RUNS)  # ~0.05 s an update
@@ -132,10 +132,10 @@ def test_the_runner_turns_rays_usage_reports_off_and_leaves_a_running_ray_alone(
 
 
 def start_sweep(out: Path, *extra) -> subprocess.Popen:
-    """`python -m agents.sweep` in its own process (its own local Ray), its output to out/log."""
+    """`python -m agents.experiments.sweep` in its own process (its own local Ray), its output to out/log."""
     out.mkdir(parents=True, exist_ok=True)
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    return subprocess.Popen([sys.executable, "-m", "agents.sweep", "--out", str(out), *extra], cwd=ROOT, env=env,
+    return subprocess.Popen([sys.executable, "-m", "agents.experiments.sweep", "--out", str(out), *extra], cwd=ROOT, env=env,
                             stdout=open(out / "log", "w"), stderr=subprocess.STDOUT, start_new_session=True)
 
 

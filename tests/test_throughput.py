@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from agents.coordination import FAMILIES, FULFILMENT, plot_curves
 from agents.evaluate import run_episodes
+from agents.experiments.coordination import FAMILIES, FULFILMENT, plot_curves
 from agents.policies import make_policy
 from benchmarks import coordination
 from benchmarks import throughput as bench

@@ -6,9 +6,9 @@ import pytest
 import torch
 
 from agents.evaluate import evaluate
-from agents.ippo_policy import IPPOPolicy
+from agents.learners.ippo_policy import IPPOPolicy
+from agents.learners.trainer import TrainConfig, Trainer, TrainingDiverged, config_field_help
 from agents.policies import make_policy
-from agents.trainer import TrainConfig, Trainer, TrainingDiverged, config_field_help
 
 SMALL = dict(n_envs=8, rollout_steps=20, minibatches=4, epochs=2)
 
@@ -130,8 +130,8 @@ def test_train_cli_writes_a_checkpoint_and_a_csv_of_records(tmp_path, capsys):
     import csv
     import json
 
-    from agents.checkpoint import load_checkpoint
-    from agents.train import main
+    from agents.experiments.train import main
+    from agents.learners.checkpoint import load_checkpoint
 
     out = tmp_path / "run" / "model.pt"
     assert main(["--robots", "2", "--timesteps", "1200", "--envs", "4", "--out", str(out), "--json"]) == 0
@@ -144,7 +144,7 @@ def test_train_cli_writes_a_checkpoint_and_a_csv_of_records(tmp_path, capsys):
 
 
 def test_train_cli_rejects_bad_flags(tmp_path, capsys):
-    from agents.train import main
+    from agents.experiments.train import main
 
     with pytest.raises(SystemExit, match="2"):  # argparse checks the declared ranges as it parses
         main(["--robots", "0", "--out", str(tmp_path / "x.pt")])
@@ -191,7 +191,7 @@ def test_training_can_start_from_a_checkpoint(tmp_path):
 
 # ----- the convergence stop -----
 def test_converged_compares_the_last_n_rewards_with_the_n_before():
-    from agents.trainer import converged
+    from agents.learners.trainer import converged
 
     assert not converged([1.0, 1.0, 1.0], 2)  # fewer than 2n: never
     assert converged([10.0, 10.0, 10.0, 10.05], 2)  # 10.025 is less than 1% above 10

@@ -6,14 +6,14 @@ import numpy as np
 import pytest
 import torch
 
-from agents import evaluate as evaluate_cli
-from agents import train as train_cli
-from agents.checkpoint import CheckpointError, load_checkpoint
 from agents.evaluate import evaluate
-from agents.networks import log_prob_and_entropy
+from agents.experiments import evaluate as evaluate_cli
+from agents.experiments import train as train_cli
+from agents.learners.checkpoint import CheckpointError, load_checkpoint
+from agents.learners.networks import log_prob_and_entropy
+from agents.learners.trainer import TrainConfig, Trainer
+from agents.planning.shield import ShieldedPolicy
 from agents.policies import make_policy
-from agents.shield import ShieldedPolicy
-from agents.trainer import TrainConfig, Trainer
 from warehouse.engine import Engine, WorldConfig
 
 SMALL = dict(arch="shared", view=5, hidden=16, rollout_steps=8, epochs=1, minibatches=2, total_timesteps=None,
@@ -30,7 +30,7 @@ def test_one_network_trains_on_maps_of_different_sizes_and_fleets():
     buf = trainer.rollouts[1]
     with torch.inference_mode():
         alone = trainer.model(buf.current_obs)[0]
-        from agents.trainer import _forward_worlds
+        from agents.learners.trainer import _forward_worlds
         together = _forward_worlds(trainer.model, [b.current_obs for b in trainer.rollouts])[1][0]
     torch.testing.assert_close(alone, together)
 

@@ -20,16 +20,16 @@ import gradio as gr
 import numpy as np
 import pandas as pd
 
+from appkit import inputs, settings, strategies, updates
+from appkit.server import memory
+from appkit.server.limits import Gate
+from appkit.server.session import STORE, get_session, known_session
+from appkit.server.slots import Slots
+from appkit.text import failure
 from warehouse.engine import Engine, WorldConfig
 from warehouse.heat import FloorUse
 from warehouse.render import Renderer, frames_to_gif, render_env, renderer_for
 from warehouse.tasks import task_class
-
-from . import inputs, memory, settings, strategies, updates
-from .limits import Gate
-from .session import STORE, get_session, known_session
-from .slots import Slots
-from .text import failure
 
 SUMMARY_COLUMNS = ("strategy", "robots", "layout", "seed", "steps", "deliveries", "collisions", "bumps", "team reward",
                    "deliveries / 100 steps", "fps asked", "fps played")

@@ -5,9 +5,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from .checkpoint import CheckpointError, check_fits_world, load_checkpoint
-from .networks import sample_actions
-from .shield import preference_order
+from agents.learners.checkpoint import CheckpointError, check_fits_world, load_checkpoint
+from agents.learners.networks import preference_order, sample_actions
 
 
 class IPPOPolicy:

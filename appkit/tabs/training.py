@@ -27,14 +27,14 @@ from collections.abc import Iterator
 import gradio as gr
 import pandas as pd
 
+from appkit import controls, inputs, settings, strategies, updates
+from appkit.server import memory
+from appkit.server import session as sessions
+from appkit.server.session import SessionModel, get_session, known_session
+from appkit.server.slots import Slots
+from appkit.text import failure
 from warehouse.render import render_env
 from warehouse.tasks import task_class
-
-from . import controls, inputs, memory, settings, strategies, updates
-from . import session as sessions
-from .session import SessionModel, get_session, known_session
-from .slots import Slots
-from .text import failure
 
 SLOTS = Slots(settings.MAX_TRAININGS)
 FRAME_EVERY_S = 3.0  # a frame of the current policy acting, this often
@@ -190,7 +190,7 @@ class TrainingRun:
 
     def save_snapshot(self, path) -> dict:
         """Write the last good weights as a checkpoint (atomically); returns its metadata."""
-        from agents.checkpoint import save_checkpoint
+        from agents.learners.checkpoint import save_checkpoint
 
         trainer = self.trainer
         trainer.model.load_state_dict(self.snapshot)
@@ -311,7 +311,7 @@ def check_inputs(robots, layout, map_seed, arch, solver_features, budget_kind, b
     """A validated TrainConfig and a one-line description of its budget; gr.Error names a bad value. `more`: the
     other learner settings by field name (one not given: the architecture's preset or TrainConfig's default),
     the task among them: the layout must be a map of it."""
-    from agents.train import check_resources
+    from agents.learners.resources import check_resources
 
     robots = inputs.integer(robots, "robots", settings.ROBOTS)
     layout_choice = inputs.choice(layout, "layout", settings.ALL_LAYOUTS)
@@ -338,7 +338,7 @@ def check_inputs(robots, layout, map_seed, arch, solver_features, budget_kind, b
         raise inputs.Refusal(f"map_pool: a pool of random maps is drawn for the cleaning task only; set it to 0 for "
                              f"the {task} task, got {learner['map_pool']}")
     if "max_steps" not in learner and task_class(task).ends_itself:
-        learner["max_steps"] = None  # as agents.train: a cleaning episode ends when the map is clean or no lives are left
+        learner["max_steps"] = None  # as agents.experiments.train: a cleaning episode ends when the map is clean or no lives are left
     chosen = {"torch_threads": settings.TRAIN_THREADS, **RUN_DEFAULTS, **arch_fields, **learner}
     config = controls.config_class().preset(
         preset, **chosen, n_robots=robots, layout=layout, solver_features=solver, shield=shield,
@@ -377,7 +377,7 @@ def _save(run: TrainingRun, session) -> None:
     """Keep the run's model as this session's latest model (the earlier ones stay, up to MODEL_HISTORY): the
     trainer's current one, or after a failure the last good one (the weights after the last update that
     finished). Never raises: a save that fails is said in the status and the session's models stay as they were."""
-    from agents.trainer import TrainingDiverged
+    from agents.learners.trainer import TrainingDiverged
 
     trainer = run.trainer
     if run.saved or run.save_error is not None or trainer is None:
@@ -440,7 +440,7 @@ def _work(run: TrainingRun, session) -> None:
 
 def _train(run: TrainingRun, session) -> None:
     """The trainer phase of a run (it holds a slot): one update after another, each shown to the watchers."""
-    from agents.trainer import Trainer, TrainingDiverged
+    from agents.learners.trainer import Trainer, TrainingDiverged
 
     config = run.config
     try:

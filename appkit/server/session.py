@@ -33,8 +33,8 @@ from pathlib import Path
 
 import gradio as gr
 
-from . import settings
-from .limits import client_address
+from appkit import settings
+from appkit.server.limits import client_address
 
 SESSIONS_ROOT = Path(tempfile.gettempdir()) / f"warehouse-sessions-{os.getuid() if hasattr(os, 'getuid') else 0}"
 PAGES_KEPT = 4  # session hashes remembered per Session (a reload makes a new one; older pages are gone)
@@ -57,9 +57,9 @@ class Session:
     def __init__(self, session_id: str | None = None):
         self.id = session_id or f"local-{uuid.uuid4().hex[:12]}"
         self.lock = threading.Lock()
-        self.recording = None  # the last simulation (appkit.simulation.Recording)
+        self.recording = None  # the last simulation (appkit.tabs.simulation.Recording)
         self.recording_dropped = False  # the server let it go to keep within MAX_RECORDING_BYTES (said at GIF)
-        self.training = None  # the current or last run (appkit.training.TrainingRun)
+        self.training = None  # the current or last run (appkit.tabs.training.TrainingRun)
         self.models: list[SessionModel] = []  # the models trained here, oldest first, at most MODEL_HISTORY
         self.token: str | None = None  # the tab's token (sessionStorage), set once a page attached
         self.pages: list[str] = []  # session hashes of the pages that used this Session, the current one last

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import fields
 
-from .trainer import TrainConfig
+from agents.learners.trainer import TrainConfig
 
 _TYPES = (("tuple", tuple), ("bool", bool), ("str", str), ("int", int), ("float", float))  # by annotation
 _TRUE, _FALSE = ("1", "true", "yes"), ("0", "false", "no")

@@ -12,8 +12,8 @@ import os
 import re
 import threading
 
-from . import settings
-from .inputs import Refusal
+from appkit import settings
+from appkit.inputs import Refusal
 
 _URL = re.compile(r"^[a-zA-Z][a-zA-Z0-9+.-]*://")
 

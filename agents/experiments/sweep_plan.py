@@ -18,8 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .overrides import check_field, split_pair, typed
-from .trainer import TrainConfig
+from agents.experiments.overrides import check_field, split_pair, typed
+from agents.learners.trainer import TrainConfig
 
 MAX_TRIALS = 10_000  # a grid whose product is larger is surely a typo (and its plan would not fit in memory)
 # set by the sweep itself, or meaningless to vary: a sweep varies seeds with --seeds

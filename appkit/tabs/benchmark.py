@@ -1,5 +1,5 @@
 """Benchmark tab: every strategy (each learned per-robot one also through the collision shield) on the same
-seeds; a bar chart with error bars and a table. The tab's coordination section is `appkit.fleet`."""
+seeds; a bar chart with error bars and a table. The tab's coordination section is `appkit.tabs.fleet`."""
 from __future__ import annotations
 
 import logging
@@ -10,14 +10,13 @@ import numpy as np
 import pandas as pd
 
 from agents.evaluate import evaluate
+from appkit import inputs, settings, strategies, updates
+from appkit.server.limits import Gate, at_batch_priority
+from appkit.server.session import get_session
+from appkit.text import failure
 from warehouse.engine import WorldConfig
 from warehouse.heat import FloorUse
 from warehouse.layouts import get_layout
-
-from . import inputs, settings, strategies, updates
-from .limits import Gate, at_batch_priority
-from .session import get_session
-from .text import failure
 
 log = logging.getLogger(__name__)
 BENCHMARKS = Gate(settings.MAX_BENCHMARKS, "benchmarks or fleet curves")  # the tab's two buttons share it

@@ -12,6 +12,18 @@ from typing import Iterator
 import numpy as np
 import torch
 
+from agents.learners import ppo
+from agents.learners.checkpoint import load_checkpoint, save_checkpoint
+from agents.learners.networks import (
+    ARCHS,
+    check_arch,
+    clip_grad_norm_per_robot,
+    log_prob_and_entropy,
+    make_network,
+    preference_order,
+    sample_actions,
+)
+from agents.planning.planner import PIBTPolicy
 from warehouse.engine import MAX_FLEET, Engine, WorldConfig
 from warehouse.layouts import get_layout
 from warehouse.settings import (
@@ -29,12 +41,6 @@ from warehouse.settings import (
 from warehouse.tasks import TASKS, reward_names, task_class, task_rewards
 from warehouse.view import check_image, check_view
 
-from . import ppo
-from .checkpoint import load_checkpoint, save_checkpoint
-from .networks import ARCHS, check_arch, clip_grad_norm_per_robot, log_prob_and_entropy, make_network, sample_actions
-from .planner import PIBTPolicy
-from .shield import preference_order
-
 # Named settings: ours (the TrainConfig defaults), the paper's (Yi et al.'s PPO settings), and the
 # coordinator that sees the map (the shipped view.pt: one narrow shared network on a 7 x 7 view).
 PRESETS = {
@@ -50,7 +56,7 @@ REWARD_LIMIT = 1e6  # a changed reward's size at most: float32 sums of it over l
 @dataclass
 class TrainConfig:
     """Every knob of a training run, each declared once with its default, help, range and flag (the app's
-    Start button uses these defaults; agents.train makes its flags from them)."""
+    Start button uses these defaults; agents.experiments.train makes its flags from them)."""
 
     GROUPS = {  # the parts of a run, as the help and the docs table show them (unannotated: not a field)
         "world": "the warehouses trained in: WorldConfig's settings (world_config() passes them on), the worlds "
@@ -482,7 +488,7 @@ class Trainer:
                 "image": None if image is None else list(image)}
 
     def state(self) -> dict:
-        """What a run resumes from (agents.sweep's checkpoints): the weights, the optimizer, the sampling generator
+        """What a run resumes from (agents.experiments.sweep's checkpoints): the weights, the optimizer, the sampling generator
         and the counters; tensors and plain values only, so torch.load(weights_only=True) reads it back. The
         worlds are not in it: a resumed run starts fresh episodes (its budget and updates carry on)."""
         return {"model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
@@ -562,5 +568,5 @@ def benchmark_throughput(updates: int = 3, **overrides) -> float:
     return float(np.median([trainer.train_step()["agent_steps_per_s"] for _ in range(updates)]))
 
 
-if __name__ == "__main__":  # python -m agents.trainer: the README's table of training settings
+if __name__ == "__main__":  # python -m agents.learners.trainer: the README's table of training settings
     print(markdown_table(TrainConfig))

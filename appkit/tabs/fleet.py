@@ -1,5 +1,5 @@
 """Benchmark tab, coordination over fleet sizes: the shipped figure (benchmarks.coordination's PNG, read each
-time the page loads) and a quick fleet curve computed live with `agents.coordination`, the same evaluation
+time the page loads) and a quick fleet curve computed live with `agents.experiments.coordination`, the same evaluation
 with fewer episodes: deliveries per episode against robot count, every strategy on the same seeds.
 """
 from __future__ import annotations
@@ -11,14 +11,13 @@ from pathlib import Path
 import gradio as gr
 import pandas as pd
 
-from agents.coordination import FAMILIES, plot_curves, ratios
-from agents.coordination import fleet_curve as coordination_curve
-
-from . import inputs, settings, strategies, updates
-from .benchmark import BENCHMARKS
-from .limits import at_batch_priority
-from .session import get_session
-from .text import failure
+from agents.experiments.coordination import FAMILIES, plot_curves, ratios
+from agents.experiments.coordination import fleet_curve as coordination_curve
+from appkit import inputs, settings, strategies, updates
+from appkit.server.limits import at_batch_priority
+from appkit.server.session import get_session
+from appkit.tabs.benchmark import BENCHMARKS
+from appkit.text import failure
 
 log = logging.getLogger(__name__)
 REFERENCE = "PIBT planner"  # the ratio column compares with this strategy
@@ -39,7 +38,7 @@ class Curve(updates.outputs("chart table notes state")):
 
 
 def families_text() -> str:
-    """The three families in words, from agents.coordination.FAMILIES."""
+    """The three families in words, from agents.experiments.coordination.FAMILIES."""
     parts = []
     for family in FAMILIES.values():
         maps = f"{len(family.layouts)} random maps no shipped model trained on" if len(family.layouts) > 1 \

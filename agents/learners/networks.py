@@ -366,6 +366,16 @@ def sample_actions(logits: torch.Tensor, deterministic: bool = False,
     return actions, logp_all.gather(-1, actions.unsqueeze(-1)).squeeze(-1)
 
 
+def preference_order(logits: torch.Tensor, deterministic: bool = False,
+                     generator: torch.Generator | None = None) -> torch.Tensor:
+    """(..., 5) logits -> (..., 5) actions best first: sampled without replacement from
+    softmax(logits) by Gumbel top-k (by descending logit if deterministic)."""
+    if deterministic:
+        return logits.argsort(dim=-1, descending=True)
+    uniform = torch.rand(logits.shape, generator=generator, device=logits.device).clamp_(1e-20, 1.0)
+    return (logits - torch.log(-torch.log(uniform))).argsort(dim=-1, descending=True)
+
+
 def log_prob_and_entropy(logits: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """log pi(a|s) of the given actions, and the policy's entropy, per robot."""
     logp_all = torch.log_softmax(logits, dim=-1)

@@ -1,10 +1,10 @@
 """Sweeps on Ray Tune: many training runs (a grid or random search over TrainConfig fields, and seeds), each trial
 one Trainer in its own process on one torch thread, as many at once as the Ray instance has cores.
 
-    python -m agents.sweep --set n_robots=4 total_timesteps=100000 --grid lr=0.001,0.003 --seeds 0 1
-    python -m agents.sweep --log-uniform lr=0.0003:0.01 --samples 8 --asha       # random search, early stopping
-    python -m agents.sweep ... --resume                                         # carry on an interrupted sweep
-    python -m agents.sweep ... --serial                                         # the same trials, one by one, no Ray
+    python -m agents.experiments.sweep --set n_robots=4 total_timesteps=100000 --grid lr=0.001,0.003 --seeds 0 1
+    python -m agents.experiments.sweep --log-uniform lr=0.0003:0.01 --samples 8 --asha       # random search, early stopping
+    python -m agents.experiments.sweep ... --resume                                         # carry on an interrupted sweep
+    python -m agents.experiments.sweep ... --serial                                         # the same trials, one by one, no Ray
 
 Every update's metrics go to Tune; every --checkpoint-every updates (and at the end) the trainer's state is a Tune
 checkpoint, so a trial whose process dies resumes from its last one (up to --max-failures times) and a sweep that
@@ -30,14 +30,13 @@ from typing import Callable
 
 import numpy as np
 
+from agents.experiments import sweep_plan
+from agents.experiments.progress import log, start_clock
+from agents.experiments.sweep_plan import Trial
+from agents.learners.trainer import PRESETS, TrainConfig, Trainer
 from warehouse.settings import SEED_RANGE, int_in
 
-from . import sweep_plan
-from .progress import log, start_clock
-from .sweep_plan import Trial
-from .trainer import PRESETS, TrainConfig, Trainer
-
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 CURVE_FIELDS = ("update", "timesteps", "wall_time", "team_reward", "deliveries", "collisions", "episode_length",
                 "episodes", "cleaned", "completed", "lives_left", "shortest", "agent_steps_per_s")
 LEARNING_FIELDS = CURVE_FIELDS[:2] + CURVE_FIELDS[3:-1]  # what two runs of one config share (not their speed)
@@ -259,7 +258,7 @@ def _plot(path: Path, trials: list[Trial], curves: dict[str, list[dict]], metric
 # ----------------------------------------------------------------- command line
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m agents.sweep", description=__doc__,
+    p = argparse.ArgumentParser(prog="python -m agents.experiments.sweep", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--preset", choices=sorted(PRESETS), default="default", help="the settings every trial starts from")
     p.add_argument("--set", nargs="+", default=[], metavar="FIELD=VALUE", help="a TrainConfig field for every trial")
@@ -290,7 +289,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def trials_from(args, parser: argparse.ArgumentParser) -> list[Trial]:
     """The sweep's trials from the flags; parser.error (exit 2, naming the flag) for anything wrong."""
-    from .overrides import parse_overrides
+    from agents.experiments.overrides import parse_overrides
 
     parts = {}
     for flag, read in (("--set", lambda: parse_overrides(args.set, sweep_plan.SWEEP_SETS)),

@@ -1,6 +1,7 @@
 """The collision shield (CS-PIBT, after Veerapaneni et al., "Improving Learnt Local MAPF Policies
 with Heuristic Search", ICAPS 2024): a learned policy orders each robot's five moves, best first,
-and PIBT (priorities as in `agents.planner`) resolves the conflicts, so robots never collide.
+and PIBT (priorities as in `agents.planning.planner`) resolves the conflicts, so robots never collide.
+The orderings come from the learner (`agents.learners.networks.preference_order`); no torch here.
 
 Each robot's ordering is a draw without replacement from its policy's softmax (Gumbel top-k), so
 the first move is an ordinary sample of the policy and the rest follow the policy's own
@@ -11,21 +12,9 @@ is part of the world the learner acts in: the learner is credited with the move 
 from __future__ import annotations
 
 import numpy as np
-import torch
 
+from agents.planning.planner import PIBTPolicy
 from warehouse.engine import Engine
-
-from .planner import PIBTPolicy
-
-
-def preference_order(logits: torch.Tensor, deterministic: bool = False,
-                     generator: torch.Generator | None = None) -> torch.Tensor:
-    """(..., 5) logits -> (..., 5) actions best first: sampled without replacement from
-    softmax(logits) by Gumbel top-k (by descending logit if deterministic)."""
-    if deterministic:
-        return logits.argsort(dim=-1, descending=True)
-    uniform = torch.rand(logits.shape, generator=generator, device=logits.device).clamp_(1e-20, 1.0)
-    return (logits - torch.log(-torch.log(uniform))).argsort(dim=-1, descending=True)
 
 
 class ShieldedPolicy:

@@ -156,7 +156,7 @@ def sweep_in_background(demo, every_s: float, max_age_s: float, max_bytes: int |
             _WAKE.wait(every_s)
             _WAKE.clear()
             try:
-                from .session import STORE
+                from appkit.server.session import STORE
 
                 kept = kept_files(demo) | held_copies(folder, STORE.offered_files())
                 removed = sweep(folder, max_age_s, kept, max_bytes=max_bytes)

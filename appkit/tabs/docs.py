@@ -3,10 +3,9 @@ from __future__ import annotations
 
 import dataclasses
 
+from appkit import controls
 from warehouse.layouts import PRESETS
 from warehouse.tasks import CleaningRewards, CleaningTask, Rewards
-
-from . import controls
 
 
 def rules_markdown() -> str:
@@ -142,7 +141,7 @@ The entropy $H$ term keeps the robots exploring; a larger coefficient keeps them
 
 def how_it_works_markdown() -> str:
     """The tab's text: the rules, then IPPO with the trainer's own defaults, then every training setting."""
-    from agents.trainer import TrainConfig
+    from agents.learners.trainer import TrainConfig
     from warehouse.settings import markdown_table
 
     ippo = IPPO_MARKDOWN
@@ -151,7 +150,7 @@ def how_it_works_markdown() -> str:
     offered = {f.name for f in controls.offered()}
     elsewhere = ", ".join(f"`{f.name}`" for f in dataclasses.fields(TrainConfig) if f.name not in offered
                           and f.name not in controls.set_by_the_tab())
-    settings = ("\n## Every training setting\n\nAs `agents.train` takes them. The Training tab offers each one "
+    settings = ("\n## Every training setting\n\nAs `agents.experiments.train` takes them. The Training tab offers each one "
                 f"(under *More settings*), except {elsewhere}, which only the command line sets:\n\n"
                 + markdown_table(TrainConfig) + "\n")
     return rules_markdown() + ippo + settings

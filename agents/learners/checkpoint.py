@@ -18,10 +18,9 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from agents.learners.networks import ARCHS, MAX_CENTRAL_ROBOTS, make_network, parameter_count
 from warehouse.observe import observation_size
 from warehouse.view import IMAGE_CHANNELS, MAX_IMAGE_CELLS, image_observation_size, view_observation_size
-
-from .networks import ARCHS, MAX_CENTRAL_ROBOTS, make_network, parameter_count
 
 FORMAT_VERSION = 3  # 2 added the local view ("view", "view_channels"), 3 the paper's image ("image")
 _ADDED_IN = {2: {"view": 0, "view_channels": None}, 3: {"image": None}}  # what an older file means by each

@@ -18,10 +18,9 @@ from typing import Callable
 
 import numpy as np
 
+from agents.evaluate import run_episodes
+from agents.policies import world_options
 from warehouse.engine import WorldConfig
-
-from .evaluate import run_episodes
-from .policies import world_options
 
 UNSEEN_SEEDS = tuple(range(1000, 1010))  # the shipped view model trains on random maps with seeds below 100
 

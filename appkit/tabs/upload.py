@@ -1,7 +1,7 @@
 """Upload a model: an untrusted checkpoint file, checked before this session may play it as 'IPPO (uploaded)'.
 
 The file is size-capped (here and by Gradio's own upload limit), copied into the session's folder (so
-Gradio's cache sweep cannot pull it away mid-episode) and read by `agents.checkpoint.load_checkpoint`:
+Gradio's cache sweep cannot pull it away mid-episode) and read by `agents.learners.checkpoint.load_checkpoint`:
 weights_only loading (a pickle that asks to run code is refused, and nothing of it runs), metadata and
 every tensor shape checked. A refused file changes nothing: the session keeps its previous model.
 """
@@ -15,10 +15,10 @@ from pathlib import Path
 
 import gradio as gr
 
-from . import inputs, settings, strategies, updates
-from .limits import Gate, names_an_address
-from .session import get_session, known_session
-from .text import in_error, plain
+from appkit import inputs, settings, strategies, updates
+from appkit.server.limits import Gate, names_an_address
+from appkit.server.session import get_session, known_session
+from appkit.text import in_error, plain
 
 _MARKDOWN = re.compile(r"([\\`*_{}\[\]()<>#!|~&:])")  # as appkit.text.plain escapes, without its length cut
 TORCH_ADVICE = " In PyTorch 2.6, we changed"  # where torch's refusal starts advising to load the file unsafely
@@ -118,7 +118,7 @@ def upload_on_page(file, state=None, request: gr.Request = None) -> UploadedOnPa
 
 def _checked_copy(source: Path, name: str, session) -> tuple[dict, Path]:
     """The session's own copy of the upload and its metadata; on any refusal the copy is gone again."""
-    from agents.checkpoint import CheckpointError
+    from agents.learners.checkpoint import CheckpointError
 
     check_room(session, source.stat().st_size)
     copy = session.next_file("uploaded", ".pt")
@@ -140,7 +140,7 @@ def _checked_copy(source: Path, name: str, session) -> tuple[dict, Path]:
 
 def check_room(session, size: int) -> None:
     """gr.Error if this server's room for session files (all sessions together) would overflow."""
-    from .session import STORE
+    from appkit.server.session import STORE
 
     if STORE.disk_bytes() + size > settings.MAX_SESSION_BYTES:
         raise inputs.Refusal(f"this server's room for models ({_mb(settings.MAX_SESSION_BYTES)}) is full; try again later")

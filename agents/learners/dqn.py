@@ -3,8 +3,8 @@ target network, double DQN (the online network picks the next action, the target
 and proportional prioritised replay (Schaul et al. 2016) on a numpy sum-tree; each part switchable.
 
 The maths are pure functions (td_targets, priorities, sampling_probabilities, importance_weights,
-linear_schedule) and the sum-tree a small class, apart from the loop (DQNTrainer), as agents.ppo is
-apart from agents.trainer. Every robot of every env is one transition a step, so E envs x N robots
+linear_schedule) and the sum-tree a small class, apart from the loop (DQNTrainer), as agents.learners.ppo is
+apart from agents.learners.trainer. Every robot of every env is one transition a step, so E envs x N robots
 share one Q network; the paper's runs have N = 1. A truncation (the lives run out, a time limit)
 bootstraps from the episode's true last state; only a termination (every tile clean) does not.
 `DQNTrainer.run()` yields one record per `steps_per_record` engine steps with the keys Trainer.run()
@@ -23,11 +23,10 @@ import numpy as np
 import torch
 from torch import nn
 
+from agents.learners.trainer import TrainConfig, TrainingDiverged
 from warehouse.engine import Engine, WorldConfig
 from warehouse.paths import N_ACTIONS
 from warehouse.settings import SEED_RANGE, SettingError, check_settings, like, setting
-
-from .trainer import TrainConfig, TrainingDiverged
 
 WORLD_FIELDS = ("n_robots", "layout", "task", "max_steps", "map_pool", "solver_features", "reward_changes")
 
