@@ -15,7 +15,7 @@ about 62% of paper12 episodes finish). --image gives the robots the paper's obse
 map as planes, read by its CNN) instead of the 13 numbers. Every training run is also kept as its
 own CSV under --out/runs, so experiments that share runs (solver-features reuses architectures'
 runs without solver features, robot-counts their 2-robot runs) train them once; pass --fresh to
-retrain. --quick runs a small budget to see it work (the README says how long it takes).
+retrain. --quick runs a small budget to see it work (docs/paper.md says how long it takes).
 """
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """Quality table: every strategy, and every shipped IPPO model that is present, on the same seeds.
 
-Prints a Markdown table for the README (deliveries, collisions and team reward per episode, mean ±
+Prints a Markdown table for docs/results.md (deliveries, collisions and team reward per episode, mean ±
 std); `--json` prints one object instead. Learned policies sample their actions (as in the app)
 unless `--deterministic` is given. A missing or unreadable model is listed as skipped, not an error.
 """

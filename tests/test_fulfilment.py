@@ -129,7 +129,7 @@ def _random_layout_by_bfs(height, width, walls=None, seed=0):
     pytest.param(48, 48, None, 3, marks=pytest.mark.slow),  # the reference takes ~2 s a map here
 ])
 def test_random_maps_are_the_maps_the_bfs_generator_made(height, width, walls, seeds):
-    # the shipped models and the README's figures were made on random-12x12-sN and random-16x16-sN
+    # the shipped models and the figures in docs/results.md were made on random-12x12-sN and random-16x16-sN
     for seed in range(seeds):
         random_layout.cache_clear()
         fast = random_layout(height, width, walls=walls, seed=seed).grid

@@ -71,11 +71,12 @@ def test_every_training_setting_can_be_set_from_the_command_line():
     assert not missing and set(flags(TrainConfig)) == set(field_help(TrainConfig))
 
 
-def test_the_readme_and_the_app_show_the_declared_table():
+def test_the_learning_page_and_the_app_show_the_declared_table():
     from appkit.tabs.docs import how_it_works_markdown
 
     table = markdown_table(TrainConfig)
-    assert table in (ROOT / "README.md").read_text(), "run `python -m agents.learners.trainer` and paste it in the README"
+    assert table in (ROOT / "docs" / "learning.md").read_text(), \
+        "run `python -m agents.learners.trainer` and paste it in docs/learning.md"
     assert table in how_it_works_markdown()
 
 
@@ -238,12 +239,13 @@ def test_the_evaluate_cli_takes_the_world_settings_as_the_world_declares_them(ca
     assert flags(WorldConfig)["n_robots"] == flags(TrainConfig)["n_robots"]  # one flag for one setting, everywhere
 
 
-def test_the_servers_limits_are_declared_once_and_the_readme_shows_them():
+def test_the_servers_limits_are_declared_once_and_the_app_page_shows_them():
     import re
 
     from appkit import settings as app_settings
 
-    assert app_settings.limits_table() in (ROOT / "README.md").read_text(), "paste `python -m appkit.settings`"
+    assert app_settings.limits_table() in (ROOT / "docs" / "app.md").read_text(), \
+        "paste `python -m appkit.settings` in docs/app.md"
     read = {name for path in (ROOT / "appkit").glob("*.py") for name in re.findall(
         r"""_env_int\(\s*["'](\w+)["']""", path.read_text())}
     assert read == set(app_settings.LIMITS) and len(read) >= 25  # every limit read goes into the table

@@ -1,0 +1,43 @@
+"""The README stays a screen or two and links every page of docs/; every relative link in them leads somewhere."""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+LINK = re.compile(r"\]\(([^)\s]+)\)")
+
+
+def anchors(path: Path) -> set[str]:
+    """GitHub's anchors for a page's headings: lower case, punctuation dropped, spaces as hyphens."""
+    text = re.sub(r"```.*?```", "", path.read_text(), flags=re.S)
+    return {re.sub(r"[^\w\- ]", "", h.strip().lower()).replace(" ", "-")
+            for h in re.findall(r"^#{1,6} (.+)$", text, flags=re.M)}
+
+
+def test_the_readme_fits_a_screen_or_two_and_keeps_the_two_commands():
+    text = (ROOT / "README.md").read_text()
+    assert len(text.splitlines()) <= 200
+    assert text.startswith("---\ntitle: MARL Warehouse Coordinator\n")  # the Space's header
+    assert "\npython -m pip install -r requirements-dev.txt && python -m pytest -q\n" in text
+    assert "\npython -m pip install -r requirements.txt && python app.py\n" in text
+
+
+def test_the_readme_links_every_page_of_the_docs():
+    text = (ROOT / "README.md").read_text()
+    missing = [p.name for p in (ROOT / "docs").glob("*.md") if f"](docs/{p.name})" not in text]
+    assert not missing
+
+
+def test_every_relative_link_leads_to_a_file_and_a_heading():
+    broken = []
+    for page in PAGES:
+        for target in LINK.findall(page.read_text()):
+            if re.match(r"[a-z]+:", target):
+                continue  # http(s): not ours to check offline
+            file, _, anchor = target.partition("#")
+            path = (page.parent / file).resolve() if file else page
+            if not path.exists() or (anchor and path.suffix == ".md" and anchor not in anchors(path)):
+                broken.append(f"{page.relative_to(ROOT)} -> {target}")
+    assert not broken
