@@ -1,11 +1,11 @@
 """Limits, paths and the choices the controls offer; server-wide limits come from environment variables, each
-declared once below with what it bounds (`python -m appkit.settings` prints the README's table of them)."""
+declared once below with what it bounds (`python -m appkit.settings` prints the table of them in docs/app.md)."""
 from __future__ import annotations
 
 import os
 from pathlib import Path
 
-LIMITS: dict[str, tuple[str, str]] = {}  # variable -> (its default in words, what it bounds), in the README's order
+LIMITS: dict[str, tuple[str, str]] = {}  # variable -> (its default in words, what it bounds), in docs/app.md's order
 
 
 def _env_int(name: str, default: int, what: str, low: int = 1, high: int = 2**62, default_said: str = "") -> int:
@@ -25,7 +25,7 @@ def _env_int(name: str, default: int, what: str, low: int = 1, high: int = 2**62
 
 
 def limits_table() -> str:
-    """The README's table of the server's environment variables."""
+    """docs/app.md's table of the server's environment variables."""
     rows = ["| variable | default | what it bounds |", "|---|---|---|"]
     return "\n".join(rows + [f"| `{name}` | {default} | {what} |" for name, (default, what) in LIMITS.items()])
 
@@ -181,5 +181,5 @@ def fleet_limit(layout: str, high: int = FLEET[1]) -> int:
     return min(high, len(world.free_cells) - len(world.dirty_cells))
 
 
-if __name__ == "__main__":  # python -m appkit.settings: the README's table of the server's limits
+if __name__ == "__main__":  # python -m appkit.settings: docs/app.md's table of the server's limits
     print(limits_table())

@@ -568,5 +568,5 @@ def benchmark_throughput(updates: int = 3, **overrides) -> float:
     return float(np.median([trainer.train_step()["agent_steps_per_s"] for _ in range(updates)]))
 
 
-if __name__ == "__main__":  # python -m agents.learners.trainer: the README's table of training settings
+if __name__ == "__main__":  # python -m agents.learners.trainer: docs/learning.md's table of training settings
     print(markdown_table(TrainConfig))
