@@ -17,13 +17,29 @@ SHIELD_CHECKPOINT = VIEW_CHECKPOINT.with_name("view-shield.pt")
 
 
 class Policy(Protocol):
-    """Anything that picks an (E, N) int array of actions (0..4) for every robot of an engine."""
+    """Anything that picks an (E, N) int array of actions (0..4) for every robot of an engine.
+
+    A planner takes `act(engine)`. A policy that reads observations says so (`observes = True`) and also takes
+    `act(engine, obs)`: `obs` the (E, N, D) observation its caller already holds (the last StepResult's, or
+    reset's: exactly what engine.observe() gives now), so a step's observation is built once, not twice.
+    Callers that hold one go through `act(policy, engine, obs)` below, which asks each kind its own way."""
 
     name: str
 
     def act(self, engine: Engine) -> np.ndarray:
         """Actions for every robot of every env of `engine`, in its current state."""
         ...
+
+
+def observes(policy) -> bool:
+    """Whether `policy` acts on observations (and so takes the one its caller holds)."""
+    return bool(getattr(policy, "observes", False))
+
+
+def act(policy: Policy, engine: Engine, obs: np.ndarray | None = None) -> np.ndarray:
+    """`policy`'s actions for `engine` now; `obs` (engine.observe() as it is now, or None) goes to a policy that
+    observes, and a planner (or any policy written for act(engine) alone) is asked as ever."""
+    return policy.act(engine, obs) if obs is not None and observes(policy) else policy.act(engine)
 
 
 def world_options(policy) -> dict:

@@ -94,13 +94,15 @@ def test_robots_cleaning_in_one_step_are_paid_in_robot_order_not_tile_order():
 
 def test_moves_refused_by_robots_clean_nothing_and_cost_half():
     engine = world(CORRIDOR, [(1, 0), (1, 2)])
-    assert rewards_of(engine, RIGHT, LEFT) == [IDLE, IDLE]  # both into the tile at (1,1): refused
-    assert engine.last_collided[0].tolist() == [True, True]
+    result = step(engine, RIGHT, LEFT)
+    assert result.rewards[0].tolist() == [IDLE, IDLE]  # both into the tile at (1,1): refused
+    assert result.collided[0].tolist() == [True, True]
     assert 8 in engine.dirty_cells(0).tolist() and engine.episode["cleaned"][0] == 0
     assert engine.task.lives[0] == 42 - 2
     assert rewards_of(engine, RIGHT, STAY) == pytest.approx([5.0, IDLE])
-    assert rewards_of(engine, RIGHT, STAY) == [IDLE, IDLE]  # into robot 1, who stays
-    assert engine.last_collided[0].tolist() == [True, False]
+    result = step(engine, RIGHT, STAY)
+    assert result.rewards[0].tolist() == [IDLE, IDLE]  # into robot 1, who stays
+    assert result.collided[0].tolist() == [True, False]
     assert engine.task.lives[0] == 42 - 5
 
 
@@ -176,8 +178,9 @@ def test_goal_is_the_bfs_nearest_tile_and_slot_4_the_share_still_dirty():
     np.testing.assert_allclose(obs[2:5], [1.0, -1.0, 1.0])  # goal (2, 0), all dirty
     assert obs[13:].tolist() == [0, 1, 1, 0]  # down and left lower the distance 3; up, right bump
     for action in (DOWN, LEFT, DOWN):
-        obs = step(engine, action).obs[0, 0]
-    assert engine.last_cleaned[0, 0] and tuple(engine.goals[0, 0]) == (0, 3)
+        result = step(engine, action)
+    obs = result.obs[0, 0]
+    assert result.cleaned[0, 0] and tuple(engine.goals[0, 0]) == (0, 3)
     np.testing.assert_allclose(obs[2:5], [-1.0, 0.5, 0.5])  # goal (0, 3); half still dirty
     assert obs[13:].tolist() == [0, 0, 0, 1]  # only right: up to (1,0) is 6 steps, not 4
 

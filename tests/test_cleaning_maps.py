@@ -221,7 +221,7 @@ def test_robots_move_clean_and_start_on_their_own_envs_map():
                 restarts += 1
                 check_start(e)
                 continue
-            assert engine.last_cleaned[e].tolist() == [cell in dirty_before[e] for cell in cells]
-            paid = result.rewards[e][~engine.last_cleaned[e]]
+            assert result.cleaned[e].tolist() == [cell in dirty_before[e] for cell in cells]
+            paid = result.rewards[e][~result.cleaned[e]]
             assert (paid == -0.5).all()
     assert restarts >= 6  # random walkers run out of lives: new maps were drawn and checked

@@ -36,7 +36,7 @@ def room_engine(positions, goals=None, carrying=None, rewards=None):
 
 def step_once(engine, actions):
     result = engine.step(np.array([actions]))
-    return [tuple(p) for p in engine.positions[0]], engine.last_collided[0].tolist(), result
+    return [tuple(p) for p in engine.positions[0]], result.collided[0].tolist(), result
 
 
 def test_head_on_swap_is_refused_for_both():
@@ -90,10 +90,10 @@ def test_follower_refused_when_leader_is_refused():
 
 def test_bumping_a_shelf_or_wall_is_a_bump_not_a_collision():
     engine = room_engine([(1, 3), (2, 1)])
-    positions, collided, _ = step_once(engine, [RIGHT, LEFT])  # (1, 4) is a shelf, (2, 0) the wall
+    positions, collided, result = step_once(engine, [RIGHT, LEFT])  # (1, 4) is a shelf, (2, 0) the wall
     assert positions == [(1, 3), (2, 1)]
     assert collided == [False, False]
-    assert engine.last_bumped[0].tolist() == [True, True]
+    assert result.bumped[0].tolist() == [True, True]
     assert engine.episode["bumps"][0] == 2 and engine.episode["collisions"][0] == 0
 
 

@@ -99,8 +99,8 @@ def test_observations_and_rewards_equal_the_engine(solver_features):
         np.testing.assert_array_equal(stacked(obs, env), result.final_obs[0])
         assert [rewards[a] for a in AGENTS] == result.rewards[0].tolist()
         assert all(type(r) is float for r in rewards.values())
-        assert [infos[a]["collided"] for a in AGENTS] == ref.last_collided[0].tolist()
-        assert [infos[a]["delivered"] for a in AGENTS] == ref.last_delivered[0].tolist()
+        assert [infos[a]["collided"] for a in AGENTS] == result.collided[0].tolist()
+        assert [infos[a]["delivered"] for a in AGENTS] == result.delivered[0].tolist()
         if not env.agents:
             obs, _ = env.reset()
             np.testing.assert_array_equal(stacked(obs, env), result.obs[0])

@@ -14,13 +14,13 @@ def test_floor_use_counts_what_a_literal_per_step_count_counts():
     floor, visits, refused = FloorUse(engine.layout), Counter(), Counter()
     rng = np.random.default_rng(0)
     for _ in range(60):  # episodes end at 100 steps: a reset is recorded too, once 40 robots crowd 252 cells
-        engine.step(rng.integers(0, 5, size=(3, 40)))
-        floor.record(engine)
+        result = engine.step(rng.integers(0, 5, size=(3, 40)))
+        floor.record(engine, result)
         for env in range(3):
             for robot in range(40):
                 cell = int(engine.cells[env, robot])
                 visits[cell] += 1
-                refused[cell] += bool(engine.last_collided[env, robot])
+                refused[cell] += bool(result.collided[env, robot])
     assert floor.visits.tolist() == [visits[c] for c in range(engine.layout.n_cells)]
     assert floor.refused.tolist() == [refused[c] for c in range(engine.layout.n_cells)]
     assert floor.refused.sum() > 0 and floor.visits.sum() == 60 * 3 * 40 and floor.steps == 60
@@ -67,7 +67,7 @@ def test_an_evaluation_records_every_step_of_every_env_it_plays(task, max_steps)
     layout = "paper12" if task == "cleaning" else "classic"
     floor, steps = FloorUse(get_layout(layout)), []
     result = evaluate(make_policy("bfs"), WorldConfig(n_robots=2, layout=layout, task=task, max_steps=max_steps),
-                      episodes=3, seed=4, after_step=lambda engine: (floor.record(engine), steps.append(1)))
+                      episodes=3, seed=4, after_step=lambda engine, result: (floor.record(engine, result), steps.append(1)))
     # cleaning episodes end at their own pace: envs keep stepping until the slowest first episode ends
     assert floor.steps == len(steps) >= result["length_mean"] and floor.visits.sum() == len(steps) * 3 * 2
     assert len(steps) == 30 if max_steps else len(steps) >= 1

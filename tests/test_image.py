@@ -74,7 +74,7 @@ def test_cleaning_a_tile_clears_it_from_every_robots_image():
     rng = np.random.default_rng(0)
     for _ in range(40):  # random moves until a tile is cleaned (one generator: not the same move every step)
         result = engine.step(rng.integers(1, 5, size=(1, 2)))
-        if engine.last_cleaned.any() and not result.terminated.any():
+        if result.cleaned.any() and not result.terminated.any():
             break
     cleaned = int(engine.task.cleaned[0])
     assert cleaned > 0

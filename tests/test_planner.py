@@ -32,9 +32,9 @@ def run_until_reached(engine, policy, steps):
     reached = np.zeros_like(targets, dtype=bool)
     collisions = 0
     for _ in range(steps):
-        engine.step(policy.act(engine))
+        result = engine.step(policy.act(engine))
         reached |= engine.cells == targets
-        collisions += int(engine.last_collided.sum())
+        collisions += int(result.collided.sum())
     return reached, collisions
 
 
@@ -121,8 +121,8 @@ def test_plans_never_collide_nor_swap_with_8_robots():
             swaps = (target[e][:, None] == cells[e][None, :]) & (cells[e][:, None] == target[e][None, :])
             np.fill_diagonal(swaps, False)
             assert not swaps.any()
-        engine.step(actions)
-        assert not engine.last_collided.any()
+        result = engine.step(actions)
+        assert not result.collided.any()
         np.testing.assert_array_equal(engine.cells, np.where(engine.t[:, None] == 0, engine.cells, target))
 
 

@@ -42,8 +42,8 @@ def test_shield_never_lets_robots_share_a_cell_or_swap(seed, layout, n_robots):
         actions = shield.act(engine)
         target = engine.targets(actions)
         assert_no_conflict(engine.cells, target)
-        engine.step(actions)
-        assert not engine.last_collided.any()  # the engine grants every move the shield plans
+        result = engine.step(actions)
+        assert not result.collided.any()  # the engine grants every move the shield plans
         np.testing.assert_array_equal(engine.cells, target)
 
 
@@ -66,8 +66,8 @@ def test_a_learned_policy_behind_the_shield_never_collides():
     model = make_network("shared", None, engine.obs_size, 32)
     policy = ShieldedPolicy(IPPOPolicy(model, {"solver_features": False, "view": 5, "view_channels": None}), seed=3)
     for _ in range(50):
-        engine.step(policy.act(engine))
-        assert not engine.last_collided.any()
+        result = engine.step(policy.act(engine))
+        assert not result.collided.any()
 
 
 def test_preference_order_first_move_is_a_draw_from_the_softmax():
@@ -93,8 +93,8 @@ def test_pibt_plans_on_map_pools():
         before = engine.cells.copy()
         actions = policy.act(engine)
         assert_no_conflict(before, engine.targets(actions))
-        engine.step(actions)
-        assert not engine.last_collided.any() and not engine.last_bumped.any()
+        result = engine.step(actions)
+        assert not result.collided.any() and not result.bumped.any()
     assert engine.episode["cleaned"].min() > 20  # every env makes headway on its own map
 
 

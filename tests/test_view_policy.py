@@ -39,7 +39,7 @@ def test_training_through_the_shield_never_collides_and_credits_the_sampled_move
     trainer = Trainer(TrainConfig(**SMALL, n_robots=12, n_envs=4, shield=True))
     trainer.collect_rollout()
     buf = trainer.rollout
-    assert buf.engine.pop_finished()["collisions"].sum() == 0 and not buf.engine.last_collided.any()
+    assert buf.engine.pop_finished()["collisions"].sum() == 0 and buf.engine.episode["collisions"].sum() == 0
     with torch.no_grad():
         logits, _ = trainer.model(buf.obs.reshape(-1, 12, buf.obs.shape[-1]))
         logp, _ = log_prob_and_entropy(logits, buf.actions.reshape(-1, 12))
@@ -113,3 +113,37 @@ def test_own_deliveries_pay_only_the_robot_that_delivers():
     trainer = Trainer(TrainConfig(n_robots=3, n_envs=2, shared_delivery=False, total_timesteps=None))
     assert trainer.engine.task.rewards.shared_delivery is False
     assert Trainer(TrainConfig(n_robots=3, n_envs=2)).engine.task.rewards.shared_delivery is True
+
+
+class Blind:
+    """A policy's act(engine) alone (no `observes`): it builds its own observation, as every caller made it before."""
+
+    def __init__(self, policy):
+        self.policy, self.name = policy, policy.name
+
+    def act(self, engine):
+        return self.policy.act(engine)
+
+
+@pytest.mark.parametrize("name", ["view", "shielded"])
+def test_learned_play_builds_each_steps_observation_once_and_acts_as_before(monkeypatch, name):
+    """run_episodes hands the policy the step's own observation (the reset's first): the same actions, the same
+    episodes, one observe() a step instead of two (cleaning: episodes that end at their own pace too)."""
+    from agents.evaluate import run_episodes
+
+    calls = []
+    real = Engine.observe
+    monkeypatch.setattr(Engine, "observe", lambda self, envs=None: (calls.append(envs is None), real(self, envs))[1])
+    worlds = (WorldConfig(n_robots=6, layout="wide", max_steps=15, view=7),
+              WorldConfig(n_robots=3, layout="paper12", task="cleaning", max_steps=None, view=7))
+    for world in worlds:
+        stats = {}
+        for how in ("blind", "seeing"):
+            policy = make_policy(name, seed=3)
+            calls.clear()
+            stats[how] = run_episodes(Blind(policy) if how == "blind" else policy, world, episodes=4, seed=5)
+            stats[how + " calls"] = sum(calls)  # observations of every env (not the resets of the envs that ended)
+        for key in stats["blind"]:
+            np.testing.assert_array_equal(stats["seeing"][key], stats["blind"][key])
+        steps = stats["seeing"]["length"].max() if world.max_steps is None else world.max_steps
+        assert stats["blind calls"] == 2 * steps + 1 and stats["seeing calls"] == steps + 2  # + the Engine's reset, the first

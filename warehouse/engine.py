@@ -8,11 +8,11 @@ import numpy as np
 
 from .layouts import Layout, get_layout
 from .maps import MAX_MAP_POOL, MapPool
-from .observe import Observer
+from .observers import Sight, image_shape, make_observer
 from .paths import N_ACTIONS
 from .settings import SettingError, check_choice, check_flag, check_int, setting
 from .tasks import TASKS, CleaningRewards, Rewards, make_task, task_class
-from .view import MAX_VIEW, ImageObserver, ViewObserver, check_image, check_view
+from .view import MAX_VIEW, check_image, check_view
 
 _N_ACTIONS_U64 = np.uint64(N_ACTIONS)
 _ACTIONS = np.arange(N_ACTIONS)
@@ -52,14 +52,20 @@ class WorldConfig:
 
 
 class StepResult(NamedTuple):
-    """What `Engine.step` returns. For envs whose episode just ended, `obs` is already the first
-    observation of the next episode and `final_obs` holds the last one of the ended episode."""
+    """What `Engine.step` returns: everything one step did, so nothing reads it off the engine afterwards. For
+    envs whose episode just ended, `obs` is already the first observation of the next episode (what observe()
+    gives now: a policy may act on it) and `final_obs` holds the last one of the ended episode; the events are
+    the step's own, before any reset."""
 
     obs: np.ndarray  # (E, N, D) float32
     rewards: np.ndarray  # (E, N) float32
     terminated: np.ndarray  # (E,) bool
     truncated: np.ndarray  # (E,) bool
     final_obs: np.ndarray  # (E, N, D) float32: equals obs where the episode did not end
+    collided: np.ndarray  # (E, N) bool: its move was refused because of another robot
+    bumped: np.ndarray  # (E, N) bool: it moved into a shelf or off the grid (and stayed)
+    delivered: np.ndarray  # (E, N) bool: it delivered its package (delivery; all False in cleaning)
+    cleaned: np.ndarray  # (E, N) bool: it cleaned a tile (cleaning; all False in delivery)
 
 
 class MoveResolver:
@@ -152,14 +158,9 @@ class Engine:
         self._map_base = np.zeros((self.n_envs, 1), dtype=np.int64) if self.maps.random else 0
         self.resolver = MoveResolver(self.n_envs, self.n_cells)
         self.task = make_task(config.task, self.maps, config.rewards, self.n_envs, self.n_robots)
-        if config.view:
-            self.observer = ViewObserver(self.maps, config.view, config.view_channels, config.solver_features)
-        elif config.image:
-            self.observer = ImageObserver(self.maps, config.solver_features)
-        else:
-            self.observer = Observer(self.layout, config.solver_features)
+        self.observer = make_observer(config, self.maps)  # the 13 numbers, the view or the image: its choice
         self.obs_size = self.observer.size
-        self.image_shape = self.observer.shape if config.image else None  # (planes, H, W): what a CNN reads
+        self.image_shape = image_shape(config, self.layout)  # (planes, H, W): what a CNN reads, or None
         self.auto_reset = bool(auto_reset)
         # a numpy scalar compares faster than an int; no limit is a limit never reached
         self._max_steps = np.int64(config.max_steps if config.max_steps is not None else np.iinfo(np.int64).max)
@@ -170,10 +171,6 @@ class Engine:
         self.t = np.zeros(self.n_envs, dtype=np.int64)
         self._tally = {name: np.zeros(shape, dtype=np.float64) for name in TALLIED}
         self._completed = np.zeros(self.n_envs, dtype=bool)  # the episode ended by finishing its task
-        self.last_collided = np.zeros(shape, dtype=bool)
-        self.last_bumped = np.zeros(shape, dtype=bool)
-        self.last_delivered = np.zeros(shape, dtype=bool)
-        self.last_cleaned = np.zeros(shape, dtype=bool)
         self._finished: list[dict[str, np.ndarray]] = []
         self._ended: np.ndarray | None = None  # without auto_reset: the envs whose episode ended
         self.reset()
@@ -226,7 +223,6 @@ class Engine:
         if overlap:  # checked before anything changes: a refused placement leaves the world as it was
             raise ValueError(f"positions: two robots share a cell in env {overlap[0]}")
         self.cells = cells
-        self.last_collided[:] = self.last_bumped[:] = self.last_delivered[:] = self.last_cleaned[:] = False
         self.goal_cells = self.task.retarget(cells, self.goal_cells, self._map_base)
 
     def set_goals(self, goals, carrying=None) -> None:
@@ -281,19 +277,13 @@ class Engine:
 
     def observe(self, envs: np.ndarray | None = None) -> np.ndarray:
         """(E, N, D) float32 observation of every robot (of the envs selected by mask `envs`, if given)."""
-        cells, goals, base = self.cells, self.goal_cells, self._map_base
+        cells, goals, carrying, base = self.cells, self.goal_cells, self.carrying, self._map_base
         if envs is not None:
-            cells, goals = cells[envs], goals[envs]
+            cells, goals, carrying = cells[envs], goals[envs], carrying[envs]
             base = base[envs] if self.maps.random else 0
         solver = self.task.descent(cells, goals, base, envs) if self.observer.solver_features else None
         status = self.task.status(self.carrying, envs)
-        if self.config.image:
-            return self.observer(cells, status, self.task.dirty_tiles(envs), base, solver)
-        if not self.config.view:
-            return self.observer(cells, goals, status, solver)
-        carrying = self.carrying if envs is None else self.carrying[envs]
-        return self.observer(cells, goals, carrying, status, lambda query: self.task.goal_distance(query, goals, base, envs),
-                             base, solver)
+        return self.observer(Sight(cells, goals, carrying, status, base, solver, self.task, envs))
 
     def step(self, actions) -> StepResult:
         """Advance every env one step with (E, N) int actions in 0..4.
@@ -307,14 +297,13 @@ class Engine:
         # (map, cell, action) as one index into the move tables
         move = (self.cells + self._map_base if self.maps.random else self.cells) * N_ACTIONS + actions
         target = self._move_target[move]
-        self.last_bumped = self._move_bumps[move]
+        bumped = self._move_bumps[move]
         granted = self.resolver(self.cells, target)
-        self.last_collided = (target != self.cells) ^ granted  # wished but refused (granted ⊆ wished)
+        collided = (target != self.cells) ^ granted  # wished but refused (granted ⊆ wished)
         self.cells = np.where(granted, target, self.cells)
-        rewards, events = self.task.advance(self.rng, self.cells, self.goal_cells, self.carrying,
-                                            self.last_collided, self._map_base)
-        self.last_delivered, self.last_cleaned = events.delivered, events.cleaned
-        self._count(events, rewards)
+        rewards, events = self.task.advance(self.rng, self.cells, self.goal_cells, self.carrying, collided,
+                                            self._map_base)
+        self._count(events, rewards, collided, bumped)
         truncated = self.t >= self._max_steps
         if not self.task.ends_itself:  # only the time limit ends its episodes
             terminated = np.zeros(self.n_envs, dtype=bool)
@@ -333,7 +322,8 @@ class Engine:
                 obs[done] = self.observe(done)
             else:
                 self._ended = done.copy()  # not the caller's array: it may be result.truncated
-        return StepResult(obs, rewards, terminated, truncated, final_obs)
+        return StepResult(obs, rewards, terminated, truncated, final_obs, collided, bumped, events.delivered,
+                          events.cleaned)
 
     def _check_actions(self, actions) -> np.ndarray:
         a = actions if type(actions) is np.ndarray else np.asarray(actions)
@@ -353,7 +343,7 @@ class Engine:
                              f"(env {env}, robot {robot}; all in {given.min()}..{given.max()})")
         return a if a.dtype == np.int64 else a.astype(np.int64)
 
-    def _count(self, events, rewards: np.ndarray) -> None:
+    def _count(self, events, rewards: np.ndarray, collided: np.ndarray, bumped: np.ndarray) -> None:
         # per-robot running sums (in-place adds are cheaper than per-step row sums); an add of
         # all zeros is skipped, as a count_nonzero costs a third of a float64 += bool
         tally = self._tally
@@ -362,10 +352,10 @@ class Engine:
             tally["cleaned"] += events.cleaned
         elif np.count_nonzero(events.delivered):
             tally["deliveries"] += events.delivered
-        if np.count_nonzero(self.last_collided):
-            tally["collisions"] += self.last_collided
-        if np.count_nonzero(self.last_bumped):
-            tally["bumps"] += self.last_bumped
+        if np.count_nonzero(collided):
+            tally["collisions"] += collided
+        if np.count_nonzero(bumped):
+            tally["bumps"] += bumped
         self.t = self.t + 1  # a new array is cheaper than an in-place add for one env
 
     @property

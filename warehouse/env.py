@@ -53,6 +53,7 @@ class WarehouseParallelEnv(ParallelEnv):
         self.engine = Engine(_world_config(config, world), n_envs=1, seed=seed, auto_reset=False)  # checks every field
         self.max_steps = None if self.engine.config.max_steps is None else int(self.engine.config.max_steps)
         self._done_event = self.engine.task.done_event  # the info key of a robot's unit of work this step
+        self._cleaning = self._done_event == "cleaned"  # which StepResult field holds it: cleaned, else delivered
         self.possible_agents = [f"robot_{i}" for i in range(self.engine.n_robots)]
         self.agents = []
         self._index = {agent: i for i, agent in enumerate(self.possible_agents)}
@@ -99,9 +100,9 @@ class WarehouseParallelEnv(ParallelEnv):
         terminated = bool(result.terminated[0])
         truncated = bool(result.truncated[0]) and not terminated
         # tolist()[0] rather than [0].tolist(): skips a numpy view per array, ~0.1 us each
-        collided = self.engine.last_collided.tolist()[0]
-        delivered = getattr(self.engine, f"last_{self._done_event}").tolist()[0]
-        infos = {a: {"collided": c, self._done_event: d} for a, c, d in zip(agents, collided, delivered)}
+        collided = result.collided.tolist()[0]
+        work = (result.cleaned if self._cleaning else result.delivered).tolist()[0]
+        infos = {a: {"collided": c, self._done_event: d} for a, c, d in zip(agents, collided, work)}
         if terminated or truncated:
             self._end_episode(infos)
         return (

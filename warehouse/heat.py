@@ -1,11 +1,12 @@
 """Where a fleet goes: visits and refused moves per cell, how evenly the floor is used, and a picture of it.
 
-`FloorUse.record(engine)` after each step counts, for every robot of every env, the cell it stands on (a visit:
-one robot-step spent there) and, for a robot whose move was refused this step, that cell again as a refusal (it
-waited there: congestion). Counts add up over envs and steps, by cell of the layout (envs of one engine share
-its shape). `evenness()` says how evenly the free floor was used: the share of free cells visited at all, and
-the entropy of the visits over the free cells divided by its largest value (1.0: every free cell equally often;
-0.0: one cell only), so "the robots spread out instead of crowding one corner" can be checked per strategy.
+`FloorUse.record(engine, result)` after each step (`result` its StepResult) counts, for every robot of every env,
+the cell it stands on (a visit: one robot-step spent there) and, for a robot whose move was refused this step, that
+cell again as a refusal (it waited there: congestion). Counts add up over envs and steps, by cell of the layout
+(envs of one engine share its shape). `evenness()` says how evenly the free floor was used: the share of free cells
+visited at all, and the entropy of the visits over the free cells divided by its largest value (1.0: every free cell
+equally often; 0.0: one cell only), so "the robots spread out instead of crowding one corner" can be checked per
+strategy.
 """
 from __future__ import annotations
 
@@ -27,15 +28,16 @@ class FloorUse:
         self.refused = np.zeros(layout.n_cells, dtype=np.int64)
         self.steps = 0
 
-    def record(self, engine) -> None:
-        """Count this step: each robot's cell as a visit, and again as a refusal where its move was refused."""
+    def record(self, engine, result=None) -> None:
+        """Count this step: each robot's cell as a visit, and again as a refusal where its move was refused (by
+        `result`, the step's StepResult; None: a state no step led to, such as the first, where none was)."""
         if engine.layout.grid.shape != self.layout.grid.shape:
             raise ValueError(f"an engine on a {engine.layout.height}x{engine.layout.width} map, but this floor is "
                              f"{self.layout.height}x{self.layout.width}")
         cells = engine.cells.ravel()
         self.visits += np.bincount(cells, minlength=self.layout.n_cells)
-        waited = engine.last_collided.ravel()
-        if waited.any():
+        waited = None if result is None else result.collided.ravel()
+        if waited is not None and waited.any():
             self.refused += np.bincount(cells[waited], minlength=self.layout.n_cells)
         self.steps += 1
 

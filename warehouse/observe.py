@@ -38,20 +38,20 @@ class Observer:
         self.packed, self.manhattan, self.offset_pairs = _offset_tables(h, w)
         self._shapes: dict[tuple[int, int], _ShapeParts] = {}
 
-    def __call__(self, cells: np.ndarray, goals: np.ndarray, status: np.ndarray,
-                 solver: np.ndarray | None = None) -> np.ndarray:
-        """Observations for robots at flat `cells` with flat `goals` and task `status`, all (E, N),
-        and, with solver features, the (E, N, 4) bool moves that lower the distance to the goal."""
+    def __call__(self, sight) -> np.ndarray:
+        """Observations of the robots of `sight` (a warehouse.observers.Sight): their flat cells, goals and task
+        status, and, with solver features, the (E, N, 4) bool moves that lower the distance to the goal."""
+        cells = sight.cells
         parts = self._shapes.get(cells.shape) or self._new_shape_parts(*cells.shape)
         obs = parts.blank.copy()
         # take(axis=0) gathers (row, col) pairs with less overhead than fancy indexing
         obs[..., 0:2] = self.scaled.take(cells, axis=0)
-        obs[..., 2:4] = self.scaled.take(goals, axis=0)
-        obs[..., 4] = status
+        obs[..., 2:4] = self.scaled.take(sight.goals, axis=0)
+        obs[..., 4] = sight.status
         if parts.k:
             self._write_neighbours(cells, obs[..., 5 : 5 + 2 * parts.k], parts)
         if self.solver_features:
-            obs[..., BASE_SIZE:] = solver
+            obs[..., BASE_SIZE:] = sight.solver
         return obs
 
     def _write_neighbours(self, cells: np.ndarray, out: np.ndarray, parts: "_ShapeParts") -> None:

@@ -65,7 +65,7 @@ class Task(Protocol):
     name: ClassVar[str]
     ends_itself: ClassVar[bool]  # True: an episode terminates when the work is done; False: only max_steps ends it
     score: ClassVar[str]  # the episode statistic of the work done ("deliveries", "cleaned")
-    done_event: ClassVar[str]  # the step event of one unit of work ("delivered", "cleaned"): engine.last_<it>
+    done_event: ClassVar[str]  # the step event of one unit of work ("delivered", "cleaned"): a StepResult field
 
     def reset(self, rng: np.random.Generator, envs, cells: np.ndarray, map_base) -> tuple[np.ndarray, np.ndarray]:
         """(goals, carrying) of the robots of new episodes in `envs`."""

@@ -101,21 +101,22 @@ class ViewObserver:
         self.window = np.where(inside, wr * w + wc, rows[:, None] * w + cols[:, None])  # off the grid: own cell
         self.neighbour_slots = np.array([self.centre + r * view + c for r, c in _NEIGHBOUR_STEPS])
 
-    def __call__(self, cells, goals, carrying, status, goal_distance, map_base=0, solver=None) -> np.ndarray:
-        """View observations for robots at flat `cells` (E, N) heading for flat `goals`, with task
-        `status` (E, N) and `carrying` (E, N); `goal_distance(query)` gives (E, N, M) BFS steps
-        from each robot's query cells to its goal; `map_base` is 0 or (E, 1) map offsets."""
+    def __call__(self, sight) -> np.ndarray:
+        """View observations of the robots of `sight` (a warehouse.observers.Sight): at flat cells (E, N) heading
+        for flat goals, with their task status and carrying; `sight.goal_distance(query)` gives (E, N, M) BFS
+        steps from each robot's query cells to its goal; `sight.map_base` is 0 or (E, 1) map offsets."""
+        cells, goals = sight.cells, sight.goals
         e, n = cells.shape
         window = self.window[cells]  # (E, N, K*K) flat cells on each robot's own map
         off = self.off_grid[cells]
-        blocked = off | self.pool.shelf[np.asarray(map_base)[..., None] + window]
-        dist = goal_distance(window).astype(np.int64)
+        blocked = off | self.pool.shelf[np.asarray(sight.map_base)[..., None] + window]
+        dist = sight.goal_distance(window).astype(np.int64)
         own = dist[..., self.centre]
         planes = {}
         if "shelf" in self.channels:
             planes["shelf"] = blocked
         if {"robot", "carrying"} & set(self.channels):
-            code = self._gather_counts(cells, window, off, 1 + carrying.astype(np.int64), exclude_centre=True)
+            code = self._gather_counts(cells, window, off, 1 + sight.carrying.astype(np.int64), exclude_centre=True)
             planes["robot"], planes["carrying"] = code > 0, code > 1
         if "field" in self.channels:
             field = np.clip(own[..., None] - dist, -self.reach, self.reach) * (1.0 / self.reach)
@@ -123,13 +124,13 @@ class ViewObserver:
         if "intent" in self.channels:
             planes["intent"] = self._intent(cells, window, off, dist, own, blocked)
         obs = np.empty((e, n, self.size), dtype=np.float32)
-        obs[..., 0] = status
+        obs[..., 0] = sight.status
         goal_rc = np.stack(np.divmod(goals, self.width), -1) - np.stack(np.divmod(cells, self.width), -1)
         obs[..., 1:3] = np.clip(goal_rc * (1.0 / GOAL_OFFSET_SCALE), -1.0, 1.0)
         obs[..., 3] = np.minimum(own * (1.0 / GOAL_DISTANCE_SCALE), 1.0)
         start = N_SCALARS
         if self.solver_features:
-            obs[..., start:start + 4] = solver
+            obs[..., start:start + 4] = sight.solver
             start += 4
         k2 = self.view * self.view
         for name in self.channels:
@@ -180,20 +181,22 @@ class ImageObserver:
         rows, cols = np.divmod(np.arange(h * w), w)
         self.scaled = np.stack([2 * rows / max(h - 1, 1) - 1, 2 * cols / max(w - 1, 1) - 1], -1).astype(np.float32)
 
-    def __call__(self, cells, status, dirty_cells, map_base=0, solver=None) -> np.ndarray:
-        """Image observations for robots at flat `cells` (E, N) with task `status` (E, N); `dirty_cells` (E, T)
-        flat cells of the tiles still dirty (-1: none); `map_base` 0 or (E, 1) map offsets."""
+    def __call__(self, sight) -> np.ndarray:
+        """Image observations of the robots of `sight` (a warehouse.observers.Sight): at flat cells (E, N) with
+        their task status; `sight.dirty_cells()` (E, T) the tiles still dirty (-1: none); `sight.map_base` 0 or
+        (E, 1) map offsets."""
+        cells = sight.cells
         e, n = cells.shape
         hw = self.n_cells
         obs = np.zeros((e, n, self.size), dtype=np.float32)
         obs[..., 0:2] = self.scaled[cells]
-        obs[..., 2] = status
+        obs[..., 2] = sight.status
         if self.solver_features:
-            obs[..., N_IMAGE_SCALARS:self.start] = solver
+            obs[..., N_IMAGE_SCALARS:self.start] = sight.solver
         planes = obs[..., self.start:].reshape(e, n, len(IMAGE_CHANNELS), hw)
-        base = np.broadcast_to(np.asarray(map_base).reshape(-1, 1), (e, 1))
+        base = np.broadcast_to(np.asarray(sight.map_base).reshape(-1, 1), (e, 1))
         planes[:, :, 0] = self.pool.shelf[base + np.arange(hw)][:, None, :]
-        planes[:, :, 1] = self._marks(dirty_cells)[:, None, :]
+        planes[:, :, 1] = self._marks(sight.dirty_cells())[:, None, :]
         planes[:, :, 3] = self._marks(cells)[:, None, :]
         env, robot = np.divmod(np.arange(e * n), n)
         planes[env, robot, 3, cells.ravel()] = 0.0  # a robot is not one of the others

@@ -19,8 +19,9 @@ import torch
 from torch import nn
 
 from agents.learners.networks import ARCHS, MAX_CENTRAL_ROBOTS, make_network, parameter_count
-from warehouse.observe import observation_size
-from warehouse.view import IMAGE_CHANNELS, MAX_IMAGE_CELLS, image_observation_size, view_observation_size
+from warehouse.engine import WorldConfig
+from warehouse.observers import observation_size
+from warehouse.view import IMAGE_CHANNELS, MAX_IMAGE_CELLS
 
 FORMAT_VERSION = 3  # 2 added the local view ("view", "view_channels"), 3 the paper's image ("image")
 _ADDED_IN = {2: {"view": 0, "view_channels": None}, 3: {"image": None}}  # what an older file means by each
@@ -346,18 +347,19 @@ def _check_metadata(metadata) -> None:
 
 
 def _observation_size(metadata: dict) -> int:
-    """The observation length the metadata's solver features and view or image mean (ValueError if they clash)."""
-    image, sf = metadata["image"], metadata["solver_features"]
-    if image is None:
-        return view_observation_size(metadata["view"], metadata["view_channels"], sf) if metadata["view"] \
-            else observation_size(sf)
-    if metadata["view"]:
-        raise ValueError("a model reads an image or a view, not both")
-    if len(image) != 3 or image[0] != len(IMAGE_CHANNELS) or not all(isinstance(x, int) and x >= 1 for x in image) \
-            or image[1] * image[2] > MAX_IMAGE_CELLS:
-        raise ValueError(f"'image' must be [{len(IMAGE_CHANNELS)}, H, W] with at most {MAX_IMAGE_CELLS:,} cells, "
-                         f"found {_short(repr(image))}")
-    return image_observation_size(image[1], image[2], sf)
+    """The observation length the metadata's solver features and view or image mean, as the world's observer
+    factory says (ValueError if they clash, or the image is not one a world could give)."""
+    image = metadata["image"]
+    if image is not None:
+        if metadata["view"]:
+            raise ValueError("a model reads an image or a view, not both")
+        if len(image) != 3 or image[0] != len(IMAGE_CHANNELS) or \
+                not all(isinstance(x, int) and x >= 1 for x in image) or image[1] * image[2] > MAX_IMAGE_CELLS:
+            raise ValueError(f"'image' must be [{len(IMAGE_CHANNELS)}, H, W] with at most {MAX_IMAGE_CELLS:,} cells, "
+                             f"found {_short(repr(image))}")
+    seen = WorldConfig(solver_features=metadata["solver_features"], view=metadata["view"],
+                       view_channels=metadata["view_channels"], image=image is not None)
+    return observation_size(seen, None if image is None else (image[1], image[2]))
 
 
 _BOUNDS = {"n_robots": (1, MAX_MODEL_ROBOTS), "obs_size": (1, None), "hidden": (1, MAX_HIDDEN),

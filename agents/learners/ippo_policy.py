@@ -19,6 +19,7 @@ class IPPOPolicy:
     """
 
     name = "ippo"
+    observes = True  # act and preferences take the observation a caller holds (agents.policies.act)
 
     def __init__(self, model: nn.Module, metadata: dict, seed: int | None = 0, deterministic: bool = False):
         self.model = model
@@ -35,29 +36,30 @@ class IPPOPolicy:
         else:
             self.generator.manual_seed(int(seed))
 
-    def act(self, engine) -> np.ndarray:
-        """(n_envs, n_robots) int64 actions for the engine's current observations."""
+    def act(self, engine, obs: np.ndarray | None = None) -> np.ndarray:
+        """(n_envs, n_robots) int64 actions for the engine's current observations: `obs` if given (it must be
+        engine.observe() as it is now: the step's StepResult.obs), else built here."""
         with torch.inference_mode():
-            logits = self._logits(engine)
+            logits = self._logits(engine, obs)
             actions, _ = sample_actions(logits, self.deterministic, self.generator)
             moves = self.model.robot_actions(actions)
         return moves.cpu().numpy().astype(np.int64, copy=False)
 
-    def preferences(self, engine) -> np.ndarray:
+    def preferences(self, engine, obs: np.ndarray | None = None) -> np.ndarray:
         """(n_envs, n_robots, 5) each robot's moves best first, drawn from its softmax without
-        replacement (by probability if deterministic): what the collision shield orders by."""
+        replacement (by probability if deterministic): what the collision shield orders by; `obs` as in act."""
         if not getattr(self.model, "per_robot", False):
             raise ValueError(f"the collision shield needs a per-robot policy; a {self.model.arch!r} model "
                              "picks one joint move for the team")
         with torch.inference_mode():
-            order = preference_order(self._logits(engine), self.deterministic, self.generator)
+            order = preference_order(self._logits(engine, obs), self.deterministic, self.generator)
         return order.cpu().numpy().astype(np.int64, copy=False)
 
-    def _logits(self, engine) -> torch.Tensor:
+    def _logits(self, engine, obs: np.ndarray | None = None) -> torch.Tensor:
         meta = {**self.metadata, "obs_size": self.model.obs_size, "n_robots": getattr(self.model, "n_robots", None)}
         check_fits_world(meta, engine.n_robots, engine.obs_size, source="ippo policy", image=engine.image_shape)
-        obs = torch.as_tensor(engine.observe(), dtype=torch.float32, device=self.device)
-        return self.model(obs)[0]
+        obs = engine.observe() if obs is None else obs
+        return self.model(torch.as_tensor(obs, dtype=torch.float32, device=self.device))[0]
 
 
 def load_ippo_policy(path, seed: int | None = 0, deterministic: bool = False) -> IPPOPolicy:

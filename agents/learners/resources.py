@@ -5,7 +5,7 @@ from __future__ import annotations
 from agents.learners.checkpoint import MAX_CHECKPOINT_BYTES
 from agents.learners.networks import conv_activations, parameter_count
 from agents.learners.trainer import TrainConfig
-from warehouse.layouts import get_layout
+from warehouse.observers import image_shape, observation_size
 
 MAX_TRAIN_MEMORY_BYTES = 4 * 1024**3  # the rollout and one update's tensors (estimated); the shipped view.pt's run: ~0.4 GiB
 CHECKPOINT_OVERHEAD_BYTES = 64 * 1024  # a checkpoint file beyond its float32 weights (measured ~6 KB: metadata, records)
@@ -36,25 +36,6 @@ def _named(flags: dict | None, *fields: str) -> str:
     return f"arguments {'/'.join(flags[f] for f in fields)}" if flags else "/".join(fields)
 
 
-def observation_numbers(config: TrainConfig) -> int:
-    """Numbers in one robot's observation under `config` (as the engine will build it)."""
-    from warehouse.observe import observation_size
-    from warehouse.view import image_observation_size, view_observation_size
-
-    if config.view:
-        return view_observation_size(config.view, config.view_channels, config.solver_features)
-    if config.image:
-        return image_observation_size(*get_layout(config.layout).grid.shape, config.solver_features)
-    return observation_size(config.solver_features)
-
-
-def image_shape(config: TrainConfig) -> tuple[int, int, int] | None:
-    """(planes, H, W) of the image the run's robots see, or None (as Engine.image_shape will be)."""
-    from warehouse.view import IMAGE_CHANNELS
-
-    return (len(IMAGE_CHANNELS), *get_layout(config.layout).grid.shape) if config.image else None
-
-
 def training_memory(config: TrainConfig) -> int:
     """Estimated peak bytes of a run (agents/learners/trainer.py): per robot-step of a rollout, its stored observation and
     24 bytes of action, log-prob, value, next value and reward, GAE's 8 and training_samples' pooled copy of
@@ -62,12 +43,12 @@ def training_memory(config: TrainConfig) -> int:
     samples, its input (team-obs builds a bigger one), actor + critic activations with their gradients (and the
     CNN's, with an image); and
     five copies of the weights (the model, its gradients, Adam's two moments, the last update's kept copy)."""
-    obs = observation_numbers(config)
+    obs = observation_size(config, config.layout)  # as the engine's observer will build it
     n_in = obs + 4 * (config.n_robots - 1) if config.arch == "team-obs" else obs
     per_step = _robots_per_step(config)
     robot_steps = config.rollout_steps * per_step
     stored = 2 * (4 * obs + 24) + 8
-    image = image_shape(config)
+    image = image_shape(config, config.layout)
     through_network = (4 * obs + 24) + 8 * n_in + 32 * config.hidden + (8 * conv_activations(image) if image else 0)
     batch = max(robot_steps // config.minibatches, per_step)
     return robot_steps * stored + batch * through_network + 5 * _weight_bytes(config)
@@ -75,8 +56,8 @@ def training_memory(config: TrainConfig) -> int:
 
 def _weight_bytes(config: TrainConfig) -> int:
     """Bytes of the model's float32 weights (what a checkpoint stores), by arithmetic."""
-    return 4 * parameter_count(config.arch, config.n_robots, observation_numbers(config), config.hidden,
-                               image_shape(config))
+    return 4 * parameter_count(config.arch, config.n_robots, observation_size(config, config.layout), config.hidden,
+                               image_shape(config, config.layout))
 
 
 def _robots_per_step(config: TrainConfig) -> int:

@@ -40,6 +40,14 @@ class ShieldedPolicy:
     def view_channels(self):
         return getattr(self.learned, "view_channels", None)
 
-    def act(self, engine: Engine) -> np.ndarray:
-        """(E, N) int64 moves: PIBT over the learned orderings; no two robots share a cell or swap."""
-        return self.planner.plan(engine, self.learned.preferences(engine))
+    @property
+    def observes(self) -> bool:
+        """Whether act takes the caller's observation: when the learned policy's preferences do."""
+        return bool(getattr(self.learned, "observes", False))
+
+    def act(self, engine: Engine, obs: np.ndarray | None = None) -> np.ndarray:
+        """(E, N) int64 moves: PIBT over the learned orderings; no two robots share a cell or swap. `obs`
+        (engine.observe() now, or None) goes on to the learned policy, if it observes."""
+        learned = self.learned
+        order = learned.preferences(engine, obs) if obs is not None and self.observes else learned.preferences(engine)
+        return self.planner.plan(engine, order)

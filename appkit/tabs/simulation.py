@@ -20,6 +20,7 @@ import gradio as gr
 import numpy as np
 import pandas as pd
 
+from agents.policies import act, observes
 from appkit import inputs, settings, strategies, updates
 from appkit.server import memory
 from appkit.server.limits import Gate
@@ -107,13 +108,15 @@ class Recording:
         """Sleep up to `seconds`; True at once if Stop was pressed."""
         return self._stop.wait(seconds) if seconds > 0 else self._stop.is_set()
 
-    def add(self, engine: Engine) -> None:
+    def add(self, engine: Engine, result=None) -> None:
+        """Record the state `engine` is in now, and what the step that led there did (`result`, its StepResult;
+        None for the first state)."""
         if self.floor is None:
             self.floor = FloorUse(engine.layout)
             self.nbytes += self.floor.visits.nbytes + self.floor.refused.nbytes
             side = max(engine.layout.height, engine.layout.width)
             self._cells = np.int16 if side <= np.iinfo(np.int16).max else np.int64
-        self.floor.record(engine)
+        self.floor.record(engine, result)
         stats = engine.episode
         for key in self.totals:
             self.totals[key] = float(stats[key][0])
@@ -347,9 +350,11 @@ def _play(rec: Recording, session, first_yield_has_state: bool) -> Iterator[Show
     period = 1.0 / rec.fps
     start = time.perf_counter()  # frame k is due at start + k * period
     deadline = start + settings.MAX_SIMULATION_SECONDS
+    obs = engine.observe() if observes(choice.policy) else None  # then each step's: built once a step
     for k in range(1, rec.steps + 1):
         try:
-            result = engine.step(choice.policy.act(engine))
+            result = engine.step(act(choice.policy, engine, obs))
+            obs = result.obs
         except Exception as err:  # noqa: BLE001  (e.g. a model that outputs NaN: this episode ends, said why)
             log.exception("simulation step %d failed", k)
             rec.error = f"the strategy failed ({failure(err)})"
@@ -367,7 +372,7 @@ def _play(rec: Recording, session, first_yield_has_state: bool) -> Iterator[Show
             break
         # recorded as it is shown: a step simulated but stopped before its frame went out is not counted, so the
         # counters, the note, the summary and the GIF end on the picture the user saw last
-        rec.add(engine)
+        rec.add(engine, result)
         yield Shown(image=frame, counters=rec.counters())
         if result.terminated[0] or result.truncated[0]:  # the time limit, or (cleaning) the map clean or no lives
             rec.ended = True
