@@ -10,10 +10,25 @@ from warehouse.engine import Engine
 
 POLICY_NAMES = ("random", "greedy", "bfs", "pibt", "ippo", "view", "shielded")
 LEARNED_POLICIES = ("ippo", "view", "shielded")  # the ones that read a checkpoint
-# the shipped coordinator: one shared network on the 7 x 7 local view, for any map and fleet size;
-# trained as it plays: on its own (view.pt) and through the collision shield (view-shield.pt)
-VIEW_CHECKPOINT = Path(__file__).resolve().parent.parent / "assets" / "checkpoints" / "view.pt"
-SHIELD_CHECKPOINT = VIEW_CHECKPOINT.with_name("view-shield.pt")
+SHIPPED_DIR = Path(__file__).resolve().parent.parent / "assets" / "checkpoints"  # the shipped models' folder
+SHIPPED = {  # each shipped model -> its file in that folder (assets/checkpoints/README.md says how each was made)
+    # the shipped coordinator: one shared network on the 7 x 7 local view, for any map and fleet size;
+    # trained as it plays: on its own (view.pt) and through the collision shield (view-shield.pt)
+    "view": "view.pt", "shielded": "view-shield.pt",
+    "independent": "ippo-classic-{robots}.pt",  # 13-number models of classic, one network per robot
+    "shared": "shared-classic.pt",  # 13-number, one network every robot runs
+    "cleaner": "cleaning-paper12.pt",  # the cleaning task's model, trained on paper12
+}
+
+
+def shipped_checkpoint(model: str, folder: str | Path | None = None, robots: int | None = None) -> Path:
+    """The file of shipped model `model` (a key of SHIPPED; 'independent' takes its robot count) in `folder`,
+    by default SHIPPED_DIR (a server names its own: the app's WAREHOUSE_CHECKPOINT_DIR)."""
+    return Path(SHIPPED_DIR if folder is None else folder) / SHIPPED[model].format(robots=robots)
+
+
+VIEW_CHECKPOINT = shipped_checkpoint("view")
+SHIELD_CHECKPOINT = shipped_checkpoint("shielded")
 
 
 class Policy(Protocol):
@@ -50,10 +65,23 @@ def world_options(policy) -> dict:
             "image": bool(getattr(policy, "image", None))}
 
 
-def make_policy(name: str, seed: int | None = 0, checkpoint: str | None = None, deterministic: bool = False) -> Policy:
-    """Build the policy called `name` (one of POLICY_NAMES); `ippo` needs a checkpoint path; `view`
-    (a model that sees the map) and `shielded` (its moves resolved by PIBT: no collisions) take one
-    too, by default the shipped view model trained that way (view.pt, view-shield.pt)."""
+def make_policy(name: str, seed: int | None = 0, checkpoint: str | Path | tuple | None = None,
+                deterministic: bool = False, shield: bool = False, folder: str | Path | None = None) -> Policy:
+    """Build the policy called `name` (one of POLICY_NAMES). A learned one reads a checkpoint: its path, or the
+    (model, metadata) it holds (a caller's cached load). `ippo` needs one; `view` (a model that sees the map)
+    and `shielded` (`view` with `shield`) default to the shipped view model trained that way, in `folder`
+    (shipped_checkpoint's). `shield`: a learned policy's moves resolved by PIBT, the collision shield (no
+    two robots ever collide); the planners have no moves of their own to rank, so they refuse it."""
+    if name in LEARNED_POLICIES:
+        return _learned(name, seed, checkpoint, deterministic, shield or name == "shielded", folder)
+    if shield and name in POLICY_NAMES:
+        raise ValueError(f"the collision shield ranks a learned policy's moves ({', '.join(LEARNED_POLICIES)}); "
+                         f"{name!r} is a planner")
+    return _planner(name, seed)
+
+
+def _planner(name: str, seed: int | None) -> Policy:
+    """A baseline or PIBT: no checkpoint, no torch."""
     from agents.planning import baselines
 
     if name == "random":
@@ -66,17 +94,27 @@ def make_policy(name: str, seed: int | None = 0, checkpoint: str | None = None, 
         from agents.planning.planner import PIBTPolicy
 
         return PIBTPolicy(seed)
-    if name == "ippo":
-        if checkpoint is None:
-            raise ValueError("policy 'ippo' needs a checkpoint path (--checkpoint PATH)")
-        from agents.learners.ippo_policy import load_ippo_policy  # torch only when a learned policy is asked for
-
-        return load_ippo_policy(checkpoint, seed=seed, deterministic=deterministic)
-    if name in ("view", "shielded"):
-        from agents.learners.ippo_policy import load_view_policy
-        from agents.planning.shield import ShieldedPolicy
-
-        shipped = VIEW_CHECKPOINT if name == "view" else SHIELD_CHECKPOINT
-        learned = load_view_policy(checkpoint or shipped, seed=seed, deterministic=deterministic)
-        return learned if name == "view" else ShieldedPolicy(learned, seed)
     raise ValueError(f"unknown policy {name!r}; choose one of {', '.join(POLICY_NAMES)}")
+
+
+def _learned(name: str, seed: int | None, checkpoint, deterministic: bool, shield: bool, folder) -> Policy:
+    """`ippo` (any model) or `view` (one that sees the map) from `checkpoint`, behind the shield if `shield`."""
+    from agents.learners.checkpoint import CheckpointError
+    from agents.learners.ippo_policy import IPPOPolicy, load_ippo_policy  # torch only when a learned one is asked for
+    from agents.planning.shield import ShieldedPolicy
+
+    if checkpoint is None and name == "ippo":
+        raise ValueError("policy 'ippo' needs a checkpoint path (--checkpoint PATH)")
+    if checkpoint is None:
+        checkpoint = shipped_checkpoint("shielded" if shield else "view", folder)
+    if isinstance(checkpoint, tuple):  # (model, metadata), already loaded
+        policy = IPPOPolicy(*checkpoint, seed=seed, deterministic=deterministic)
+    else:
+        policy = load_ippo_policy(checkpoint, seed=seed, deterministic=deterministic)
+    if name != "ippo":
+        if not policy.view:
+            where = "the model" if isinstance(checkpoint, tuple) else checkpoint
+            raise CheckpointError(f"{where}: policy 'view' needs a model trained with a view (--view K); this one "
+                                  "reads the 13-number observation (use --policy ippo)")
+        policy.name = "view"
+    return ShieldedPolicy(policy, seed) if shield else policy

@@ -77,14 +77,9 @@ def flag(value, name: str) -> bool:
 
 
 def robots_fit(robots: int, layout: str) -> None:
-    """gr.Error naming the robots field unless `robots` robots fit on distinct free cells of `layout` (on a cleaning
-    map, clean cells: a robot starts on one)."""
-    world = get_layout(layout)
+    """A Refusal naming the robots field unless `robots` robots fit on `layout`, by the world's one rule (the
+    engine's, the trainer's and the CLIs': warehouse.layouts.Layout.check_robot_count)."""
     try:
-        world.check_robot_count(robots)
+        get_layout(layout).check_robot_count(robots)
     except ValueError as err:
         raise Refusal(f"robots: {err}") from None
-    clean = len(world.free_cells) - len(world.dirty_cells)
-    if len(world.dirty_cells) and robots > clean:
-        raise Refusal(f"robots: {robots} robots do not fit on the {clean} clean cells of {layout} (each robot of a "
-                      f"cleaning map starts on a clean cell)")

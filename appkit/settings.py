@@ -5,6 +5,8 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from agents.policies import SHIPPED, SHIPPED_DIR
+
 LIMITS: dict[str, tuple[str, str]] = {}  # variable -> (its default in words, what it bounds), in docs/app.md's order
 
 
@@ -31,8 +33,9 @@ def limits_table() -> str:
 
 
 ROOT = Path(__file__).resolve().parents[1]
-# where the shipped models live; tests point this elsewhere (read at call time, never cached)
-CHECKPOINT_DIR = Path(os.environ.get("WAREHOUSE_CHECKPOINT_DIR", ROOT / "assets" / "checkpoints"))
+# where the shipped models live (agents.policies names their files); tests point this elsewhere (read at call time,
+# never cached)
+CHECKPOINT_DIR = Path(os.environ.get("WAREHOUSE_CHECKPOINT_DIR", SHIPPED_DIR))
 _CORES = os.cpu_count() or 1
 
 # ----- server-wide limits (a 2-core Space by default) -----
@@ -103,14 +106,14 @@ TRAIN_RANGES = {"lr": (1e-5, 0.05), "entropy_coef": (0.0, 0.5), "n_envs": (1, 25
 
 VIEW_STRATEGY = "Learned coordinator (sees the map)"  # the shipped view model: any layout, any robot count
 CLEANING_STRATEGY = "Learned cleaner (IPPO)"  # the shipped cleaning model (CLEANING_CHECKPOINT): any robot count
-CLEANING_CHECKPOINT = "cleaning-paper12.pt"  # in CHECKPOINT_DIR
+CLEANING_CHECKPOINT = SHIPPED["cleaner"]  # in CHECKPOINT_DIR
 STRATEGIES = {  # label in the app -> policy
     "Random": "random",
     "Greedy": "greedy",
     "BFS solver": "bfs",
     "PIBT planner": "pibt",
     VIEW_STRATEGY: "view",
-    "IPPO pretrained": "pretrained",  # the 13-number models of ippo-classic-N.pt / shared-classic.pt
+    "IPPO pretrained": "pretrained",  # the 13-number models (agents.policies.SHIPPED: independent, else shared)
     CLEANING_STRATEGY: "cleaner",
 }
 LEARNED = ("view", "pretrained", "cleaner")  # the policies of STRATEGIES that are learned models (the shield applies)
@@ -175,10 +178,9 @@ def strategy_tasks(label: str) -> tuple[str, ...]:
 
 def fleet_limit(layout: str, high: int = FLEET[1]) -> int:
     """The most robots a world on `layout` (a warehouse.layouts name) may have: `high`, or the cells they may start
-    on: its free cells, but for a cleaning map its clean ones (a robot never starts on a dirty tile)."""
+    on (the layout's start_cells: a robot never starts on a dirty tile)."""
     from warehouse.layouts import get_layout
-    world = get_layout(layout)
-    return min(high, len(world.free_cells) - len(world.dirty_cells))
+    return min(high, len(get_layout(layout).start_cells))
 
 
 if __name__ == "__main__":  # python -m appkit.settings: docs/app.md's table of the server's limits

@@ -16,7 +16,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from agents.evaluate import run_episodes
-from agents.policies import SHIELD_CHECKPOINT, VIEW_CHECKPOINT, make_policy, world_options
+from agents.policies import make_policy, shipped_checkpoint, world_options
 from appkit import settings
 from appkit.text import plain
 from warehouse.engine import WorldConfig
@@ -31,13 +31,16 @@ _REFERENCE_LOCK = threading.Lock()
 
 @dataclass
 class Choice:
-    """What a strategy choice resolved to: a policy (None if there is none), the robot count, a note, and
-    whether the policy plays through the collision shield."""
+    """What a strategy choice resolved to: a policy (None if there is none), the robot count and a note."""
 
     policy: object | None
     n_robots: int
     note: str = ""
-    shielded: bool = False
+
+    @property
+    def shielded(self) -> bool:
+        """Whether the policy plays through the collision shield (the factory's 'shielded' policy)."""
+        return getattr(self.policy, "name", None) == "shielded"
 
     @property
     def world(self) -> dict:
@@ -70,23 +73,9 @@ def task_words(task: str) -> str:
     return f"a {task} map"
 
 
-def independent_path(n_robots: int) -> Path:
-    return Path(settings.CHECKPOINT_DIR) / f"ippo-classic-{int(n_robots)}.pt"
-
-
-def shared_path() -> Path:
-    return Path(settings.CHECKPOINT_DIR) / "shared-classic.pt"
-
-
-def cleaning_path() -> Path:
-    """The shipped cleaning model (settings.CLEANING_CHECKPOINT, in the app's checkpoint folder)."""
-    return Path(settings.CHECKPOINT_DIR) / settings.CLEANING_CHECKPOINT
-
-
-def view_path(shield: bool = False) -> Path:
-    """The shipped view model, trained on its own or through the shield (agents.policies' VIEW_CHECKPOINT
-    and SHIELD_CHECKPOINT files, in the app's checkpoint folder)."""
-    return Path(settings.CHECKPOINT_DIR) / (SHIELD_CHECKPOINT if shield else VIEW_CHECKPOINT).name
+def shipped_path(model: str, robots: int | None = None) -> Path:
+    """The file of a shipped model (a key of agents.policies.SHIPPED) in this server's checkpoint folder."""
+    return shipped_checkpoint(model, settings.CHECKPOINT_DIR, robots)
 
 
 def load_model(path: Path):
@@ -108,10 +97,10 @@ def load_model(path: Path):
     return loaded
 
 
-def _ippo(model, meta, seed):
-    from agents.learners.ippo_policy import IPPOPolicy
-
-    return IPPOPolicy(model, meta, seed=seed)
+def _policy(loaded: tuple, seed: int, shield: bool = False, name: str = "ippo"):
+    """The policy of a loaded (model, metadata), made by the one factory: behind the collision shield if `shield`
+    and the model ranks each robot's moves (a central one picks one joint move; with_shield's note says so)."""
+    return make_policy(name, seed=seed, checkpoint=loaded, shield=shield and getattr(loaded[0], "per_robot", False))
 
 
 def _sees(meta: dict) -> str:
@@ -138,9 +127,9 @@ def _shipped(path: Path, label: str, advice: str, n_robots: int) -> "tuple | Cho
 def view_model(n_robots: int, seed: int, shield: bool = False) -> Choice:
     """The shipped learned coordinator: one shared network on each robot's local view of the map (the
     one trained through the shield, when it is to play behind it)."""
-    path, label = view_path(shield), settings.VIEW_STRATEGY
+    path, label = shipped_path("shielded" if shield else "view"), settings.VIEW_STRATEGY
     if shield and not path.is_file():
-        path = view_path()  # the model trained on its own is collision-free behind the shield too, if weaker
+        path = shipped_path("view")  # the model trained on its own is collision-free behind the shield too, if weaker
     advice = "Pick another strategy, or train one in the Training tab."
     loaded = _shipped(path, label, advice, n_robots)
     if isinstance(loaded, Choice):
@@ -149,16 +138,14 @@ def view_model(n_robots: int, seed: int, shield: bool = False) -> Choice:
     if not meta.get("view"):
         return Choice(None, n_robots, f"{label}: {path.name} reads the 13-number observation, not a view of the map. "
                                       f"{advice}")
-    policy = _ippo(model, meta, seed)
-    policy.name = "view"
-    return Choice(policy, n_robots, f"{label}: one network that every robot runs, trained for "
-                                    f"{meta['training_steps']:,} steps. {_sees(meta)}")
+    note = f"{label}: one network that every robot runs, trained for {meta['training_steps']:,} steps. {_sees(meta)}"
+    return Choice(_policy(loaded, seed, shield, "view"), n_robots, note)
 
 
-def cleaning_model(n_robots: int, seed: int) -> Choice:
+def cleaning_model(n_robots: int, seed: int, shield: bool = False) -> Choice:
     """The shipped cleaning model: trained on paper12 (see assets/checkpoints/README.md); a shared network drives
     any number of robots, an independent one the robots it was made for."""
-    path, label = cleaning_path(), settings.CLEANING_STRATEGY
+    path, label = shipped_path("cleaner"), settings.CLEANING_STRATEGY
     advice = "Pick BFS solver or PIBT planner, or train a cleaning model in the Training tab (task: cleaning)."
     loaded = _shipped(path, label, advice, n_robots)
     if isinstance(loaded, Choice):
@@ -174,30 +161,30 @@ def cleaning_model(n_robots: int, seed: int) -> Choice:
     if meta["n_robots"] is not None and meta["n_robots"] != n_robots:
         note += f" It is made for {meta['n_robots']} robots, so this episode runs {meta['n_robots']} instead of {n_robots}."
         n_robots = meta["n_robots"]
-    return Choice(_ippo(model, meta, seed), n_robots, note)
+    return Choice(_policy(loaded, seed, shield), n_robots, note)
 
 
-def pretrained(n_robots: int, seed: int) -> Choice:
+def pretrained(n_robots: int, seed: int, shield: bool = False) -> Choice:
     """The shipped model for `n_robots`: its independent model, else the shared one, else none (said so)."""
     from agents.learners.checkpoint import CheckpointError
 
     problems = []
-    indep = independent_path(n_robots)
+    indep = shipped_path("independent", int(n_robots))
     if indep.is_file():
         try:
             model, meta = load_model(indep)
             if meta["n_robots"] in (None, n_robots):
-                return Choice(_ippo(model, meta, seed), n_robots,
+                return Choice(_policy((model, meta), seed, shield), n_robots,
                               f"IPPO pretrained: the independent model for {n_robots} robots ({indep.name}).")
             problems.append(f"{indep.name} is for {meta['n_robots']} robots")
         except CheckpointError as err:
             problems.append(f"{indep.name} could not be read ({err})")
-    shared = shared_path()
+    shared = shipped_path("shared")
     if shared.is_file():
         try:
             model, meta = load_model(shared)
             why = "; ".join(problems) or f"no independent model for {n_robots} robots is shipped"
-            return Choice(_ippo(model, meta, seed), n_robots,
+            return Choice(_policy((model, meta), seed, shield), n_robots,
                           f"IPPO pretrained: {why}, so this uses the shared model ({shared.name}: one network "
                           f"that every robot runs).")
         except CheckpointError as err:
@@ -207,7 +194,7 @@ def pretrained(n_robots: int, seed: int) -> Choice:
                                   f"or train one in the Training tab and pick '{settings.SESSION_STRATEGY}'.")
 
 
-def _learned(path: Path, label: str, n_robots: int, seed: int, missing: str) -> Choice:
+def _learned(path: Path, label: str, n_robots: int, seed: int, missing: str, shield: bool = False) -> Choice:
     """A session's own model (trained or uploaded); an independent model runs with the robot count it was made for."""
     from agents.learners.checkpoint import CheckpointError
 
@@ -227,10 +214,11 @@ def _learned(path: Path, label: str, n_robots: int, seed: int, missing: str) -> 
         note += (f" It has one network per robot for {trained_for} robots, so this episode runs {trained_for} "
                  f"robots instead of {n_robots}.")
         n_robots = trained_for
-    return Choice(_ippo(model, meta, seed), n_robots, note)
+    return Choice(_policy((model, meta), seed, shield), n_robots, note)
 
 
-def session_model(session, n_robots: int, seed: int, label: str = settings.SESSION_STRATEGY) -> Choice:
+def session_model(session, n_robots: int, seed: int, label: str = settings.SESSION_STRATEGY,
+                  shield: bool = False) -> Choice:
     """This session's latest trained model, or (`label` 'IPPO run N (this session)') an earlier one it keeps."""
     number = run_number(label)
     path = session.model_path
@@ -242,7 +230,7 @@ def session_model(session, n_robots: int, seed: int, label: str = settings.SESSI
         path = kept.path
     return _learned(path, label, n_robots, seed,
                     f"No model has been trained in this session yet: train one in the Training tab, then pick "
-                    f"'{settings.SESSION_STRATEGY}'.")
+                    f"'{settings.SESSION_STRATEGY}'.", shield)
 
 
 def run_number(label) -> int | None:
@@ -304,11 +292,11 @@ def choices(session=None, task: str = "delivery") -> list[tuple[str, str]]:
     return built_in + session_labels(session, task) + uploaded
 
 
-def uploaded_model(session, n_robots: int, seed: int) -> Choice:
+def uploaded_model(session, n_robots: int, seed: int, shield: bool = False) -> Choice:
     """The model this session uploaded."""
     return _learned(session.upload_path, settings.UPLOADED_STRATEGY, n_robots, seed,
                     f"No model has been uploaded in this session: upload a checkpoint (.pt) first, then pick "
-                    f"'{settings.UPLOADED_STRATEGY}'.")
+                    f"'{settings.UPLOADED_STRATEGY}'.", shield)
 
 
 def labels(session=None, task: str = "delivery") -> list[str]:
@@ -354,36 +342,35 @@ def _with_note(choice: Choice, text: str) -> Choice:
     return replace(choice, note=f"{choice.note} {text}".strip())
 
 
-def with_shield(choice: Choice, label: str, seed: int) -> Choice:
-    """`choice` played through the collision shield where it applies; said in the note where it does not."""
+def with_shield(choice: Choice, label: str) -> Choice:
+    """`choice`, asked for behind the collision shield, its note saying so, or why the shield does not apply."""
     if choice.policy is None:
         return choice  # the note already says why nothing plays
     if not is_learned(label):
         return _with_note(choice, f"The collision shield applies to learned strategies only; {label} plays as it is.")
-    if not shieldable(choice.policy):
+    if not choice.shielded:
         return _with_note(choice, "The collision shield needs each robot's ranking of its moves; this central model "
                                   "picks one joint move for the team, so it plays without the shield.")
-    from agents.planning.shield import ShieldedPolicy
-
-    return Choice(ShieldedPolicy(choice.policy, seed), choice.n_robots, f"{choice.note} {SHIELD_NOTE}".strip(),
-                  shielded=True)
+    return _with_note(choice, SHIELD_NOTE)
 
 
 def resolve(label: str, n_robots: int, seed: int, session, shield: bool = False) -> Choice:
-    """The policy behind a strategy label, through the collision shield if `shield` (learned ones only)."""
+    """The policy behind a strategy label, through the collision shield if `shield` (learned ones only); every
+    policy is made by agents.policies.make_policy."""
+    wrap = shield and is_learned(label)
     if label == settings.SESSION_STRATEGY or run_number(label) is not None:
-        choice = session_model(session, n_robots, seed, label)
+        choice = session_model(session, n_robots, seed, label, wrap)
     elif label == settings.UPLOADED_STRATEGY:
-        choice = uploaded_model(session, n_robots, seed)
+        choice = uploaded_model(session, n_robots, seed, wrap)
     elif settings.STRATEGIES[label] == "pretrained":
-        choice = pretrained(n_robots, seed)
+        choice = pretrained(n_robots, seed, wrap)
     elif settings.STRATEGIES[label] == "view":
-        choice = view_model(n_robots, seed, shield)
+        choice = view_model(n_robots, seed, wrap)
     elif settings.STRATEGIES[label] == "cleaner":
-        choice = cleaning_model(n_robots, seed)
+        choice = cleaning_model(n_robots, seed, wrap)
     else:
         choice = Choice(make_policy(settings.STRATEGIES[label], seed=seed), n_robots)
-    return with_shield(choice, label, seed) if shield else choice
+    return with_shield(choice, label) if shield else choice
 
 
 def reference_levels(n_robots: int, layout: str, steps: int | None = 100, task: str = "delivery") -> dict[str, float]:
@@ -426,8 +413,8 @@ def warm_up() -> None:
     from agents.learners.checkpoint import CheckpointError
 
     robots = range(settings.ROBOTS[0], settings.ROBOTS[1] + 1)
-    for path in [view_path(), view_path(shield=True), shared_path(), cleaning_path(),
-                 *(independent_path(n) for n in robots)]:
+    for path in [*map(shipped_path, ("view", "shielded", "shared", "cleaner")),
+                 *(shipped_path("independent", n) for n in robots)]:
         if path.is_file():
             try:
                 load_model(path)

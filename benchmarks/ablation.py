@@ -17,9 +17,7 @@ from pathlib import Path
 
 from agents.evaluate import evaluate
 from agents.experiments.progress import log, start_clock
-from agents.learners.ippo_policy import IPPOPolicy
 from agents.learners.trainer import TrainConfig, Trainer
-from agents.planning.shield import ShieldedPolicy
 from agents.policies import make_policy
 from warehouse.engine import WorldConfig
 from warehouse.settings import float_in, int_in
@@ -53,9 +51,9 @@ def evaluate_variant(trainer: Trainer, worlds, episodes: int, steps: int) -> lis
     rows = []
     for layout, n in worlds:
         for shield in (False, True):
-            policy = IPPOPolicy(trainer.model, trainer.world_metadata(), seed=1)
+            policy = make_policy("ippo", seed=1, checkpoint=(trainer.model, trainer.world_metadata()), shield=shield)
             world = WorldConfig(n_robots=n, layout=layout, max_steps=steps)
-            result = evaluate(ShieldedPolicy(policy, seed=1) if shield else policy, world, episodes, seed=5)
+            result = evaluate(policy, world, episodes, seed=5)
             rows.append({"layout": layout, "robots": n, "shield": shield, "deliveries": result["deliveries_mean"],
                          "collisions": result["collisions_mean"]})
     return rows

@@ -17,14 +17,14 @@ import sys
 import time
 from pathlib import Path
 
-from agents.experiments.coordination import FAMILIES, fleet_curve, plot_curves, ratios
+from agents.experiments.coordination import FAMILIES, check_episodes, fleet_curve, plot_curves, ratios
 from agents.experiments.progress import log, start_clock
-from agents.policies import VIEW_CHECKPOINT, make_policy
+from agents.policies import make_policy, shipped_checkpoint
 from warehouse.settings import SEED_RANGE, int_in
 
 POLICIES = ("bfs", "pibt", "shared-classic", "view", "shielded")
 # today's 13-number model, trained on classic with 2-8 robots: the line the view policy must rise above
-SHARED_CLASSIC = VIEW_CHECKPOINT.parent / "shared-classic.pt"
+SHARED_CLASSIC = shipped_checkpoint("shared")
 CSV_FIELDS = ("family", "robots", "policy", "episodes", "deliveries_mean", "deliveries_std", "deliveries_p10",
               "deliveries_p90", "collisions_mean", "collisions_max", "ratio_to_pibt")
 
@@ -113,9 +113,10 @@ def main(argv=None) -> int:
     if "pibt" not in args.policies:
         args.policies = ["pibt"] + args.policies  # every ratio is to pibt
     for family in args.families:
-        if args.episodes < len(FAMILIES[family].layouts):
-            parser.error(f"argument --episodes: family {family!r} needs at least {len(FAMILIES[family].layouts)} "
-                         "(one per map)")
+        try:
+            check_episodes(FAMILIES[family], args.episodes)
+        except ValueError as err:
+            parser.error(f"argument --episodes: {err}")
     from agents.learners.checkpoint import CheckpointError
 
     load = os.getloadavg()[0]

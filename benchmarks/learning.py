@@ -16,10 +16,8 @@ from agents.evaluate import evaluate
 from agents.experiments import overrides
 from agents.experiments.evaluate import check_map_size
 from agents.learners.checkpoint import CheckpointError
-from agents.learners.ippo_policy import IPPOPolicy
 from agents.learners.resources import check_resources
 from agents.learners.trainer import PRESETS, TrainConfig, Trainer, TrainingDiverged
-from agents.planning.shield import ShieldedPolicy
 from agents.policies import make_policy
 from warehouse.settings import SEED_RANGE, float_in, int_in
 
@@ -45,9 +43,7 @@ def time_to_competence(trainer: Trainer, eval_every: float, episodes: int):
         if record["wall_time"] < next_eval and trainer.budget_left():
             continue
         next_eval += eval_every
-        policy = IPPOPolicy(trainer.model, trainer.world_metadata(), seed=1)
-        if config.shield:
-            policy = ShieldedPolicy(policy, seed=1)
+        policy = make_policy("ippo", seed=1, checkpoint=(trainer.model, trainer.world_metadata()), shield=config.shield)
         result = evaluate(policy, world, episodes, seed=99)
         rows.append({"train_s": record["wall_time"], "timesteps": record["timesteps"],
                      "agent_steps_per_s": round(record["timesteps"] * config.n_robots / record["wall_time"]),

@@ -16,19 +16,18 @@ from pathlib import Path
 from agents.evaluate import evaluate
 from agents.experiments.evaluate import check_budget, check_world
 from agents.experiments.progress import log, start_clock
-from agents.policies import make_policy
+from agents.policies import SHIPPED_DIR, make_policy, shipped_checkpoint
 from warehouse.engine import WorldConfig
 from warehouse.settings import SEED_RANGE, int_in
 
 BASELINES = ("random", "greedy", "bfs", "pibt")
-CHECKPOINT_DIR = Path(__file__).resolve().parents[1] / "assets" / "checkpoints"
 
 
 def shipped_models(directory: Path, n_robots: int) -> list[tuple[str, Path]]:
     """(label, path) of the shipped models that can play `n_robots` robots, in table order."""
-    models = [(f"ippo (independent, ippo-classic-{n_robots}.pt)", directory / f"ippo-classic-{n_robots}.pt"),
-              ("ippo (shared, shared-classic.pt)", directory / "shared-classic.pt")]
-    return [(label, path) for label, path in models if path.is_file()]
+    models = [("independent", shipped_checkpoint("independent", directory, n_robots)),
+              ("shared", shipped_checkpoint("shared", directory))]
+    return [(f"ippo ({kind}, {path.name})", path) for kind, path in models if path.is_file()]
 
 
 def quality_rows(robots: list[int], layout: str, episodes: int, steps: int, seed: int, directory: Path,
@@ -75,7 +74,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--episodes", type=int_in(1, 100_000), default=100)
     parser.add_argument("--steps", type=int_in(1, 100_000), default=100, help="steps per episode")
     parser.add_argument("--seed", type=int_in(*SEED_RANGE), default=0, help="the same seeds for every strategy")
-    parser.add_argument("--checkpoints", type=Path, default=CHECKPOINT_DIR, help="folder of the shipped models")
+    parser.add_argument("--checkpoints", type=Path, default=SHIPPED_DIR, help="folder of the shipped models")
     parser.add_argument("--deterministic", action="store_true", help="learned policies take argmax actions")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     return parser

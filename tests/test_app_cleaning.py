@@ -213,7 +213,7 @@ def test_two_bfs_robots_that_lock_are_said_not_to_have_cleaned_the_map():
 def test_a_fleet_too_big_for_a_cleaning_maps_clean_cells_is_refused_and_the_slider_stops_there():
     assert settings.fleet_limit("paper12") == 36  # 144 cells less 36 walls and 72 dirty tiles
     assert ui._robots_range("paper12", 0, 100, settings.FLEET[1], settings.ALL_LAYOUTS).maximum == 36
-    with pytest.raises(Refusal, match="robots: 37 robots do not fit on the 36 clean cells of paper12"):
+    with pytest.raises(Refusal, match="robots: layout 'paper12': 37 robots do not fit on its 36 clean cells"):
         sim(robots=37)
     assert sim(robots=36, steps=10)[-1].summary.iloc[0]["robots"] == 36
 

@@ -70,3 +70,18 @@ def test_benchmark_writes_the_rows_it_measured(tmp_path, monkeypatch):
     table = bench.markdown(rows)
     assert "| tiny | 5 |" in table and "x)" in table
     assert plot_curves(rows).axes  # one panel per family
+
+
+def test_too_few_episodes_is_one_rule_said_alike_by_the_curve_the_app_and_the_benchmark(capsys):
+    from appkit.tabs import fleet
+
+    message = "episodes must be at least 10 for the unseen family (one per map), got 3"
+    with pytest.raises(ValueError) as err:
+        fleet_curve({"pibt": lambda: make_policy("pibt")}, FAMILIES["unseen"], episodes=3)
+    assert str(err.value) == message
+    with pytest.raises(Exception) as err:
+        fleet.check_inputs("unseen", [8], 3, 0)
+    assert err.value.message == message  # a Refusal (gr.Error)
+    with pytest.raises(SystemExit):
+        bench.main(["--families", "unseen", "--episodes", "3"])
+    assert f"argument --episodes: {message}" in capsys.readouterr().err

@@ -331,7 +331,7 @@ def test_bad_max_steps_raises():
     (dict(max_steps=10**400), "max_steps must be from 1 to 1,000,000,000, got an integer of 401 digits"),
     (dict(max_steps="100"), "max_steps must be an integer from 1 to 1,000,000,000, got '100'"),
     (dict(max_steps=float("nan")), "max_steps must be an integer from 1 to 1,000,000,000, got nan"),
-    (dict(n_robots=10**400), "n_robots must be from 1 to 80, the free cells of layout 'classic'"),
+    (dict(n_robots=10**400), "layout 'classic': an integer of 401 digits robots do not fit on its 80 free cells"),
     (dict(n_robots=True), "n_robots must be an integer from 1 to 80, got True"),
     (dict(view=10**5000), r"view must be 0 \(no view\) or an odd window size in 3\.\.15, got an integer of 5,001"),
 ])

@@ -91,3 +91,39 @@ def test_move_table_stays_put_when_blocked():
 def test_huge_maps_are_refused_before_anything_is_built(name, message):
     with pytest.raises(ValueError, match=message):
         get_layout(name)
+
+
+@pytest.mark.parametrize("layout, task, message", [
+    ("classic", "delivery", "layout 'classic': 81 robots do not fit on its 80 free cells"),
+    ("paper12", "cleaning", "layout 'paper12': 37 robots do not fit on its 36 clean cells (a robot never starts on a "
+                            "dirty tile)"),  # 108 free cells, 72 of them dirty
+])
+def test_one_robot_count_rule_refuses_alike_in_the_engine_the_trainer_the_cli_and_the_app(layout, task, message):
+    from agents.experiments.train import flag_message
+    from agents.learners.trainer import TrainConfig
+    from appkit.inputs import robots_fit
+    from warehouse.engine import Engine, WorldConfig
+
+    n = 81 if layout == "classic" else 37
+    steps = None if task == "cleaning" else 100
+    refusals = {"layout": lambda: get_layout(layout).check_robot_count(n),
+                "engine": lambda: Engine(WorldConfig(n_robots=n, layout=layout, task=task, max_steps=steps), n_envs=1),
+                "trainer": lambda: TrainConfig(n_robots=n, layout=layout, task=task, max_steps=steps).validate(),
+                "app": lambda: robots_fit(n, layout)}
+    said = {}
+    for who, refuse in refusals.items():
+        with pytest.raises(Exception) as err:
+            refuse()
+        said[who] = getattr(err.value, "message", str(err.value))  # a Refusal (gr.Error) keeps its text there
+        assert getattr(err.value, "field", "n_robots") == "n_robots"
+    assert said == {"layout": message, "engine": message, "trainer": message, "app": f"robots: {message}"}
+    with pytest.raises(ValueError) as err:
+        TrainConfig(n_robots=n, layout=layout, task=task, max_steps=steps).validate()
+    assert flag_message(err.value, None) == f"argument --robots: {message}"  # the train CLI names its flag
+
+
+def test_a_robot_starts_on_a_free_cell_never_a_dirty_tile():
+    world = get_layout("paper12")
+    assert len(world.start_cells) == 36 and not set(world.start_cells) & set(world.dirty_cells)
+    assert set(world.start_cells) | set(world.dirty_cells) == set(world.free_cells)
+    assert (get_layout("classic").start_cells == get_layout("classic").free_cells).all()

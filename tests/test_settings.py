@@ -249,3 +249,19 @@ def test_the_servers_limits_are_declared_once_and_the_app_page_shows_them():
     read = {name for path in (ROOT / "appkit").glob("*.py") for name in re.findall(
         r"""_env_int\(\s*["'](\w+)["']""", path.read_text())}
     assert read == set(app_settings.LIMITS) and len(read) >= 25  # every limit read goes into the table
+
+
+@pytest.mark.parametrize("n, parts, shares", [(10, 3, [4, 3, 3]), (9, 3, [3, 3, 3]), (2, 4, [1, 1, 0, 0]),
+                                              (0, 2, [0, 0]), (7, 1, [7])])
+def test_split_evenly_gives_whole_shares_that_differ_by_at_most_one_the_larger_first(n, parts, shares):
+    assert settings.split_evenly(n, parts) == shares
+    with pytest.raises(ValueError, match="at least one part"):
+        settings.split_evenly(n, 0)
+
+
+def test_the_trainer_and_its_memory_estimate_split_the_envs_between_worlds_alike():
+    from agents.learners import resources
+
+    config = TrainConfig(arch="shared", robot_counts=(2, 3, 5), n_envs=10)
+    assert settings.split_evenly(10, 3) == [4, 3, 3]
+    assert resources._robots_per_step(config) == 4 * 2 + 3 * 3 + 3 * 5

@@ -227,3 +227,20 @@ def test_a_map_pool_on_a_delivery_map_is_refused_by_the_config_naming_the_field(
         TrainConfig(layout="classic", map_pool=8).validate()
     assert caught.value.field == "map_pool"
     assert TrainConfig(task="cleaning", layout="paper12", max_steps=None, map_pool=8).validate().map_pool == 8
+
+
+@pytest.mark.parametrize("world, field, message", [
+    (dict(layout="classic", map_pool=8), "map_pool", "map_pool draws random cleaning maps: it needs a cleaning "
+                                                     "layout (with dirty tiles, e.g. 'paper12' or 'clean-20x20'), got "
+                                                     "layout 'classic'"),
+    (dict(task="delivery", max_steps=None), "max_steps", "max_steps must be set for the delivery task (its episodes "
+                                                         "have no other end), got None"),
+])
+def test_a_world_rule_refuses_alike_in_the_trainer_and_the_engine(world, field, message):
+    from warehouse.engine import Engine, WorldConfig
+    from warehouse.settings import SettingError
+
+    for refuse in (lambda: TrainConfig(**world).validate(), lambda: Engine(WorldConfig(**world), n_envs=1)):
+        with pytest.raises(SettingError) as caught:
+            refuse()
+        assert (caught.value.field, str(caught.value)) == (field, message)

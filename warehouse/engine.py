@@ -10,8 +10,8 @@ from .layouts import Layout, get_layout
 from .maps import MAX_MAP_POOL, MapPool
 from .observers import Sight, image_shape, make_observer
 from .paths import N_ACTIONS
-from .settings import SettingError, check_choice, check_flag, check_int, setting
-from .tasks import TASKS, CleaningRewards, Rewards, make_task, task_class
+from .settings import check_choice, check_flag, check_int, setting
+from .tasks import TASKS, CleaningRewards, Rewards, check_episode_end, make_task
 from .view import MAX_VIEW, check_image, check_view
 
 _N_ACTIONS_U64 = np.uint64(N_ACTIONS)
@@ -390,14 +390,10 @@ def _check_config(config: WorldConfig, n_envs, layout: Layout) -> None:
     """Every field of `config` (and n_envs), by the checks of warehouse.settings and the layout's limits: a
     SettingError (a ValueError) naming the first bad one."""
     check_choice("task", config.task, tuple(TASKS))
-    if config.max_steps is None and not task_class(config.task).ends_itself:
-        raise SettingError("max_steps", f"max_steps must be set for the {config.task} task (its episodes have no "
-                                        f"other end), got None")
+    check_episode_end(config.task, config.max_steps)
     n_envs = check_int("n_envs", n_envs, 1, MAX_ENV_CELLS // layout.n_cells,  # ~26 resolver bytes per env x cell
                        why=f" on a {layout.height}x{layout.width} map (memory)")
-    free = len(layout.free_cells)
-    check_int("n_robots", config.n_robots, 1, free,
-              why=f", the free cells of layout {layout.name!r} (more robots do not fit)")
+    layout.check_robot_count(config.n_robots)
     if config.max_steps is not None:
         check_int("max_steps", config.max_steps, 1, MAX_EPISODE_STEPS)
     check_int("map_pool", config.map_pool, 0, MAX_MAP_POOL)
@@ -406,4 +402,3 @@ def _check_config(config: WorldConfig, n_envs, layout: Layout) -> None:
     check_view(config.view, config.view_channels)
     check_flag("image", config.image)
     check_image(config.image, config.view, layout.height, layout.width)
-    layout.check_robot_count(int(config.n_robots))

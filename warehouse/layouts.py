@@ -8,7 +8,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from .settings import check_int
+from .settings import SettingError, check_int, shown
 
 FLOOR, SHELF, PICKUP, DROP, DIRTY = 0, 1, 2, 3, 4
 _CHAR_TO_CELL = {".": FLOOR, "#": SHELF, "P": PICKUP, "D": DROP, "*": DIRTY}
@@ -52,6 +52,7 @@ class Layout:
     pickup_cells: np.ndarray = field(init=False, repr=False)
     drop_cells: np.ndarray = field(init=False, repr=False)
     dirty_cells: np.ndarray = field(init=False, repr=False)
+    start_cells: np.ndarray = field(init=False, repr=False)  # where robots may start: free cells, never a dirty tile
 
     def __post_init__(self):
         grid = np.asarray(self.grid, dtype=np.int8)
@@ -62,6 +63,7 @@ class Layout:
         object.__setattr__(self, "pickup_cells", np.flatnonzero(flat == PICKUP))
         object.__setattr__(self, "drop_cells", np.flatnonzero(flat == DROP))
         object.__setattr__(self, "dirty_cells", np.flatnonzero(flat == DIRTY))
+        object.__setattr__(self, "start_cells", np.flatnonzero((flat != SHELF) & (flat != DIRTY)))
         _validate(self)
 
     @property
@@ -95,14 +97,17 @@ class Layout:
         """The map back as text, one row per line."""
         return "\n".join("".join(_CELL_TO_CHAR[int(v)] for v in row) for row in self.grid)
 
-    def check_robot_count(self, n_robots: int) -> None:
-        """Raise ValueError unless n_robots robots fit on distinct free cells."""
-        if n_robots < 1:
-            raise ValueError(f"n_robots must be at least 1, got {n_robots}")
-        if n_robots > len(self.free_cells):
-            raise ValueError(
-                f"layout {self.name!r}: {n_robots} robots do not fit on its {len(self.free_cells)} free cells"
-            )
+    def check_robot_count(self, n_robots, name: str = "n_robots") -> int:
+        """`n_robots` as an int if that many robots fit on distinct start cells of this map, else a SettingError
+        naming `name` (the field to blame). The one home of this rule and its message: the engine, the trainer,
+        the CLIs and the app all refuse a fleet by it. A robot starts on a free cell, on a cleaning map a clean
+        one (never a dirty tile), so a cleaning map holds fewer robots than its free cells."""
+        room = len(self.start_cells)
+        count = check_int(name, n_robots, None, None, expected=f"an integer from 1 to {room:,}")  # its type
+        if count > room:
+            cells = "clean cells (a robot never starts on a dirty tile)" if len(self.dirty_cells) else "free cells"
+            raise SettingError(name, f"layout {self.name!r}: {shown(count)} robots do not fit on its {room:,} {cells}")
+        return check_int(name, count, 1, room)  # at least one robot
 
 
 def _validate(layout: Layout) -> None:

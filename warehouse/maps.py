@@ -10,12 +10,20 @@ import numpy as np
 
 from .layouts import SHELF, Layout, cleaning_map
 from .paths import N_ACTIONS, distances_from, move_table
-from .settings import check_int
+from .settings import SettingError, check_int
 
 MAX_MAP_POOL = 100_000  # maps in one pool (which bounds a pool's memory)
 
 MAX_POOL_BYTES = 512 * 2**20  # the stacked tables of one pool
 FAR = np.iinfo(np.int16).max  # the distance to a tile that cannot be reached (never, in our maps)
+
+
+def check_pool_layout(template: Layout, size: int) -> None:
+    """SettingError naming map_pool unless a pool of `size` maps can be drawn like `template`: its maps are random
+    cleaning maps, so it needs a cleaning layout. The one home of this rule: MapPool and TrainConfig.validate."""
+    if size and not len(template.dirty_cells):
+        raise SettingError("map_pool", f"map_pool draws random cleaning maps: it needs a cleaning layout (with dirty "
+                                       f"tiles, e.g. 'paper12' or 'clean-20x20'), got layout {template.name!r}")
 
 
 class MapPool:
@@ -24,9 +32,7 @@ class MapPool:
 
     def __init__(self, template: Layout, size: int = 0, seed: int | None = 0):
         check_int("map_pool", size, 0, MAX_MAP_POOL)
-        if size and not len(template.dirty_cells):
-            raise ValueError("map_pool draws random cleaning maps: it needs a cleaning layout "
-                             "(with dirty tiles, e.g. 'paper12' or 'clean-20x20')")
+        check_pool_layout(template, size)
         per_map = template.n_cells * (len(template.dirty_cells) * 2 + N_ACTIONS * 9 + 1)  # bytes of tables
         if size * per_map > MAX_POOL_BYTES:
             raise ValueError(f"map_pool must be at most {MAX_POOL_BYTES // per_map:,} for {template.height}x"
@@ -43,8 +49,7 @@ class MapPool:
         self.move_target = np.zeros(n * cells * N_ACTIONS, dtype=np.int64)  # by (k*cells + cell)*5 + action
         self.move_bumps = np.zeros(n * cells * N_ACTIONS, dtype=bool)
         self.shelf = np.zeros(n * cells, dtype=bool)  # by k*cells + cell
-        spawn = template.free_cells if not self.n_tiles else _clean_cells(template)
-        self.spawn_cells = np.zeros((n, len(spawn)), dtype=np.int64)  # where robots may start
+        self.spawn_cells = np.zeros((n, len(template.start_cells)), dtype=np.int64)  # where robots may start
         self.tile_cells = np.zeros((n, self.n_tiles), dtype=np.int64)
         self.tile_distance = np.zeros((n * cells, self.n_tiles), dtype=np.int16)  # by k*cells + cell
         self.built = np.zeros(n, dtype=bool)
@@ -80,17 +85,10 @@ class MapPool:
         bumps[:, 0] = False  # "stay" is not a bump
         self.move_bumps[rows] = bumps.ravel()
         self.shelf[k * cells:(k + 1) * cells] = layout.grid.ravel() == SHELF
-        self.spawn_cells[k] = layout.free_cells if not self.n_tiles else _clean_cells(layout)
+        self.spawn_cells[k] = layout.start_cells
         if self.n_tiles:
             self.tile_cells[k] = layout.dirty_cells
             dist = distances_from(layout, layout.dirty_cells)  # (tiles, cells)
             self.tile_distance[k * cells:(k + 1) * cells] = np.minimum(dist, FAR).T
         self.layouts[k] = layout
         self.built[k] = True
-
-
-def _clean_cells(layout: Layout) -> np.ndarray:
-    """Free cells that are not dirty: where robots start on a cleaning map."""
-    dirty = np.zeros(layout.n_cells, dtype=bool)
-    dirty[layout.dirty_cells] = True
-    return layout.free_cells[~dirty[layout.free_cells]]

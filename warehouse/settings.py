@@ -203,6 +203,17 @@ def check_settings(config) -> None:
         check_value(f, getattr(config, f.name), hints[f.name])
 
 
+# ----------------------------------------------------------------- shares
+
+def split_evenly(n: int, parts: int) -> list[int]:
+    """`n` split into `parts` whole shares as even as they go, the first ones a unit larger where it does not
+    divide: 10 into 3 is [4, 3, 3]. One home for the rule, so the trainer's envs per world, the memory estimate
+    of the same run and the episodes per map of a coordination curve always agree."""
+    if parts < 1:
+        raise ValueError(f"split_evenly needs at least one part, got {parts}")
+    return [n // parts + (i < n % parts) for i in range(parts)]
+
+
 # ----------------------------------------------------------------- command line
 
 def int_in(low: int, high: int):

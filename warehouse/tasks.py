@@ -17,6 +17,7 @@ import numpy as np
 
 from .maps import FAR, MapPool
 from .paths import N_ACTIONS, goal_distances, move_table
+from .settings import SettingError
 
 _MOVES = np.arange(1, N_ACTIONS)  # up, down, left, right: the actions solver features judge
 
@@ -215,9 +216,7 @@ class CleaningTask:
         if not pool.n_tiles:
             raise ValueError(f"layout {pool.template.name!r} has no dirty tiles ('*'): the cleaning task needs a "
                              "cleaning map, e.g. 'paper12' or 'clean-20x20'")
-        if n_robots > pool.spawn_cells.shape[1]:
-            raise ValueError(f"layout {pool.template.name!r}: {n_robots} robots do not fit on its "
-                             f"{pool.spawn_cells.shape[1]} clean cells")
+        pool.template.check_robot_count(n_robots)  # every map of a pool has the template's clean cells
         self.pool, self.rewards = pool, rewards
         self.n_tiles = pool.n_tiles
         area = pool.template.n_cells
@@ -327,6 +326,14 @@ def task_class(name: str) -> type[Task]:
     if name not in TASKS:
         raise ValueError(f"unknown task {name!r}; choose one of {', '.join(TASKS)}")
     return TASKS[name][0]
+
+
+def check_episode_end(task: str, max_steps) -> None:
+    """SettingError naming max_steps unless an episode of `task` has an end: a time limit, or a task that ends
+    itself (cleaning). The one home of this rule: the engine and the trainer both refuse by it."""
+    if max_steps is None and not task_class(task).ends_itself:
+        raise SettingError("max_steps", f"max_steps must be set for the {task} task (its episodes have no other "
+                                        f"end), got None")
 
 
 def task_rewards(name: str, **changes):

@@ -21,6 +21,7 @@ import numpy as np
 from agents.evaluate import run_episodes
 from agents.policies import world_options
 from warehouse.engine import WorldConfig
+from warehouse.settings import split_evenly
 
 UNSEEN_SEEDS = tuple(range(1000, 1010))  # the shipped view model trains on random maps with seeds below 100
 
@@ -50,14 +51,20 @@ FAMILIES = {
 FULFILMENT = Family("fulfilment", ("fulfilment-100x100",), (50, 100, 200, 500, 1000), 500)
 
 
+def check_episodes(family: Family, episodes: int) -> None:
+    """ValueError unless a point of `family` has an episode on each of its maps: the one rule (and message) by
+    which fleet_curve, the app's fleet curve and benchmarks.coordination refuse too few episodes."""
+    if episodes < len(family.layouts):
+        raise ValueError(f"episodes must be at least {len(family.layouts)} for the {family.name} family (one per map), "
+                         f"got {episodes}")
+
+
 def fleet_curve(policies: dict[str, Callable[[], object]], family: Family, episodes: int = 100, seed: int = 0,
                 robots: tuple[int, ...] | None = None, progress: Callable[[dict], None] | None = None) -> list[dict]:
     """One row per (robot count, policy): deliveries and collisions per episode, mean and spread,
     over `episodes` episodes on the family's maps, every policy on the same seeds. `policies` maps
     a name to a function making a fresh policy (so no policy carries memory from one point on)."""
-    if episodes < len(family.layouts):
-        raise ValueError(f"episodes must be at least {len(family.layouts)} for family {family.name!r} "
-                         f"(one per map), got {episodes}")
+    check_episodes(family, episodes)
     rows = []
     for n in robots or family.robots:
         for name, make in policies.items():
@@ -70,7 +77,7 @@ def fleet_curve(policies: dict[str, Callable[[], object]], family: Family, episo
 
 def _family_episodes(policy, family: Family, n_robots: int, episodes: int, seed: int) -> dict[str, np.ndarray]:
     """Episode statistics of `policy` with `n_robots` robots, `episodes` split between the family's maps."""
-    share = [episodes // len(family.layouts) + (i < episodes % len(family.layouts)) for i in range(len(family.layouts))]
+    share = split_evenly(episodes, len(family.layouts))
     chunks = []
     for i, (layout, count) in enumerate(zip(family.layouts, share)):
         config = WorldConfig(n_robots=n_robots, layout=layout, max_steps=family.steps, **world_options(policy))

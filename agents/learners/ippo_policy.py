@@ -5,7 +5,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from agents.learners.checkpoint import CheckpointError, check_fits_world, load_checkpoint
+from agents.learners.checkpoint import check_fits_world, load_checkpoint
 from agents.learners.networks import preference_order, sample_actions
 
 
@@ -67,12 +67,3 @@ def load_ippo_policy(path, seed: int | None = 0, deterministic: bool = False) ->
     model, metadata = load_checkpoint(path)
     return IPPOPolicy(model, metadata, seed=seed, deterministic=deterministic)
 
-
-def load_view_policy(path, seed: int | None = 0, deterministic: bool = False) -> IPPOPolicy:
-    """The policy `view`: a checkpoint of a model that sees the map (CheckpointError otherwise)."""
-    policy = load_ippo_policy(path, seed=seed, deterministic=deterministic)
-    if not policy.view:
-        raise CheckpointError(f"{path}: policy 'view' needs a model trained with a view (--view K); this one reads "
-                              "the 13-number observation (use --policy ippo)")
-    policy.name = "view"
-    return policy

@@ -6,6 +6,7 @@ from agents.learners.checkpoint import MAX_CHECKPOINT_BYTES
 from agents.learners.networks import conv_activations, parameter_count
 from agents.learners.trainer import TrainConfig
 from warehouse.observers import image_shape, observation_size
+from warehouse.settings import split_evenly
 
 MAX_TRAIN_MEMORY_BYTES = 4 * 1024**3  # the rollout and one update's tensors (estimated); the shipped view.pt's run: ~0.4 GiB
 CHECKPOINT_OVERHEAD_BYTES = 64 * 1024  # a checkpoint file beyond its float32 weights (measured ~6 KB: metadata, records)
@@ -63,7 +64,7 @@ def _weight_bytes(config: TrainConfig) -> int:
 def _robots_per_step(config: TrainConfig) -> int:
     """Robots stepped together: each world's envs (split as the trainer splits them) times its robots."""
     worlds = config.worlds()
-    envs = [config.n_envs // len(worlds) + (i < config.n_envs % len(worlds)) for i in range(len(worlds))]
+    envs = split_evenly(config.n_envs, len(worlds))
     return sum(e * n for e, (_, n) in zip(envs, worlds))
 
 

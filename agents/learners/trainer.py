@@ -26,6 +26,7 @@ from agents.learners.networks import (
 from agents.planning.planner import PIBTPolicy
 from warehouse.engine import MAX_FLEET, Engine, WorldConfig
 from warehouse.layouts import get_layout
+from warehouse.maps import check_pool_layout
 from warehouse.settings import (
     SEED_RANGE,
     SettingError,
@@ -37,8 +38,9 @@ from warehouse.settings import (
     markdown_table,
     setting,
     shown,
+    split_evenly,
 )
-from warehouse.tasks import TASKS, reward_names, task_class, task_rewards
+from warehouse.tasks import TASKS, check_episode_end, reward_names, task_rewards
 from warehouse.view import check_image, check_view
 
 # Named settings: ours (the TrainConfig defaults), the paper's (Yi et al.'s PPO settings), and the
@@ -132,9 +134,7 @@ class TrainConfig:
         of range: every field by its declaration, then the rules between fields."""
         check_settings(self)
         self.rewards()  # reward_changes: names of the task's table, finite numbers
-        if self.max_steps is None and not task_class(self.task).ends_itself:
-            raise SettingError("max_steps", f"max_steps must be set for the {self.task} task (its episodes have no "
-                                            f"other end), got None")
+        check_episode_end(self.task, self.max_steps)
         if self.minibatches > self.n_envs * self.rollout_steps:
             raise SettingError("minibatches", f"minibatches must be at most n_envs x rollout_steps "
                                               f"({self.n_envs * self.rollout_steps}), got {self.minibatches}")
@@ -148,13 +148,8 @@ class TrainConfig:
             self._check_robot_counts()
         if self.layouts is not None:
             self._check_layouts()
-        try:
-            get_layout(self.layout).check_robot_count(self.n_robots)
-        except ValueError as err:  # the layout is fine (get_layout built it): the count is what is too big
-            raise SettingError("n_robots", str(err)) from None
-        if self.map_pool and not len(get_layout(self.layout).dirty_cells):  # else the engine says so, once built
-            raise SettingError("map_pool", f"map_pool draws random cleaning maps: it needs a cleaning layout (with "
-                                           f"dirty tiles, e.g. 'paper12'), got layout {shown(self.layout)}")
+        get_layout(self.layout).check_robot_count(self.n_robots)
+        check_pool_layout(get_layout(self.layout), self.map_pool)  # before the engine is built (its size: there)
         return self
 
     def _check_layouts(self) -> None:
@@ -170,8 +165,9 @@ class TrainConfig:
         if self.n_envs < len(self.worlds()):
             raise ValueError(f"n_envs ({self.n_envs}) must be at least the number of worlds, layouts x robot_counts "
                              f"({len(self.worlds())})")
+        counts = "n_robots" if self.robot_counts is None else "robot_counts"  # the field the counts came from
         for layout, n in self.worlds():
-            get_layout(layout).check_robot_count(n)
+            get_layout(layout).check_robot_count(n, counts)
 
     def _check_robot_counts(self) -> None:
         counts = self.robot_counts
@@ -183,7 +179,7 @@ class TrainConfig:
             raise ValueError(f"n_envs ({self.n_envs}) must be at least the number of robot_counts ({len(counts)})")
         if self.layouts is None:  # else every (layout, count) pair is checked with the layouts
             for n in counts:
-                get_layout(self.layout).check_robot_count(int(n))
+                get_layout(self.layout).check_robot_count(int(n), "robot_counts")
 
     @classmethod
     def preset(cls, name: str, **overrides) -> "TrainConfig":
@@ -538,7 +534,7 @@ def _forward_worlds(model, observations: list[torch.Tensor]) -> list[tuple[torch
 def _make_engines(cfg: TrainConfig) -> list[Engine]:
     """One engine per world (layout x robot count), the envs split between them as evenly as they go."""
     worlds = cfg.worlds()
-    envs = [cfg.n_envs // len(worlds) + (i < cfg.n_envs % len(worlds)) for i in range(len(worlds))]
+    envs = split_evenly(cfg.n_envs, len(worlds))
     return [Engine(cfg.world_config(layout, n), n_envs=e, seed=cfg.seed + 7919 * i)
             for i, ((layout, n), e) in enumerate(zip(worlds, envs))]
 

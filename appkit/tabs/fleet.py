@@ -11,7 +11,7 @@ from pathlib import Path
 import gradio as gr
 import pandas as pd
 
-from agents.experiments.coordination import FAMILIES, plot_curves, ratios
+from agents.experiments.coordination import FAMILIES, check_episodes, plot_curves, ratios
 from agents.experiments.coordination import fleet_curve as coordination_curve
 from appkit import inputs, settings, strategies, updates
 from appkit.server.limits import at_batch_priority
@@ -107,9 +107,10 @@ def check_inputs(family, robots, episodes, seed) -> tuple[str, tuple[int, ...], 
                            f"got {number}")
         counts.add(number)
     episodes = inputs.integer(episodes, "episodes", settings.FLEET_EPISODES)
-    if episodes < episodes_low(family):
-        raise inputs.Refusal(f"episodes must be at least {episodes_low(family)} for the {family} family (one per map), "
-                       f"got {episodes}")
+    try:
+        check_episodes(FAMILIES[family], episodes)  # the slider's low end is FLEET_EPISODES', checked above
+    except ValueError as err:
+        raise inputs.Refusal(str(err)) from None
     return family, tuple(sorted(counts)), episodes, inputs.integer(seed, "seed", settings.SEED)
 
 
