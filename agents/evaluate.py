@@ -76,6 +76,7 @@ def summarise(stats: dict[str, np.ndarray], policy_name: str) -> dict:
         "team_reward_std": float(stats["team_reward"].std()),
         "bumps_mean": float(stats["bumps"].mean()),
         "cleaned_mean": float(stats["cleaned"].mean()),
+        "cleaned_std": float(stats["cleaned"].std()),  # the CLI says a task's score as mean ± std
         "length_mean": float(stats["length"].mean()),
         "completion_rate": float(stats["completed"].mean()),  # cleaning: the share that cleaned every tile
     }

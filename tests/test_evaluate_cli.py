@@ -105,13 +105,11 @@ def test_main_says_a_delivery_summary_in_words(capsys):
     assert "deliveries/episode " in out and "collisions/episode " in out and "team reward/episode " in out
 
 
-@pytest.mark.xfail(strict=True, raises=KeyError, reason="bug: agents.evaluate.summarise has cleaned_mean but no "
-                   "cleaned_std, so the CLI's words summary of a cleaning run raises KeyError (--json works)")
 def test_main_says_a_cleaning_summary_in_words_by_the_tasks_score(capsys):
     assert cli.main(["--policy", "greedy", "--robots", "2", "--episodes", "1", "--task", "cleaning",
                      "--layout", "clean-6x6-d5-s2"]) == 0
     out = capsys.readouterr().out
-    assert out.startswith("greedy: 1 cleaning episodes of ") and "cleaned/episode " in out
+    assert out.startswith("greedy: 1 cleaning episodes of ") and "cleaned/episode " in out and " ± 0.00" in out
 
 
 @pytest.mark.parametrize("argv, says", [

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from warehouse.engine import Engine, WorldConfig
-from warehouse.observe import observation_size
+from warehouse.observe import numbers_observation_size
 from warehouse.paths import distance_matrix, move_table
 
 
@@ -62,7 +62,7 @@ def test_solver_features_match_distances_everywhere():
 
 
 def test_sizes_and_bounds():
-    assert observation_size(False) == 13 and observation_size(True) == 17
+    assert numbers_observation_size(False) == 13 and numbers_observation_size(True) == 17
     engine = Engine(WorldConfig(n_robots=8, solver_features=True), n_envs=64, seed=0)
     rng = np.random.default_rng(0)
     for _ in range(100):

@@ -17,7 +17,7 @@ SOLVER_SIZE = 4
 ABSENT = 1.0  # value of an empty neighbour slot
 
 
-def observation_size(solver_features: bool) -> int:
+def numbers_observation_size(solver_features: bool) -> int:
     """Length of one robot's observation vector."""
     return BASE_SIZE + (SOLVER_SIZE if solver_features else 0)
 
@@ -31,7 +31,7 @@ class Observer:
         h, w = layout.grid.shape
         self.height, self.width = h, w
         self.solver_features = solver_features
-        self.size = observation_size(solver_features)
+        self.size = numbers_observation_size(solver_features)
         rows, cols = np.divmod(np.arange(h * w), w)
         # own and goal (row, col) scaled to [-1, 1], by cell
         self.scaled = np.stack([2 * rows / max(h - 1, 1) - 1, 2 * cols / max(w - 1, 1) - 1], -1).astype(np.float32)

@@ -18,8 +18,7 @@ import numpy as np
 
 from .layouts import Layout, get_layout
 from .maps import MapPool
-from .observe import Observer
-from .observe import observation_size as numbers_size
+from .observe import Observer, numbers_observation_size
 from .view import IMAGE_CHANNELS, ImageObserver, ViewObserver, image_observation_size, view_observation_size
 
 
@@ -68,7 +67,7 @@ def observation_size(config, layout: "Layout | str | tuple[int, int] | None") ->
         return view_observation_size(config.view, config.view_channels, config.solver_features)
     if kind == "image":
         return image_observation_size(*_grid_shape(layout), config.solver_features)
-    return numbers_size(config.solver_features)
+    return numbers_observation_size(config.solver_features)
 
 
 def image_shape(config, layout: "Layout | str | tuple[int, int] | None") -> tuple[int, int, int] | None:

@@ -158,9 +158,9 @@ class Renderer:
         return frame
 
     def paletted(self, frame: np.ndarray):
-        """A frame of this renderer as a Pillow palette ("P") image of the same pixels. Mapping the pixels takes
-        2-3 ms and a PNG of it is then written 3-4x faster than one of the RGB frame: an 800-pixel frame of the
-        fulfilment floor took 8.9 ms in all against 26 (the app streams big floors this way)."""
+        """A frame of this renderer as a Pillow palette ("P") image of the same pixels: mapping the pixels costs
+        little and a PNG of it is then written several times faster than one of the RGB frame, so the app streams
+        big floors this way (measured: docs/app.md)."""
         from PIL import Image
 
         if self._palette is None:

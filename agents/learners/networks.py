@@ -31,8 +31,8 @@ from warehouse.paths import N_ACTIONS
 HIDDEN = 128
 ARCHS = ("independent", "shared", "team-obs", "central")
 MAX_CENTRAL_ROBOTS = 4  # 5^4 = 625 joint actions (the paper's argument: it blows up; benchmarks.paper measures it)
-# channels of the CNN's two pairs of convolutions (the paper does not give them): (8, 16) trains 3.7x faster than
-# (16, 32) on one core (a forward and backward pass of 3,200 paper12 images: 0.34 s against 1.27 s, load 4)
+# channels of the CNN's two pairs of convolutions (the paper does not give them): the narrower pair trains several
+# times faster on one core than (16, 32) and learns as well on the paper's maps (measured: docs/learning.md)
 CONV_WIDTHS = (8, 16)
 HIDDEN_GAIN, POLICY_GAIN, VALUE_GAIN = math.sqrt(2), 0.01, 1.0
 

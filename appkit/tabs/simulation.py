@@ -49,11 +49,10 @@ GIF_WIDTH = 360  # pixels; smaller than the live view so a GIF of 500 steps stay
 # memory by 660 MB (for an 8 MB file: the floor hardly changes from frame to frame).
 GIF_FRAME_BYTES = 80 * 2**20
 # A frame of at least this many pixels streams as a palette image (Renderer.paletted), which gradio writes as a
-# PNG 3x faster. That pays where the encoding limits the rate: 1,000 robots on the fulfilment floor (800 x 827 px)
-# reached 15-17 fps received in Chromium against 8-11 as RGB (load ~2). A small map's frame comes fast enough either
-# way, and there the browser's fetch of each picture (~40 ms beside the server on 2 cores) is the limit: a
-# picture still loading when the next arrives is dropped, so classic's frames, sent sooner, were painted at
-# 3 fps against 8 as RGB.
+# PNG several times faster. That pays where the encoding limits the rate: 1,000 robots on the fulfilment floor
+# (800 x 827 px) reach about twice the frame rate as RGB (measured: docs/app.md). A small map's frame comes fast
+# enough either way, and there the browser's fetch of each picture is the limit: RGB frames, sent sooner, were
+# painted more often, so small maps stay RGB.
 PALETTE_FROM_PIXELS = 400_000
 SLOTS = Slots(settings.MAX_SIMULATIONS)
 log = logging.getLogger(__name__)
