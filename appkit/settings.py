@@ -118,6 +118,9 @@ STRATEGIES = {  # label in the app -> policy
 }
 LEARNED = ("view", "pretrained", "cleaner")  # the policies of STRATEGIES that are learned models (the shield applies)
 TASKS = ("delivery", "cleaning")  # warehouse.tasks' tasks, in the order the app offers them
+# warehouse.tasks' tasks the app does not offer yet: POGEMA's lifelong task plays on its arena maps, measured by
+# benchmarks.pogema; the Simulation tab's POGEMA maps are still to come (issue 24, item 5)
+NOT_OFFERED_TASKS = ("lifelong",)
 # the tasks each policy of STRATEGIES plays: the baselines and planner read the task's goals (a cleaning robot's
 # goal is its nearest dirty tile), while a learned model knows only the task it was trained on
 POLICY_TASKS = {"random": TASKS, "greedy": TASKS, "bfs": TASKS, "pibt": TASKS, "view": ("delivery",),

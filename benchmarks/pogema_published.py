@@ -1,6 +1,7 @@
 """Published results of POGEMA's lifelong MAPF benchmark (pogema-benchmark, ICLR 2025), read from the snapshot in
 benchmarks/data/ (issue 24): per-seed throughput of each published method on the experiments 01-random,
-02-mazes and 03-warehouse, their environment settings and their maps' text grids.
+02-mazes and 03-warehouse and their environment settings (their maps' text grids are the world's:
+warehouse.pogema.map_text).
 
     python -m benchmarks.pogema_published                            # every experiment's table of means
     python -m benchmarks.pogema_published --experiment 03-warehouse  # one
@@ -17,19 +18,15 @@ import sys
 from functools import lru_cache
 from pathlib import Path
 
+from warehouse.pogema import map_text  # noqa: F401  (the maps are the world's: warehouse/data/pogema_maps.json)
+
 DATA = Path(__file__).resolve().parent / "data"
 RESULTS_FILE = DATA / "pogema_lmapf.json"
-MAPS_FILE = DATA / "pogema_maps.json"
 
 
 @lru_cache(maxsize=None)
 def _results() -> dict:
     return json.loads(RESULTS_FILE.read_text())
-
-
-@lru_cache(maxsize=None)
-def _maps() -> dict:
-    return json.loads(MAPS_FILE.read_text())
 
 
 def source() -> dict:
@@ -72,14 +69,6 @@ def experiment_settings(experiment: str) -> dict:
 def map_names(experiment: str) -> list[str]:
     """The maps the experiment runs on, in its yaml's order."""
     return list(_experiment(experiment)["environment"]["map_names"])
-
-
-def map_text(name: str) -> str:
-    """A map's text grid as POGEMA writes it ('.' free, '#' obstacle, '@' start-only, '$' target-only cells)."""
-    maps = _maps()["maps"]
-    if name not in maps:
-        raise ValueError(f"unknown POGEMA map {name!r}: {len(maps)} maps are stored (see map_names(experiment))")
-    return maps[name]
 
 
 def published(experiment: str, method: str | None = None) -> list[dict]:

@@ -92,7 +92,8 @@ def test_the_map_seed_changes_a_random_map_and_not_a_fixed_one():
 
 
 def test_every_layout_offered_belongs_to_its_tasks_list():
-    assert set(settings.TASKS) == set(TASKS) == set(settings.TASK_LAYOUTS)
+    assert set(settings.TASKS) == set(TASKS) - set(settings.NOT_OFFERED_TASKS) == set(settings.TASK_LAYOUTS)
+    assert set(settings.NOT_OFFERED_TASKS) <= set(TASKS)  # a task the world lacks is no task to hold back
     for task, layouts in settings.TASK_LAYOUTS.items():
         assert all(settings.layout_task(layout) == task for layout in layouts)
     assert settings.ALL_LAYOUTS == settings.LAYOUTS + settings.CLEANING_LAYOUTS

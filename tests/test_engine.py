@@ -322,11 +322,13 @@ def test_huge_uint64_actions_are_refused_showing_their_real_value():
     (lambda: Engine(WorldConfig(layout=None)), "layout must be a preset name or a Layout"),
     # integers too big for an int64 (or to print: Python refuses an int of over 4,300 digits), huge
     # floats, NaN and strings, in every integer field: one check, a short message naming the field
-    (lambda: Engine(WorldConfig(n_robots=10**400)), r"n_robots must be from 1 to 80, the free cells of layout "
-                                                    r"'classic' \(more robots do not fit\), got an integer of 401 digits"),
-    (lambda: Engine(WorldConfig(n_robots=10**5000)), "n_robots must be from 1 to 80.*an integer of 5,001 digits$"),
-    (lambda: Engine(WorldConfig(n_robots=-10**5000)), "n_robots must be from 1 to 80, the free cells .*, got a negative integer"),
-    (lambda: Engine(WorldConfig(n_robots=np.uint64(2**64 - 1))), "n_robots must be from 1 to 80.*18,446,744"),
+    (lambda: Engine(WorldConfig(n_robots=10**400)), r"layout 'classic': an integer of 401 digits robots do not fit "
+                                                    r"on its 80 free cells"),
+    (lambda: Engine(WorldConfig(n_robots=10**5000)),
+     "layout 'classic': an integer of 5,001 digits robots do not fit on its 80 free cells$"),
+    (lambda: Engine(WorldConfig(n_robots=-10**5000)), "n_robots must be from 1 to 80, got a negative integer"),
+    (lambda: Engine(WorldConfig(n_robots=np.uint64(2**64 - 1))),
+     "layout 'classic': 18,446,744,073,709,551,615 robots do not fit on its 80 free cells"),
     (lambda: Engine(WorldConfig(n_robots=1e300)), "n_robots must be an integer from 1 to 80, got 1e\\+300"),
     (lambda: Engine(WorldConfig(n_robots=float("nan"))), "n_robots must be an integer from 1 to 80, got nan"),
     (lambda: Engine(WorldConfig(n_robots="4")), "n_robots must be an integer from 1 to 80, got '4'"),
@@ -344,7 +346,7 @@ def test_huge_uint64_actions_are_refused_showing_their_real_value():
      "map_pool must be from 0 to 100,000, got an integer of 5,001 digits"),
     (lambda: Engine(WorldConfig(map_pool=float("nan"))), "map_pool must be an integer from 0 to 100,000, got nan"),
     (lambda: Engine(WorldConfig(), seed=-10**5000), "seed must be None or a non-negative integer, got a negative"),
-    (lambda: Engine(WorldConfig(task=["delivery"])), r"task must be one of 'delivery', 'cleaning'; got \['delivery'\]"),
+    (lambda: Engine(WorldConfig(task=["delivery"])), r"task must be one of 'delivery', 'cleaning', 'lifelong'; got \['delivery'\]"),
 ])
 def test_bad_engine_arguments_name_the_field(make, message):
     with pytest.raises(ValueError, match=message) as refused:

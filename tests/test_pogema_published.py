@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 from benchmarks import pogema_published as pp
+from warehouse import pogema
 
 EXPERIMENTS = ("01-random", "02-mazes", "03-warehouse")
 ENV_FIELDS = ("on_target", "max_episode_steps", "collision_system", "observation_type", "seeds", "num_agents",
@@ -28,14 +29,14 @@ def data():
 
 
 def test_the_files_parse_and_name_their_source():
-    doc, maps = data(), json.loads(pp.MAPS_FILE.read_text())
+    doc, maps = data(), json.loads(pogema.MAPS_FILE.read_text())
     for src in (doc["source"], maps["source"]):
         assert src["repository"] == "Cognitive-AI-Systems/pogema-benchmark"
         assert len(src["commit"]) == 40 and int(src["commit"], 16) >= 0
         assert src["paths"] and all(p.startswith("raw_data_LMAPF/") for p in src["paths"])
     assert maps["source"]["commit"] == doc["source"]["commit"]
     assert tuple(doc["experiments"]) == EXPERIMENTS == tuple(pp.experiments())
-    assert pp.RESULTS_FILE.stat().st_size < 1_500_000 and pp.MAPS_FILE.stat().st_size < 1_000_000
+    assert pp.RESULTS_FILE.stat().st_size < 1_500_000 and pogema.MAPS_FILE.stat().st_size < 1_000_000
 
 
 @pytest.mark.parametrize("experiment", EXPERIMENTS)
@@ -133,7 +134,7 @@ def test_every_mean_recomputed_from_the_source_files(mirror_commit):
 
 def test_settings_and_maps_match_the_source_yaml(mirror_commit):
     yaml = pytest.importorskip("yaml")
-    maps = json.loads(pp.MAPS_FILE.read_text())["maps"]
+    maps = json.loads(pogema.MAPS_FILE.read_text())["maps"]
     for experiment in EXPERIMENTS:
         env = yaml.safe_load(_git("show", f"{mirror_commit}:raw_data_LMAPF/{experiment}/{experiment}.yaml"))["environment"]
         ours = pp.experiment_settings(experiment)

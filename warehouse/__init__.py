@@ -1,4 +1,5 @@
 """The warehouse world: layouts, the batched engine, observations, PettingZoo env, renderer (numpy only)."""
+from . import pogema  # noqa: F401  (registers its maps: get_layout('pogema-NAME'))
 from .engine import Engine, StepResult, WorldConfig
 from .layouts import Layout, get_layout, random_layout
 from .tasks import Rewards

@@ -10,6 +10,7 @@ from .layouts import Layout, get_layout
 from .maps import MAX_MAP_POOL, MapPool
 from .observers import Sight, image_shape, make_observer
 from .paths import N_ACTIONS
+from .pogema import soft_granted
 from .settings import check_choice, check_flag, check_int, setting
 from .tasks import TASKS, CleaningRewards, Rewards, check_episode_end, make_task
 from .view import MAX_VIEW, check_image, check_view
@@ -19,6 +20,7 @@ _ACTIONS = np.arange(N_ACTIONS)
 MAX_ENV_CELLS = 2**24  # envs x cells of one engine: ~440 MB of resolver scratch at most
 MAX_FLEET = 1000  # the most robots a world's settings ask for (the layout may allow fewer)
 MAX_EPISODE_STEPS = 10**9  # the longest time limit (None, for cleaning, is no limit at all)
+COLLISION_RULES = ("ours", "soft")  # soft: POGEMA's rule (warehouse.pogema)
 TALLIED = ("deliveries", "cleaned", "collisions", "bumps", "team_reward")  # summed over robots and steps
 # per episode: the tallies, its length, whether it completed its task (cleaning: every tile clean; a delivery
 # episode only ends by its time limit, so never) and the team's lives left at its end (cleaning; delivery: 0)
@@ -45,6 +47,9 @@ class WorldConfig:
                         flag="--view", low=0, high=MAX_VIEW)
     view_channels: "tuple[str, ...] | None" = setting(None, "the view's planes (None: all of shelf robot carrying "
                                                       "field intent)", flag="--view-channels")
+    collisions: str = setting("ours", "how conflicting moves resolve: ours (every move into a contested cell is "
+                              "refused) or soft (POGEMA's: the lowest-indexed robot takes it)", flag="--collisions",
+                              choices=COLLISION_RULES)
     image: bool = setting(False, "the paper's observation: the whole map as planes (walls, dirty tiles, this robot, "
                                  "the others) beside the robot's (row, col) and task status; not with view",
                           flag="--image")
@@ -157,7 +162,8 @@ class Engine:
         self.map_index = np.zeros(self.n_envs, dtype=np.int64)
         self._map_base = np.zeros((self.n_envs, 1), dtype=np.int64) if self.maps.random else 0
         self.resolver = MoveResolver(self.n_envs, self.n_cells)
-        self.task = make_task(config.task, self.maps, config.rewards, self.n_envs, self.n_robots)
+        self._soft = config.collisions == "soft"
+        self.task = make_task(config.task, self.maps, config.rewards, self.n_envs, self.n_robots, seed)
         self.observer = make_observer(config, self.maps)  # the 13 numbers, the view or the image: its choice
         self.obs_size = self.observer.size
         self.image_shape = image_shape(config, self.layout)  # (planes, H, W): what a CNN reads, or None
@@ -266,9 +272,12 @@ class Engine:
             self.map_index[envs] = self.maps.draw(self.rng, count)
             self._map_base[envs, 0] = self.map_index[envs] * self.n_cells
             base = self._map_base[envs]
-        spawn = self.maps.spawn_cells[self.map_index[envs]]  # (count, S) cells robots may start on
-        order = self.rng.random(spawn.shape).argsort(axis=1)[:, : self.n_robots]
-        cells = self.cells[envs] = np.take_along_axis(spawn, order, axis=1)
+        if hasattr(self.task, "starts"):  # an arena's scenario places its robots itself (lifelong: POGEMA's)
+            cells = self.cells[envs] = self.task.starts(envs)
+        else:
+            spawn = self.maps.spawn_cells[self.map_index[envs]]  # (count, S) cells robots may start on
+            order = self.rng.random(spawn.shape).argsort(axis=1)[:, : self.n_robots]
+            cells = self.cells[envs] = np.take_along_axis(spawn, order, axis=1)
         self.goal_cells[envs], self.carrying[envs] = self.task.reset(self.rng, envs, cells, base)
         self.t[envs] = 0
         self._completed[envs] = False
@@ -298,7 +307,10 @@ class Engine:
         move = (self.cells + self._map_base if self.maps.random else self.cells) * N_ACTIONS + actions
         target = self._move_target[move]
         bumped = self._move_bumps[move]
-        granted = self.resolver(self.cells, target)
+        if self._soft:
+            granted = soft_granted(self.cells, target, self.n_cells, self.resolver)
+        else:
+            granted = self.resolver(self.cells, target)
         collided = (target != self.cells) ^ granted  # wished but refused (granted ⊆ wished)
         self.cells = np.where(granted, target, self.cells)
         rewards, events = self.task.advance(self.rng, self.cells, self.goal_cells, self.carrying, collided,
@@ -390,6 +402,7 @@ def _check_config(config: WorldConfig, n_envs, layout: Layout) -> None:
     """Every field of `config` (and n_envs), by the checks of warehouse.settings and the layout's limits: a
     SettingError (a ValueError) naming the first bad one."""
     check_choice("task", config.task, tuple(TASKS))
+    check_choice("collisions", config.collisions, COLLISION_RULES)
     check_episode_end(config.task, config.max_steps)
     n_envs = check_int("n_envs", n_envs, 1, MAX_ENV_CELLS // layout.n_cells,  # ~26 resolver bytes per env x cell
                        why=f" on a {layout.height}x{layout.width} map (memory)")

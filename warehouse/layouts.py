@@ -48,6 +48,10 @@ class Layout:
 
     grid: np.ndarray
     name: str = "custom"
+    # an arena's own cells (a POGEMA map's '@'/'$' markers, warehouse.pogema): where robots may start and where
+    # lifelong goals are drawn from, as flat cells in the arena's order; None: a map of ours (free, pickup cells)
+    starts: "np.ndarray | None" = field(default=None, repr=False)
+    targets: "np.ndarray | None" = field(default=None, repr=False)
     free_cells: np.ndarray = field(init=False, repr=False)
     pickup_cells: np.ndarray = field(init=False, repr=False)
     drop_cells: np.ndarray = field(init=False, repr=False)
@@ -63,7 +67,10 @@ class Layout:
         object.__setattr__(self, "pickup_cells", np.flatnonzero(flat == PICKUP))
         object.__setattr__(self, "drop_cells", np.flatnonzero(flat == DROP))
         object.__setattr__(self, "dirty_cells", np.flatnonzero(flat == DIRTY))
-        object.__setattr__(self, "start_cells", np.flatnonzero((flat != SHELF) & (flat != DIRTY)))
+        starts = np.flatnonzero((flat != SHELF) & (flat != DIRTY)) if self.starts is None else self.starts
+        object.__setattr__(self, "start_cells", np.asarray(starts, dtype=np.int64))
+        if self.targets is not None:
+            object.__setattr__(self, "targets", np.asarray(self.targets, dtype=np.int64))
         _validate(self)
 
     @property
@@ -105,7 +112,8 @@ class Layout:
         room = len(self.start_cells)
         count = check_int(name, n_robots, None, None, expected=f"an integer from 1 to {room:,}")  # its type
         if count > room:
-            cells = "clean cells (a robot never starts on a dirty tile)" if len(self.dirty_cells) else "free cells"
+            cells = ("start cells" if self.targets is not None  # an arena's own ('@' and '.' on a POGEMA map)
+                     else "clean cells (a robot never starts on a dirty tile)" if len(self.dirty_cells) else "free cells")
             raise SettingError(name, f"layout {self.name!r}: {shown(count)} robots do not fit on its {room:,} {cells}")
         return check_int(name, count, 1, room)  # at least one robot
 
@@ -115,17 +123,29 @@ def _validate(layout: Layout) -> None:
         raise ValueError(f"layout {layout.name!r}: the grid must be 2-D and at least 2x2")
     if not np.isin(layout.grid, list(_CELL_TO_CHAR)).all():
         raise ValueError(f"layout {layout.name!r}: cells must be FLOOR, SHELF, PICKUP, DROP or DIRTY")
-    if len(layout.dirty_cells) == 0:  # a delivery map (a cleaning map needs neither P nor D)
+    if layout.targets is not None:  # an arena's map: its goals are its target cells, not pickups and drops
+        _validate_arena(layout)
+    elif len(layout.dirty_cells) == 0:  # a delivery map (a cleaning map needs neither P nor D)
         if len(layout.pickup_cells) == 0:
             raise ValueError(f"layout {layout.name!r}: no pickup cell ('P') (nor a dirty tile '*' for cleaning)")
         if len(layout.drop_cells) == 0:
             raise ValueError(f"layout {layout.name!r}: no drop cell ('D')")
-    unreachable = _unreachable_cells(layout.grid)
+    # an arena keeps its own map as published (POGEMA's random maps may wall off a cell; its rules allow it)
+    unreachable = _unreachable_cells(layout.grid) if layout.targets is None else []
     if unreachable:
         r, c = unreachable[0]
         raise ValueError(
             f"layout {layout.name!r}: {len(unreachable)} free cells cannot be reached from the others, e.g. (row {r}, col {c})"
         )
+
+
+def _validate_arena(layout: Layout) -> None:
+    """An arena's start and target cells are free cells of its grid, and there is at least one of each."""
+    for what, cells in (("start", layout.start_cells), ("target", layout.targets)):
+        if not len(cells):
+            raise ValueError(f"layout {layout.name!r}: no {what} cell")
+        if cells.min() < 0 or cells.max() >= layout.n_cells or (layout.grid.ravel()[cells] == SHELF).any():
+            raise ValueError(f"layout {layout.name!r}: a {what} cell is off the grid or an obstacle")
 
 
 def _unreachable_cells(grid: np.ndarray) -> list[tuple[int, int]]:
@@ -335,6 +355,11 @@ PAPER12_SEED = 12  # the seed that fixes `paper12`: 12x12, 36 walls, 72 dirty ti
 CLEANING_PRESETS = ("paper12",)
 
 
+# name prefix -> make(rest of the name, whole name) -> Layout: families of maps that modules above this one add
+# (warehouse.pogema registers 'pogema-'; warehouse/__init__ imports it, so the family is there for every user)
+FAMILIES: dict = {}
+
+
 def get_layout(spec: "str | Layout") -> Layout:
     """A Layout from a preset name ('classic', 'wide', 'paper12'), 'random[-HxW][-sSEED]' or
     'fulfilment[-HxW]' (delivery maps), 'clean[-HxW][-wWALLS][-dDIRTY][-sSEED]' (a cleaning map), or a
@@ -345,6 +370,9 @@ def get_layout(spec: "str | Layout") -> Layout:
         raise ValueError(f"layout must be a preset name or a Layout, got {type(spec).__name__}")
     if spec in PRESETS or spec in CLEANING_PRESETS:
         return _preset(spec)
+    for prefix, make in FAMILIES.items():  # maps of another world's making (warehouse.pogema's 'pogema-NAME')
+        if spec.startswith(prefix):
+            return make(spec[len(prefix):], spec)
     match = _RANDOM_NAME.match(spec)
     if match:
         h, w, seed = match.groups()
@@ -361,7 +389,8 @@ def get_layout(spec: "str | Layout") -> Layout:
     raise ValueError(
         f"unknown layout {spec!r}; choose one of {sorted(PRESETS) + list(CLEANING_PRESETS)}, "
         "'random[-HxW][-sSEED]' (e.g. 'random-32x32-s7'), 'fulfilment[-HxW]' (e.g. 'fulfilment-100x100') or "
-        "'clean[-HxW][-wWALLS][-dDIRTY][-sSEED]' (e.g. 'clean-20x20-s3')"
+        "'clean[-HxW][-wWALLS][-dDIRTY][-sSEED]' (e.g. 'clean-20x20-s3') or 'pogema-NAME' (a POGEMA map, e.g. "
+        "'pogema-wfi_warehouse')"
     )
 
 

@@ -143,5 +143,7 @@ class GoalDistances:
 
 @lru_cache(maxsize=16)
 def goal_distances(layout: Layout) -> GoalDistances:
-    """The distances from `layout`'s pickup and drop cells (made once per layout, then shared)."""
-    return GoalDistances(layout, np.concatenate([layout.pickup_cells, layout.drop_cells]))
+    """The distances from `layout`'s goal cells: its pickup and drop cells, or an arena's targets (made once
+    per layout, then shared)."""
+    arena = [] if layout.targets is None else [layout.targets]
+    return GoalDistances(layout, np.concatenate([layout.pickup_cells, layout.drop_cells, *arena]))

@@ -17,6 +17,7 @@ import numpy as np
 
 from .maps import FAR, MapPool
 from .paths import N_ACTIONS, goal_distances, move_table
+from .pogema import check_arena, goal_generators, next_goal, scenario_starts
 from .settings import SettingError
 
 _MOVES = np.arange(1, N_ACTIONS)  # up, down, left, right: the actions solver features judge
@@ -318,7 +319,98 @@ def descent_of(task, next_cells: np.ndarray, cells: np.ndarray, goals: np.ndarra
     return task.goal_distance(next_cells, goals, map_base, envs) < here
 
 
-TASKS = {"delivery": (DeliveryTask, Rewards), "cleaning": (CleaningTask, CleaningRewards)}
+@dataclass(frozen=True)
+class LifelongRewards:
+    """POGEMA's reward: 1 to a robot on its goal after a step; ours add nothing (no step cost, no collision
+    penalty), so the team reward of an episode is its goals reached."""
+
+    goal: float = 1.0
+    step: float = 0.0
+    collision: float = 0.0
+
+
+class LifelongTask:
+    """POGEMA's lifelong task (`on_target='restart'`) on an arena map (warehouse.pogema): each robot starts and
+    heads for the goals POGEMA draws for its env's seed; on its goal after a step's moves it scores one goal and
+    gets the next at once. Only the time limit ends an episode. Env e's k-th episode plays POGEMA's scenario of
+    seed `seed + e + k * n_envs`, so the engine's seed s and E envs play POGEMA's seeds s .. s + E - 1 first."""
+
+    name = "lifelong"
+    ends_itself = False
+    score, done_event = "deliveries", "delivered"  # a goal reached is this task's unit of work
+
+    def __init__(self, pool: MapPool, rewards: LifelongRewards, n_envs: int, n_robots: int, seed: int | None = 0):
+        self.layout = layout = pool.template
+        if not isinstance(rewards, LifelongRewards):
+            raise ValueError(f"the lifelong task takes LifelongRewards, got {type(rewards).__name__}")
+        if pool.random:
+            raise ValueError("map_pool draws random cleaning maps: use it with task='cleaning', not 'lifelong'")
+        check_arena(layout, n_robots)
+        self.rewards, self._n_envs, self._n_robots = rewards, n_envs, n_robots
+        self._seed = 0 if seed is None else int(seed)
+        self._episodes = np.zeros(n_envs, dtype=np.int64)  # episodes begun in each env
+        self._first_goals = np.zeros((n_envs, n_robots), dtype=np.int64)
+        self._targets = np.zeros((n_envs, len(layout.targets)), dtype=np.int64)  # each env's, in POGEMA's order
+        self._goal_rngs: list[list[np.random.Generator]] = [[] for _ in range(n_envs)]
+        self._next_cells = move_table(layout)[:, 1:]
+        self._base_reward = np.array([False, True]) * np.float32(rewards.collision) + np.float32(rewards.step)
+
+    def starts(self, envs: np.ndarray) -> np.ndarray:
+        """(count, N) start cells of the new episodes of `envs` (a mask), POGEMA's for each env's next seed."""
+        cells = []
+        for env in np.flatnonzero(envs):
+            seed = self._seed + int(env) + self._n_envs * int(self._episodes[env])
+            self._episodes[env] += 1
+            start, self._first_goals[env], self._targets[env] = scenario_starts(self.layout, self._n_robots, seed)
+            self._goal_rngs[env] = goal_generators(self._n_robots, seed)
+            cells.append(start)
+        return np.array(cells, dtype=np.int64).reshape(-1, self._n_robots)
+
+    def reset(self, rng, envs, cells: np.ndarray, map_base) -> tuple[np.ndarray, np.ndarray]:
+        """The first goals `starts` drew for `envs`; nobody carries anything."""
+        return self._first_goals[envs].copy(), np.zeros(cells.shape, dtype=bool)
+
+    @staticmethod
+    def retarget(cells: np.ndarray, goals: np.ndarray, map_base=0) -> np.ndarray:
+        """Robots placed by hand keep their goals."""
+        return goals
+
+    def advance(self, rng, cells, goals, carrying, collided, map_base=0) -> tuple[np.ndarray, TaskEvents]:
+        """Robots on their goals score and get their next goal (goals updated in place)."""
+        reward = self._base_reward[collided.view(np.uint8)]
+        reached = cells == goals
+        if np.count_nonzero(reached):  # a few robots a step: their own generators, one draw each
+            for env, robot in zip(*np.nonzero(reached)):
+                goals[env, robot] = next_goal(self._goal_rngs[env][robot], self._targets[env],
+                                              cells[env, robot], self.layout.width)
+            reward = reward + np.float32(self.rewards.goal) * reached
+        return reward, TaskEvents(np.zeros_like(reached), reached, np.zeros_like(reached))
+
+    def status(self, carrying: np.ndarray, envs=None) -> np.ndarray:
+        """Observation slot 4: nothing is carried (all zero)."""
+        return carrying if envs is None else carrying[envs]
+
+    def descent(self, cells: np.ndarray, goals: np.ndarray, map_base=0, envs=None) -> np.ndarray:
+        """(E, N, 4) bool: whether up/down/left/right lowers the BFS distance to the goal."""
+        return descent_of(self, self._next_cells[cells], cells, goals, map_base, envs)
+
+    def goal_distance(self, query: np.ndarray, goals: np.ndarray, map_base=0, envs=None) -> np.ndarray:
+        """(E, N, M) BFS steps from each robot's goal to its M `query` cells."""
+        return goal_distances(self.layout)(goals, query)
+
+    @staticmethod
+    def dirty_cells(env: int) -> np.ndarray:
+        return np.zeros(0, dtype=np.int64)
+
+    def lives_left(self) -> np.ndarray:
+        return np.zeros(self._n_envs)
+
+    def dirty_tiles(self, envs=None) -> np.ndarray:
+        return np.zeros((self._n_envs if envs is None else int(np.count_nonzero(envs)), 0), dtype=np.int64)
+
+
+TASKS = {"delivery": (DeliveryTask, Rewards), "cleaning": (CleaningTask, CleaningRewards),
+         "lifelong": (LifelongTask, LifelongRewards)}
 
 
 def task_class(name: str) -> type[Task]:
@@ -351,9 +443,13 @@ def reward_names(name: str) -> tuple[str, ...]:
     return tuple(field for field, kind in kinds.items() if kind is float)
 
 
-def make_task(name: str, pool: MapPool, rewards, n_envs: int, n_robots: int):
-    """The task object for a task name (`rewards` None: that task's default reward table)."""
+def make_task(name: str, pool: MapPool, rewards, n_envs: int, n_robots: int, seed: int | None = 0):
+    """The task object for a task name (`rewards` None: that task's default reward table; `seed`: the engine's,
+    for a task that draws its scenarios by seed (lifelong))."""
     if name not in TASKS:
         raise ValueError(f"unknown task {name!r}; choose one of {', '.join(TASKS)}")
     task_class, reward_class = TASKS[name]
-    return task_class(pool, reward_class() if rewards is None else rewards, n_envs, n_robots)
+    rewards = reward_class() if rewards is None else rewards
+    if task_class is LifelongTask:
+        return task_class(pool, rewards, n_envs, n_robots, seed)
+    return task_class(pool, rewards, n_envs, n_robots)
