@@ -52,6 +52,11 @@ def test_more_robots_than_start_cells_are_refused():
         Engine(WorldConfig(n_robots=9, layout=pogema_layout(SMALL, "small"), task="lifelong", max_steps=4))
 
 
+def test_more_robots_than_goal_cells_are_refused():
+    with pytest.raises(ValueError, match="3 robots do not fit on its 2 goal cells"):
+        Engine(WorldConfig(n_robots=3, layout=pogema_layout("@@@@\n@$$@", "few"), task="lifelong", max_steps=4))
+
+
 def test_the_benchmarks_maps_are_layouts_by_name():
     layout = get_layout("pogema-wfi_warehouse")
     assert layout.grid.shape == (33, 46) and layout is get_layout("pogema-wfi_warehouse")

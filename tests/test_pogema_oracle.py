@@ -83,16 +83,19 @@ def compare(ask, text, name, agents, seed, steps, choose):
         reached += float(result.delivered.sum())
 
 
-@pytest.mark.parametrize("agents, seed", [(32, 0), (96, 5), (192, 127)])
-def test_pibt_on_the_warehouse_plays_pogemas_own_scenario(pogema, agents, seed):
+@pytest.mark.parametrize("name, agents, seed", [("wfi_warehouse", 32, 0), ("wfi_warehouse", 96, 5),
+                                                ("wfi_warehouse", 192, 127), ("wfi_warehouse-2024-09", 32, 3),
+                                                ("wfi_warehouse-2024-09", 192, 126)])
+def test_pibt_on_the_warehouse_plays_pogemas_own_scenario(pogema, name, agents, seed):
     pibt = make_policy("pibt", seed=0)
-    throughput = compare(pogema, map_text("wfi_warehouse"), "wfi_warehouse", agents, seed, 64, pibt.act)
+    throughput = compare(pogema, map_text(name), name, agents, seed, 96, pibt.act)
     assert throughput > 0  # goals were reached, so the goal stream itself was compared
 
 
-@pytest.mark.parametrize("agents, seed", [(32, 1), (192, 2)])
-def test_random_moves_collide_and_resolve_as_pogemas_soft_rule(pogema, agents, seed):
-    compare(pogema, map_text("wfi_warehouse"), "wfi_warehouse", agents, seed, 48, random_moves(seed))
+@pytest.mark.parametrize("name, agents, seed", [("wfi_warehouse", 32, 1), ("wfi_warehouse", 192, 2),
+                                                ("wfi_warehouse-2024-09", 192, 4)])
+def test_random_moves_collide_and_resolve_as_pogemas_soft_rule(pogema, name, agents, seed):
+    compare(pogema, map_text(name), name, agents, seed, 48, random_moves(seed))
 
 
 def test_a_map_without_markers_is_refused_until_its_generator_is_reproduced():

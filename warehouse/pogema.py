@@ -94,10 +94,10 @@ def check_arena(layout: Layout, n_robots: int) -> None:
         raise ValueError(f"layout {layout.name!r}: a POGEMA map without start or goal markers ('@', '$', '!') is "
                          "placed by POGEMA's component generator, not reproduced here yet; only marked maps "
                          "(the warehouse) play POGEMA's scenario")
-    room = min(len(layout.start_cells), len(layout.targets))
-    if n_robots > room:
-        raise ValueError(f"layout {layout.name!r}: {n_robots} robots, but POGEMA places at most {room} "
-                         f"({len(layout.start_cells)} start cells, {len(layout.targets)} goal cells)")
+    layout.check_robot_count(n_robots)
+    if n_robots > len(layout.targets):  # each robot's first goal is a goal cell of its own
+        raise ValueError(f"layout {layout.name!r}: {n_robots} robots do not fit on its {len(layout.targets):,} "
+                         "goal cells (POGEMA gives each robot a first goal of its own)")
 
 
 def scenario_starts(layout: Layout, n_robots: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
