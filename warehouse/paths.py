@@ -88,9 +88,11 @@ class GoalDistances:
     or a drop cell, so this holds (pickups + drops) x cells numbers instead of all pairs' cells^2;
     a goal given by hand (Engine.set_goals) gets its row the first time it is asked for."""
 
-    def __init__(self, layout: Layout, goal_cells):
+    def __init__(self, layout: Layout, goal_cells, measure=None, dtype=None):
         self.layout = layout
-        self.dtype = distance_dtype(layout)
+        # how a goal's row is measured: BFS steps, or another cost to the goal (warehouse.flow's lanes)
+        self._measure = distances_from if measure is None else measure
+        self.dtype = distance_dtype(layout) if dtype is None else np.dtype(dtype)
         self.unreachable = int(np.iinfo(self.dtype).max)
         # (row of each cell, -1 if none; the table flat by row * cells + cell), swapped in one
         # assignment so that a reader in another thread never sees one without the other
@@ -123,7 +125,7 @@ class GoalDistances:
             new = new[rows[new] < 0]
             if not len(new):
                 return
-            dist = distances_from(self.layout, new)
+            dist = self._measure(self.layout, new)
             table = np.where(dist == UNREACHABLE, self.unreachable, dist).astype(self.dtype).ravel()
             rows = rows.copy()
             rows[new] = len(flat) // self.layout.n_cells + np.arange(len(new))
@@ -131,7 +133,8 @@ class GoalDistances:
 
     def __call__(self, goals: np.ndarray, query: np.ndarray) -> np.ndarray:
         """(..., M) BFS steps between each goal of `goals` (...) and its M `query` cells (...,
-        M); moves are symmetric, so from the goal or to it is the same."""
+        M): for BFS steps moves are symmetric, so from the goal or to it is the same; another measure (the
+        lanes') gives the cost from each query cell to the goal."""
         rows, flat = self._state
         row = rows[goals]
         if row.size and row.min() < 0:

@@ -15,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from warehouse.engine import Engine
+from warehouse.flow import AGAINST, flow_goal_distances
 
 BLOCKED_KEY = 1e9  # sorts moves into shelves (which would stay put) after every real candidate
 TIE_NOISE = 0.5  # below the gap of 1 between BFS distances: it only reorders equals
@@ -91,12 +92,34 @@ class PIBTPolicy:
         """(E, N, 5) actions best first: by the BFS distance to the goal of the cell each leads to,
         ties at random, moves into a shelf last."""
         targets = engine.options()  # (E, N, 5); column 0 is staying
-        key = engine.goal_distance(targets).astype(np.float64)
+        key = self.goal_cost(engine, targets).astype(np.float64)
         key += self.tie_rng.random(key.shape) * TIE_NOISE
         blocked = targets == engine.cells[..., None]
         blocked[..., 0] = False
         key[blocked] = BLOCKED_KEY
         return key.argsort(axis=-1)
+
+
+    def goal_cost(self, engine: Engine, cells: np.ndarray) -> np.ndarray:
+        """(E, N, M) how far each robot's goal is from its M `cells`: BFS steps."""
+        return engine.goal_distance(cells)
+
+
+class FlowPIBTPolicy(PIBTPolicy):
+    """PIBT whose robots rank their moves by the cost to the goal along one-way lanes (warehouse.flow), so that
+    robots heading opposite ways take different corridors: on POGEMA's warehouse at 192 robots it reached about
+    1.7x plain PIBT's throughput (docs/pogema.md). Lanes are laid over the engine's own map (no map pools)."""
+
+    name = "flow"
+
+    def __init__(self, seed: int | None = 0, against: int = AGAINST):
+        super().__init__(seed)
+        self.against = int(against)
+
+    def goal_cost(self, engine: Engine, cells: np.ndarray) -> np.ndarray:
+        if engine.maps.random:
+            raise ValueError("the flow policy lays its lanes over one map; a map pool draws a map per episode")
+        return flow_goal_distances(engine.layout, self.against)(engine.goal_cells, cells)
 
 
 def plan_env(cells: list, candidates: list, order: list) -> tuple[list[int], list[tuple[int, int, int]]]:
