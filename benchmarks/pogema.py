@@ -3,6 +3,7 @@ scenarios (warehouse.pogema: starts, goals and the soft collision rule as pogema
 checks that in tests/test_pogema_oracle.py), beside the published methods' throughput.
 
     python -m benchmarks.pogema --preset warehouse --policy pibt            # exactly the 03-warehouse experiment
+    python -m benchmarks.pogema --preset random --policy flow                # 01-random (mazes: 02-mazes)
     python -m benchmarks.pogema --map wfi_warehouse --agents 32 192 --seeds 8 --steps 256 --json
     python -m benchmarks.pogema --maps my_maps.yaml --agents 16 --policy shielded
 
@@ -34,7 +35,8 @@ from warehouse.settings import int_in
 # a preset runs a published experiment exactly: its agents, seeds and steps, on the map its results were measured
 # on: 03-warehouse's results fit the warehouse map as pogema-benchmark held it in 2024-09 (starts at the 192
 # stations, goals at the shelf sides), not the snapshot's later text (warehouse/data/pogema_maps.json says why)
-PRESETS = {"warehouse": ("03-warehouse", ["wfi_warehouse-2024-09"])}
+PRESETS = {"warehouse": ("03-warehouse", ["wfi_warehouse-2024-09"]), "random": ("01-random", None),
+           "mazes": ("02-mazes", None)}  # None: the experiment's own maps
 PUBLISHED_ON = {"wfi_warehouse-2024-09": "03-warehouse"}  # a map whose published curves the table and plot show
 CSV_FIELDS = ("map", "agents", "seed", "throughput", "ms_per_step")
 MAX_ENVS = 128  # seeds stepped together as one batch
@@ -80,7 +82,7 @@ def settings_from(args) -> dict:
     if args.preset:
         experiment, maps = PRESETS[args.preset]
         env = experiment_settings(experiment)
-        args.map = args.map or maps
+        args.map = args.map or maps or env["map_names"]
         agents, seeds, steps = env["num_agents"], env["seeds"], env["max_episode_steps"]
     else:
         if not args.map and not args.maps:

@@ -9,6 +9,7 @@ from warehouse.engine import Engine, MoveResolver, WorldConfig
 from warehouse.layouts import get_layout
 from warehouse.pogema import (
     OBS_RADIUS,
+    components,
     goal_generators,
     map_names,
     next_goal,
@@ -67,12 +68,29 @@ def test_the_benchmarks_maps_are_layouts_by_name():
 
 def test_a_scenario_is_its_seeds_and_places_robots_apart():
     layout = get_layout("pogema-wfi_warehouse")
-    starts, goals, order = scenario_starts(layout, 64, seed=3)
+    starts, goals, draw = scenario_starts(layout, 64, seed=3)
     again = scenario_starts(layout, 64, seed=3)
-    assert all((a == b).all() for a, b in zip((starts, goals, order), again))
+    assert all((a == b).all() for a, b in zip((starts, goals), again))
     assert len(set(starts.tolist())) == 64 and len(set(goals.tolist())) == 64
-    assert set(starts.tolist()) <= set(layout.start_cells.tolist()) and sorted(order) == sorted(layout.targets)
+    assert set(starts.tolist()) <= set(layout.start_cells.tolist()) and set(goals.tolist()) <= set(layout.targets)
     assert not (scenario_starts(layout, 64, seed=4)[0] == starts).all()
+    assert draw(np.random.default_rng(0), int(starts[0])) in set(layout.targets.tolist())
+
+
+def test_an_unmarked_map_places_each_robot_and_its_goals_in_its_own_area():
+    """POGEMA's placement on a map of '.' and '#': start and goals always in the robot's connected area."""
+    layout = pogema_layout("..#...\n..#...\n###.#.\n......", "two-areas")
+    labels, members = components(layout)
+    assert len(members) == 2 and sorted(len(m) for m in members.values()) == [4, 14]
+    for seed in range(20):
+        starts, goals, draw = scenario_starts(layout, 5, seed)
+        assert len(set(starts.tolist()) | set(goals.tolist())) == 10  # all distinct: each placement uses a cell
+        assert (labels[starts] == labels[goals]).all()
+        rng = np.random.default_rng(seed)
+        nxt = [draw(rng, int(cell)) for cell in goals]
+        assert (labels[nxt] == labels[goals]).all() and all(n != g for n, g in zip(nxt, goals))
+    with pytest.raises(ValueError, match="cannot place 10 robots"):
+        scenario_starts(layout, 10, 0)  # a 4-cell area holds 2 robots, the 14-cell one 7
 
 
 def test_the_next_goal_is_redrawn_only_where_pogema_compares_it():

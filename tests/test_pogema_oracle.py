@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from agents.policies import make_policy
-from benchmarks.pogema_published import map_text
+from benchmarks.pogema_published import map_names, map_text
 from warehouse.engine import Engine, WorldConfig
 from warehouse.pogema import pogema_layout
 
@@ -98,10 +98,10 @@ def test_random_moves_collide_and_resolve_as_pogemas_soft_rule(pogema, name, age
     compare(pogema, map_text(name), name, agents, seed, 48, random_moves(seed))
 
 
-def test_a_map_without_markers_is_refused_until_its_generator_is_reproduced():
-    """POGEMA places robots on unmarked maps (the random and maze experiments) by another generator."""
-    from benchmarks.pogema_published import map_names
-
-    layout = pogema_layout(map_text(map_names("01-random")[0]), "random")
-    with pytest.raises(ValueError, match="without start or goal markers"):
-        Engine(WorldConfig(n_robots=8, layout=layout, task="lifelong", max_steps=8), n_envs=1)
+@pytest.mark.parametrize("experiment", ["01-random", "02-mazes"])
+def test_the_random_and_maze_maps_play_as_in_pogema(pogema, experiment):
+    """Maps without markers: POGEMA's component placement and per-area goals."""
+    for name in map_names(experiment)[:3]:
+        text = map_text(name)
+        compare(pogema, text, name, 24, 0, 64, make_policy("pibt", seed=0).act)
+        compare(pogema, text, name, 48, 0, 32, random_moves(7))

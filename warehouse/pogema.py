@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from .layouts import FAMILIES, FLOOR, SHELF, Layout
+from .paths import move_table
 
 START_AND_TARGET, OBSTACLE, START, TARGET, NEITHER = ".", "#", "@", "$", "!"
 MARKERS = (START_AND_TARGET, OBSTACLE, START, TARGET, NEITHER)
@@ -84,31 +85,95 @@ def pogema_layout(text: str, name: str = "pogema") -> Layout:
 
 
 def check_arena(layout: Layout, n_robots: int) -> None:
-    """ValueError unless `layout` is an arena map (pogema_layout's) with start and goal markers, holding
-    `n_robots` on distinct start cells and as many distinct first goals (POGEMA draws both without repeats)."""
+    """ValueError unless `layout` is an arena map (pogema_layout's) holding `n_robots` on distinct start cells
+    and as many distinct first goals (POGEMA draws both without repeats)."""
     if layout.targets is None:
         raise ValueError(f"layout {layout.name!r} is not a POGEMA map (warehouse.pogema.pogema_layout makes one)")
-    if not getattr(layout, "marked", False):  # set by pogema_layout
-        # POGEMA places robots on a map without '@', '$' or '!' by another generator (connected components,
-        # goals drawn per component), which this module does not reproduce yet
-        raise ValueError(f"layout {layout.name!r}: a POGEMA map without start or goal markers ('@', '$', '!') is "
-                         "placed by POGEMA's component generator, not reproduced here yet; only marked maps "
-                         "(the warehouse) play POGEMA's scenario")
     layout.check_robot_count(n_robots)
     if n_robots > len(layout.targets):  # each robot's first goal is a goal cell of its own
         raise ValueError(f"layout {layout.name!r}: {n_robots} robots do not fit on its {len(layout.targets):,} "
                          "goal cells (POGEMA gives each robot a first goal of its own)")
 
 
-def scenario_starts(layout: Layout, n_robots: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(starts, first goals, goal cells): POGEMA's placement for `seed`: (n_robots,) flat cells each, and the
-    map's goal cells in the order POGEMA's later draws index (its shuffle reorders its list in place)."""
+def scenario_starts(layout: Layout, n_robots: int, seed: int):
+    """(starts, first goals, draw): POGEMA's placement for `seed`, (n_robots,) flat cells each, and
+    `draw(rng, cell)`, the goal POGEMA gives a robot (drawing from its own `rng`) after it reached one on `cell`."""
     check_arena(layout, n_robots)
+    if getattr(layout, "marked", False):  # set by pogema_layout
+        return _marked_scenario(layout, n_robots, seed)
+    return _component_scenario(layout, n_robots, seed)
+
+
+def _marked_scenario(layout: Layout, n_robots: int, seed: int):
+    """A map with '@', '$' or '!': one generator shuffles the start cells, then the goal cells (module doc)."""
     rng = np.random.default_rng(seed)
     starts, targets = layout.start_cells.copy(), layout.targets.copy()
     rng.shuffle(starts)  # the same Fisher-Yates draws as POGEMA's shuffle of its list of (row, col)
-    rng.shuffle(targets)
-    return starts[:n_robots], targets[:n_robots], targets
+    rng.shuffle(targets)  # POGEMA's later draws index its list as this shuffle left it
+
+    def draw(rng, cell):
+        return next_goal(rng, targets, cell, layout.width)
+    return starts[:n_robots], targets[:n_robots], draw
+
+
+def _component_scenario(layout: Layout, n_robots: int, seed: int):
+    """A map of '.' and '#' only, as POGEMA places robots there: the free cells in reading order, shuffled by
+    `default_rng(seed)`, are walked; a cell starts a robot if its connected component still has room for a start
+    and a goal (two cells), and a later cell of the same component becomes that robot's first goal (the most
+    recent robot waiting there first). Later goals are drawn uniformly from the robot's component, redrawn while
+    equal to its cell."""
+    labels, members = components(layout)
+    order = layout.free_cells.copy()
+    np.random.default_rng(seed).shuffle(order)
+    room = {c: len(cells) for c, cells in members.items()}
+    waiting: dict[int, list[int]] = {c: [] for c in members}
+    starts: list[int] = []
+    goals = [-1] * n_robots
+    placed = 0
+    for cell in order.tolist():
+        label = int(labels[cell])
+        if waiting[label]:
+            goals[waiting[label].pop()] = cell
+            placed += 1
+            continue
+        if len(starts) >= n_robots:
+            if placed >= n_robots:
+                break
+            continue
+        if room[label] >= 2:
+            room[label] -= 2
+            waiting[label].append(len(starts))
+            starts.append(cell)
+    if len(starts) < n_robots or min(goals) < 0:
+        raise ValueError(f"layout {layout.name!r}: POGEMA cannot place {n_robots} robots with goals of their own "
+                         "in its connected areas")
+
+    def draw(rng, cell):
+        area = members[int(labels[cell])]
+        while True:
+            goal = int(area[rng.integers(0, len(area), size=1)[0]])
+            if goal != cell:
+                return goal
+    return np.array(starts, dtype=np.int64), np.array(goals, dtype=np.int64), draw
+
+
+@lru_cache(maxsize=64)
+def components(layout: Layout) -> tuple[np.ndarray, dict[int, np.ndarray]]:
+    """(labels, members): each cell's 4-connected free area (-1 on an obstacle), and each area's cells in reading
+    order (a walk in reading order, as POGEMA labels them)."""
+    moves = move_table(layout)
+    labels = np.full(layout.n_cells, -1, dtype=np.int64)
+    for first in layout.free_cells.tolist():
+        if labels[first] >= 0:
+            continue
+        label, frontier = int(first), [first]
+        labels[first] = label
+        while frontier:
+            reached = np.unique(moves[frontier].ravel())
+            frontier = reached[labels[reached] < 0].tolist()
+            labels[frontier] = label
+    members = {int(c): np.flatnonzero(labels == c) for c in np.unique(labels[labels >= 0])}
+    return labels, members
 
 
 def goal_generators(n_robots: int, seed: int) -> list[np.random.Generator]:

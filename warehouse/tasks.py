@@ -17,7 +17,7 @@ import numpy as np
 
 from .maps import FAR, MapPool
 from .paths import N_ACTIONS, goal_distances, move_table
-from .pogema import check_arena, goal_generators, next_goal, scenario_starts
+from .pogema import check_arena, goal_generators, scenario_starts
 from .settings import SettingError
 
 _MOVES = np.arange(1, N_ACTIONS)  # up, down, left, right: the actions solver features judge
@@ -350,7 +350,7 @@ class LifelongTask:
         self._seed = 0 if seed is None else int(seed)
         self._episodes = np.zeros(n_envs, dtype=np.int64)  # episodes begun in each env
         self._first_goals = np.zeros((n_envs, n_robots), dtype=np.int64)
-        self._targets = np.zeros((n_envs, len(layout.targets)), dtype=np.int64)  # each env's, in POGEMA's order
+        self._draws: list = [None] * n_envs  # each env's draw of a robot's next goal (its scenario's)
         self._goal_rngs: list[list[np.random.Generator]] = [[] for _ in range(n_envs)]
         self._next_cells = move_table(layout)[:, 1:]
         self._base_reward = np.array([False, True]) * np.float32(rewards.collision) + np.float32(rewards.step)
@@ -361,7 +361,7 @@ class LifelongTask:
         for env in np.flatnonzero(envs):
             seed = self._seed + int(env) + self._n_envs * int(self._episodes[env])
             self._episodes[env] += 1
-            start, self._first_goals[env], self._targets[env] = scenario_starts(self.layout, self._n_robots, seed)
+            start, self._first_goals[env], self._draws[env] = scenario_starts(self.layout, self._n_robots, seed)
             self._goal_rngs[env] = goal_generators(self._n_robots, seed)
             cells.append(start)
         return np.array(cells, dtype=np.int64).reshape(-1, self._n_robots)
@@ -381,8 +381,7 @@ class LifelongTask:
         reached = cells == goals
         if np.count_nonzero(reached):  # a few robots a step: their own generators, one draw each
             for env, robot in zip(*np.nonzero(reached)):
-                goals[env, robot] = next_goal(self._goal_rngs[env][robot], self._targets[env],
-                                              cells[env, robot], self.layout.width)
+                goals[env, robot] = self._draws[env](self._goal_rngs[env][robot], cells[env, robot])
             reward = reward + np.float32(self.rewards.goal) * reached
         return reward, TaskEvents(np.zeros_like(reached), reached, np.zeros_like(reached))
 
