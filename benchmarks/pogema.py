@@ -93,6 +93,8 @@ def settings_from(args) -> dict:
 
 
 def run(args) -> dict:
+    if args.checkpoint is not None and args.policy not in LEARNED_POLICIES:
+        raise ValueError(f"argument --checkpoint: only --policy {', '.join(LEARNED_POLICIES)} read a checkpoint")
     plan = settings_from(args)
     for layout in plan["maps"].values():
         for n in plan["agents"]:

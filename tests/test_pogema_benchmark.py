@@ -67,6 +67,8 @@ def test_a_maps_file_is_read_as_pogema_maps(capsys, tmp_path):
     (["--map", "wfi_warehouse-2024-09", "--agents", "193"], "193 robots do not fit on its 192 start cells"),
     (["--map", "wfi_warehouse", "--agents", "0"], "argument --agents"),
     (["--preset", "moon"], "argument --preset"),
+    (["--map", "wfi_warehouse", "--checkpoint", "x.pt"], "argument --checkpoint: only --policy"),
+    (["--map", "wfi_warehouse", "--policy", "ippo"], "needs a checkpoint"),
 ])
 def test_bad_flags_are_refused_naming_them(capsys, tmp_path, argv, says):
     with pytest.raises(SystemExit) as stop:
