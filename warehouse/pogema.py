@@ -12,7 +12,9 @@ The scenario for a seed s (pogema 1.4.0, `on_target='restart'`, a map given as t
   that another `default_rng(s)` draws; on reaching a goal (after the step's moves) a robot gets a goal cell drawn
   uniformly from the map's goal cells, redrawn while it equals the robot's cell *shifted by POGEMA's observation
   radius on both axes* (POGEMA compares the draw, in map coordinates, with the robot's position in its bordered
-  grid; so a new goal may be the very cell the robot stands on, and a robot that stays there reaches it again).
+  grid; so a new goal may be the very cell the robot stands on, and a robot that stays there reaches it again);
+- a map with none of '@', '$', '!' (POGEMA's random and maze maps) is placed by connected areas instead
+  (`_component_scenario`), and its later goals come from the robot's own area.
 """
 from __future__ import annotations
 
