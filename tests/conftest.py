@@ -45,6 +45,18 @@ def shipped_dir(tmp_path_factory):
     return folder
 
 
+@pytest.fixture
+def no_shipped(monkeypatch, tmp_path):
+    """A server with no shipped models (settings.CHECKPOINT_DIR an empty folder): the tabs offer the baselines
+    and the session's own models only."""
+    from appkit import settings
+
+    folder = tmp_path / "none"
+    folder.mkdir()
+    monkeypatch.setattr(settings, "CHECKPOINT_DIR", folder)
+    return folder
+
+
 def copy_view_models(folder: Path) -> Path:
     """Copy the shipped view models (trained on their own and through the shield) into `folder`."""
     import shutil

@@ -16,15 +16,6 @@ from warehouse.layouts import get_layout
 BASELINES = ["Random", "Greedy", "BFS solver", "PIBT planner"]
 
 
-@pytest.fixture
-def no_shipped(monkeypatch, tmp_path):
-    """No shipped models: the benchmark plays the baselines (and the session's own)."""
-    folder = tmp_path / "none"
-    folder.mkdir()
-    monkeypatch.setattr(settings, "CHECKPOINT_DIR", folder)
-    return folder
-
-
 def result(name, learned=False, **stats):
     floor = FloorUse(get_layout("classic"))
     base = dict(strategy=name, learned=learned, floor=floor, episodes=3, deliveries_mean=1.23456,

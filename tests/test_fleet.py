@@ -13,14 +13,6 @@ from appkit.server.session import Session, SessionModel
 from appkit.tabs import fleet
 
 
-@pytest.fixture
-def no_shipped(monkeypatch, tmp_path):
-    folder = tmp_path / "none"
-    folder.mkdir()
-    monkeypatch.setattr(settings, "CHECKPOINT_DIR", folder)
-    return folder
-
-
 def with_model(session, path, number=1):
     session.keep_model(SessionModel(number, path, load_checkpoint(path)[1]))
     return session
