@@ -272,7 +272,7 @@ class Engine:
             self.map_index[envs] = self.maps.draw(self.rng, count)
             self._map_base[envs, 0] = self.map_index[envs] * self.n_cells
             base = self._map_base[envs]
-        if hasattr(self.task, "starts"):  # an arena's scenario places its robots itself (lifelong: POGEMA's)
+        if self.task.places_robots:  # an arena's scenario places its robots itself (lifelong: POGEMA's)
             cells = self.cells[envs] = self.task.starts(envs)
         else:
             spawn = self.maps.spawn_cells[self.map_index[envs]]  # (count, S) cells robots may start on

@@ -52,6 +52,7 @@ class Layout:
     # lifelong goals are drawn from, as flat cells in the arena's order; None: a map of ours (free, pickup cells)
     starts: "np.ndarray | None" = field(default=None, repr=False)
     targets: "np.ndarray | None" = field(default=None, repr=False)
+    marked: bool = field(default=False, repr=False)  # an arena map whose starts and goals are marked ('@' '$' '!')
     free_cells: np.ndarray = field(init=False, repr=False)
     pickup_cells: np.ndarray = field(init=False, repr=False)
     drop_cells: np.ndarray = field(init=False, repr=False)

@@ -81,9 +81,8 @@ def pogema_layout(text: str, name: str = "pogema") -> Layout:
         if not len(cells):
             raise ValueError(f"map {name!r}: no {what} cell")
     grid = np.where(chars == OBSTACLE, SHELF, FLOOR).astype(np.int8)
-    layout = Layout(grid, name, starts=starts, targets=targets)
-    object.__setattr__(layout, "marked", bool(np.isin(flat, [START, TARGET, NEITHER]).any()))
-    return layout
+    marked = bool(np.isin(flat, [START, TARGET, NEITHER]).any())  # else POGEMA places robots by connected areas
+    return Layout(grid, name, starts=starts, targets=targets, marked=marked)
 
 
 def check_arena(layout: Layout, n_robots: int) -> None:
@@ -101,7 +100,7 @@ def scenario_starts(layout: Layout, n_robots: int, seed: int):
     """(starts, first goals, draw): POGEMA's placement for `seed`, (n_robots,) flat cells each, and
     `draw(rng, cell)`, the goal POGEMA gives a robot (drawing from its own `rng`) after it reached one on `cell`."""
     check_arena(layout, n_robots)
-    if getattr(layout, "marked", False):  # set by pogema_layout
+    if layout.marked:
         return _marked_scenario(layout, n_robots, seed)
     return _component_scenario(layout, n_robots, seed)
 

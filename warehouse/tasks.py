@@ -66,6 +66,9 @@ class Task(Protocol):
 
     name: ClassVar[str]
     ends_itself: ClassVar[bool]  # True: an episode terminates when the work is done; False: only max_steps ends it
+    # True: the task places its robots itself, by its scenario for the engine's seed (`starts(envs)`; it is made
+    # with that seed); False: the engine spawns them at random on the map's start cells
+    places_robots: ClassVar[bool]
     score: ClassVar[str]  # the episode statistic of the work done ("deliveries", "cleaned")
     done_event: ClassVar[str]  # the step event of one unit of work ("delivered", "cleaned"): a StepResult field
 
@@ -103,6 +106,7 @@ class DeliveryTask:
 
     name = "delivery"
     ends_itself = False  # packages never run out: the time limit ends an episode
+    places_robots = False
     score, done_event = "deliveries", "delivered"
 
     def __init__(self, pool: MapPool, rewards: Rewards, n_envs: int, n_robots: int):
@@ -208,6 +212,7 @@ class CleaningTask:
 
     name = "cleaning"
     ends_itself = True  # every tile clean: terminated; the lives run out: truncated
+    places_robots = False
     score, done_event = "cleaned", "cleaned"
     LIVES_FIRST, LIVES_MORE = 1.5, 0.5  # per grid cell: the first robot, each further one
 
@@ -337,6 +342,7 @@ class LifelongTask:
 
     name = "lifelong"
     ends_itself = False
+    places_robots = True  # POGEMA's starts for each env's seed
     score, done_event = "deliveries", "delivered"  # a goal reached is this task's unit of work
 
     def __init__(self, pool: MapPool, rewards: LifelongRewards, n_envs: int, n_robots: int, seed: int | None = 0):
@@ -449,6 +455,6 @@ def make_task(name: str, pool: MapPool, rewards, n_envs: int, n_robots: int, see
         raise ValueError(f"unknown task {name!r}; choose one of {', '.join(TASKS)}")
     task_class, reward_class = TASKS[name]
     rewards = reward_class() if rewards is None else rewards
-    if task_class is LifelongTask:
+    if task_class.places_robots:
         return task_class(pool, rewards, n_envs, n_robots, seed)
     return task_class(pool, rewards, n_envs, n_robots)
