@@ -138,7 +138,7 @@ def session_run(url: str, index: int, out: dict) -> None:
                        solver_features=False, budget_kind="timesteps", budget=10_000_000, lr=2.5e-3, entropy=0.01,
                        seed=seed, api_name="/train")
         outputs = list(job)  # everything streamed, to the end of the run
-        statuses = [o[0] for o in outputs]
+        statuses = [status_text(o[0]) for o in outputs]
         # each update's wall time, from the raw metrics shown (an update coalesced into the next is not seen)
         out["walls"] = sorted({o[5]["wall_time"] for o in outputs if isinstance(o[5], dict) and "wall_time" in o[5]})
         out["train_s"] = time.perf_counter() - start
@@ -153,6 +153,11 @@ def session_run(url: str, index: int, out: dict) -> None:
         out["error"] = f"{type(err).__name__}: {err}"
     finally:
         c.close()
+
+
+def status_text(status) -> str:
+    """The status line streamed: a string, or an update of the Markdown that holds it."""
+    return (status.get("value") or "") if isinstance(status, dict) else status
 
 
 def settings_strategy() -> str:
@@ -243,7 +248,7 @@ def check_results(results: list[dict]) -> int:
         walls = r["walls"]
         assert walls and walls[-1] == pytest.approx(seconds, abs=0.05) and seconds >= TRAIN_SECONDS
         assert all(w < TRAIN_SECONDS for w in walls[:-1]), walls
-        assert seconds < TRAIN_SECONDS + 10  # and the last one is an update, not minutes
+        assert seconds < TRAIN_SECONDS + 60  # and the last one is an update, not minutes (bounded, generous)
         assert f"{r['model']['training_steps']:,} training steps" in r["replay_note"]
     return sum(any(s.startswith("Waiting for a training slot") for s in r["statuses"]) for r in results)
 

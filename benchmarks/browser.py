@@ -1,0 +1,146 @@
+"""Frame-rate figures in a real browser: Chromium (Debian's, driven by Playwright) watches the live app stream an
+episode at 30 fps asked, and prints frames received and shown per second and click-to-first-frame.
+
+    python -m benchmarks.browser                    # classic (90 steps) and the 1,000-robot floor (60), 3 rounds
+    python -m benchmarks.browser --rounds 5 --json out.json
+
+These are figures, not checks: on a loaded 2-core machine the browser and the server share the cores, and the
+rates fall with the load (tests/test_browser.py checks the behaviour, that every frame arrives, paced and in
+order). The page helpers below are shared with that test, so both watch frames the same way.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+
+from benchmarks.server import WARM_UP_S, Server, load_average
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                 "--disable-component-update", "--no-first-run"]
+VIEWPORT = {"width": 1280, "height": 900}
+
+WATCH_FRAMES = """() => {
+    // frames the page received (Gradio's <img> got a new src) and frames it showed (on each animation frame, the
+    // picture of the <img> on screen, if it changed): what a person watching sees, whichever <img> shows it
+    const root = document.querySelector('#sim-image');
+    const received = () => root.querySelector('img:not(.frame-shown)');
+    const still = received();
+    window.__srcs = [[0, still ? still.src : '']]; window.__frames = [];  // [0] is the picture before Run
+    new MutationObserver(() => {
+        const img = received();
+        const last = window.__srcs[window.__srcs.length - 1];
+        if (img && (!last || last[1] !== img.src)) window.__srcs.push([performance.now(), img.src]);
+    }).observe(root, {subtree: true, childList: true, attributes: true, attributeFilter: ['src']});
+    const watch = () => {
+        const img = [...root.querySelectorAll('img')].find((i) => i.checkVisibility() && i.complete && i.naturalWidth);
+        const last = window.__frames[window.__frames.length - 1];
+        if (img && (!last || last[1] !== img.currentSrc)) window.__frames.push([performance.now(), img.currentSrc]);
+        requestAnimationFrame(watch);
+    };
+    requestAnimationFrame(watch);
+    document.querySelector('#sim-run').addEventListener('click', () => { window.__click = performance.now(); }, true);
+}"""
+
+
+def set_number(page, elem_id: str, value) -> None:
+    """Type into the number box of a Slider or Number and leave it, as a person would."""
+    box = page.locator(f"#{elem_id} input[type=number]")
+    box.fill(str(value))
+    box.press("Tab")
+
+
+def rate(times) -> float:
+    """Frames a second over a list of millisecond timestamps."""
+    return (len(times) - 1) / ((times[-1] - times[0]) / 1000)
+
+
+def play_watched(page, steps: int, settle_ms: int, timeout_ms: int) -> tuple[list, list, float]:
+    """Run a classic episode (seed 7) at 30 fps asked, watching frames: (frames shown, frames received, click time).
+
+    Seed 7 is a world unlike the still shown on load, so frame 0 is a new picture; the still is left out."""
+    set_number(page, "sim-fps", 30)
+    set_number(page, "sim-steps", steps)
+    page.fill("#sim-seed input", "7")
+    page.press("#sim-seed input", "Tab")
+    page.evaluate(WATCH_FRAMES)
+    first_src = page.get_attribute("#sim-image img", "src")
+    page.click("#sim-run")
+    wait_for_summary(page, f"{steps} / {steps}", timeout_ms)
+    page.wait_for_timeout(settle_ms)  # the last frame's picture may land just after the summary
+    frames, received, click = page.evaluate("[window.__frames, window.__srcs.slice(1), window.__click]")
+    return [(t, src) for t, src in frames if src != first_src], received, click
+
+
+def play_fulfilment_floor(page, robots: int, steps: int, timeout_ms: int) -> tuple[list, list]:
+    """Run `robots` on the fulfilment floor at 30 fps asked, watching frames: (frames shown, frames received).
+
+    Only frames after the click count: the still redrawn for the new layout and robot count may land later."""
+    page.click("#sim-layout input")
+    page.locator("ul[role=listbox] li", has_text="fulfilment").click()
+    page.wait_for_function("document.querySelector('#sim-robots input[type=range]').max === '1000'", timeout=10_000)
+    set_number(page, "sim-robots", robots)
+    set_number(page, "sim-fps", 30)
+    set_number(page, "sim-steps", steps)
+    page.evaluate(WATCH_FRAMES)
+    page.click("#sim-run")
+    wait_for_summary(page, f"{steps} / {steps}", timeout_ms)
+    page.wait_for_timeout(300)
+    frames, received, click = page.evaluate("[window.__frames, window.__srcs.slice(1), window.__click]")
+    return [f for f in frames if f[0] > click], [r for r in received if r[0] > click]
+
+
+def wait_for_summary(page, text: str, timeout_ms: int) -> None:
+    page.wait_for_function(f"document.querySelector('#sim-summary').innerText.includes('{text}')",
+                           timeout=timeout_ms)
+
+
+def measure_round(browser, url: str) -> dict:
+    """One round of both scenarios, each in a fresh page."""
+    figures = {}
+    for scenario in ("classic", "fulfilment"):
+        context = browser.new_context(viewport=VIEWPORT)
+        page = context.new_page()
+        page.goto(url)
+        page.wait_for_selector("#sim-run")
+        if scenario == "classic":
+            frames, received, click = play_watched(page, 90, settle_ms=200, timeout_ms=120_000)
+            figures["classic_click_to_first_frame_s"] = (frames[0][0] - click) / 1000
+        else:
+            frames, received = play_fulfilment_floor(page, 1000, 60, timeout_ms=240_000)
+        figures[f"{scenario}_fps_received"] = rate([t for t, _ in received])
+        figures[f"{scenario}_fps_shown"] = rate([t for t, _ in frames])
+        context.close()
+    return figures
+
+
+def main(argv=None) -> None:
+    from playwright.sync_api import sync_playwright
+
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--rounds", type=int, default=3, help="rounds of both scenarios; medians are reported")
+    parser.add_argument("--json", help="also write the rounds and medians to this file")
+    args = parser.parse_args(argv)
+    if args.rounds < 1:
+        parser.error(f"--rounds must be 1 or more, got {args.rounds}")
+    rounds = []
+    with Server() as server, sync_playwright() as playwright:
+        import time
+
+        time.sleep(WARM_UP_S)
+        browser = playwright.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        for index in range(args.rounds):
+            rounds.append(measure_round(browser, server.url))
+            print(f"round {index + 1}: " + json.dumps({k: round(v, 2) for k, v in rounds[-1].items()}) +
+                  f"  ({load_average()})", flush=True)
+        browser.close()
+    medians = {key: round(statistics.median(r[key] for r in rounds), 2) for key in rounds[0]}
+    print(f"median of {args.rounds}: {json.dumps(medians)}  ({load_average()})")
+    if args.json:
+        with open(args.json, "w") as out:
+            json.dump({"rounds": rounds, "medians": medians}, out, indent=1)
+
+
+if __name__ == "__main__":
+    main()
