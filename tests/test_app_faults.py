@@ -265,7 +265,7 @@ def aged(path, seconds: float):
 
 
 def test_the_cache_sweep_removes_old_files_and_spares_the_pages_own(tmp_path):
-    from appkit.server.cache import sweep
+    from appkit.server.cache import GRACE_S, sweep
 
     old_frame, page_picture, young_frame = (gradio_folder(tmp_path, i) / "image.png" for i in range(3))
     for path in (old_frame, page_picture, young_frame):
@@ -273,16 +273,20 @@ def test_the_cache_sweep_removes_old_files_and_spares_the_pages_own(tmp_path):
     for path in (old_frame, page_picture):
         aged(path, 100)
     assert sweep(tmp_path, max_age_s=50, kept={str(page_picture.resolve())}) == 1
-    assert not old_frame.exists() and not old_frame.parent.exists()  # its emptied folder goes too
-    assert page_picture.exists() and young_frame.exists()
+    assert not old_frame.exists() and page_picture.exists() and young_frame.exists()
+    # its emptied folder stays (Gradio may write the same picture into it again) until empty for the grace time
+    assert old_frame.parent.is_dir()
+    later = time.time() + GRACE_S + 1
+    assert sweep(tmp_path, max_age_s=later, kept=set(), now=later) == 0  # (an age that spares every file)
+    assert not old_frame.parent.exists() and young_frame.exists()
 
 
 def test_the_cache_sweep_spares_a_folder_gradio_has_just_made(tmp_path):
     """Gradio makes a frame's folder, then writes the frame into it: a sweep in between must not
     take the empty folder (that failed a streamed frame with FileNotFoundError); an old one goes."""
-    from appkit.server.cache import sweep
+    from appkit.server.cache import GRACE_S, sweep
 
-    fresh, stale = gradio_folder(tmp_path, 1), aged(gradio_folder(tmp_path, 2), 100)
+    fresh, stale = gradio_folder(tmp_path, 1), aged(gradio_folder(tmp_path, 2), GRACE_S + 1)
     assert sweep(tmp_path, max_age_s=50, kept=set()) == 0
     assert fresh.is_dir() and not stale.exists()
 

@@ -13,9 +13,18 @@ import shutil
 import time
 
 import pytest
-from benchmarks.browser import (CHROMIUM, CHROMIUM_ARGS, VIEWPORT, WATCH_FRAMES, play_fulfilment_floor, play_watched,
-                                rate, set_number)
 from conftest import copy_view_models
+
+from benchmarks.browser import (
+    CHROMIUM,
+    CHROMIUM_ARGS,
+    VIEWPORT,
+    WATCH_FRAMES,
+    play_fulfilment_floor,
+    play_watched,
+    rate,
+    set_number,
+)
 
 pytestmark = pytest.mark.slow  # a live server driven through Chromium
 

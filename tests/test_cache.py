@@ -28,7 +28,11 @@ def test_files_older_than_the_age_go_and_younger_ones_stay(tmp_path):
     old, young = put(tmp_path, "old.png", 10, 600), put(tmp_path, "young.png", 10, 30, digest="b")
     assert sweep(tmp_path, max_age_s=300, kept=set(), now=NOW) == 1
     assert not old.exists() and young.exists()
-    assert not old.parent.exists()  # the folder it emptied goes too
+    # the folder it emptied stays while Gradio may be writing the same picture into it again, then goes
+    assert old.parent.is_dir()
+    os.utime(old.parent, (NOW - GRACE_S - 1, NOW - GRACE_S - 1))
+    assert sweep(tmp_path, max_age_s=300, kept=set(), now=NOW) == 0 and not old.parent.exists()
+    assert young.parent.is_dir()
 
 
 def test_kept_files_stay_however_old(tmp_path):

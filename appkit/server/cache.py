@@ -50,8 +50,8 @@ def held_copies(folder: Path, originals) -> set[str]:
 def sweep(folder: Path, max_age_s: float, kept: set[str], now: float | None = None,
           max_bytes: int | None = None) -> int:
     """Remove files in Gradio's folders under `folder` not modified for `max_age_s` seconds (except `kept`),
-    then the oldest others while they add up to more than `max_bytes`, then emptied folders; returns how
-    many files went."""
+    then the oldest others while they add up to more than `max_bytes`, then folders empty for GRACE_S;
+    returns how many files went."""
     now = time.time() if now is None else now
     files = [f for f in _cached_files(folder) if f[0] not in kept]
     young = [f for f in files if now - f[1] <= max_age_s]  # (the byte cap spares those under GRACE_S)
@@ -63,8 +63,7 @@ def sweep(folder: Path, max_age_s: float, kept: set[str], now: float | None = No
                 break
             removed += _remove(path)
             total -= size
-    _remove_empty_folders(folder, now, max_age_s, emptied={os.path.dirname(p) for p, *_ in files
-                                                                 if not os.path.exists(p)})
+    _remove_empty_folders(folder, now)
     return removed
 
 
@@ -101,16 +100,18 @@ def _remove(path: str) -> int:
         return 0
 
 
-def _remove_empty_folders(folder: Path, now: float, max_age_s: float, emptied: set[str]) -> None:
+def _remove_empty_folders(folder: Path, now: float) -> None:
     for entry in list(os.scandir(folder)):
         if not (entry.is_dir(follow_symlinks=False) and GRADIO_FOLDER.fullmatch(entry.name)):
             continue
         for root, _, _ in os.walk(entry.path, topdown=False):
             try:
-                # A young empty folder is one Gradio has just made for a file it is about to write
-                # (removing it failed a streamed frame with FileNotFoundError): only folders this
-                # sweep emptied, or old ones, go.
-                if str(Path(root).resolve()) in emptied or now - os.lstat(root).st_mtime > max_age_s:
+                # Gradio makes a file's folder (or finds it there: the same picture again names the same
+                # folder), then writes the file into it; a folder removed in between fails that write with
+                # FileNotFoundError (a streamed frame, or a training chart's picture under load). A folder's
+                # time changes when a file in it is made or removed, so one untouched for GRACE_S has been
+                # empty that long: only those go, never one this sweep has just emptied.
+                if now - os.lstat(root).st_mtime > GRACE_S:
                     os.rmdir(root)  # only succeeds when empty
             except OSError:
                 pass
