@@ -8,7 +8,7 @@ import numpy as np
 
 from warehouse.engine import Engine
 
-POLICY_NAMES = ("random", "greedy", "bfs", "pibt", "flow", "ippo", "view", "shielded")  # flow: PIBT on one-way lanes
+POLICY_NAMES = ("random", "greedy", "bfs", "pibt", "flow", "windowed", "ippo", "view", "shielded")  # flow: PIBT on one-way lanes
 LEARNED_POLICIES = ("ippo", "view", "shielded")  # the ones that read a checkpoint
 SHIPPED_DIR = Path(__file__).resolve().parent.parent / "assets" / "checkpoints"  # the shipped models' folder
 SHIPPED = {  # each shipped model -> its file in that folder (assets/checkpoints/README.md says how each was made)
@@ -98,6 +98,10 @@ def _planner(name: str, seed: int | None) -> Policy:
         from agents.planning.planner import FlowPIBTPolicy
 
         return FlowPIBTPolicy(seed)
+    if name == "windowed":
+        from agents.planning.windowed import WindowedPIBTPolicy
+
+        return WindowedPIBTPolicy(seed)
     raise ValueError(f"unknown policy {name!r}; choose one of {', '.join(POLICY_NAMES)}")
 
 
