@@ -14,7 +14,7 @@ from appkit import controls, inputs, settings, strategies
 from appkit.server.cache import UploadRoom
 from appkit.server.limits import calm_the_queue, guard_the_queue
 from appkit.server.session import attach_page, get_session, on_state_deleted, on_unload
-from appkit.tabs import benchmark, docs, fleet, simulation, training, upload
+from appkit.tabs import arena, benchmark, docs, fleet, simulation, training, upload
 from appkit.updates import outputs
 from warehouse.render import legend
 from warehouse.tasks import task_class
@@ -421,6 +421,14 @@ def _coordination_section(state):
     return picture, picture_note
 
 
+def _arena_section():
+    """The Benchmark tab's arena: the shipped POGEMA warehouse figure and the note under it."""
+    gr.Markdown("## The field's arena: POGEMA's lifelong warehouse", elem_id="arena-intro")
+    picture = gr.Image(None, format="png", label="Shipped figure (benchmarks.pogema)", show_label=False,
+                       interactive=False, elem_id="arena-shipped", buttons=["fullscreen"])
+    return picture, gr.Markdown("", elem_id="arena-note")
+
+
 def build_demo() -> gr.Blocks:
     """The whole app (not launched)."""
     # every streamed frame is a small PNG in Gradio's cache (so are GIFs, downloads and uploads): every
@@ -437,6 +445,7 @@ def build_demo() -> gr.Blocks:
                 train_outputs = _training_tab(state, strategy)
             with gr.Tab("Benchmark", id="benchmark", elem_id="tab-benchmark"):
                 picture, picture_note = _benchmark_tab(state)
+                arena_picture, arena_note = _arena_section()
             with gr.Tab("How it works", id="how", elem_id="tab-how"):
                 gr.Markdown(docs.how_it_works_markdown(), latex_delimiters=LATEX, elem_id="how-it-works")
         demo.unload(_unload)
@@ -450,6 +459,8 @@ def build_demo() -> gr.Blocks:
                   concurrency_id="train-watch", concurrency_limit=settings.MAX_TRAININGS + settings.MAX_WAITING_TRAININGS)
         # the shipped coordination figure is read on every page load: it may be replaced while the server runs
         demo.load(fleet.shipped_picture, None, fleet.Shipped.wired(shipped=picture, note=picture_note),
+                  api_visibility="private", show_progress="hidden", concurrency_limit=None)
+        demo.load(arena.arena_picture, None, arena.Arena.wired(shipped=arena_picture, note=arena_note),
                   api_visibility="private", show_progress="hidden", concurrency_limit=None)
     # api_open=False: /gradio_api/run/<name> would run an event beside the queue, past every concurrency limit
     demo.queue(default_concurrency_limit=2, max_size=settings.MAX_QUEUE, api_open=False)

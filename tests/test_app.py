@@ -665,6 +665,22 @@ def test_the_shipped_coordination_figure_is_read_when_asked_and_its_absence_said
     assert picture is None and "could not be read" in note
 
 
+def test_the_shipped_pogema_figure_is_read_when_asked_and_its_absence_said(monkeypatch, tmp_path):
+    from appkit.tabs import arena
+
+    assert arena.arena_picture().shipped is not None  # the repository ships it
+    path = tmp_path / "warehouse-flow.png"
+    monkeypatch.setattr(settings, "POGEMA_PNG", path)
+    picture, note = arena.arena_picture()
+    assert picture is None and "warehouse-flow.png) is not there yet" in note and "benchmarks.pogema" in note
+    Image.new("RGB", (30, 10), (10, 200, 10)).save(path)
+    picture, note = arena.arena_picture()
+    assert picture.size == (30, 10) and "RHCR" in note and "Follower" in note
+    path.write_bytes(b"half a png")
+    picture, note = arena.arena_picture()
+    assert picture is None and "could not be read" in note
+
+
 def test_an_uploaded_view_model_plays_any_fleet_through_the_shield(tmp_path):
     import shutil
 

@@ -159,6 +159,9 @@ def test_benchmark_tab_says_the_figure_is_missing_and_draws_a_live_curve(page):
                            timeout=120_000)
     assert page.locator("#fleet-chart img").count() == 1
     assert "PIBT planner" in page.inner_text("#fleet-table")
+    # the arena's shipped figure (POGEMA's warehouse) is there, with what it shows
+    page.wait_for_function("(document.querySelector('#arena-shipped img') || {}).naturalWidth > 100", timeout=30_000)
+    assert "Follower" in page.inner_text("#arena-note")
 
 
 def test_empty_tables_show_their_columns_and_the_benchmark_chart_its_own_title(page):

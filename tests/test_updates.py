@@ -68,5 +68,5 @@ def test_every_event_shows_each_output_where_its_handler_names_it():
                 elem_id = component.elem_id or ""
                 assert elem_id == dashed or elem_id.endswith(f"-{dashed}"), f"{handler.__name__}: {field} {elem_id}"
         checked.add(handler.__name__)
-    assert {"simulate", "stop", "train", "reattach", "benchmark", "fleet_curve", "family_controls", "shipped_picture",
+    assert {"simulate", "stop", "train", "reattach", "benchmark", "fleet_curve", "family_controls", "shipped_picture", "arena_picture",
             "upload_model", "upload_on_page", "_attach", "_preview"} <= checked

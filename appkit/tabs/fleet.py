@@ -48,22 +48,27 @@ def families_text() -> str:
     return "; ".join(parts)
 
 
-def shipped_picture() -> Shipped:
-    """The shipped coordination figure, read from disk now (it may be replaced while the server runs); a missing or
-    unreadable file is said in the note."""
+def read_figure(path: Path, what: str, later: str):
+    """(picture or None, a note on why not) of a shipped figure read from disk now: it may be replaced while the
+    server runs, and a missing or unreadable file is said, while the page goes on."""
     from PIL import Image
 
-    path = Path(settings.COORDINATION_PNG)
-    later = "Compute a quick curve below; the full figure comes from `python -m benchmarks.coordination`."
     if not path.is_file():
-        return Shipped(shipped=None, note=f"The shipped coordination figure ({path.name}) is not there yet. {later}")
+        return None, f"The shipped {what} ({path.name}) is not there yet. {later}"
     try:
         with Image.open(path) as image:
-            picture = image.convert("RGB")
-    except Exception as err:  # noqa: BLE001  (a half-copied or odd file: said, the page goes on)
-        log.warning("coordination figure %s could not be read: %s", path, err)
-        return Shipped(shipped=None, note=f"The shipped coordination figure ({path.name}) could not be read "
-                                          f"({type(err).__name__}). {later}")
+            return image.convert("RGB"), ""
+    except Exception as err:  # noqa: BLE001  (a half-copied or odd file)
+        log.warning("%s %s could not be read: %s", what, path, err)
+        return None, f"The shipped {what} ({path.name}) could not be read ({type(err).__name__}). {later}"
+
+
+def shipped_picture() -> Shipped:
+    """The shipped coordination figure (see read_figure) and what it shows."""
+    later = "Compute a quick curve below; the full figure comes from `python -m benchmarks.coordination`."
+    picture, problem = read_figure(Path(settings.COORDINATION_PNG), "coordination figure", later)
+    if picture is None:
+        return Shipped(shipped=None, note=problem)
     return Shipped(shipped=picture, note=f"The shipped figure: deliveries per episode against fleet size on "
                                          f"{families_text()}; every strategy on the same seeds, bands from the 10th to "
                                          f"the 90th percentile episode.")
