@@ -5,7 +5,17 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agents.planning.windowed import WindowedPIBTPolicy, edge, put_first, reserve, space_time_path, vertex
+from agents.planning.windowed import (
+    KEEP_AT_LEAST,
+    Floor,
+    WindowedPIBTPolicy,
+    edge,
+    kept_plans,
+    put_first,
+    reserve,
+    space_time_path,
+    vertex,
+)
 from agents.policies import make_policy
 from warehouse.engine import Engine, WorldConfig
 from warehouse.layouts import SHELF, get_layout, random_layout
@@ -138,3 +148,44 @@ def test_windowed_refuses_a_map_pool_and_bad_settings():
         WindowedPIBTPolicy().act(engine)
     with pytest.raises(ValueError, match="window"):
         WindowedPIBTPolicy(window=0)
+    with pytest.raises(ValueError, match="iterations must be 0 or more, got -1"):
+        WindowedPIBTPolicy(iterations=-1)
+
+
+def test_a_plan_is_kept_shifted_while_its_robot_follows_it_and_made_afresh_otherwise():
+    long = list(range(10, 10 + KEEP_AT_LEAST + 3))
+    plans = {0: long, 1: [5, 6, 7], 2: [1, 2, 3, 4], 3: long[:KEEP_AT_LEAST]}
+    cells = [long[1], 6, 9, long[1]]  # 0 and 3 followed; 1 followed to its goal's doorstep; 2 strayed
+    goals = [99, 7, 4, 99]
+    kept = kept_plans(plans, cells, goals)
+    assert kept == {0: long[1:], 1: [6, 7]}  # 3's plan ran short of KEEP_AT_LEAST without reaching its goal
+
+
+def conflict_free(plans: dict, n_cells: int) -> bool:
+    taken, swaps = set(), set()
+    for path in plans.values():
+        for t in range(1, len(path)):
+            if vertex(t, path[t], n_cells) in taken or (t, path[t], path[t - 1]) in swaps:
+                return False
+            taken.add(vertex(t, path[t], n_cells))
+            swaps.add((t, path[t - 1], path[t]))
+    return True
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_the_neighbourhood_search_never_makes_the_plans_cost_more_nor_collide(seed):
+    layout = get_layout("pogema-wfi_warehouse")
+    rng = np.random.default_rng(seed)
+    free = np.flatnonzero(layout.grid.ravel() != SHELF)
+    cells, goals = (rng.choice(free, 40, replace=False).tolist() for _ in range(2))
+    moves = move_table(layout).tolist()
+    heuristic = distances_from(layout, goals).tolist()
+    floor = Floor(cells, goals, heuristic, moves, {}, WindowedPIBTPolicy())
+    for robot in range(40):
+        floor.replan(robot)
+    before = sum(floor.cost(r) for r in range(40))
+    floor.improve(60, 8, np.random.default_rng(seed))
+    after = sum(floor.cost(r) for r in range(40))
+    assert after <= before and conflict_free(floor.plans, layout.n_cells)
+    assert all(path[0] == cells[r] for r, path in floor.plans.items())
+    assert floor.reserved == Floor(cells, goals, heuristic, moves, floor.plans, WindowedPIBTPolicy()).reserved

@@ -1,17 +1,20 @@
 """Windowed cooperative planning, resolved by PIBT: each robot's first move comes from a short space-time plan.
 
-Every step, robots are taken nearest to their goal first. Each plans the quickest path of up to `window` steps
-with A* over (cell, time), keeping off the cells and head-on swaps that robots before it reserved for those
-times (the path ends early where it reaches the goal). The first move of that path becomes the robot's first
-preference, the others follow by BFS distance, and PIBT turns the preferences into one step that never
-collides, as it resolves a learned model's preferences behind the shield.
+Each robot holds a plan of up to `window` steps: the quickest path toward its goal that keeps off the cells and
+head-on swaps of the others' plans, found by A* over (cell, time) (it ends early where it reaches the goal). A
+plan is kept from step to step while its robot follows it; a robot that strayed, reached its goal or whose
+plan ran short plans afresh, nearest to its goal first. Then a large neighbourhood search improves the plans:
+a robot picked by how late its plan makes it (its cost past the BFS steps it needs), with up to `neighbours`
+others whose plans cross its cells, gives its plans up; they plan again in a random order; the new plans stay
+if they cost no more in all (a plan's cost: its steps plus the BFS steps left from its end). The first move
+of each plan becomes the robot's first preference, the others follow by BFS distance, and PIBT turns them into
+one step that never collides, as it resolves a learned model's preferences behind the shield.
 
 So a robot that would meet another head-on in a one-cell aisle waits at its mouth or takes the next aisle,
-instead of walking in and being pushed back out: the myopia one-step PIBT pays when robots are few and their
-paths long (the idea of windowed prioritised planning: Silver's WHCA*, RHCR's rolling horizon; here the window
-only ranks moves, and PIBT keeps every step safe). A search that runs out of its expansions leaves its robot to
-the BFS order. Measured on POGEMA's warehouse (docs/pogema.md): at 32 robots 1.196 goals a step against
-plain PIBT's 1.095 and flow's 1.150; from 64 robots on the flow planner is better.
+instead of walking in and being pushed back out: the myopia one-step PIBT pays when robots are few and paths
+long. The ideas are those of windowed prioritised planning (Silver's WHCA*, RHCR's rolling horizon) and of
+WPPL (windowed PIBT + LNS, the League of Robot Runners 2023 winner); here the plans only rank moves, and PIBT
+keeps every step safe. Measured on POGEMA's warehouse: docs/pogema.md.
 """
 from __future__ import annotations
 
@@ -24,20 +27,30 @@ from warehouse.paths import goal_distances, move_table
 
 from .planner import TIE_NOISE, PIBTPolicy
 
-WINDOW = 16  # steps each robot plans ahead (32 reached 1.201 at 32 robots for 1.4x the time: docs/pogema.md)
+WINDOW = 16  # steps each robot plans ahead
 EXPANSIONS = 400  # node expansions one search may make before it gives up
+NEIGHBOURS = 8  # robots that replan together in one round of the neighbourhood search
+KEEP_AT_LEAST = WINDOW // 2  # a kept plan shorter than this (and not at its goal) is made afresh
 
 
 class WindowedPIBTPolicy(PIBTPolicy):
-    """PIBT whose robots first try the first move of a windowed space-time plan (see the module's docstring)."""
+    """PIBT whose robots first try the first move of their windowed plans (see the module's docstring).
+    `iterations` rounds of neighbourhood search a step in each env: by default one per robot."""
 
     name = "windowed"
 
-    def __init__(self, seed: int | None = 0, window: int = WINDOW, expansions: int = EXPANSIONS):
+    def __init__(self, seed: int | None = 0, window: int = WINDOW, expansions: int = EXPANSIONS,
+                 iterations: int | None = None, neighbours: int = NEIGHBOURS):
         super().__init__(seed)
-        if window < 1 or expansions < 1:
-            raise ValueError(f"window and expansions must be 1 or more, got {window} and {expansions}")
-        self.window, self.expansions = int(window), int(expansions)
+        for field, value, low in (("window", window, 1), ("expansions", expansions, 1),
+                                  ("iterations", 0 if iterations is None else iterations, 0),
+                                  ("neighbours", neighbours, 1)):
+            if value < low:
+                raise ValueError(f"{field} must be {low} or more, got {value}")
+        self.window, self.expansions, self.iterations, self.neighbours = window, expansions, iterations, neighbours
+        self.search_rng = np.random.default_rng(self.tie_rng.integers(2**63))
+        self.plans: list[dict[int, list[int]]] = []
+        self._plans_key = None
 
     def act(self, engine: Engine) -> np.ndarray:
         if engine.maps.random:
@@ -46,25 +59,102 @@ class WindowedPIBTPolicy(PIBTPolicy):
         return self.plan(engine, put_first(preferences, self.first_moves(engine)))
 
     def first_moves(self, engine: Engine) -> np.ndarray:
-        """(E, N) int64: each robot's first action along its windowed plan, -1 where its search gave up."""
+        """(E, N) int64: each robot's first action along its plan, -1 where it has none (its search gave up)."""
+        key = (id(engine), engine.n_envs, engine.n_robots, id(engine.layout))
+        if key != self._plans_key:
+            self.plans, self._plans_key = [{} for _ in range(engine.n_envs)], key
         layout, goals = engine.layout, engine.goal_cells
         moves, distances = move_table(layout).tolist(), goal_distances(layout)
         everywhere = np.broadcast_to(np.arange(layout.n_cells), (engine.n_robots, layout.n_cells))
         near = engine.goal_distance(engine.cells[..., None])[..., 0].astype(np.float64)
-        order = np.argsort(near + self.tie_rng.random(near.shape) * TIE_NOISE, axis=1, kind="stable")
+        order = np.argsort(near + self.tie_rng.random(near.shape) * TIE_NOISE, axis=1, kind="stable").tolist()
         first = np.full(goals.shape, -1, dtype=np.int64)
-        cells, goal_rows = engine.cells.tolist(), goals.tolist()
+        cells, goal_rows, fresh = engine.cells.tolist(), goals.tolist(), (engine.t == 0).tolist()
         for e in range(engine.n_envs):
-            heuristic = distances(goals[e], everywhere).tolist()  # (N, cells) BFS steps to each robot's goal
-            reserved: set = set()
-            for robot in order[e].tolist():
-                path = space_time_path(cells[e][robot], goal_rows[e][robot], heuristic[robot], moves,
-                                       reserved, self.window, self.expansions)
-                if path is None or len(path) < 2:
-                    continue
-                reserve(path, reserved, layout.n_cells)
+            kept = {} if fresh[e] else kept_plans(self.plans[e], cells[e], goal_rows[e])
+            floor = Floor(cells[e], goal_rows[e], distances(goals[e], everywhere).tolist(), moves, kept, self)
+            for robot in order[e]:
+                if robot not in floor.plans:
+                    floor.replan(robot)
+            floor.improve(self.iterations if self.iterations is not None else engine.n_robots, self.neighbours,
+                          self.search_rng)
+            self.plans[e] = floor.plans
+            for robot, path in floor.plans.items():
                 first[e, robot] = moves[path[0]].index(path[1])
         return first
+
+
+def kept_plans(plans: dict, cells: list, goals: list) -> dict:
+    """The plans of the last step that still hold, shifted by the step made: their robot moved as planned, has
+    not reached the plan's end, and the plan reaches its goal or has KEEP_AT_LEAST steps left."""
+    kept = {}
+    for robot, path in plans.items():
+        if len(path) < 3 or path[1] != cells[robot]:
+            continue
+        rest = path[1:]
+        if rest[-1] == goals[robot] or len(rest) - 1 >= KEEP_AT_LEAST:
+            kept[robot] = rest
+    return kept
+
+
+class Floor:
+    """One env's plans this step, the reservations they make, and the searches that change them."""
+
+    def __init__(self, cells: list, goals: list, heuristic: list, moves: list, plans: dict, settings):
+        self.cells, self.goals, self.heuristic, self.moves = cells, goals, heuristic, moves
+        self.window, self.expansions = settings.window, settings.expansions
+        self.n_cells = len(moves)
+        self.plans, self.reserved = plans, set()
+        for path in plans.values():
+            reserve(path, self.reserved, self.n_cells)
+
+    def replan(self, robot: int) -> None:
+        """Plan `robot` anew, keeping off every plan there is (it goes without one if its search gives up)."""
+        path = space_time_path(self.cells[robot], self.goals[robot], self.heuristic[robot], self.moves,
+                               self.reserved, self.window, self.expansions)
+        if path is not None and len(path) >= 2:
+            reserve(path, self.reserved, self.n_cells)
+            self.plans[robot] = path
+
+    def drop(self, robot: int) -> list[int] | None:
+        path = self.plans.pop(robot, None)
+        if path is not None:
+            unreserve(path, self.reserved, self.n_cells)
+        return path
+
+    def cost(self, robot: int) -> int:
+        """A plan's steps plus the BFS steps left from its end; without a plan, more than any plan costs."""
+        h, path = self.heuristic[robot], self.plans.get(robot)
+        if path is None:
+            return self.window + h[self.cells[robot]] + 2
+        return len(path) - 1 + h[path[-1]]
+
+    def improve(self, iterations: int, neighbours: int, rng) -> None:
+        """Large neighbourhood search: `iterations` rounds, each kept only if the group's plans cost no more."""
+        n = len(self.cells)
+        for _ in range(iterations):
+            late = np.array([self.cost(r) - self.heuristic[r][self.cells[r]] for r in range(n)], dtype=np.float64)
+            late += 0.1  # every robot may be picked, the late ones most often
+            group = self.neighbourhood(int(rng.choice(n, p=late / late.sum())), neighbours, rng)
+            before = sum(self.cost(r) for r in group)
+            old = {r: self.drop(r) for r in group}
+            for robot in rng.permutation(group).tolist():
+                self.replan(robot)
+            if sum(self.cost(r) for r in group) > before:  # worse: the old plans come back
+                for robot in group:
+                    self.drop(robot)
+                for robot, path in old.items():
+                    if path is not None:
+                        reserve(path, self.reserved, self.n_cells)
+                        self.plans[robot] = path
+
+    def neighbourhood(self, robot: int, size: int, rng) -> list[int]:
+        """`robot` and up to `size` - 1 others whose plans cross its plan's cells (or stand on them)."""
+        mine = set(self.plans.get(robot, [self.cells[robot]]))
+        crossing = [r for r in range(len(self.cells)) if r != robot
+                    and (self.cells[r] in mine or mine.intersection(self.plans.get(r, ())))]
+        rng.shuffle(crossing)
+        return [robot] + crossing[:size - 1]
 
 
 def put_first(preferences: np.ndarray, first: np.ndarray) -> np.ndarray:
@@ -88,6 +178,13 @@ def reserve(path: list[int], reserved: set, n_cells: int) -> None:
     for t in range(1, len(path)):
         reserved.add(vertex(t, path[t], n_cells))
         reserved.add(edge(t, path[t], path[t - 1], n_cells))
+
+
+def unreserve(path: list[int], reserved: set, n_cells: int) -> None:
+    """Give back what `reserve` took for `path`."""
+    for t in range(1, len(path)):
+        reserved.discard(vertex(t, path[t], n_cells))
+        reserved.discard(edge(t, path[t], path[t - 1], n_cells))
 
 
 def space_time_path(start: int, goal: int, heuristic: list, moves: list, reserved: set, window: int,
