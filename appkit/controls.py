@@ -24,6 +24,12 @@ NOT_OFFERED = {  # field -> why this app does not offer it (agents.experiments.t
 # and lists (robot_counts, layouts, view_channels, ...): one value per box here; agents.experiments.train takes them
 SHOWN_FIRST = ("lr", "entropy_coef")  # beside the budget; the others in the "More settings" accordion
 BESIDE_THE_MAP = ("task",)  # above the Layout, whose maps follow the task; passed by name, as the accordion's are
+CHOICES = {"task": settings.TRAIN_TASKS}  # field -> the choices the app offers, where fewer than declared
+
+
+def choices(f: dataclasses.Field) -> tuple:
+    """The values the app offers for a field with choices: CHOICES', else the declaration's."""
+    return tuple(CHOICES.get(f.name, f.metadata["choices"]))
 
 
 def config_class():
@@ -60,7 +66,7 @@ def make(f: dataclasses.Field, base: type, default) -> gr.Component:
     if base is bool:
         return gr.Checkbox(default, label=f.name, info=meta["help"], elem_id=elem_id)
     if meta["choices"]:
-        return gr.Dropdown(list(meta["choices"]), value=default, label=f.name, info=meta["help"], elem_id=elem_id)
+        return gr.Dropdown(list(choices(f)), value=default, label=f.name, info=meta["help"], elem_id=elem_id)
     low, high = bounds(f)
     info = f"{meta['help']} ({span(low, high, meta['low_open'] and f.name not in settings.TRAIN_RANGES)})"
     if default is None:
@@ -109,7 +115,7 @@ def checked(values: dict, cls=None) -> dict:
         if base is bool:
             out[f.name] = inputs.flag(value, f.name)
         elif f.metadata["choices"]:
-            out[f.name] = inputs.choice(value, f.name, f.metadata["choices"])
+            out[f.name] = inputs.choice(value, f.name, choices(f))
         elif value is not None and value != "":
             out[f.name] = (inputs.integer if base is int else inputs.real)(value, f.name, bounds(f))
     return out

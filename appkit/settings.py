@@ -106,6 +106,8 @@ TRAIN_RANGES = {"lr": (1e-5, 0.05), "entropy_coef": (0.0, 0.5), "n_envs": (1, 25
 
 VIEW_STRATEGY = "Learned coordinator (sees the map)"  # the shipped view model: any layout, any robot count
 CLEANING_STRATEGY = "Learned cleaner (IPPO)"  # the shipped cleaning model (CLEANING_CHECKPOINT): any robot count
+FLOW_STRATEGY = "Flow planner (one-way lanes)"  # PIBT on one-way lanes: the arena's best from 96 robots (docs/pogema.md)
+WINDOWED_STRATEGY = "Windowed planner (plans ahead)"  # windowed plans + LNS, by PIBT: its best up to 64 robots
 CLEANING_CHECKPOINT = SHIPPED["cleaner"]  # in CHECKPOINT_DIR
 STRATEGIES = {  # label in the app -> policy
     "Random": "random",
@@ -115,18 +117,23 @@ STRATEGIES = {  # label in the app -> policy
     VIEW_STRATEGY: "view",
     "IPPO pretrained": "pretrained",  # the 13-number models (agents.policies.SHIPPED: independent, else shared)
     CLEANING_STRATEGY: "cleaner",
+    FLOW_STRATEGY: "flow",
+    WINDOWED_STRATEGY: "windowed",
 }
 LEARNED = ("view", "pretrained", "cleaner")  # the policies of STRATEGIES that are learned models (the shield applies)
-TASKS = ("delivery", "cleaning")  # warehouse.tasks' tasks, in the order the app offers them
-# warehouse.tasks' tasks the app does not offer yet: POGEMA's lifelong task plays on its arena maps, measured by
-# benchmarks.pogema; the Simulation tab's POGEMA maps are still to come (issue 24, item 5)
-NOT_OFFERED_TASKS = ("lifelong",)
+TASKS = ("delivery", "cleaning", "lifelong")  # warehouse.tasks' tasks, in the order the app offers them
+# warehouse.tasks' tasks the app does not offer yet (none: POGEMA's lifelong task plays on its arena's maps)
+NOT_OFFERED_TASKS = ()
+# the tasks the Training tab trains on: the lifelong arena is played here, and trained by agents.experiments.train
+TRAIN_TASKS = ("delivery", "cleaning")
 # the tasks each policy of STRATEGIES plays: the baselines and planner read the task's goals (a cleaning robot's
-# goal is its nearest dirty tile), while a learned model knows only the task it was trained on
+# goal is its nearest dirty tile), while a learned model knows only the task it was trained on; the arena's
+# planners (one-way lanes, windowed plans) are offered on its maps, where they were measured
 POLICY_TASKS = {"random": TASKS, "greedy": TASKS, "bfs": TASKS, "pibt": TASKS, "view": ("delivery",),
-                "pretrained": ("delivery",), "cleaner": ("cleaning",)}
+                "pretrained": ("delivery",), "cleaner": ("cleaning",), "flow": ("lifelong",),
+                "windowed": ("lifelong",)}
 DEFAULT_STRATEGY = VIEW_STRATEGY  # what the Simulation tab shows first
-DEFAULT_STRATEGIES = {"delivery": VIEW_STRATEGY, "cleaning": CLEANING_STRATEGY}  # first on a map of each task
+DEFAULT_STRATEGIES = {"delivery": VIEW_STRATEGY, "cleaning": CLEANING_STRATEGY, "lifelong": FLOW_STRATEGY}  # first on a map of each task
 SESSION_STRATEGY = "IPPO (this session)"  # offered once this browser session has trained a model
 UPLOADED_STRATEGY = "IPPO (uploaded)"  # offered once this browser session has uploaded a model
 SHIELD_LABEL = "Collision shield: PIBT resolves conflicts, so robots never collide"
@@ -138,8 +145,12 @@ FULFILMENT = "fulfilment-100x100"  # the fulfilment centre: shelf blocks, one-ce
 # picture shown before Run is the map the episode plays, and the same seeds replay the same episode (a map pool would
 # draw another map per episode; the Training tab offers one as its map_pool setting)
 CLEANING_LAYOUTS = ("paper12", "clean-12x12", "clean-20x20")
-TASK_LAYOUTS = {"delivery": LAYOUTS, "cleaning": CLEANING_LAYOUTS}
-ALL_LAYOUTS = LAYOUTS + CLEANING_LAYOUTS  # what the Simulation and Training tabs offer (the Benchmark: LAYOUTS)
+# the lifelong task's maps, POGEMA's arena (warehouse.pogema): its warehouse, the KIVA map of RHCR as
+# pogema-benchmark's 03-warehouse plays it, with POGEMA's own starts and goals for the episode's seed
+ARENA_MAPS = {"pogema-warehouse": "pogema-wfi_warehouse-2024-09"}
+ARENA_LAYOUTS = tuple(ARENA_MAPS)
+TASK_LAYOUTS = {"delivery": LAYOUTS, "cleaning": CLEANING_LAYOUTS, "lifelong": ARENA_LAYOUTS}
+ALL_LAYOUTS = LAYOUTS + CLEANING_LAYOUTS + ARENA_LAYOUTS  # what the Simulation tab offers (Training: TRAIN_TASKS')
 VIEW_ARCH = "shared + view (sees the map)"
 # the central network picks one joint move out of 5^N: 125 for 3 robots, 625 for 4 (agents.learners.networks' cap), whose
 # output layer and exploration make a run slower than a browser session's few minutes are worth; so 3 here
@@ -168,12 +179,12 @@ def layout_name(layout: str, map_seed: int) -> str:
     """The warehouse.layouts name of a layout choice ('random' and the random cleaning maps take the map seed)."""
     if layout in CLEANING_LAYOUTS and layout != "paper12":
         return f"{layout}-s{int(map_seed)}"
-    return {"random": f"random-12x12-s{int(map_seed)}", "fulfilment": FULFILMENT}.get(layout, layout)
+    return {"random": f"random-12x12-s{int(map_seed)}", "fulfilment": FULFILMENT, **ARENA_MAPS}.get(layout, layout)
 
 
 def layout_task(layout: str) -> str:
-    """The task of a layout choice of ALL_LAYOUTS: 'cleaning' for its cleaning maps, else 'delivery'."""
-    return "cleaning" if layout in CLEANING_LAYOUTS else "delivery"
+    """The task of a layout choice of ALL_LAYOUTS: the task whose maps hold it ('delivery' for any other)."""
+    return next((task for task, layouts in TASK_LAYOUTS.items() if layout in layouts), "delivery")
 
 
 def strategy_tasks(label: str) -> tuple[str, ...]:

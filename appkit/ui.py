@@ -50,9 +50,11 @@ LAYOUT_INFO = {  # the Layout dropdown's help, by the maps it offers
     "delivery": f"classic 12x12, wide 20x20, a random 12x12 map, or the {settings.FULFILMENT} fulfilment centre",
     "cleaning": "cleaning (Yi et al.): paper12, the paper's map; clean-12x12 and clean-20x20, the random map of the "
                 "map seed",
+    "lifelong": "POGEMA's arena: its warehouse (the KIVA map of RHCR), POGEMA's own starts and goals for the seed; "
+                "a robot on its goal gets the next one at once",
 }
-STEPS_INFO = {"delivery": "", "cleaning": "a cleaning episode ends sooner, when every tile is clean or the team's "
-                                          "lives run out"}
+STEPS_INFO = {"delivery": "", "lifelong": "",
+              "cleaning": "a cleaning episode ends sooner, when every tile is clean or the team's lives run out"}
 
 
 def theme() -> gr.themes.Base:
@@ -267,7 +269,7 @@ def _task_maps(task, max_steps) -> TaskMaps:
     length suits it: a cleaning episode ends by itself (on these maps, (lives + tiles) / robots <= 436 steps, so the
     longest allowed never cuts one short), a delivery episode at the declared default."""
     try:
-        task = inputs.choice(task, "task", settings.TASKS)
+        task = inputs.choice(task, "task", settings.TRAIN_TASKS)
     except gr.Error:
         return TaskMaps()  # the Start handler names the bad value
     maps = settings.TASK_LAYOUTS[task]

@@ -299,7 +299,10 @@ def test_a_cleaning_training_is_configured_as_agents_train_would():
                     "wide, random, fulfilment, or set task to cleaning"),
     ("classic", {"task": "cleaning"}, "layout: classic is a map of the delivery task, and the task is cleaning; "
                                       "pick one of paper12, clean-12x12, clean-20x20"),
-    ("paper12", {"task": "mopping"}, "task must be one of 'delivery', 'cleaning', 'lifelong'; got 'mopping'"),
+    ("paper12", {"task": "mopping"}, "task must be one of 'delivery', 'cleaning'; got 'mopping'"),
+    ("paper12", {"task": "lifelong"}, "task must be one of 'delivery', 'cleaning'; got 'lifelong'"),  # CLI-trained
+    ("pogema-warehouse", {}, r"pogema-warehouse is a map of the lifelong task, and the task is delivery; pick one of "
+                             r"classic, wide, random, fulfilment, \(the lifelong task plays in the Simulation tab"),
     ("classic", {"map_pool": 4}, "map_pool: a pool of random maps is drawn for the cleaning task only"),
     ("paper12", {"task": "cleaning", "map_pool": 10_000}, "map_pool must be from 0 to 256"),
 ])

@@ -6,7 +6,7 @@ import dataclasses
 import pytest
 
 from agents.learners.trainer import TrainConfig
-from appkit import settings
+from appkit import inputs, settings
 from warehouse.layouts import get_layout
 from warehouse.tasks import TASKS
 
@@ -96,7 +96,20 @@ def test_every_layout_offered_belongs_to_its_tasks_list():
     assert set(settings.NOT_OFFERED_TASKS) <= set(TASKS)  # a task the world lacks is no task to hold back
     for task, layouts in settings.TASK_LAYOUTS.items():
         assert all(settings.layout_task(layout) == task for layout in layouts)
-    assert settings.ALL_LAYOUTS == settings.LAYOUTS + settings.CLEANING_LAYOUTS
+    assert settings.ALL_LAYOUTS == settings.LAYOUTS + settings.CLEANING_LAYOUTS + settings.ARENA_LAYOUTS
+    assert set(settings.TRAIN_TASKS) < set(settings.TASKS)  # the arena is played in the app, trained by the CLI
+    for layout in settings.ARENA_LAYOUTS:  # each names a POGEMA map the world holds, with its own starts
+        assert get_layout(settings.layout_name(layout, 0)).marked
+
+
+def test_the_training_tab_offers_only_the_tasks_it_trains():
+    from appkit import controls
+
+    task = next(f for f in controls.offered() if f.name == "task")
+    assert controls.choices(task) == settings.TRAIN_TASKS != task.metadata["choices"]
+    assert controls.make(task, str, "delivery").choices == [(t, t) for t in settings.TRAIN_TASKS]
+    with pytest.raises(inputs.Refusal, match="task"):
+        controls.checked({"task": "lifelong"})
 
 
 def test_every_strategy_says_which_tasks_it_plays_and_the_defaults_play_theirs():

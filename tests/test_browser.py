@@ -15,6 +15,7 @@ import time
 import pytest
 from conftest import copy_view_models
 
+from appkit import settings
 from benchmarks.browser import (
     CHROMIUM,
     CHROMIUM_ARGS,
@@ -370,6 +371,25 @@ def test_a_cleaning_map_offers_its_strategies_and_pibt_cleans_it(page):
                            timeout=90_000)
     assert "tiles cleaned 72 / 72" in page.inner_text("#sim-counters")
     assert "lives left" in page.inner_text("#sim-counters") and "map cleaned" in page.inner_text("#sim-summary")
+
+
+def test_the_arena_map_offers_its_planners_and_plays_pogemas_warehouse(page):
+    page.click("#sim-layout input")
+    page.locator("ul[role=listbox] li", has_text="pogema-warehouse").click()
+    # the Strategy list follows the map: the flow planner first, the windowed one beside it, no learned model
+    page.wait_for_function(f"document.querySelector('#sim-strategy input').value === '{settings.FLOW_STRATEGY}'",
+                           timeout=30_000)
+    page.click("#sim-strategy input")
+    offered = page.locator("ul[role=listbox] li").all_inner_texts()
+    assert settings.WINDOWED_STRATEGY in offered and not any("Learned" in text for text in offered)
+    page.keyboard.press("Escape")
+    set_number(page, "sim-robots", 64)
+    set_number(page, "sim-steps", 20)
+    set_number(page, "sim-fps", 30)
+    page.click("#sim-run")
+    page.wait_for_function("document.querySelector('#sim-summary').innerText.includes('20 / 20')", timeout=90_000)
+    assert "pogema-wfi_warehouse-2024-09" in page.inner_text("#sim-note")
+    assert "**collisions** 0" in page.inner_text("#sim-counters") or "collisions 0" in page.inner_text("#sim-counters")
 
 
 def test_training_on_cleaning_charts_tiles_cleaned_and_lives_left(page):

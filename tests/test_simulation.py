@@ -203,3 +203,21 @@ def test_only_big_floors_stream_palette_images():
                                      (13, "13th"), (21, "21st"), (22, "22nd"), (101, "101st"), (111, "111th")])
 def test_ordinals(n, word):
     assert simulation._ordinal(n) == word
+
+
+def test_the_arena_map_plays_pogemas_own_scenario_with_its_planners():
+    # the arena's map is a lifelong map of POGEMA's warehouse: robots start where POGEMA puts them for the seed,
+    # and the arena's planners play it (and only it: no shipped model was trained there)
+    session = Session()
+    checked = simulation.check_inputs(settings.FLOW_STRATEGY, 32, "pogema-warehouse", 0, 10, 3, 30, False, session)
+    assert checked[2] == "pogema-wfi_warehouse-2024-09" and checked[-1] == "lifelong"
+    for _ in simulation.simulate(settings.WINDOWED_STRATEGY, 32, "pogema-warehouse", 0, 10, 3, 30, False, session):
+        pass
+    rec = session.recording
+    pogema = Engine(WorldConfig(n_robots=32, layout=checked[2], task="lifelong", max_steps=11), n_envs=1, seed=3)
+    assert (rec.states[0][0] == pogema.positions[0]).all() and (rec.states[0][1] == pogema.goals[0]).all()
+    assert len(rec.states) == 11 and rec.totals["collisions"] == 0 and rec.task == "lifelong"
+    with pytest.raises(gr.Error, match="lifelong"):
+        simulation.check_inputs(settings.FLOW_STRATEGY, 4, "classic", 0, 10, 0, 10, False, session)
+    with pytest.raises(gr.Error, match="delivery"):
+        simulation.check_inputs(settings.VIEW_STRATEGY, 4, "pogema-warehouse", 0, 10, 0, 10, False, session)

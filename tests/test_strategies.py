@@ -64,7 +64,8 @@ def test_is_learned(label, learned):
 @pytest.mark.parametrize("meta, task", [
     ({"train_config": {"task": "cleaning"}, "layout": "classic"}, "cleaning"),  # its training settings first
     ({"train_config": {"task": "delivery"}, "layout": "paper12"}, "delivery"),
-    ({"train_config": {"task": "lifelong"}, "layout": "paper12"}, "cleaning"),  # not an app task: the map tells
+    ({"train_config": {"task": "lifelong"}, "layout": "paper12"}, "lifelong"),  # POGEMA's arena: its maps' task
+    ({"train_config": {"task": "sorting"}, "layout": "paper12"}, "cleaning"),  # not an app task: the map tells
     ({"train_config": "odd", "layout": "clean-12x12-s1"}, "cleaning"),
     ({"layout": "paper12"}, "cleaning"), ({"layout": "classic"}, "delivery"), ({"layout": 5}, "delivery"),
     ({}, "delivery"), (None, "delivery"), ("not a dict", "delivery")])
@@ -84,8 +85,11 @@ def test_map_task_is_the_sessions_or_delivery():
 
 def test_the_built_in_strategies_each_map_offers():
     delivery, cleaning = strategies.labels(None, "delivery"), strategies.labels(None, "cleaning")
-    assert delivery == [label for label in settings.STRATEGIES if label != settings.CLEANING_STRATEGY]
+    assert delivery == ["Random", "Greedy", "BFS solver", "PIBT planner", settings.VIEW_STRATEGY, "IPPO pretrained"]
     assert cleaning == ["Random", "Greedy", "BFS solver", "PIBT planner", settings.CLEANING_STRATEGY]
+    # POGEMA's arena: the baselines and the planners measured there (no shipped model was trained on it)
+    assert strategies.labels(None, "lifelong") == ["Random", "Greedy", "BFS solver", "PIBT planner",
+                                                   settings.FLOW_STRATEGY, settings.WINDOWED_STRATEGY]
     assert strategies.labels(Session(), "delivery") == delivery  # a session with nothing adds nothing
 
 

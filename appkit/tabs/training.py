@@ -329,11 +329,13 @@ def check_inputs(robots, layout, map_seed, arch, solver_features, budget_kind, b
     preset = arch_fields.pop("preset", "default")
     learner = controls.checked({"lr": lr, "entropy_coef": entropy, **(more or {})})
     task = learner.get("task", controls.config_class().task)
-    if settings.layout_task(layout_choice) != task:
+    map_task = settings.layout_task(layout_choice)
+    if map_task != task:
         wanted = ", ".join(settings.TASK_LAYOUTS[task])
-        raise inputs.Refusal(f"layout: {layout_choice} is a map of the {settings.layout_task(layout_choice)} task, and "
-                             f"the task is {task}; pick one of {wanted}, or set task to "
-                             f"{settings.layout_task(layout_choice)}")
+        other = f"or set task to {map_task}" if map_task in settings.TRAIN_TASKS else \
+            f"(the {map_task} task plays in the Simulation tab; python -m agents.experiments.train trains on it)"
+        raise inputs.Refusal(f"layout: {layout_choice} is a map of the {map_task} task, and the task is {task}; "
+                             f"pick one of {wanted}, {other}")
     if learner.get("map_pool") and not task_class(task).ends_itself:  # TrainConfig leaves this to the engine
         raise inputs.Refusal(f"map_pool: a pool of random maps is drawn for the cleaning task only; set it to 0 for "
                              f"the {task} task, got {learner['map_pool']}")
