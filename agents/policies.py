@@ -8,7 +8,8 @@ import numpy as np
 
 from warehouse.engine import Engine
 
-POLICY_NAMES = ("random", "greedy", "bfs", "pibt", "flow", "windowed", "ippo", "view", "shielded")  # flow: PIBT on one-way lanes
+# flow: PIBT on one-way lanes; windowed: windowed plans improved by neighbourhood search, resolved by PIBT
+POLICY_NAMES = ("random", "greedy", "bfs", "pibt", "flow", "windowed", "ippo", "view", "shielded")
 LEARNED_POLICIES = ("ippo", "view", "shielded")  # the ones that read a checkpoint
 SHIPPED_DIR = Path(__file__).resolve().parent.parent / "assets" / "checkpoints"  # the shipped models' folder
 SHIPPED = {  # each shipped model -> its file in that folder (assets/checkpoints/README.md says how each was made)

@@ -44,6 +44,15 @@ WATCH_FRAMES = """() => {
 }"""
 
 
+SETTLED = """() => {
+    // true once the picture has not changed for 1.5 s: the stills the settings asked for have landed
+    const img = document.querySelector('#sim-image img');
+    const src = img ? img.src : '';
+    if (window.__lastSrc !== src) { window.__lastSrc = src; window.__lastChange = performance.now(); }
+    return performance.now() - window.__lastChange > 1500;
+}"""
+
+
 def set_number(page, elem_id: str, value) -> None:
     """Type into the number box of a Slider or Number and leave it, as a person would."""
     box = page.locator(f"#{elem_id} input[type=number]")
@@ -83,6 +92,7 @@ def play_fulfilment_floor(page, robots: int, steps: int, timeout_ms: int) -> tup
     set_number(page, "sim-robots", robots)
     set_number(page, "sim-fps", 30)
     set_number(page, "sim-steps", steps)
+    page.wait_for_function(SETTLED, polling=100, timeout=60_000)  # the stills of the new map and fleet landed
     page.evaluate(WATCH_FRAMES)
     page.click("#sim-run")
     wait_for_summary(page, f"{steps} / {steps}", timeout_ms)

@@ -273,7 +273,9 @@ def test_the_task_control_is_made_from_the_declaration(boxes):
 
     declared = {f.name: f for f in dataclasses.fields(TrainConfig)}["task"]
     task = boxes["train-task"]
-    assert isinstance(task, gr.Dropdown) and values(task) == list(declared.metadata["choices"])
+    # the declared tasks the tab trains (the lifelong arena is played in Simulation, trained by the CLI)
+    assert isinstance(task, gr.Dropdown) and values(task) == list(settings.TRAIN_TASKS)
+    assert set(settings.TRAIN_TASKS) < set(declared.metadata["choices"])
     assert task.value == TrainConfig.task and task.info.startswith(declared.metadata["help"])
     assert "task" in controls.the_others() and "task" not in controls.NOT_OFFERED  # passed by name to /train
     assert "map_pool" in controls.the_others()  # random cleaning maps per episode, in More settings

@@ -88,7 +88,8 @@ def test_a_thousand_robots_on_the_fulfilment_floor_stream_every_frame(page):
                                      "fps_shown_at_30": round(rate([t for t, _ in frames]), 1),
                                      "frames_received": len(received)}))
     assert "1000" in page.inner_text("#sim-summary")
-    assert len(received) == 61 and len({src for _, src in received}) == 61  # step 0 and each step, a new picture
+    # step 0 and each step, each a new picture (under load, one still of the new fleet may land after the click)
+    assert 61 <= len(received) <= 62 and len({src for _, src in received}) == len(received)
     assert frames  # and the page showed them
 
 

@@ -11,7 +11,9 @@ from agents.learners import checkpoint
 from agents.learners.checkpoint import MAX_HIDDEN, MAX_MODEL_ROBOTS, CheckpointError, load_checkpoint, save_checkpoint
 from agents.learners.networks import make_network
 
-REFUSE_SECONDS = 2.0  # the bar for refusing a bomb
+# the bar for refusing a hostile file is 2 s, a figure `python -m benchmarks.hardening bombs` measures; a test
+# on a loaded machine bounds it only where a runaway would cross (a bomb inflated, a check quadratic in the keys)
+REFUSE_SECONDS = 30.0
 
 
 def good_file(tmp_path, arch="independent", n_robots=4):

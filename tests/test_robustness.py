@@ -145,8 +145,8 @@ SIMULATE = [("robots", 0, "robots must be from 2 to 1,000, got 0"), ("robots", 1
             ("strategy", "x" * 100_000, r"strategy must be one of.*\(100,002 characters\)"),
             ("strategy", settings.SESSION_STRATEGY, "needs a model trained in this session"),
             ("strategy", settings.UPLOADED_STRATEGY, "needs a model uploaded in this session"),
-            ("layout", "moon", "layout must be one of 'classic', 'wide', 'random', 'fulfilment', 'paper12', "
-                               "'clean-12x12', 'clean-20x20'; got 'moon'"),
+            ("layout", "moon", "layout must be one of " + ", ".join(f"'{name}'" for name in settings.ALL_LAYOUTS)
+             + "; got 'moon'"),
             ("layout", "random-2000x2000", "layout must be one of"), ("layout", None, "layout must be one of"),
             ("map_seed", -1, "map seed must be from 0 to 2,147,483,647"), ("map_seed", 2**31, "map seed must be from 0"),
             ("map_seed", 1.5, "map seed must be an integer from"), ("map_seed", "abc", "map seed must be a number"),
