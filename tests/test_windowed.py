@@ -154,11 +154,12 @@ def test_windowed_refuses_a_map_pool_and_bad_settings():
 
 def test_a_plan_is_kept_shifted_while_its_robot_follows_it_and_made_afresh_otherwise():
     long = list(range(10, 10 + KEEP_AT_LEAST + 3))
-    plans = {0: long, 1: [5, 6, 7], 2: [1, 2, 3, 4], 3: long[:KEEP_AT_LEAST]}
-    cells = [long[1], 6, 9, long[1]]  # 0 and 3 followed; 1 followed to its goal's doorstep; 2 strayed
-    goals = [99, 7, 4, 99]
-    kept = kept_plans(plans, cells, goals)
-    assert kept == {0: long[1:], 1: [6, 7]}  # 3's plan ran short of KEEP_AT_LEAST without reaching its goal
+    plans = {0: long, 1: [5, 6, 7], 2: [1, 2, 3, 4], 3: long[:KEEP_AT_LEAST], 4: long}
+    cells = [long[1], 6, 9, long[1], long[1]]  # 0, 3 and 4 followed; 1 followed to its goal's doorstep; 2 strayed
+    goals = [99, 7, 4, 99, 98]
+    kept = kept_plans(plans, [99, 7, 4, 99, 99], cells, goals)
+    # 3's plan ran short of KEEP_AT_LEAST without reaching its goal; 4's goal moved since it was planned
+    assert kept == {0: long[1:], 1: [6, 7]}
 
 
 def conflict_free(plans: dict, n_cells: int) -> bool:

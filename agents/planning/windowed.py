@@ -49,7 +49,7 @@ class WindowedPIBTPolicy(PIBTPolicy):
                 raise ValueError(f"{field} must be {low} or more, got {value}")
         self.window, self.expansions, self.iterations, self.neighbours = window, expansions, iterations, neighbours
         self.search_rng = np.random.default_rng(self.tie_rng.integers(2**63))
-        self.plans: list[dict[int, list[int]]] = []
+        self.plans: list[tuple[dict, list]] = []  # per env: (robot -> plan, the goals they were planned for)
         self._plans_key = None
 
     def act(self, engine: Engine) -> np.ndarray:
@@ -62,7 +62,7 @@ class WindowedPIBTPolicy(PIBTPolicy):
         """(E, N) int64: each robot's first action along its plan, -1 where it has none (its search gave up)."""
         key = (id(engine), engine.n_envs, engine.n_robots, id(engine.layout))
         if key != self._plans_key:
-            self.plans, self._plans_key = [{} for _ in range(engine.n_envs)], key
+            self.plans, self._plans_key = [({}, []) for _ in range(engine.n_envs)], key
         layout, goals = engine.layout, engine.goal_cells
         moves, distances = move_table(layout).tolist(), goal_distances(layout)
         everywhere = np.broadcast_to(np.arange(layout.n_cells), (engine.n_robots, layout.n_cells))
@@ -71,25 +71,27 @@ class WindowedPIBTPolicy(PIBTPolicy):
         first = np.full(goals.shape, -1, dtype=np.int64)
         cells, goal_rows, fresh = engine.cells.tolist(), goals.tolist(), (engine.t == 0).tolist()
         for e in range(engine.n_envs):
-            kept = {} if fresh[e] else kept_plans(self.plans[e], cells[e], goal_rows[e])
+            kept = {} if fresh[e] else kept_plans(*self.plans[e], cells[e], goal_rows[e])
             floor = Floor(cells[e], goal_rows[e], distances(goals[e], everywhere).tolist(), moves, kept, self)
             for robot in order[e]:
                 if robot not in floor.plans:
                     floor.replan(robot)
             floor.improve(self.iterations if self.iterations is not None else engine.n_robots, self.neighbours,
                           self.search_rng)
-            self.plans[e] = floor.plans
+            self.plans[e] = (floor.plans, goal_rows[e])
             for robot, path in floor.plans.items():
                 first[e, robot] = moves[path[0]].index(path[1])
         return first
 
 
-def kept_plans(plans: dict, cells: list, goals: list) -> dict:
+def kept_plans(plans: dict, planned_for: list, cells: list, goals: list) -> dict:
     """The plans of the last step that still hold, shifted by the step made: their robot moved as planned, has
-    not reached the plan's end, and the plan reaches its goal or has KEEP_AT_LEAST steps left."""
+    not reached the plan's end, still has the goal it was planned for (`planned_for`: each robot's goal then; a
+    cleaning robot's goal moves when another cleans its tile), and the plan reaches that goal or has
+    KEEP_AT_LEAST steps left."""
     kept = {}
     for robot, path in plans.items():
-        if len(path) < 3 or path[1] != cells[robot]:
+        if len(path) < 3 or path[1] != cells[robot] or planned_for[robot] != goals[robot]:
             continue
         rest = path[1:]
         if rest[-1] == goals[robot] or len(rest) - 1 >= KEEP_AT_LEAST:
