@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
+import time
 
 from benchmarks.server import WARM_UP_S, Server, load_average
 
@@ -136,8 +137,6 @@ def main(argv=None) -> None:
         parser.error(f"--rounds must be 1 or more, got {args.rounds}")
     rounds = []
     with Server() as server, sync_playwright() as playwright:
-        import time
-
         time.sleep(WARM_UP_S)
         browser = playwright.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
         for index in range(args.rounds):

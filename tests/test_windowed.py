@@ -6,7 +6,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from agents.planning.windowed import (
+    EXPANSIONS,
     KEEP_AT_LEAST,
+    WINDOW,
     Floor,
     WindowedPIBTPolicy,
     edge,
@@ -181,7 +183,7 @@ def test_the_neighbourhood_search_never_makes_the_plans_cost_more_nor_collide(se
     cells, goals = (rng.choice(free, 40, replace=False).tolist() for _ in range(2))
     moves = move_table(layout).tolist()
     heuristic = distances_from(layout, goals).tolist()
-    floor = Floor(cells, goals, heuristic, moves, {}, WindowedPIBTPolicy())
+    floor = Floor(cells, goals, heuristic, moves, {}, WINDOW, EXPANSIONS)
     for robot in range(40):
         floor.replan(robot)
     before = sum(floor.cost(r) for r in range(40))
@@ -189,4 +191,4 @@ def test_the_neighbourhood_search_never_makes_the_plans_cost_more_nor_collide(se
     after = sum(floor.cost(r) for r in range(40))
     assert after <= before and conflict_free(floor.plans, layout.n_cells)
     assert all(path[0] == cells[r] for r, path in floor.plans.items())
-    assert floor.reserved == Floor(cells, goals, heuristic, moves, floor.plans, WindowedPIBTPolicy()).reserved
+    assert floor.reserved == Floor(cells, goals, heuristic, moves, floor.plans, WINDOW, EXPANSIONS).reserved

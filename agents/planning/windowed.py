@@ -72,7 +72,8 @@ class WindowedPIBTPolicy(PIBTPolicy):
         cells, goal_rows, fresh = engine.cells.tolist(), goals.tolist(), (engine.t == 0).tolist()
         for e in range(engine.n_envs):
             kept = {} if fresh[e] else kept_plans(*self.plans[e], cells[e], goal_rows[e])
-            floor = Floor(cells[e], goal_rows[e], distances(goals[e], everywhere).tolist(), moves, kept, self)
+            floor = Floor(cells[e], goal_rows[e], distances(goals[e], everywhere).tolist(), moves, kept,
+                          self.window, self.expansions)
             for robot in order[e]:
                 if robot not in floor.plans:
                     floor.replan(robot)
@@ -102,9 +103,10 @@ def kept_plans(plans: dict, planned_for: list, cells: list, goals: list) -> dict
 class Floor:
     """One env's plans this step, the reservations they make, and the searches that change them."""
 
-    def __init__(self, cells: list, goals: list, heuristic: list, moves: list, plans: dict, settings):
+    def __init__(self, cells: list, goals: list, heuristic: list, moves: list, plans: dict, window: int,
+                 expansions: int):
         self.cells, self.goals, self.heuristic, self.moves = cells, goals, heuristic, moves
-        self.window, self.expansions = settings.window, settings.expansions
+        self.window, self.expansions = window, expansions
         self.n_cells = len(moves)
         self.plans, self.reserved = plans, set()
         for path in plans.values():
