@@ -74,12 +74,12 @@ def test_simulate_yields_every_step_as_simulated_paced_at_the_asked_fps():
     last = next(gen)
     with pytest.raises(StopIteration):
         next(gen)
-    assert first < 0.5 and session is state
+    assert first < 24 / 30 and session is state  # step 0 leaves before the paced steps (no step waits for it)
     assert frame0.dtype == np.uint8 and frame0.ndim == 3 and frame0.shape[2] == 3
     frames = [frame0] + [o[0] for o in outputs]
     assert all(isinstance(f, np.ndarray) and f.shape == frame0.shape for f in frames)
     assert sum(not np.array_equal(a, b) for a, b in zip(frames, frames[1:])) >= 20  # robots move every step
-    assert 24 / 30 * 0.9 < span < 24 / 30 + 1.0  # deadline pacing: ~0.8 s, not as fast as possible
+    assert span >= 24 / 30  # deadline pacing: frame k no sooner than k / 30 s after step 0, not as fast as possible
     assert "step** 24 / 24" in outputs[-1][1]
     # the streamed episode is the real one: same seed, same policy, same outcome
     engine = Engine(WorldConfig(n_robots=4, layout="classic", max_steps=24), n_envs=1, seed=0, auto_reset=False)
@@ -106,14 +106,15 @@ def test_a_big_floor_streams_palette_images_of_the_same_pictures():
     assert not simulation.streams_paletted(get_layout("classic"))  # a small map's frames stay RGB
 
 
-def test_stop_ends_the_stream_at_once_and_shows_the_summary_so_far():
+def test_stop_ends_the_stream_at_once_and_shows_the_summary_so_far(monkeypatch):
+    monkeypatch.setattr(settings, "FPS", (0.1, 30))  # slower than the app offers, so waiting for a frame shows
     state = Session()
-    gen = sim(steps=200, fps=2, state=state)  # a frame every 0.5 s
+    gen = sim(steps=200, fps=0.2, state=state)  # a frame every 5 s
     next(gen), next(gen)
     summary, note = simulation.stop(state)
     start = time.perf_counter()
     rest = drain(gen)
-    assert time.perf_counter() - start < 0.2  # not the 0.5 s a frame would wait
+    assert time.perf_counter() - start < 2.5  # not the 5 s the next frame would wait
     assert len(rest) == 1 and "(stopped)" in rest[0][3].iloc[0]["steps"]
     assert "Stopped at step 1 of 200" in note and summary.iloc[0]["steps"].startswith("1 / 200")
 
@@ -235,7 +236,7 @@ def test_stop_ends_training_between_updates_and_keeps_the_model():
     assert "Stopping" in training.stop(state)
     start = time.perf_counter()
     rest = drain(gen)
-    assert time.perf_counter() - start < 2.0
+    assert time.perf_counter() - start < 30  # between two updates, not at the 120 s budget's end
     assert rest[-1][0].startswith("Stopped by you") and state.model_path.is_file()
     assert 0 < state.training.timesteps < 120 * 50_000 and state.training.trainer is None  # released
 

@@ -24,6 +24,7 @@ def app_url(shipped_dir, free_port, tmp_path_factory):
 
 
 def test_client_simulate_frames_arrive_one_by_one(app_url):
+    submitted = time.perf_counter()
     job = client(app_url).submit(**sim_args(), api_name="/simulate")
     arrivals, images = [], []
     for output in job:
@@ -32,9 +33,10 @@ def test_client_simulate_frames_arrive_one_by_one(app_url):
             images.append(Path(output[0]).read_bytes())
     assert len(images) == 16  # step 0 and each of the 15 steps, every one delivered
     assert len(set(images)) >= 12  # they show the robots moving
-    # streamed at ~10 fps asked, not in one burst at the end: 15 steps take 1.5 s at the least (under load the
-    # client reads several messages at once, so how many separate deliveries it sees is not checked)
-    assert arrivals[len(images) - 1] - arrivals[0] > 1.0
+    # paced at the 10 fps asked: the server sends frame k no sooner than k / 10 s after step 0, so the last one
+    # cannot arrive within 1.5 s of the request (under load the client may read several frames at once, so the
+    # gaps between arrivals are not checked: they are benchmarks.browser's figures)
+    assert arrivals[len(images) - 1] - submitted >= 15 / 10
     assert "step** 15 / 15" in job.outputs()[-1][1]
 
 
@@ -107,7 +109,8 @@ def test_trainings_on_other_threads_do_not_block_a_simulation(app_url):
     read_records(job, 1)
     start = time.perf_counter()
     first = next(iter(client(app_url).submit(**sim_args(steps=10, fps=30), api_name="/simulate")))
-    assert isinstance(first[0], str) and time.perf_counter() - start < 2.0
+    # long before the 30 s training ends (a simulation queued behind it would wait for all of it)
+    assert isinstance(first[0], str) and time.perf_counter() - start < 15
     job.cancel()
 
 

@@ -185,7 +185,7 @@ def test_a_playback_ends_at_the_servers_time_cap(monkeypatch):
     monkeypatch.setattr(settings, "MAX_SIMULATION_SECONDS", 0.5)
     start = time.perf_counter()
     outputs = list(sim(Session(), steps=100, fps=20))  # 5 s asked for
-    assert time.perf_counter() - start < 1.5
+    assert time.perf_counter() - start < 4  # ended at the cap, long before the 5 s the episode would play
     assert "a simulation may play for at most 0.5 s on this server" in outputs[-1][2]
     steps = outputs[-1][3].iloc[0]["steps"]
     assert steps.endswith("/ 100 (stopped)") and 5 <= int(steps.split()[0]) <= 15

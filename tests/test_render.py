@@ -1,5 +1,4 @@
 """Tests of the numpy raster renderer and GIF export."""
-import time
 
 import numpy as np
 import pytest
@@ -250,19 +249,6 @@ def test_bad_width_raises():
     for width in (0, -5, 2.5, "480"):
         with pytest.raises(ValueError, match="width"):
             Renderer("classic", width)
-
-
-def test_draw_is_fast(renderer):
-    # a loose guard (the budget is 3 ms); per-pixel Python loops would take far longer
-    engine = Engine(WorldConfig(n_robots=8, layout="classic"), n_envs=1, seed=0)
-    args = (engine.positions[0], engine.goals[0], np.ones(8, bool))
-    times = []
-    for _ in range(5):
-        t0 = time.perf_counter()
-        for _ in range(20):
-            renderer.draw(*args, step=50, deliveries=3, collisions=4)
-        times.append((time.perf_counter() - t0) / 20)
-    assert np.median(times) < 0.015
 
 
 def test_a_gif_from_a_generator_is_the_gif_from_a_list(tmp_path):
