@@ -109,12 +109,12 @@ def test_a_big_floor_streams_palette_images_of_the_same_pictures():
 def test_stop_ends_the_stream_at_once_and_shows_the_summary_so_far(monkeypatch):
     monkeypatch.setattr(settings, "FPS", (0.1, 30))  # slower than the app offers, so waiting for a frame shows
     state = Session()
-    gen = sim(steps=200, fps=0.2, state=state)  # a frame every 5 s
+    gen = sim(steps=200, fps=0.5, state=state)  # a frame every 2 s
     next(gen), next(gen)
     summary, note = simulation.stop(state)
     start = time.perf_counter()
     rest = drain(gen)
-    assert time.perf_counter() - start < 2.5  # not the 5 s the next frame would wait
+    assert time.perf_counter() - start < 1.5  # not the 2 s the next frame would wait
     assert len(rest) == 1 and "(stopped)" in rest[0][3].iloc[0]["steps"]
     assert "Stopped at step 1 of 200" in note and summary.iloc[0]["steps"].startswith("1 / 200")
 

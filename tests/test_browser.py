@@ -230,7 +230,9 @@ def test_training_draws_points_on_the_charts_and_offers_the_model(page):
     page.click("#tab-training-button")
     page.wait_for_selector("#train-collisions svg", state="visible")
     assert sum(page.evaluate(LINE_POINTS, "train-collisions")) == 0  # empty before Start
-    set_number(page, "train-budget", 6)
+    # a budget in timesteps: the same updates (25) whatever the load (a budget in seconds gives fewer on a busy one)
+    page.check("#train-budget-kind input[value='timesteps']")
+    set_number(page, "train-budget", 20_000)
     page.click("#train-start")
     page.wait_for_function(f"({LINE_POINTS})('train-collisions').reduce((a, b) => a + b, 0) >= 3", timeout=90_000)
     page.wait_for_function("document.querySelector('#train-status').innerText.startsWith('Done')", timeout=90_000)
