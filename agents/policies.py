@@ -8,9 +8,10 @@ import numpy as np
 
 from warehouse.engine import Engine
 
-# flow: PIBT on one-way lanes; windowed: windowed plans improved by neighbourhood search, resolved by PIBT
-POLICY_NAMES = ("random", "greedy", "bfs", "pibt", "flow", "windowed", "ippo", "view", "shielded")
-LEARNED_POLICIES = ("ippo", "view", "shielded")  # the ones that read a checkpoint
+# flow: PIBT on one-way lanes; windowed: windowed plans improved by neighbourhood search, resolved by PIBT;
+# guided: the learned guide's move orders resolved by PIBT (the shield); guide: its best moves alone, unresolved
+POLICY_NAMES = ("random", "greedy", "bfs", "pibt", "flow", "windowed", "ippo", "view", "shielded", "guided", "guide")
+LEARNED_POLICIES = ("ippo", "view", "shielded", "guided", "guide")  # the ones that read a checkpoint
 SHIPPED_DIR = Path(__file__).resolve().parent.parent / "assets" / "checkpoints"  # the shipped models' folder
 SHIPPED = {  # each shipped model -> its file in that folder (assets/checkpoints/README.md says how each was made)
     # the shipped coordinator: one shared network on the 7 x 7 local view, for any map and fleet size;
@@ -19,6 +20,7 @@ SHIPPED = {  # each shipped model -> its file in that folder (assets/checkpoints
     "independent": "ippo-classic-{robots}.pt",  # 13-number models of classic, one network per robot
     "shared": "shared-classic.pt",  # 13-number, one network every robot runs
     "cleaner": "cleaning-paper12.pt",  # the cleaning task's model, trained on paper12
+    "guide": "guide.pt",  # the learned guide of POGEMA-like lifelong floors (agents.experiments.train_guide)
 }
 
 
@@ -73,6 +75,8 @@ def make_policy(name: str, seed: int | None = 0, checkpoint: str | Path | tuple 
     and `shielded` (`view` with `shield`) default to the shipped view model trained that way, in `folder`
     (shipped_checkpoint's). `shield`: a learned policy's moves resolved by PIBT, the collision shield (no
     two robots ever collide); the planners have no moves of their own to rank, so they refuse it."""
+    if name in ("guided", "guide"):
+        return _guide("guided" if shield else name, seed, checkpoint, folder)
     if name in LEARNED_POLICIES:
         return _learned(name, seed, checkpoint, deterministic, shield or name == "shielded", folder)
     if shield and name in POLICY_NAMES:
@@ -104,6 +108,22 @@ def _planner(name: str, seed: int | None) -> Policy:
 
         return WindowedPIBTPolicy(seed)
     raise ValueError(f"unknown policy {name!r}; choose one of {', '.join(POLICY_NAMES)}")
+
+
+def _guide(name: str, seed: int | None, checkpoint, folder) -> Policy:
+    """The learned guide from `checkpoint` (a path; the shipped guide.pt by default), behind the shield for
+    'guided'."""
+    from agents.learners.guide import load_guide
+    from agents.planning.shield import ShieldedPolicy
+
+    if isinstance(checkpoint, tuple):
+        raise ValueError(f"policy {name!r} reads a guide file (a path), not a loaded model")
+    guide = load_guide(shipped_checkpoint("guide", folder) if checkpoint is None else checkpoint)
+    if name == "guide":
+        return guide
+    shielded = ShieldedPolicy(guide, seed)
+    shielded.name = "guided"
+    return shielded
 
 
 def _learned(name: str, seed: int | None, checkpoint, deterministic: bool, shield: bool, folder) -> Policy:

@@ -108,6 +108,7 @@ VIEW_STRATEGY = "Learned coordinator (sees the map)"  # the shipped view model: 
 CLEANING_STRATEGY = "Learned cleaner (IPPO)"  # the shipped cleaning model (CLEANING_CHECKPOINT): any robot count
 FLOW_STRATEGY = "Flow planner (one-way lanes)"  # PIBT on one-way lanes: the arena's best from 96 robots (docs/pogema.md)
 WINDOWED_STRATEGY = "Windowed planner (plans ahead)"  # windowed plans + LNS, by PIBT: its best up to 64 robots
+GUIDE_STRATEGY = "Learned guide (learned from the planners, shielded)"  # the arena's learned coordinator (SHIPPED["guide"])
 CLEANING_CHECKPOINT = SHIPPED["cleaner"]  # in CHECKPOINT_DIR
 STRATEGIES = {  # label in the app -> policy
     "Random": "random",
@@ -119,8 +120,10 @@ STRATEGIES = {  # label in the app -> policy
     CLEANING_STRATEGY: "cleaner",
     FLOW_STRATEGY: "flow",
     WINDOWED_STRATEGY: "windowed",
+    GUIDE_STRATEGY: "guided",
 }
-LEARNED = ("view", "pretrained", "cleaner")  # the policies of STRATEGIES that are learned models (the shield applies)
+# the policies of STRATEGIES that are learned models the shield box applies to (the guide plays shielded always)
+LEARNED = ("view", "pretrained", "cleaner")
 TASKS = ("delivery", "cleaning", "lifelong")  # warehouse.tasks' tasks, in the order the app offers them
 # warehouse.tasks' tasks the app does not offer yet (none: POGEMA's lifelong task plays on its arena's maps)
 NOT_OFFERED_TASKS = ()
@@ -128,12 +131,13 @@ NOT_OFFERED_TASKS = ()
 TRAIN_TASKS = ("delivery", "cleaning")
 # the tasks each policy of STRATEGIES plays: the baselines and planner read the task's goals (a cleaning robot's
 # goal is its nearest dirty tile), while a learned model knows only the task it was trained on; the arena's
-# planners (one-way lanes, windowed plans) are offered on its maps, where they were measured
+# planners (one-way lanes, windowed plans) and the guide learned from them are offered on its maps, where they were
+# measured
 POLICY_TASKS = {"random": TASKS, "greedy": TASKS, "bfs": TASKS, "pibt": TASKS, "view": ("delivery",),
                 "pretrained": ("delivery",), "cleaner": ("cleaning",), "flow": ("lifelong",),
-                "windowed": ("lifelong",)}
+                "windowed": ("lifelong",), "guided": ("lifelong",)}
 DEFAULT_STRATEGY = VIEW_STRATEGY  # what the Simulation tab shows first
-DEFAULT_STRATEGIES = {"delivery": VIEW_STRATEGY, "cleaning": CLEANING_STRATEGY, "lifelong": FLOW_STRATEGY}  # first on a map of each task
+DEFAULT_STRATEGIES = {"delivery": VIEW_STRATEGY, "cleaning": CLEANING_STRATEGY, "lifelong": GUIDE_STRATEGY}  # first on a map of each task
 SESSION_STRATEGY = "IPPO (this session)"  # offered once this browser session has trained a model
 UPLOADED_STRATEGY = "IPPO (uploaded)"  # offered once this browser session has uploaded a model
 SHIELD_LABEL = "Collision shield: PIBT resolves conflicts, so robots never collide"

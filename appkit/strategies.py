@@ -142,6 +142,23 @@ def view_model(n_robots: int, seed: int, shield: bool = False) -> Choice:
     return Choice(_policy(loaded, seed, shield, "view"), n_robots, note)
 
 
+def guide_model(n_robots: int, seed: int) -> Choice:
+    """The arena's learned guide (SHIPPED["guide"]), behind the shield always: its move orders resolved by PIBT."""
+    path, label = shipped_path("guide"), settings.GUIDE_STRATEGY
+    advice = "Pick the Flow or Windowed planner."
+    if not path.is_file():
+        return Choice(None, n_robots, f"{label}: its model {path.name} is not in {settings.CHECKPOINT_DIR}. {advice}")
+    try:
+        policy = make_policy("guided", seed=seed, checkpoint=path)
+    except ValueError as err:
+        return Choice(None, n_robots, f"{label}: {path.name} could not be read ({err}). {advice}")
+    log = policy.learned.metadata.get("log") or [{}]
+    note = (f"{label}: one small network every robot runs, learned by imitation from {log[-1].get('samples', 0):,} "
+            "moves of the windowed and flow planners; it orders each robot's moves from the traffic around it, and "
+            "PIBT resolves them, so robots never collide.")
+    return Choice(policy, n_robots, note)
+
+
 def cleaning_model(n_robots: int, seed: int, shield: bool = False) -> Choice:
     """The shipped cleaning model: trained on paper12 (see assets/checkpoints/README.md); a shared network drives
     any number of robots, an independent one the robots it was made for."""
@@ -344,8 +361,8 @@ def _with_note(choice: Choice, text: str) -> Choice:
 
 def with_shield(choice: Choice, label: str) -> Choice:
     """`choice`, asked for behind the collision shield, its note saying so, or why the shield does not apply."""
-    if choice.policy is None:
-        return choice  # the note already says why nothing plays
+    if choice.policy is None or settings.STRATEGIES.get(label) == "guided":
+        return choice  # the note already says why nothing plays, or that the guide plays behind the shield always
     if not is_learned(label):
         return _with_note(choice, f"The collision shield applies to learned strategies only; {label} plays as it is.")
     if not choice.shielded:
@@ -368,6 +385,8 @@ def resolve(label: str, n_robots: int, seed: int, session, shield: bool = False)
         choice = view_model(n_robots, seed, wrap)
     elif settings.STRATEGIES[label] == "cleaner":
         choice = cleaning_model(n_robots, seed, wrap)
+    elif settings.STRATEGIES[label] == "guided":
+        choice = guide_model(n_robots, seed)
     else:
         choice = Choice(make_policy(settings.STRATEGIES[label], seed=seed), n_robots)
     return with_shield(choice, label) if shield else choice

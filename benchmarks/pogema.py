@@ -38,7 +38,7 @@ from warehouse.settings import int_in
 PRESETS = {"warehouse": ("03-warehouse", ["wfi_warehouse-2024-09"]), "random": ("01-random", None),
            "mazes": ("02-mazes", None)}  # None: the experiment's own maps
 PUBLISHED_ON = {"wfi_warehouse-2024-09": "03-warehouse"}  # a map whose published curves the table and plot show
-CSV_FIELDS = ("map", "agents", "seed", "throughput", "ms_per_step")
+CSV_FIELDS = ("map", "agents", "seed", "throughput", "ms_per_step", "collisions")  # collisions per robot per 100 steps
 MAX_ENVS = 128  # seeds stepped together as one batch
 
 
@@ -53,14 +53,16 @@ def play(layout, agents: int, seeds: list[int], steps: int, policy_name: str, ch
         config = WorldConfig(n_robots=agents, layout=layout, task="lifelong", max_steps=steps + 1,
                              collisions="soft", **{k: v for k, v in world_options(policy).items() if v})
         engine = Engine(config, n_envs=len(batch), seed=batch[0])
-        reached, obs = np.zeros(len(batch)), engine.observe()
+        reached, collided, obs = np.zeros(len(batch)), np.zeros(len(batch)), engine.observe()
         begun = time.perf_counter()
         for _ in range(steps):
             result = engine.step(act(policy, engine, obs))
             obs, reached = result.obs, reached + result.delivered.sum(axis=1)
+            collided += result.collided.sum(axis=1)
         per_step = (time.perf_counter() - begun) * 1000 / steps / len(batch)
         rows += [{"map": layout.name.removeprefix(LAYOUT_PREFIX), "agents": agents, "seed": seed,
-                  "throughput": float(r / steps), "ms_per_step": round(per_step, 3)} for seed, r in zip(batch, reached)]
+                  "throughput": float(r / steps), "ms_per_step": round(per_step, 3),
+                  "collisions": round(float(c * 100 / steps / agents), 4)} for seed, r, c in zip(batch, reached, collided)]
     return rows
 
 
@@ -118,12 +120,13 @@ def means(rows: list[dict]) -> dict[int, float]:
 
 def table(result: dict, experiment: str | None) -> str:
     ours = means(result["rows"])
-    lines = [f"{'agents':>7} {'ours (' + result['policy'] + ')':>16} {'ms/step':>8}"
+    lines = [f"{'agents':>7} {'ours (' + result['policy'] + ')':>16} {'ms/step':>8} {'coll.':>6}"
              + ("  best published" if experiment else "")]
     theirs = published_means(experiment) if experiment else {}
     for n, value in ours.items():
         ms = np.median([r["ms_per_step"] for r in result["rows"] if r["agents"] == n])
-        line = f"{n:>7} {value:>16.3f} {ms:>8.2f}"
+        collisions = np.mean([r["collisions"] for r in result["rows"] if r["agents"] == n])
+        line = f"{n:>7} {value:>16.3f} {ms:>8.2f} {collisions:>6.2f}"
         if experiment and any(n in curve for curve in theirs.values()):
             best = max(theirs, key=lambda m: theirs[m].get(n, -1))
             line += f"  {best} {theirs[best][n]:.3f} (x{value / theirs[best][n]:.2f})"

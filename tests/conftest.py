@@ -58,12 +58,13 @@ def no_shipped(monkeypatch, tmp_path):
 
 
 def copy_view_models(folder: Path) -> Path:
-    """Copy the shipped view models (trained on their own and through the shield) into `folder`."""
+    """Copy the shipped view models (trained on their own and through the shield) and the arena's learned guide into
+    `folder`."""
     import shutil
 
-    from agents.policies import SHIELD_CHECKPOINT, VIEW_CHECKPOINT
+    from agents.policies import SHIELD_CHECKPOINT, VIEW_CHECKPOINT, shipped_checkpoint
 
-    for path in (VIEW_CHECKPOINT, SHIELD_CHECKPOINT):
+    for path in (VIEW_CHECKPOINT, SHIELD_CHECKPOINT, shipped_checkpoint("guide")):
         shutil.copyfile(path, folder / path.name)
     return folder
 

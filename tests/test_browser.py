@@ -379,19 +379,20 @@ def test_a_cleaning_map_offers_its_strategies_and_pibt_cleans_it(page):
 def test_the_arena_map_offers_its_planners_and_plays_pogemas_warehouse(page):
     page.click("#sim-layout input")
     page.locator("ul[role=listbox] li", has_text="pogema-warehouse").click()
-    # the Strategy list follows the map: the flow planner first, the windowed one beside it, no learned model
-    page.wait_for_function(f"document.querySelector('#sim-strategy input').value === '{settings.FLOW_STRATEGY}'",
+    # the Strategy list follows the map: the learned guide first, the planners beside it, no model of another task
+    page.wait_for_function(f"document.querySelector('#sim-strategy input').value === '{settings.GUIDE_STRATEGY}'",
                            timeout=30_000)
     page.click("#sim-strategy input")
-    offered = page.locator("ul[role=listbox] li").all_inner_texts()
-    assert settings.WINDOWED_STRATEGY in offered and not any("Learned" in text for text in offered)
+    offered = [text.removeprefix("✓").strip() for text in page.locator("ul[role=listbox] li").all_inner_texts()]
+    assert {settings.FLOW_STRATEGY, settings.WINDOWED_STRATEGY} <= set(offered)
+    assert [text for text in offered if "Learned" in text] == [settings.GUIDE_STRATEGY]  # (ticked: the one chosen)
     page.keyboard.press("Escape")
     set_number(page, "sim-robots", 64)
     set_number(page, "sim-steps", 20)
     set_number(page, "sim-fps", 30)
     page.click("#sim-run")
     page.wait_for_function("document.querySelector('#sim-summary').innerText.includes('20 / 20')", timeout=90_000)
-    assert "pogema-wfi_warehouse-2024-09" in page.inner_text("#sim-note")
+    assert "PIBT resolves them" in page.inner_text("#sim-note")  # the guide played, behind the shield
     assert "**collisions** 0" in page.inner_text("#sim-counters") or "collisions 0" in page.inner_text("#sim-counters")
 
 

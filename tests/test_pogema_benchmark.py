@@ -22,26 +22,29 @@ def test_rows_are_one_per_map_agents_and_seed_with_the_contracts_keys(capsys, tm
                    "--out", str(tmp_path))
     rows = out["rows"]
     assert [(r["agents"], r["seed"]) for r in rows] == [(4, 0), (4, 1), (4, 2), (8, 0), (8, 1), (8, 2)]
-    assert all(set(r) == {"map", "agents", "seed", "throughput", "ms_per_step"} and r["map"] == "wfi_warehouse"
-               for r in rows)
+    assert all(set(r) == {"map", "agents", "seed", "throughput", "ms_per_step", "collisions"}
+               and r["map"] == "wfi_warehouse" for r in rows)
     with open(tmp_path / "pogema.csv") as f:
         assert [float(r["throughput"]) for r in csv.DictReader(f)] == [r["throughput"] for r in rows]
     assert (tmp_path / "pogema.png").stat().st_size > 1000
 
 
 def test_a_row_is_the_goals_its_seed_reaches_by_its_policy(capsys, tmp_path):
-    """The row of seed 1 equals playing POGEMA's scenario of seed 1 by hand with that policy; another policy
+    """The row of seed 1 equals playing POGEMA's scenario of seed 1 by hand with that policy (its goals and its
+    collisions); another policy
     gives other rows (so the rows are not made up, and the policy flag is honoured)."""
     steps = 40
     engine = Engine(WorldConfig(n_robots=16, layout=get_layout("pogema-wfi_warehouse"), task="lifelong",
-                                max_steps=steps + 1, collisions="soft"), n_envs=1, seed=1)
-    pibt, reached = make_policy("pibt", seed=0), 0
+                                max_steps=steps + 1, collisions="soft"), n_envs=2, seed=0)  # as the benchmark's batch
+    randomly, reached, collided = make_policy("random", seed=0), 0, 0
     for _ in range(steps):
-        reached += int(engine.step(pibt.act(engine)).delivered.sum())
+        result = engine.step(randomly.act(engine))
+        reached, collided = reached + int(result.delivered[1].sum()), collided + int(result.collided[1].sum())
     rows = {p: run_json(capsys, "--map", "wfi_warehouse", "--agents", "16", "--seeds", "2", "--steps", str(steps),
                         "--policy", p, "--out", str(tmp_path))["rows"] for p in ("pibt", "random")}
-    assert rows["pibt"][1]["throughput"] == pytest.approx(reached / steps) and reached > 0
-    assert rows["random"][1]["throughput"] < rows["pibt"][1]["throughput"]
+    assert rows["random"][1]["throughput"] == pytest.approx(reached / steps)
+    assert rows["random"][1]["collisions"] == pytest.approx(collided * 100 / steps / 16, abs=1e-4) and collided > 0
+    assert rows["random"][1]["throughput"] < rows["pibt"][1]["throughput"] and rows["pibt"][1]["collisions"] == 0
 
 
 def test_the_warehouse_preset_is_the_published_experiment():

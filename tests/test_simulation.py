@@ -217,6 +217,9 @@ def test_the_arena_map_plays_pogemas_own_scenario_with_its_planners():
     pogema = Engine(WorldConfig(n_robots=32, layout=checked[2], task="lifelong", max_steps=11), n_envs=1, seed=3)
     assert (rec.states[0][0] == pogema.positions[0]).all() and (rec.states[0][1] == pogema.goals[0]).all()
     assert len(rec.states) == 11 and rec.totals["collisions"] == 0 and rec.task == "lifelong"
+    for _ in simulation.simulate(settings.GUIDE_STRATEGY, 64, "pogema-warehouse", 0, 10, 3, 30, False, session):
+        pass  # the learned guide, behind the shield: no collision either
+    assert len(session.recording.states) == 11 and session.recording.totals["collisions"] == 0
     with pytest.raises(gr.Error, match="lifelong"):
         simulation.check_inputs(settings.FLOW_STRATEGY, 4, "classic", 0, 10, 0, 10, False, session)
     with pytest.raises(gr.Error, match="delivery"):

@@ -87,9 +87,10 @@ def test_the_built_in_strategies_each_map_offers():
     delivery, cleaning = strategies.labels(None, "delivery"), strategies.labels(None, "cleaning")
     assert delivery == ["Random", "Greedy", "BFS solver", "PIBT planner", settings.VIEW_STRATEGY, "IPPO pretrained"]
     assert cleaning == ["Random", "Greedy", "BFS solver", "PIBT planner", settings.CLEANING_STRATEGY]
-    # POGEMA's arena: the baselines and the planners measured there (no shipped model was trained on it)
+    # POGEMA's arena: the baselines, the planners measured there and the guide learned from them
     assert strategies.labels(None, "lifelong") == ["Random", "Greedy", "BFS solver", "PIBT planner",
-                                                   settings.FLOW_STRATEGY, settings.WINDOWED_STRATEGY]
+                                                   settings.FLOW_STRATEGY, settings.WINDOWED_STRATEGY,
+                                                   settings.GUIDE_STRATEGY]
     assert strategies.labels(Session(), "delivery") == delivery  # a session with nothing adds nothing
 
 
@@ -252,6 +253,24 @@ def test_a_baseline_resolves_to_its_policy_with_the_world_it_needs():
     choice = strategies.resolve("PIBT planner", 4, 0, None)
     assert choice.policy.name == "pibt" and choice.n_robots == 4 and choice.note == ""
     assert choice.world == {"solver_features": False, "view": 0, "view_channels": None, "image": False}
+
+
+def test_the_arena_guide_plays_shielded_or_says_why_it_cannot(models, monkeypatch, tmp_path):
+    import shutil
+
+    from agents.policies import SHIPPED, shipped_checkpoint
+
+    guide = strategies.resolve(settings.GUIDE_STRATEGY, 32, 0, None, shield=True)
+    assert guide.policy.name == "guided" and "PIBT resolves them" in guide.note
+    assert "applies to learned strategies only" not in guide.note  # it is shielded always: the box changes nothing
+    monkeypatch.setattr(settings, "CHECKPOINT_DIR", tmp_path)
+    missing = strategies.resolve(settings.GUIDE_STRATEGY, 32, 0, None)
+    assert missing.policy is None and f"its model {SHIPPED['guide']} is not in {tmp_path}" in missing.note
+    shutil.copyfile(models["shared"], tmp_path / SHIPPED["guide"])  # an IPPO model where the guide goes
+    wrong = strategies.resolve(settings.GUIDE_STRATEGY, 32, 0, None)
+    assert wrong.policy is None and "could not be read" in wrong.note and "not a guide file" in wrong.note
+    shutil.copyfile(shipped_checkpoint("guide"), tmp_path / SHIPPED["guide"])
+    assert strategies.resolve(settings.GUIDE_STRATEGY, 32, 0, None).policy is not None  # read from the server's folder
 
 
 # ----------------------------------------------------------------- shipped models put in the wrong place
