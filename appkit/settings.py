@@ -169,8 +169,8 @@ ARCHS = {  # label -> the TrainConfig fields it sets ("preset": a name of agents
 BUDGET_KINDS = ("seconds", "timesteps")
 # the shipped coordination figure (benchmarks.coordination's PNG, copied here); read each time the page loads
 COORDINATION_PNG = ROOT / "assets" / "coordination.png"
-# the shipped POGEMA warehouse figure (benchmarks.pogema's PNG of the flow planner); read each time the page loads
-POGEMA_PNG = ROOT / "assets" / "pogema" / "warehouse-flow.png"
+# the shipped POGEMA warehouse figure (benchmarks.pogema's PNG of the learned guide); read each time the page loads
+POGEMA_PNG = ROOT / "assets" / "pogema" / "warehouse-guided.png"
 
 HEAT_PIXELS = 320  # about how wide a picture of where the robots went is (Simulation's end, Benchmark's gallery)
 

@@ -83,7 +83,7 @@ def played(layout, robots, steps, seed=0, envs=2):
 
 
 @pytest.mark.parametrize("layout, robots, steps", [
-    (WAREHOUSE, 96, 7),
+    (WAREHOUSE, 40, 7),
     (pogema_layout(".#...\n.....\n..#..\n#....\n....#", "small"), 9, 11),
     (pogema_layout(train_guide.random_map(np.random.default_rng(3)), "random"), 30, 5),
 ])

@@ -7,7 +7,7 @@ from pathlib import Path
 from appkit import settings, updates
 from appkit.tabs.fleet import read_figure
 
-LATER = "It comes from `python -m benchmarks.pogema --preset warehouse --policy flow`."
+LATER = "It comes from `python -m benchmarks.pogema --preset warehouse --policy guided`."
 
 
 class Arena(updates.outputs("shipped note")):
@@ -22,6 +22,7 @@ def arena_picture() -> Arena:
     return Arena(shipped=picture, note=(
         "POGEMA's lifelong warehouse (pogema-benchmark's 03-warehouse: the 33x46 KIVA map of RHCR, 128 seeds of "
         "256 steps, POGEMA's own starts and goals and its soft collision rule): goals reached per step against "
-        "robots. Ours is the flow planner (PIBT on one-way lanes), beside the published methods' curves (RHCR, "
-        "Follower, MATS-LP, QPLEX and others, from the benchmark's own result files). The figures and how they "
-        "were measured: docs/pogema.md."))
+        "robots. Ours is the learned guide behind the collision shield (a small network that orders each robot's "
+        "moves from the traffic around it, learned from our planners; PIBT resolves them), beside the published "
+        "methods' curves (RHCR, Follower, MATS-LP, QPLEX and others, from the benchmark's own result files). Our "
+        "planners' figures (flow, windowed) and how each was measured: docs/pogema.md."))
