@@ -74,7 +74,8 @@ def make_policy(name: str, seed: int | None = 0, checkpoint: str | Path | tuple 
     (model, metadata) it holds (a caller's cached load). `ippo` needs one; `view` (a model that sees the map)
     and `shielded` (`view` with `shield`) default to the shipped view model trained that way, in `folder`
     (shipped_checkpoint's). `shield`: a learned policy's moves resolved by PIBT, the collision shield (no
-    two robots ever collide); the planners have no moves of their own to rank, so they refuse it."""
+    two robots ever collide); the planners have no moves of their own to rank, so they refuse it. `guided` and
+    `guide` read a guide file (agents.learners.guide; the shipped guide.pt by default), `guided` behind the shield."""
     if name in ("guided", "guide"):
         return _guide("guided" if shield else name, seed, checkpoint, folder)
     if name in LEARNED_POLICIES:

@@ -11,7 +11,8 @@ Throughput is goals reached per step (POGEMA's avg_throughput), one number per m
 seed is one env of a batch, and `ms_per_step` is the batch's wall time per step divided by its envs (what one
 episode's step costs the policy and the world, on one core with --threads 1). Writes pogema.csv and pogema.png
 (throughput against robots, with the published methods' curves) under --out; prints the settings, a table and
-the load average, or one JSON object with --json (its `rows`: map, agents, seed, throughput, ms_per_step).
+the load average, or one JSON object with --json (its `rows`: map, agents, seed, throughput, ms_per_step, and
+collisions: refused moves per robot per 100 steps, 0 for a policy behind the shield).
 """
 from __future__ import annotations
 

@@ -15,6 +15,7 @@ from agents.experiments.evaluate import (
     check_map_size,
     check_world,
 )
+from agents.policies import LEARNED_POLICIES
 from warehouse.engine import Engine, WorldConfig
 
 
@@ -113,7 +114,7 @@ def test_main_says_a_cleaning_summary_in_words_by_the_tasks_score(capsys):
 
 
 @pytest.mark.parametrize("argv, says", [
-    (["--policy", "greedy", "--checkpoint", "x.pt"], "only --policy ippo, view, shielded read a checkpoint"),
+    (["--policy", "greedy", "--checkpoint", "x.pt"], f"only --policy {', '.join(LEARNED_POLICIES)} read a checkpoint"),
     (["--policy", "ippo"], "--policy ippo needs a model file"),
     (["--layout", "random-200x200"], "at most 16,384"),
     (["--robots", "500"], "argument --robots: "),
