@@ -187,3 +187,14 @@ def test_the_guide_remembers_where_each_robot_was_a_step_ago(tmp_path):
     assert np.array_equal(guide.previous_cells(engine), moved)
     engine.step(guide.act(engine))  # the third step ends the episodes: they begin again
     assert (engine.t == 0).all() and np.array_equal(guide.previous_cells(engine), engine.cells)
+
+
+@pytest.mark.parametrize("flags, named", [(["--rounds", "0"], "--rounds"), (["--steps", "-3"], "--steps"),
+                                          (["--random-maps", "-1"], "--random-maps"), (["--envs", "x"], "--envs"),
+                                          ([], "--out")])
+def test_the_training_cli_refuses_bad_flags_naming_them(flags, named, capsys, tmp_path):
+    out = [] if not flags else ["--out", str(tmp_path / "g.pt")]
+    with pytest.raises(SystemExit) as exited:
+        train_guide.main([*out, *flags])
+    assert exited.value.code == 2 and named in capsys.readouterr().err
+    assert not (tmp_path / "g.pt").exists()
