@@ -130,6 +130,8 @@ def test_a_guide_file_keeps_its_weights_and_refuses_other_files(tmp_path):
     torch.save({**saved, "hidden": 32}, tmp_path / "wrong.pt")
     with pytest.raises(ValueError, match="wrong.pt: the weights do not fit a guide of 32 hidden units"):
         load_guide(tmp_path / "wrong.pt")
+    torch.save({**saved, "metadata": ["not", "a", "dict"]}, tmp_path / "odd.pt")
+    assert load_guide(tmp_path / "odd.pt").metadata == {}  # what a file says of itself is never trusted to be right
     (tmp_path / "junk.pt").write_bytes(b"not a torch file")
     with pytest.raises(ValueError, match="junk.pt: not a readable guide file"):
         load_guide(tmp_path / "junk.pt")

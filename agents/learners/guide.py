@@ -101,4 +101,5 @@ def load_guide(path: str | Path) -> GuidePolicy:
         net.load_state_dict(saved["state_dict"])
     except (KeyError, RuntimeError, TypeError) as err:
         raise ValueError(f"{path}: the weights do not fit a guide of {hidden} hidden units ({err})") from err
-    return GuidePolicy(net, saved.get("metadata"))
+    metadata = saved.get("metadata")
+    return GuidePolicy(net, metadata if isinstance(metadata, dict) else {})  # how it was made: only ever shown
