@@ -6,6 +6,7 @@ import os
 from pathlib import Path
 
 from agents.policies import SHIPPED, SHIPPED_DIR
+from warehouse.pogema import LAYOUT_PREFIX, PUBLISHED_WAREHOUSE
 
 LIMITS: dict[str, tuple[str, str]] = {}  # variable -> (its default in words, what it bounds), in docs/app.md's order
 
@@ -151,7 +152,7 @@ FULFILMENT = "fulfilment-100x100"  # the fulfilment centre: shelf blocks, one-ce
 CLEANING_LAYOUTS = ("paper12", "clean-12x12", "clean-20x20")
 # the lifelong task's maps, POGEMA's arena (warehouse.pogema): its warehouse, the KIVA map of RHCR as
 # pogema-benchmark's 03-warehouse plays it, with POGEMA's own starts and goals for the episode's seed
-ARENA_MAPS = {"pogema-warehouse": "pogema-wfi_warehouse-2024-09"}
+ARENA_MAPS = {"pogema-warehouse": LAYOUT_PREFIX + PUBLISHED_WAREHOUSE}
 ARENA_LAYOUTS = tuple(ARENA_MAPS)
 TASK_LAYOUTS = {"delivery": LAYOUTS, "cleaning": CLEANING_LAYOUTS, "lifelong": ARENA_LAYOUTS}
 ALL_LAYOUTS = LAYOUTS + CLEANING_LAYOUTS + ARENA_LAYOUTS  # what the Simulation tab offers (Training: TRAIN_TASKS')

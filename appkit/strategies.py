@@ -117,11 +117,16 @@ def _shipped(path: Path, label: str, advice: str, n_robots: int) -> "tuple | Cho
     from agents.learners.checkpoint import CheckpointError
 
     if not path.is_file():
-        return Choice(None, n_robots, f"{label}: its model {path.name} is not in {settings.CHECKPOINT_DIR}. {advice}")
+        return missing(path, label, advice, n_robots)
     try:
         return load_model(path)
     except CheckpointError as err:
         return Choice(None, n_robots, f"{label}: {path.name} could not be read ({err}). {advice}")
+
+
+def missing(path: Path, label: str, advice: str, n_robots: int) -> Choice:
+    """The Choice of a shipped strategy whose file is not in this server's folder: nothing plays, and why."""
+    return Choice(None, n_robots, f"{label}: its model {path.name} is not in {settings.CHECKPOINT_DIR}. {advice}")
 
 
 def view_model(n_robots: int, seed: int, shield: bool = False) -> Choice:
@@ -147,7 +152,7 @@ def guide_model(n_robots: int, seed: int) -> Choice:
     path, label = shipped_path("guide"), settings.GUIDE_STRATEGY
     advice = "Pick the Flow or Windowed planner."
     if not path.is_file():
-        return Choice(None, n_robots, f"{label}: its model {path.name} is not in {settings.CHECKPOINT_DIR}. {advice}")
+        return missing(path, label, advice, n_robots)
     try:
         policy = make_policy("guided", seed=seed, checkpoint=path)
     except ValueError as err:

@@ -30,15 +30,15 @@ from agents.policies import LEARNED_POLICIES, POLICY_NAMES, act, make_policy, wo
 from benchmarks.pogema_published import experiment_settings, published_means
 from warehouse.engine import Engine, WorldConfig
 from warehouse.layouts import FAMILIES
-from warehouse.pogema import LAYOUT_PREFIX, check_arena, pogema_layout
+from warehouse.pogema import LAYOUT_PREFIX, PUBLISHED_WAREHOUSE, check_arena, pogema_layout
 from warehouse.settings import int_in
 
 # a preset runs a published experiment exactly: its agents, seeds and steps, on the map its results were measured
 # on: 03-warehouse's results fit the warehouse map as pogema-benchmark held it in 2024-09 (starts at the 192
 # stations, goals at the shelf sides), not the snapshot's later text (warehouse/data/pogema_maps.json says why)
-PRESETS = {"warehouse": ("03-warehouse", ["wfi_warehouse-2024-09"]), "random": ("01-random", None),
+PRESETS = {"warehouse": ("03-warehouse", [PUBLISHED_WAREHOUSE]), "random": ("01-random", None),
            "mazes": ("02-mazes", None)}  # None: the experiment's own maps
-PUBLISHED_ON = {"wfi_warehouse-2024-09": "03-warehouse"}  # a map whose published curves the table and plot show
+PUBLISHED_ON = {PUBLISHED_WAREHOUSE: "03-warehouse"}  # a map whose published curves the table and plot show
 CSV_FIELDS = ("map", "agents", "seed", "throughput", "ms_per_step", "collisions")  # collisions per robot per 100 steps
 MAX_ENVS = 128  # seeds stepped together as one batch
 

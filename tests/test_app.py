@@ -74,7 +74,7 @@ def test_simulate_yields_every_step_as_simulated_paced_at_the_asked_fps():
     last = next(gen)
     with pytest.raises(StopIteration):
         next(gen)
-    assert first < 24 / 30 and session is state  # step 0 leaves before the paced steps (no step waits for it)
+    assert first < 10 and session is state  # bounded, not timed: step 0 is shown before any step is simulated
     assert frame0.dtype == np.uint8 and frame0.ndim == 3 and frame0.shape[2] == 3
     frames = [frame0] + [o[0] for o in outputs]
     assert all(isinstance(f, np.ndarray) and f.shape == frame0.shape for f in frames)
@@ -83,6 +83,7 @@ def test_simulate_yields_every_step_as_simulated_paced_at_the_asked_fps():
     assert "step** 24 / 24" in outputs[-1][1]
     # the streamed episode is the real one: same seed, same policy, same outcome
     engine = Engine(WorldConfig(n_robots=4, layout="classic", max_steps=24), n_envs=1, seed=0, auto_reset=False)
+    assert np.array_equal(frame0, render_env(engine))  # the first picture is the world before any move
     policy = PIBTPolicy(0)
     for _ in range(24):
         engine.step(policy.act(engine))

@@ -167,12 +167,16 @@ def test_imitation_learns_the_teachers_moves():
     assert {f.teacher for f in plan if f.layout != WAREHOUSE} == {"windowed"} and len(plan) > 7
 
 
-def test_the_shipped_guide_loads_and_plays_the_arena():
-    guided = make_policy("guided")
-    engine = Engine(WorldConfig(n_robots=64, layout=WAREHOUSE, task="lifelong", collisions="soft", max_steps=40),
-                    n_envs=1, seed=0)
-    reached = sum(engine.step(guided.act(engine)).delivered.sum() for _ in range(32))
-    assert reached > 0
+def test_the_shipped_guide_loads_and_plays_the_arena(tmp_path):
+    def goals_reached(policy):
+        engine = Engine(WorldConfig(n_robots=64, layout=WAREHOUSE, task="lifelong", collisions="soft",
+                                    max_steps=40), n_envs=1, seed=0)
+        return sum(int(engine.step(policy.act(engine)).delivered.sum()) for _ in range(32))
+
+    shipped = goals_reached(make_policy("guided"))
+    # the same seeds behind the same shield, an untrained network: the shipped weights are what reach the goals
+    untrained = goals_reached(make_policy("guided", checkpoint=save_guide(GuideNet(), tmp_path / "g.pt", {})))
+    assert shipped > 2 * untrained and shipped > 0
 
 
 def test_the_guide_remembers_where_each_robot_was_a_step_ago(tmp_path):

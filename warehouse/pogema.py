@@ -35,6 +35,8 @@ INT32_MAX = np.iinfo(np.int32).max
 # it (the file names its source); a layout named "pogema-NAME" is map NAME
 MAPS_FILE = Path(__file__).resolve().parent / "data" / "pogema_maps.json"
 LAYOUT_PREFIX = "pogema-"
+# the warehouse as pogema-benchmark's 03-warehouse results were made on it (docs/pogema.md, "Which warehouse map")
+PUBLISHED_WAREHOUSE = "wfi_warehouse-2024-09"
 
 
 @lru_cache(maxsize=1)

@@ -28,11 +28,11 @@ from torch import nn
 from agents.learners.guide import GuideNet, GuidePolicy, save_guide
 from agents.learners.guide_features import guide_features
 from agents.planning.planner import FlowPIBTPolicy, PIBTPolicy
-from agents.planning.windowed import WindowedPIBTPolicy, put_first
+from agents.planning.windowed import WindowedPIBTPolicy
 from warehouse.engine import Engine, WorldConfig
-from warehouse.pogema import pogema_layout
+from warehouse.pogema import LAYOUT_PREFIX, PUBLISHED_WAREHOUSE, pogema_layout
 
-WAREHOUSE = "pogema-wfi_warehouse-2024-09"
+WAREHOUSE = LAYOUT_PREFIX + PUBLISHED_WAREHOUSE
 WAREHOUSE_FLEETS = (32, 48, 64, 96, 128, 160, 192)
 RANDOM_FLEETS = (8, 16, 32, 48, 64)
 TRAIN_SEED = 10_000  # scenarios from here on: far from the benchmark's seeds
@@ -65,14 +65,6 @@ def floors(n_random_maps: int, warehouse_seeds: int, rng: np.random.Generator) -
     return out
 
 
-def teacher_preferences(teacher, engine: Engine) -> np.ndarray:
-    """(E, N, 5) the teacher's order of each robot's moves, best first."""
-    preferences = teacher.preferences(engine)
-    if isinstance(teacher, WindowedPIBTPolicy):
-        preferences = put_first(preferences, teacher.first_moves(engine))
-    return preferences
-
-
 def collect(floor: Floor, steps: int, envs: int, guide: GuidePolicy | None) -> tuple[np.ndarray, np.ndarray]:
     """(features (S, 5, F), teacher's first moves (S,)) of every robot-step of `envs` episodes on `floor`, driven
     by the teacher (guide None) or by the guide behind the shield."""
@@ -82,7 +74,7 @@ def collect(floor: Floor, steps: int, envs: int, guide: GuidePolicy | None) -> t
     teacher, shield = TEACHERS[floor.teacher](0), PIBTPolicy(floor.seed)
     features, labels, previous = [], [], engine.cells.copy()
     for _ in range(steps):
-        seen, taught = guide_features(engine, previous), teacher_preferences(teacher, engine)
+        seen, taught = guide_features(engine, previous), teacher.ranking(engine)
         features.append(seen.reshape(-1, *seen.shape[2:]))
         labels.append(taught[..., 0].reshape(-1))
         actions = teacher.plan(engine, taught) if guide is None else shield.plan(engine, guide.preferences(engine))

@@ -38,7 +38,12 @@ class PIBTPolicy:
 
     def act(self, engine: Engine) -> np.ndarray:
         """(E, N) int64 actions that carry out one PIBT step in every env."""
-        return self.plan(engine, self.preferences(engine))
+        return self.plan(engine, self.ranking(engine))
+
+    def ranking(self, engine: Engine) -> np.ndarray:
+        """(E, N, 5) the order in which `act` has each robot try its moves, best first (a teacher's moves for
+        agents.experiments.train_guide)."""
+        return self.preferences(engine)
 
     def plan(self, engine: Engine, preferences: np.ndarray) -> np.ndarray:
         """(E, N) int64 actions of one PIBT step in which each robot tries its actions in the order

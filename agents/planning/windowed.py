@@ -52,11 +52,11 @@ class WindowedPIBTPolicy(PIBTPolicy):
         self.plans: list[tuple[dict, list]] = []  # per env: (robot -> plan, the goals they were planned for)
         self._plans_key = None
 
-    def act(self, engine: Engine) -> np.ndarray:
+    def ranking(self, engine: Engine) -> np.ndarray:
+        """PIBT's order of each robot's moves, its planned first move put first."""
         if engine.maps.random:
             raise ValueError("the windowed policy plans on one map; a map pool draws a map per episode")
-        preferences = self.preferences(engine)
-        return self.plan(engine, put_first(preferences, self.first_moves(engine)))
+        return put_first(self.preferences(engine), self.first_moves(engine))
 
     def first_moves(self, engine: Engine) -> np.ndarray:
         """(E, N) int64: each robot's first action along its plan, -1 where it has none (its search gave up)."""
