@@ -204,3 +204,29 @@ def test_the_training_cli_refuses_bad_flags_naming_them(flags, named, capsys, tm
         train_guide.main([*out, *flags])
     assert exited.value.code == 2 and named in capsys.readouterr().err
     assert not (tmp_path / "g.pt").exists()
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_drawn_mazes_are_shaped_like_pogemas(seed):
+    text = train_guide.maze_map(np.random.default_rng(seed))
+    wall = np.array([list(row) for row in text.split()]) == "#"
+    assert wall.shape[0] in train_guide.ODD_SIDES and wall.shape[1] in train_guide.ODD_SIDES
+    rows, cols = np.indices(wall.shape)
+    assert not wall[(rows % 2 == 0) & (cols % 2 == 0)].any()  # the corridors' crossings stay free
+    segments = np.argwhere(wall & ((rows % 2) != (cols % 2)))
+    for r, c in segments:  # a wall between posts leans on a standing post
+        beside = [(r + dr, c + dc) for dr, dc in ((0, 1), (0, -1), (1, 0), (-1, 0))
+                  if 0 <= r + dr < wall.shape[0] and 0 <= c + dc < wall.shape[1]]
+        assert any(wall[p] and p[0] % 2 == 1 and p[1] % 2 == 1 for p in beside)
+    assert 0.1 < wall.mean() < 0.45  # the benchmark's mazes: 30% obstacles on average
+    pogema_layout(text, "maze")  # a map the arena's loader takes
+
+
+def test_training_floors_hold_the_warehouse_random_maps_and_mazes_each_taught_by_its_planner():
+    plan = train_guide.floors(2, 1, np.random.default_rng(0), n_maze_maps=3)
+    names = [getattr(f.layout, "name", f.layout) for f in plan]
+    assert sum(n.startswith("train-random-") for n in names) == 2 and sum(n.startswith("train-maze-") for n in names) == 3
+    assert {f.teacher for f in plan if f.layout != train_guide.WAREHOUSE} == {"windowed"}
+    assert all(2 * f.robots <= len(f.layout.free_cells) for f in plan if f.layout != train_guide.WAREHOUSE)
+    again = train_guide.floors(2, 1, np.random.default_rng(0))  # without mazes: the random maps drawn as before
+    assert [f.layout.grid.tolist() for f in again[-2:]] == [f.layout.grid.tolist() for f in plan[-5:-3]]

@@ -10,8 +10,9 @@ guide reached, which move it would make, so the guide learns to recover from its
 DAgger, 2011). The guide learns the teacher's first choice (cross-entropy over the five moves).
 
 Floors: POGEMA's warehouse map with seeds from TRAIN_SEED on (the benchmark's scenarios are seeds 0-127) and
-random obstacle maps drawn here like POGEMA's random maps (17-21 cells a side, 15-35% obstacles); no map or
-scenario of the benchmark is trained on. Mazes are never trained on: they measure how the guide generalises.
+random obstacle maps drawn here like POGEMA's random maps (17-21 cells a side, 15-35% obstacles) and maze maps
+drawn here like its mazes (17-21 a side: free cells where both coordinates are even, wall posts where both are
+odd, wall segments between posts); no map or scenario of the benchmark is trained on.
 """
 from __future__ import annotations
 
@@ -35,6 +36,7 @@ from warehouse.pogema import LAYOUT_PREFIX, PUBLISHED_WAREHOUSE, pogema_layout
 WAREHOUSE = LAYOUT_PREFIX + PUBLISHED_WAREHOUSE
 WAREHOUSE_FLEETS = (32, 48, 64, 96, 128, 160, 192)
 RANDOM_FLEETS = (8, 16, 32, 48, 64)
+ODD_SIDES = (17, 19, 21)  # a maze's sides: odd, so its border cells have even coordinates (free) or are posts
 TRAIN_SEED = 10_000  # scenarios from here on: far from the benchmark's seeds
 TEACHERS = {"flow": FlowPIBTPolicy, "windowed": WindowedPIBTPolicy}  # by name, as a floor names its teacher
 
@@ -54,14 +56,38 @@ def random_map(rng: np.random.Generator) -> str:
     return "\n".join("".join("#" if o else "." for o in row) for row in obstacles)
 
 
-def floors(n_random_maps: int, warehouse_seeds: int, rng: np.random.Generator) -> list[Floor]:
-    """The training floors: the warehouse at every fleet, and random maps at a fleet each."""
+def maze_map(rng: np.random.Generator) -> str:
+    """A POGEMA-like maze's text. Its mazes keep every cell with two even coordinates free and put a wall post
+    on most cells with two odd ones (77% of them on the benchmark's maps, 30% obstacles in all); here a post
+    stands with probability `posts`, and a cell between two posts (one odd coordinate) is a wall with probability
+    `segments` when a post beside it stands."""
+    h, w = rng.choice(ODD_SIDES, size=2)
+    posts, segments = rng.uniform(0.5, 1.0), rng.uniform(0.15, 0.4)
+    wall = np.zeros((h, w), dtype=bool)
+    wall[1::2, 1::2] = rng.random(wall[1::2, 1::2].shape) < posts
+    beside_post = np.zeros_like(wall)
+    beside_post[1::2, :-1] |= wall[1::2, 1:]
+    beside_post[1::2, 1:] |= wall[1::2, :-1]
+    beside_post[:-1, 1::2] |= wall[1:, 1::2]
+    beside_post[1:, 1::2] |= wall[:-1, 1::2]
+    rows, cols = np.indices(wall.shape)
+    between = (rows % 2) != (cols % 2)
+    wall |= between & beside_post & (rng.random(wall.shape) < segments)
+    return "\n".join("".join("#" if o else "." for o in row) for row in wall)
+
+
+MAP_KINDS = {"random": random_map, "maze": maze_map}  # the drawn map families, by the name their floors carry
+
+
+def floors(n_random_maps: int, warehouse_seeds: int, rng: np.random.Generator, n_maze_maps: int = 0) -> list[Floor]:
+    """The training floors: the warehouse at every fleet, and random and maze maps at a fleet each."""
     out = [Floor(WAREHOUSE, n, TRAIN_SEED + k, "flow") for n in WAREHOUSE_FLEETS for k in range(warehouse_seeds)]
-    for k in range(n_random_maps):
-        layout = pogema_layout(random_map(rng), f"train-random-{k}")
-        fits = [n for n in RANDOM_FLEETS if 2 * n <= len(layout.free_cells)]
-        if fits:
-            out.append(Floor(layout, int(rng.choice(fits)), TRAIN_SEED + k, "windowed"))
+    for kind, count in (("random", n_random_maps), ("maze", n_maze_maps)):
+        for k in range(count):
+            layout = pogema_layout(MAP_KINDS[kind](rng), f"train-{kind}-{k}")
+            fits = [n for n in RANDOM_FLEETS if 2 * n <= len(layout.free_cells)]
+            if fits:
+                out.append(Floor(layout, int(rng.choice(fits)), TRAIN_SEED + k, "windowed"))
     return out
 
 
@@ -107,7 +133,7 @@ def fit(net: GuideNet, features: np.ndarray, labels: np.ndarray, epochs: int, se
 def train(args) -> dict:
     rng = np.random.default_rng(args.seed)
     torch.manual_seed(args.seed)
-    plan = floors(args.random_maps, args.warehouse_seeds, rng)
+    plan = floors(args.random_maps, args.warehouse_seeds, rng, args.maze_maps)
     net, guide = GuideNet(), None
     data_x, data_y, log = [], [], []
     for round_ in range(args.rounds):
@@ -122,7 +148,7 @@ def train(args) -> dict:
         log.append({"round": round_, "samples": len(y), "accuracy": round(accuracy, 4),
                     "seconds": round(time.perf_counter() - begun, 1)})
         print(json.dumps(log[-1]), flush=True)
-    metadata = {"teacher": "flow on the warehouse, windowed on random maps", "floors": len(plan), "log": log,
+    metadata = {"teacher": "flow on the warehouse, windowed on random and maze maps", "floors": len(plan), "log": log,
                 "settings": {k: v for k, v in vars(args).items() if k != "out"}}
     save_guide(net, args.out, metadata)
     return metadata
@@ -137,6 +163,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--envs", type=int, default=2, help="episodes played together on each floor")
     p.add_argument("--warehouse-seeds", type=int, default=1, help="warehouse scenarios at each fleet size")
     p.add_argument("--random-maps", type=int, default=16, help="random maps to train on")
+    p.add_argument("--maze-maps", type=int, default=16, help="maze maps to train on")
     p.add_argument("--epochs", type=int, default=4, help="passes over all data after each round")
     p.add_argument("--seed", type=int, default=0)
     return p
@@ -148,8 +175,9 @@ def main(argv=None) -> int:
     for field in ("rounds", "steps", "envs", "warehouse_seeds", "epochs"):
         if getattr(args, field) < 1:
             parser.error(f"argument --{field.replace('_', '-')}: must be 1 or more, got {getattr(args, field)}")
-    if args.random_maps < 0:
-        parser.error(f"argument --random-maps: must be 0 or more, got {args.random_maps}")
+    for field in ("random_maps", "maze_maps"):
+        if getattr(args, field) < 0:
+            parser.error(f"argument --{field.replace('_', '-')}: must be 0 or more, got {getattr(args, field)}")
     torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
     train(args)
     return 0
