@@ -11,6 +11,23 @@ from warehouse.engine import Engine
 # flow: PIBT on one-way lanes; windowed: windowed plans improved by neighbourhood search, resolved by PIBT;
 # guided: the learned guide's move orders resolved by PIBT (the shield); guide: its best moves alone, unresolved
 POLICY_NAMES = ("random", "greedy", "bfs", "pibt", "flow", "windowed", "ippo", "view", "shielded", "guided", "guide")
+# each policy's one name in words, used wherever a person reads it: the app's Strategy list and tables, the shipped
+# figures' legends, the README ("shared-classic": the 13-number shared model the coordination figure plays)
+DISPLAY_NAMES = {"random": "Random", "greedy": "Greedy", "bfs": "BFS solver", "pibt": "PIBT planner",
+                 "flow": "Flow planner (one-way lanes)", "windowed": "Windowed planner (plans ahead)",
+                 "view": "Learned coordinator (sees the map)", "pretrained": "IPPO pretrained",
+                 "shared-classic": "IPPO pretrained", "cleaner": "Learned cleaner (IPPO)",
+                 "guided": "Learned guide (learned from the planners, shielded)"}
+SHIELD_SUFFIX = " + shield"  # a learned policy's name when it plays through the collision shield
+DISPLAY_NAMES["shielded"] = DISPLAY_NAMES["view"] + SHIELD_SUFFIX
+DISPLAY_NAMES["guide"] = "Learned guide, unshielded"
+
+
+def display_name(policy: str) -> str:
+    """A policy's name in words (DISPLAY_NAMES), else its own name (a policy named on a command line)."""
+    return DISPLAY_NAMES.get(policy, policy)
+
+
 LEARNED_POLICIES = ("ippo", "view", "shielded", "guided", "guide")  # the ones that read a checkpoint
 SHIPPED_DIR = Path(__file__).resolve().parent.parent / "assets" / "checkpoints"  # the shipped models' folder
 SHIPPED = {  # each shipped model -> its file in that folder (assets/checkpoints/README.md says how each was made)

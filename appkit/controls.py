@@ -25,6 +25,15 @@ NOT_OFFERED = {  # field -> why this app does not offer it (agents.experiments.t
 SHOWN_FIRST = ("lr", "entropy_coef")  # beside the budget; the others in the "More settings" accordion
 BESIDE_THE_MAP = ("task",)  # above the Layout, whose maps follow the task; passed by name, as the accordion's are
 CHOICES = {"task": settings.TRAIN_TASKS}  # field -> the choices the app offers, where fewer than declared
+# a box's words, where a field's name is an abbreviation (the others: the name in words); the field's own name
+# follows in brackets, as agents.experiments.train and a script through the API call it
+WORDS = {"lr": "Learning rate", "entropy_coef": "Entropy bonus", "n_envs": "Warehouses at once",
+         "gae_lambda": "GAE lambda", "target_kl": "Target KL", "max_grad_norm": "Gradient clip"}
+
+
+def label(name: str) -> str:
+    """A box's label: 'Learning rate (lr)', 'Rollout steps (rollout_steps)', 'Task (task)'."""
+    return f"{WORDS.get(name, name.replace('_', ' ').capitalize())} ({name})"
 
 
 def choices(f: dataclasses.Field) -> tuple:
@@ -64,14 +73,14 @@ def make(f: dataclasses.Field, base: type, default) -> gr.Component:
     number that is None by default, i.e. off) a text box, empty for None; Gradio's number box cannot be empty."""
     meta, elem_id = f.metadata, f"train-{f.name.replace('_', '-')}"
     if base is bool:
-        return gr.Checkbox(default, label=f.name, info=meta["help"], elem_id=elem_id)
+        return gr.Checkbox(default, label=label(f.name), info=meta["help"], elem_id=elem_id)
     if meta["choices"]:
-        return gr.Dropdown(list(choices(f)), value=default, label=f.name, info=meta["help"], elem_id=elem_id)
+        return gr.Dropdown(list(choices(f)), value=default, label=label(f.name), info=meta["help"], elem_id=elem_id)
     low, high = bounds(f)
     info = f"{meta['help']} ({span(low, high, meta['low_open'] and f.name not in settings.TRAIN_RANGES)})"
     if default is None:
-        return gr.Textbox("", label=f.name, info=f"{info}; empty: none", placeholder="none", elem_id=elem_id)
-    return gr.Number(default, label=f.name, info=info, minimum=low, maximum=high,
+        return gr.Textbox("", label=label(f.name), info=f"{info}; empty: none", placeholder="none", elem_id=elem_id)
+    return gr.Number(default, label=label(f.name), info=info, minimum=low, maximum=high,
                      precision=0 if base is int else None, elem_id=elem_id)
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from agents.policies import SHIPPED, SHIPPED_DIR
+from agents.policies import DISPLAY_NAMES, SHIELD_SUFFIX, SHIPPED, SHIPPED_DIR  # noqa: F401  (SHIELD_SUFFIX: read as settings.SHIELD_SUFFIX)
 from warehouse.pogema import LAYOUT_PREFIX, PUBLISHED_WAREHOUSE
 
 LIMITS: dict[str, tuple[str, str]] = {}  # variable -> (its default in words, what it bounds), in docs/app.md's order
@@ -105,24 +105,17 @@ FLEET_EPISODES = (1, 20)  # the Benchmark tab's live fleet curve: a quick look, 
 TRAIN_RANGES = {"lr": (1e-5, 0.05), "entropy_coef": (0.0, 0.5), "n_envs": (1, 256), "rollout_steps": (10, 1000),
                 "epochs": (1, 20), "minibatches": (1, 256), "max_steps": STEPS, "map_pool": (0, 256)}
 
-VIEW_STRATEGY = "Learned coordinator (sees the map)"  # the shipped view model: any layout, any robot count
-CLEANING_STRATEGY = "Learned cleaner (IPPO)"  # the shipped cleaning model (CLEANING_CHECKPOINT): any robot count
-FLOW_STRATEGY = "Flow planner (one-way lanes)"  # PIBT on one-way lanes: the arena's best from 96 robots (docs/pogema.md)
-WINDOWED_STRATEGY = "Windowed planner (plans ahead)"  # windowed plans + LNS, by PIBT: its best up to 64 robots
-GUIDE_STRATEGY = "Learned guide (learned from the planners, shielded)"  # the arena's learned coordinator (SHIPPED["guide"])
+# the Strategy list: each policy by its one name (agents.policies.DISPLAY_NAMES, as the figures and README say it)
+VIEW_STRATEGY = DISPLAY_NAMES["view"]  # the shipped view model: any layout, any robot count
+CLEANING_STRATEGY = DISPLAY_NAMES["cleaner"]  # the shipped cleaning model (CLEANING_CHECKPOINT): any robot count
+FLOW_STRATEGY = DISPLAY_NAMES["flow"]  # PIBT on one-way lanes: the arena's best from 96 robots (docs/pogema.md)
+WINDOWED_STRATEGY = DISPLAY_NAMES["windowed"]  # windowed plans + LNS, by PIBT: its best up to 64 robots
+GUIDE_STRATEGY = DISPLAY_NAMES["guided"]  # the arena's learned coordinator (SHIPPED["guide"])
+PIBT_STRATEGY = DISPLAY_NAMES["pibt"]
 CLEANING_CHECKPOINT = SHIPPED["cleaner"]  # in CHECKPOINT_DIR
-STRATEGIES = {  # label in the app -> policy
-    "Random": "random",
-    "Greedy": "greedy",
-    "BFS solver": "bfs",
-    "PIBT planner": "pibt",
-    VIEW_STRATEGY: "view",
-    "IPPO pretrained": "pretrained",  # the 13-number models (agents.policies.SHIPPED: independent, else shared)
-    CLEANING_STRATEGY: "cleaner",
-    FLOW_STRATEGY: "flow",
-    WINDOWED_STRATEGY: "windowed",
-    GUIDE_STRATEGY: "guided",
-}
+# label in the app -> policy ("pretrained": the 13-number models, agents.policies.SHIPPED: independent, else shared)
+STRATEGIES = {DISPLAY_NAMES[policy]: policy for policy in ("random", "greedy", "bfs", "pibt", "view", "pretrained",
+                                                          "cleaner", "flow", "windowed", "guided")}
 # the policies of STRATEGIES that are learned models the shield box applies to (the guide plays shielded always)
 LEARNED = ("view", "pretrained", "cleaner")
 TASKS = ("delivery", "cleaning", "lifelong")  # warehouse.tasks' tasks, in the order the app offers them
@@ -141,10 +134,16 @@ DEFAULT_STRATEGY = VIEW_STRATEGY  # what the Simulation tab shows first
 DEFAULT_STRATEGIES = {"delivery": VIEW_STRATEGY, "cleaning": CLEANING_STRATEGY, "lifelong": GUIDE_STRATEGY}  # first on a map of each task
 SESSION_STRATEGY = "IPPO (this session)"  # offered once this browser session has trained a model
 UPLOADED_STRATEGY = "IPPO (uploaded)"  # offered once this browser session has uploaded a model
+# Simulation's Compare plays this beside the chosen strategy: same world, same seed, step for step
+COMPARE_STRATEGY = PIBT_STRATEGY
+COMPARE_STRATEGY_SHORT = "the planner"  # as the button says it
+SUMMARY_RUNS = 6  # the runs of a session the Simulation summary keeps (a Compare is one run of two rows)
 SHIELD_LABEL = "Collision shield: PIBT resolves conflicts, so robots never collide"
-SHIELD_SUFFIX = " + shield"  # a strategy's label when it plays through the shield (benchmark rows, summaries)
 LAYOUTS = ("classic", "wide", "random", "fulfilment")  # "random": a 12x12 map from the map seed; "fulfilment": below
 FULFILMENT = "fulfilment-100x100"  # the fulfilment centre: shelf blocks, one-cell aisles, stations on two sides
+# layouts whose first trips are long: picking one proposes this episode length (measured, pibt with 1,000 robots on
+# the fulfilment floor, seed 0: 0 deliveries in 100 steps, 533 in 500)
+LONG_TRIP_STEPS = {"fulfilment": 500}
 # the cleaning task's maps (Yi et al.): the paper's own 12x12 map, and random maps shaped like it (12x12, 36 walls)
 # and bigger (20x20, 100 walls), 72 dirty tiles each. A clean-HxW map is the one of the map seed, as "random" is: the
 # picture shown before Run is the map the episode plays, and the same seeds replay the same episode (a map pool would
@@ -168,6 +167,11 @@ ARCHS = {  # label -> the TrainConfig fields it sets ("preset": a name of agents
     f"central (one joint network, at most {CENTRAL_ROBOTS} robots)": {"arch": "central"},
 }
 BUDGET_KINDS = ("seconds", "timesteps")
+# the Training tab's first run: the coordinator that sees the map, through the shield, for a minute (it reaches
+# 0.8-0.9x pibt's deliveries in that minute in 4 of 5 seeds on classic; independent IPPO 0.1x: docs/app.md)
+TRAIN_ARCH = VIEW_ARCH
+TRAIN_SHIELD = True
+TRAIN_BUDGET_S = 60
 # the shipped coordination figure (benchmarks.coordination's PNG, copied here); read each time the page loads
 COORDINATION_PNG = ROOT / "assets" / "coordination.png"
 # the shipped POGEMA warehouse figure (benchmarks.pogema's PNG of the learned guide); read each time the page loads

@@ -295,10 +295,18 @@ def dropdown(session, value=None, task: str | None = None):
     import gradio as gr
 
     offered = choices(session, task or map_task(session))
-    update = {"choices": offered}
+    update = {"choices": offered, "info": strategy_hint(session)}
     if value is not None and value in [label for _, label in offered]:
         update["value"] = value
     return gr.Dropdown(**update)
+
+
+def strategy_hint(session=None) -> str:
+    """The Strategy box's help: where a model of your own comes from until the session has one, then where the
+    models are."""
+    if session is not None and (session.models or session.upload_path is not None):
+        return "your trained or uploaded models are at the end of the list"
+    return f"'{settings.SESSION_STRATEGY}' appears once you train a model"
 
 
 def offered_here(label: str, task: str) -> bool:

@@ -35,3 +35,13 @@ def failure(err: BaseException) -> str:
     names the session folder; tracebacks of libraries name the install)."""
     text = _SERVER_PATH.sub(lambda m: re.split(r"[/\\]", m.group(0))[-1], str(err))
     return in_error(f"{type(err).__name__}: {text}")
+
+
+def separated(value) -> str:
+    """A number as a table shows it: thousands separated ('1,061,452.49', '1,000'); anything else as it is, and
+    nothing for a missing one."""
+    if value is None or (isinstance(value, float) and value != value):
+        return ""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) and not hasattr(value, "dtype"):
+        return str(value)
+    return f"{value.item() if hasattr(value, 'item') else value:,}"

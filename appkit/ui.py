@@ -10,7 +10,7 @@ import pandas as pd
 from starlette.middleware import Middleware
 
 from agents.experiments.coordination import FAMILIES
-from appkit import controls, inputs, settings, strategies
+from appkit import controls, inputs, settings, strategies, text
 from appkit.server.cache import UploadRoom
 from appkit.server.limits import calm_the_queue, guard_the_queue
 from appkit.server.session import attach_page, get_session, on_state_deleted, on_unload
@@ -31,28 +31,59 @@ CSS = """
   font-size: var(--text-sm); }
 .picture-key { display: flex; flex-wrap: wrap; gap: 4px 14px; font-size: var(--text-sm); color: var(--body-text-color-subdued); }
 .picture-key .key { display: inline-flex; align-items: center; gap: 5px; }
+.run-row { flex-wrap: nowrap !important; gap: 8px; }
+/* a long strategy name ends in an ellipsis before the dropdown's arrow, not under it */
+#sim-strategy input { text-overflow: ellipsis; padding-right: 1.6em; }
+/* long content keeps to the screen: a wide table scrolls sideways (and says so on a phone), a formula too */
+#how-it-works table { display: block; overflow-x: auto; max-width: 100%; }
+#how-it-works th, #how-it-works td { min-width: 6em; }
+#how-it-works .katex-display { overflow-x: auto; overflow-y: hidden; padding-bottom: 4px; }
+/* a phone: the picture before the settings (Run just under it), every tab's button on the screen, charts that
+   keep a readable size (they scroll sideways) */
+@media (max-width: 640px) {
+  .picture-first { flex-direction: column !important; }
+  .picture-first > .column { display: contents !important; }  /* their blocks laid out in the order below */
+  .picture-first > .column > * { order: 9; }
+  .picture-first .row:has(#sim-image) { order: 1; }
+  .picture-first .run-row { order: 2; }
+  #sim-counters { order: 3; }
+  #sim-note { order: 4; }
+  .picture-first .form:has(#sim-strategy) { order: 5; }
+  #sim-image, #sim-partner { height: 360px !important; }
+  /* the hidden copy is what Gradio measures to decide which tabs fit */
+  #tabs .tab-wrapper button { padding: 6px 6px !important; font-size: var(--text-sm) !important; }
+  #intro h1 { font-size: 1.4em; margin-bottom: 0.2em; }
+  #how-it-works table::before { content: "⇆ scroll sideways"; display: block; position: sticky; left: 0;
+    font-size: var(--text-sm); color: var(--body-text-color-subdued); }
+  .results-table::after { content: "⇆ the table scrolls sideways"; display: block; padding: 2px 8px;
+    font-size: var(--text-sm); color: var(--body-text-color-subdued); }
+  #bench-chart, #arena-shipped, #fleet-shipped { overflow-x: auto; }
+  #bench-chart > *, #arena-shipped img { min-width: 640px; }
+}
 .picture-key .swatch { display: inline-block; width: 14px; height: 14px; box-sizing: border-box; font: bold 9px/14px
   monospace; text-align: center; color: rgba(0, 0, 0, 0.55); }
 """
 # run on page load: a streamed image shows every frame that arrives, not only those that load before the next
 STREAMED_FRAMES = (Path(__file__).parent / "streamed_frames.js").read_text()
 PRESS_RUN = "Press **Run** to watch an episode."
+# what the Training tab says before a run: what its defaults do, and what to watch
+TRAIN_FIRST = ("Press **Start**: the coordinator that sees the map learns through the collision shield for "
+               f"{settings.TRAIN_BUDGET_S} s. Watch **deliveries**: the blue line (IPPO) climbs towards the green one "
+               "(the PIBT planner). Independent IPPO, one network per robot, is one click away under Architecture; "
+               "it learns far slower.")
 LATEX = [{"left": "$$", "right": "$$", "display": True}, {"left": "$", "right": "$", "display": False}]
 INTRO = """# MARL Warehouse Coordinator
-Robots in a grid warehouse fetch packages and deliver them, or, on the cleaning maps (paper12, clean-12x12,
-clean-20x20), clean every dirty tile before the team's lives run out. Watch a strategy work in **Simulation**
-(first the learned coordinator, which sees the map around each robot and drives any fleet on any delivery map),
-teach a fleet to cooperate with IPPO in **Training** (live charts), compare every strategy in
-**Benchmark**, and read the rules and the maths in **How it works**."""
+A fleet of robots in a grid warehouse learns to cooperate. **Watch** the learned coordinator (press **Run**),
+**compare** it with the planner beside it, then **train your own** in a minute (**Training**)."""
 SHIELD_INFO = "applies to learned strategies (the others ignore it)"
 FIRST_LAYOUT = "classic"  # the map every tab shows when the page opens
-LAYOUT_INFO = {  # the Layout dropdown's help, by the maps it offers
-    "delivery": f"classic 12x12, wide 20x20, a random 12x12 map, or the {settings.FULFILMENT} fulfilment centre",
-    "cleaning": "cleaning (Yi et al.): paper12, the paper's map; clean-12x12 and clean-20x20, the random map of the "
-                "map seed",
-    "lifelong": "POGEMA's arena: its warehouse (the KIVA map of RHCR), POGEMA's own starts and goals for the seed; "
-                "a robot on its goal gets the next one at once",
+LAYOUT_INFO = {  # the Layout dropdown's help, by the maps it offers (How it works says what each map is)
+    "delivery": f"classic, wide, random (the map seed's) or the {settings.FULFILMENT} fulfilment centre",
+    "cleaning": "the cleaning maps of Yi et al.",
+    "lifelong": "POGEMA's warehouse, with POGEMA's own starts and goals",
 }
+LONG_TRIP_INFO = ("set for this floor: its first trips are long, so 100 steps end before the first delivery (PIBT "
+                  "with 1,000 robots: none in 100 steps, 533 in 500)")
 STEPS_INFO = {"delivery": "", "lifelong": "",
               "cleaning": "a cleaning episode ends sooner, when every tile is clean or the team's lives run out"}
 
@@ -109,18 +140,24 @@ def _preview(robots, layout, map_seed, seed) -> Preview:
 
 def _map_strategies(layout, strategy, state=None, request: gr.Request = None) -> MapStrategies:
     """A changed map: the Strategy list offers what plays on it (the strategy kept where it does, else the task's
-    default: the shipped model of that task), and a cleaning map's episode may run as long as the slider allows
-    (it ends by itself). The session remembers the map's task, so a later refresh of the list keeps to it."""
+    default: the shipped model of that task), a cleaning map's episode may run as long as the slider allows
+    (it ends by itself), and a floor of long trips proposes a length that shows deliveries, saying why. The
+    session remembers the map's task, so a later refresh of the list keeps to it."""
     try:
-        task = settings.layout_task(inputs.choice(layout, "layout", settings.ALL_LAYOUTS))
+        layout = inputs.choice(layout, "layout", settings.ALL_LAYOUTS)
+        task = settings.layout_task(layout)
     except gr.Error:
         return MapStrategies()  # the Run handler says what is wrong
     session = get_session(state, request)
     session.map_task = task
     offered = strategies.labels(session, task)
     value = strategy if isinstance(strategy, str) and strategy in offered else settings.DEFAULT_STRATEGIES[task]
-    steps = gr.Slider(value=settings.STEPS[1], info=STEPS_INFO[task]) if task_class(task).ends_itself else \
-        gr.Slider(info=STEPS_INFO[task])
+    if layout in settings.LONG_TRIP_STEPS:
+        steps = gr.Slider(value=settings.LONG_TRIP_STEPS[layout], info=LONG_TRIP_INFO)
+    elif task_class(task).ends_itself:
+        steps = gr.Slider(value=settings.STEPS[1], info=STEPS_INFO[task])
+    else:
+        steps = gr.Slider(info=STEPS_INFO[task])
     return MapStrategies(strategy=strategies.dropdown(session, value=value, task=task), steps=steps,
                          state=gr.skip() if state is session else session)
 
@@ -192,11 +229,18 @@ def _robots_range(layout, map_seed, robots, high: int, layouts: tuple[str, ...] 
 
 
 def _simulation_tab(state):
-    with gr.Row():
+    # picture-first: on a phone the picture comes before the settings (CSS), and Run sits just under it
+    with gr.Row(elem_classes=["picture-first"], elem_id="sim-main"):
         with gr.Column(scale=1, min_width=280):
             strategy = gr.Dropdown(strategies.choices(None), value=settings.DEFAULT_STRATEGY, label="Strategy",
                                    elem_id="sim-strategy", allow_custom_value=True,
-                                   info=f"'{settings.SESSION_STRATEGY}' appears once you train a model")
+                                   info=strategies.strategy_hint())
+            with gr.Row(elem_classes=["run-row"]):
+                run = gr.Button("Run", variant="primary", elem_id="sim-run", min_width=70)
+                stop = gr.Button("Stop", variant="stop", elem_id="sim-stop", min_width=70)
+            with gr.Row(elem_classes=["run-row"]):
+                compare = gr.Button(f"Compare with {settings.COMPARE_STRATEGY_SHORT}", elem_id="sim-compare",
+                                    size="md")
             shield = gr.Checkbox(False, label=settings.SHIELD_LABEL, elem_id="sim-shield", info=SHIELD_INFO,
                                  interactive=strategies.is_learned(settings.DEFAULT_STRATEGY))
             robots, layout, map_seed = _world_inputs("sim", fleet=settings.FLEET, layouts=settings.ALL_LAYOUTS)
@@ -205,26 +249,29 @@ def _simulation_tab(state):
                              elem_id="sim-seed")
             fps = gr.Slider(*settings.FPS, value=15, step=1, label="Playback speed (frames per second)",
                             elem_id="sim-fps")
-            with gr.Row():
-                run = gr.Button("Run", variant="primary", elem_id="sim-run")
-                stop = gr.Button("Stop", variant="stop", elem_id="sim-stop")
             model_file = gr.File(label=f"Upload a model (.pt, at most {settings.MAX_UPLOAD_BYTES // 2**20} MB) to "
                                  f"play as '{settings.UPLOADED_STRATEGY}'", file_types=[".pt"], type="filepath",
                                  elem_id="sim-upload", height=120)
             upload_status = gr.Markdown("", elem_id="sim-upload-status")
         with gr.Column(scale=2):
-            image = gr.Image(simulation.first_frame(4, FIRST_LAYOUT, 0, 0), format="png", label="Warehouse",
-                             interactive=False, elem_id="sim-image", buttons=["fullscreen"], height=520,
-                             elem_classes=["streamed-frames"])
+            with gr.Row(equal_height=True):
+                image = gr.Image(simulation.first_frame(4, FIRST_LAYOUT, 0, 0), format="png", label="Warehouse",
+                                 interactive=False, elem_id="sim-image", buttons=["fullscreen"], height=520,
+                                 elem_classes=["streamed-frames"])
+                # shown by "Compare": the planner on the same world and seed, step for step beside the strategy
+                partner = gr.Image(None, format="png", label=settings.COMPARE_STRATEGY, interactive=False,
+                                   elem_id="sim-partner", buttons=["fullscreen"], height=520, visible=False,
+                                   elem_classes=["streamed-frames"])
             gr.HTML(_legend_html(), elem_id="sim-legend")
             counters = gr.Markdown(PRESS_RUN, label="Counters", elem_id="sim-counters")
             note = gr.Markdown("", label="Note", elem_id="sim-note")
-            with gr.Row():  # drawn when an episode ends (warehouse.heat): does the fleet spread out, or crowd?
-                heat = gr.Image(None, label="Where the robots went (visits)",
-                                interactive=False, elem_id="sim-heat", height=260, buttons=["fullscreen"])
-                jams = gr.Image(None, label="Where moves were refused", interactive=False,
-                                elem_id="sim-jams", height=260, buttons=["fullscreen"])
-    summary = _table("Summary of the last run", simulation.SUMMARY_COLUMNS, "sim-summary")
+    with gr.Row():  # drawn when an episode ends (warehouse.heat): does the fleet spread out, or crowd?
+        heat = gr.Image(None, label="Where the robots went (visits)",
+                        interactive=False, elem_id="sim-heat", height=260, buttons=["fullscreen"])
+        jams = gr.Image(None, label="Where moves were refused", interactive=False,
+                        elem_id="sim-jams", height=260, buttons=["fullscreen"])
+    summary = _table(f"This session's last runs (newest first; at most {settings.SUMMARY_RUNS})",
+                     simulation.SUMMARY_COLUMNS, "sim-summary")
     with gr.Row():
         make_gif = gr.Button("Make a GIF of the last episode", elem_id="sim-make-gif", scale=0, min_width=320)
         # shown, not only a link (the picture's download button saves the file)
@@ -232,14 +279,16 @@ def _simulation_tab(state):
                        buttons=["download"], height=380)
     # preprocess=False: the handlers check the raw values themselves, so a bad one gets an error naming
     # its field (Gradio's own checks say "Value 40 is greater than maximum value 8." of no field)
-    run_event = run.click(simulation.simulate, [strategy, robots, layout, map_seed, steps, seed, fps, shield, state],
-                          simulation.Shown.wired(image=image, counters=counters, note=note, summary=summary,
-                                                 state=state, heat=heat, jams=jams), api_name="simulate",
-                          show_progress="hidden",
-                          preprocess=False, concurrency_id="simulate", trigger_mode="multiple",
-                          concurrency_limit=settings.MAX_SIMULATIONS + settings.MAX_WAITING_SIMULATIONS)
-    stop.click(simulation.stop, [state], simulation.Stopped.wired(summary=summary, note=note), cancels=[run_event],
-               api_name="stop_simulation", show_progress="hidden", concurrency_limit=None)
+    world = [strategy, robots, layout, map_seed, steps, seed, fps, shield, state]
+    shown = simulation.Shown.wired(image=image, counters=counters, note=note, summary=summary, state=state, heat=heat,
+                                   jams=jams, partner=partner, gif=gif)
+    played = [button.click(handler, world, shown, api_name=name, show_progress="hidden", preprocess=False,
+                           concurrency_id="simulate", trigger_mode="multiple",
+                           concurrency_limit=settings.MAX_SIMULATIONS + settings.MAX_WAITING_SIMULATIONS)
+              for button, handler, name in ((run, simulation.simulate, "simulate"),
+                                            (compare, simulation.compare, "compare"))]
+    stop.click(simulation.stop, [state], simulation.Stopped.wired(summary=summary, note=note, counters=counters),
+               cancels=played, api_name="stop_simulation", show_progress="hidden", concurrency_limit=None)
     make_gif.click(simulation.make_gif, [state], [gif], api_name="make_gif", concurrency_limit=2,
                    concurrency_id="gif")
     # the page's upload says a refusal in its status line (a failed event would badge the dropdown "Error");
@@ -279,24 +328,30 @@ def _task_maps(task, max_steps) -> TaskMaps:
 
 
 def _training_tab(state, strategy):
-    with gr.Row():
+    with gr.Row(elem_id="train-main"):
         with gr.Column(scale=1, min_width=280):
+            with gr.Row(elem_classes=["run-row"]):  # first: beside the charts, on the first screen
+                start = gr.Button("Start", variant="primary", elem_id="train-start", min_width=80)
+                stop = gr.Button("Stop", variant="stop", elem_id="train-stop", min_width=80)
+                download = gr.DownloadButton("Download model", interactive=False, elem_id="train-download",
+                                             min_width=120)
             beside = controls.beside_the_map(training.RUN_DEFAULTS)  # the task, as TrainConfig declares it
             robots, layout, map_seed = _world_inputs("train", layouts=settings.ALL_LAYOUTS, shown=settings.LAYOUTS)
-            arch = gr.Radio(list(settings.ARCHS), value="independent IPPO", label="Architecture",
+            arch = gr.Radio(list(settings.ARCHS), value=settings.TRAIN_ARCH, label="Architecture",
                             elem_id="train-arch", info="one network per robot, one shared by all, one shared "
                             "network that sees a window of the map around each robot (it drives any map and fleet), "
                             "one per robot that also sees the others, or one joint network for the team")
             solver = gr.Checkbox(False, label="Solver features (4 'this move gets closer' bits)",
                                  elem_id="train-solver")
-            train_shield = gr.Checkbox(False, label="Train through the collision shield (PIBT resolves the "
-                                       "sampled moves, so the robots learn in a world without collisions)",
-                                       elem_id="train-shield")
+            train_shield = gr.Checkbox(settings.TRAIN_SHIELD, label="Train through the collision shield (PIBT "
+                                       "resolves the sampled moves, so the robots learn in a world without "
+                                       "collisions)", elem_id="train-shield")
             with gr.Row():
                 budget_kind = gr.Radio(list(settings.BUDGET_KINDS), value="seconds", label="Budget in",
                                        elem_id="train-budget-kind")
-                budget = gr.Number(120, minimum=1, label=f"Budget (at most {settings.MAX_TRAIN_SECONDS} s or "
-                                   f"{settings.MAX_TRAIN_TIMESTEPS:,} timesteps)", elem_id="train-budget")
+                budget = gr.Number(settings.TRAIN_BUDGET_S, minimum=1, label=f"Budget (at most "
+                                   f"{settings.MAX_TRAIN_SECONDS} s or {settings.MAX_TRAIN_TIMESTEPS:,} timesteps)",
+                                   elem_id="train-budget")
             with gr.Row():  # the learner settings, made from TrainConfig's declarations
                 learner = controls.controls(shown_first=True, defaults=training.RUN_DEFAULTS)
             seed = gr.Number(0, precision=0, minimum=settings.SEED[0], maximum=settings.SEED[1], label="Seed",
@@ -304,23 +359,21 @@ def _training_tab(state, strategy):
             with gr.Accordion("More settings (each one agents.experiments.train takes, at its default)", open=False,
                               elem_id="train-more"):
                 learner.update(controls.controls(shown_first=False, defaults=training.RUN_DEFAULTS))
-            with gr.Row():
-                start = gr.Button("Start", variant="primary", elem_id="train-start")
-                stop = gr.Button("Stop", variant="stop", elem_id="train-stop")
-            download = gr.DownloadButton("Download model", interactive=False, elem_id="train-download")
         with gr.Column(scale=2):
-            status = gr.Markdown("Press **Start** to train a fleet in this browser tab.", label="Status",
-                                 elem_id="train-status")
+            status = gr.Markdown(TRAIN_FIRST, label="Status", elem_id="train-status")
             plots = {}
-            with gr.Row():  # the raw count beside the measure that tells the story (a random fleet moves little)
-                plots["collisions"] = _chart("collisions")
-                plots["per_delivery"] = _chart("per_delivery")  # cleaning: the lives left
-            with gr.Row():
+            with gr.Row():  # what to watch first: the learned line reaching the planner's
                 plots["deliveries"] = _chart("deliveries")  # cleaning: the tiles cleaned
+                plots["collisions"] = _chart("collisions")
+            with gr.Row():  # the raw count beside the measure that tells the story (a random fleet moves little)
+                plots["per_delivery"] = _chart("per_delivery")  # cleaning: the lives left
                 plots["team_reward"] = _chart("team_reward")
             with gr.Row():
-                frame = gr.Image(None, format="png", label="The current policy acting (every few seconds)",
-                                 interactive=False, elem_id="train-frame", height=300)
+                with gr.Column():
+                    # the label said above the picture: Gradio's label box would hide the frame's step banner
+                    gr.Markdown("**The current policy acting** (every few seconds)", elem_id="train-frame-title")
+                    frame = gr.Image(None, format="png", label="The current policy acting", show_label=False,
+                                     interactive=False, elem_id="train-frame", height=300)
                 with gr.Column():
                     with gr.Accordion("Latest update, raw metrics", open=False):
                         metrics = gr.JSON(label="Latest update", elem_id="train-metrics")
@@ -353,11 +406,21 @@ def _chart(key: str) -> gr.LinePlot:
                        elem_id=f"train-{key.replace('_', '-')}", elem_classes=["train-chart"])
 
 
+def _separated(value):
+    """A results table's value with its numbers shown thousands separated ('1,061,452.49'): a pandas Styler,
+    whose text Gradio sends as the cells' display values beside the data, so a script still gets the numbers."""
+    return value.style.format(text.separated) if isinstance(value, pd.DataFrame) and len(value) else value
+
+
 def _table(label: str, columns, elem_id: str) -> gr.Dataframe:
     """A results table that shows its column names before the first result (not Gradio's '1 | 2 | 3')."""
     # wrap: long strategy names and headers wrap in their cells, so the table fits a 1366 px screen unscrolled
-    return gr.Dataframe(pd.DataFrame(columns=list(columns)), label=label, interactive=False, elem_id=elem_id,
-                        wrap=True, elem_classes=["results-table"])
+    table = gr.Dataframe(pd.DataFrame(columns=list(columns)), label=label, interactive=False, elem_id=elem_id,
+                         wrap=True, elem_classes=["results-table"])
+    # on this one table, not a subclass: Gradio writes a .pyi beside the module of every Component subclass
+    postprocess = table.postprocess
+    table.postprocess = lambda value: postprocess(_separated(value))
+    return table
 
 
 def _benchmark_tab(state):

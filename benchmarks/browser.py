@@ -87,9 +87,13 @@ def play_fulfilment_floor(page, robots: int, steps: int, timeout_ms: int) -> tup
     """Run `robots` on the fulfilment floor at 30 fps asked, watching frames: (frames shown, frames received).
 
     Only frames after the click count: the still redrawn for the new layout and robot count may land later."""
+    before = page.input_value("#sim-steps input[type=number]")
     page.click("#sim-layout input")
     page.locator("ul[role=listbox] li", has_text="fulfilment").click()
     page.wait_for_function("document.querySelector('#sim-robots input[type=range]').max === '1000'", timeout=10_000)
+    # the floor proposes its own episode length (its first trips are long): set ours once that landed
+    page.wait_for_function(f"document.querySelector('#sim-steps input[type=number]').value !== '{before}'",
+                           timeout=30_000)
     set_number(page, "sim-robots", robots)
     set_number(page, "sim-fps", 30)
     set_number(page, "sim-steps", steps)

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.policies import LEARNED_POLICIES, POLICY_NAMES, act, make_policy, world_options
+from agents.policies import LEARNED_POLICIES, POLICY_NAMES, act, display_name, make_policy, world_options
 from benchmarks.pogema_published import experiment_settings, published_means
 from warehouse.engine import Engine, WorldConfig
 from warehouse.layouts import FAMILIES
@@ -150,7 +150,7 @@ def write(result: dict, out: Path, experiment: str | None) -> None:
     for method, curve in (published_means(experiment) if experiment else {}).items():
         ax.plot(list(curve), list(curve.values()), lw=1, alpha=0.6, label=method)
     ours = means(result["rows"])
-    ax.plot(list(ours), list(ours.values()), "k-o", lw=2.5, label=f"ours: {result['policy']}")
+    ax.plot(list(ours), list(ours.values()), "k-o", lw=2.5, label=f"ours: {display_name(result['policy'])}")
     ax.set_xlabel("robots")
     ax.set_ylabel("throughput (goals reached per step)")
     ax.set_title(f"POGEMA {experiment or 'lifelong'}: {result['seeds']} seeds, {result['steps']} steps")

@@ -112,12 +112,13 @@ def test_stop_ends_the_stream_at_once_and_shows_the_summary_so_far(monkeypatch):
     state = Session()
     gen = sim(steps=200, fps=0.5, state=state)  # a frame every 2 s
     next(gen), next(gen)
-    summary, note = simulation.stop(state)
+    summary, note, counters = simulation.stop(state)
     start = time.perf_counter()
     rest = drain(gen)
     assert time.perf_counter() - start < 1.5  # not the 2 s the next frame would wait
     assert len(rest) == 1 and "(stopped)" in rest[0][3].iloc[0]["steps"]
     assert "Stopped at step 1 of 200" in note and summary.iloc[0]["steps"].startswith("1 / 200")
+    assert "**step** 1 / 200" in counters  # the counters say the step the summary and the note say
 
 
 def test_gif_is_made_on_request_from_the_recorded_states():
@@ -209,7 +210,7 @@ def test_training_streams_charts_then_offers_the_model_in_simulation():
     assert len(collisions) == 4 and collisions["series"].eq("IPPO").all()
     assert list(collisions["collisions per episode"]) == [r["collisions"] for r in records[:4]]
     refs = deliveries[deliveries["series"] != "IPPO"]
-    assert set(refs["series"]) == {"bfs", "pibt"} and len(refs) == 4  # two flat lines
+    assert set(refs["series"]) == {"BFS solver", "PIBT planner"} and len(refs) == 4  # two flat lines
     assert refs.groupby("series")["deliveries per episode"].nunique().eq(1).all()
     dropdown, download = outputs[-1][6], outputs[-1][7]
     assert settings.SESSION_STRATEGY in [c[1] for c in dropdown.choices]
@@ -751,10 +752,11 @@ def test_after_stop_the_counters_note_and_summary_end_on_the_last_picture_shown(
     worker = threading.Thread(target=lambda: rest.extend(gen))  # simulates step 2 and waits for its time
     worker.start()
     time.sleep(0.2)
-    summary, note = simulation.stop(state)  # Stop while step 2 waits: it never goes out
+    summary, note, counters = simulation.stop(state)  # Stop while step 2 waits: it never goes out
     worker.join(5)
     last_shown = int(re.search(r"step\*\* (\d+) /", shown[-1][1]).group(1))
     assert last_shown == 1 and note == "Stopped at step 1 of 200." and summary.iloc[0]["steps"] == "1 / 200 (stopped)"
+    assert "step** 1 / 200" in counters
     assert "step** 1 / 200" in rest[-1][1] and rest[-1][2] == note  # the stream's last word agrees
     assert len(state.recording.states) == 2  # and the GIF ends on that picture too
 
@@ -803,7 +805,7 @@ def test_collisions_per_delivery_are_charted_beside_the_raw_count():
     # over the last (up to) 5 updates, from when they hold 0.25 deliveries an episode: 32 / 1.5, 40 / 3.5, ...
     assert list(mine["seconds"]) == [4.0, 5.0, 6.0, 7.0]
     assert list(mine["collisions per delivery"]) == pytest.approx([32 / 1.5, 40 / 3.5, 40 / 7.5, 40 / 15.4])
-    assert set(ratio["series"]) == {"IPPO", "pibt"}  # pibt's floor (bfs, hundreds per delivery, is left out)
+    assert set(ratio["series"]) == {"IPPO", "PIBT planner"}  # pibt's floor (bfs, hundreds per delivery, is left out)
     assert training._outputs(run, Session()).per_delivery is not None
     assert training.Shown._fields.index("per_delivery") == 8  # after the outputs scripts already read
     from appkit.ui import build_demo

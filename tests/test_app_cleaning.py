@@ -341,11 +341,11 @@ def test_training_on_cleaning_streams_charts_of_reward_tiles_and_lives_against_b
     for chart, column in (("deliveries", "tiles cleaned per episode"), ("per_delivery", "lives left at the end"),
                           ("team_reward", "team reward per episode")):
         frame = getattr(last, chart)
-        assert set(frame["series"]) == {"IPPO", "bfs", "pibt"}, chart
+        assert set(frame["series"]) == {"IPPO", "BFS solver", "PIBT planner"}, chart
         assert frame[column].notna().all()
     tiles = last.deliveries
-    assert (tiles[tiles.series == "pibt"]["tiles cleaned per episode"] == 72).all()  # pibt cleans every tile
-    assert (tiles[tiles.series == "bfs"]["tiles cleaned per episode"] < 72).all()  # two bfs robots can lock
+    assert (tiles[tiles.series == "PIBT planner"]["tiles cleaned per episode"] == 72).all()  # pibt cleans every tile
+    assert (tiles[tiles.series == "BFS solver"]["tiles cleaned per episode"] < 72).all()  # two bfs robots can lock
     assert "tiles cleaned (bfs" in last.status and "pibt 100%)" in last.status
     assert "cleaning paper12" in state.models[-1].about
     assert strategies.model_task(state.models[-1].meta) == "cleaning"

@@ -87,7 +87,7 @@ def test_a_thousand_robots_on_the_fulfilment_floor_stream_every_frame(page):
     print("\nFIGURES " + json.dumps({"robots": 1000, "fps_received_at_30": round(rate([t for t, _ in received]), 1),
                                      "fps_shown_at_30": round(rate([t for t, _ in frames]), 1),
                                      "frames_received": len(received)}))
-    assert "1000" in page.inner_text("#sim-summary")
+    assert "1,000" in page.inner_text("#sim-summary")  # thousands separated
     # step 0 and each step, each a new picture (under load, one still of the new fleet may land after the click)
     assert 61 <= len(received) <= 62 and len({src for _, src in received}) == len(received)
     assert frames  # and the page showed them
@@ -167,7 +167,7 @@ def test_benchmark_tab_says_the_figure_is_missing_and_draws_a_live_curve(page):
 
 
 def test_empty_tables_show_their_columns_and_the_benchmark_chart_its_own_title(page):
-    assert page.inner_text("#sim-summary thead").split()[:3] == ["strategy", "robots", "layout"]  # not "1 2 3"
+    assert page.inner_text("#sim-summary thead").split()[:3] == ["run", "strategy", "robots"]  # not "1 2 3"
     page.click("#tab-benchmark-button")
     assert "deliveries mean" in page.inner_text("#bench-table thead")
     assert page.inner_text("#fleet-table thead").split()[:2] == ["robots", "strategy"]
@@ -242,7 +242,7 @@ def test_training_draws_points_on_the_charts_and_offers_the_model(page):
     # each chart says its title once, and its legend names every line inside the chart's box (not cut off)
     chart = page.evaluate(CHART_TEXT, "train-deliveries")
     assert chart["titles"] == 1
-    assert sorted(chart["legend"]) == ["IPPO", "bfs", "line", "pibt"] and chart["legend_inside"]
+    assert sorted(chart["legend"]) == ["BFS solver", "IPPO", "PIBT planner", "line"] and chart["legend_inside"]
     assert "Collisions per delivery" in page.inner_text("#train-per-delivery")  # beside the raw count
     assert page.is_enabled("#train-download")
     # the model is now a strategy of the Simulation tab

@@ -41,3 +41,25 @@ def test_every_relative_link_leads_to_a_file_and_a_heading():
             if not path.exists() or (anchor and path.suffix == ".md" and anchor not in anchors(path)):
                 broken.append(f"{page.relative_to(ROOT)} -> {target}")
     assert not broken
+
+
+def test_the_space_installs_the_cpu_build_of_the_torch_the_app_pins():
+    """A Space installs pre-requirements.txt first: torch's CPU build from PyTorch's index, the same version as
+    requirements.txt pins (so that pin is met, and PyPI's CUDA build never comes)."""
+    pinned = re.search(r"^torch==(\S+)$", (ROOT / "requirements.txt").read_text(), flags=re.M).group(1)
+    first = (ROOT / "pre-requirements.txt").read_text().splitlines()
+    lines = [line for line in first if line and not line.startswith("#")]
+    assert lines == ["--extra-index-url https://download.pytorch.org/whl/cpu", f"torch=={pinned}+cpu"]
+    assert "pre-requirements.txt" not in (ROOT / "requirements-dev.txt").read_text()  # CI never reads it
+
+
+def test_the_deployment_section_names_the_settings_it_tells_you_to_set():
+    from appkit import settings
+
+    text = (ROOT / "README.md").read_text()
+    section = text[text.index("## Deploying it"):text.index("## Read on")]
+    named = set(re.findall(r"`(WAREHOUSE_[A-Z_]+|GRADIO_[A-Z_]+)", section))
+    assert {"WAREHOUSE_TRUST_FORWARDED_FOR", "WAREHOUSE_MAX_CACHE_BYTES"} <= named
+    assert settings.TRUST_FORWARDED_FOR in (0, 1) and "pre-requirements.txt" in section
+    source = (ROOT / "appkit" / "settings.py").read_text()
+    assert all(name in source or name == "GRADIO_TEMP_DIR" for name in named)  # no setting it names is made up

@@ -213,7 +213,7 @@ HUGE = [("simulate", "robots", 10**400, "robots must be from 2 to 1,000, got"),
 
 def request(endpoint: str, field: str, value) -> dict:
     """Keyword arguments of a good request to `endpoint`, but for one field."""
-    good = {"simulate": sim_args(), "train": train_args(), "benchmark": BENCH_ARGS, "fleet_curve": FLEET_ARGS}
+    good = {"simulate": sim_args(), "compare": sim_args(), "train": train_args(), "benchmark": BENCH_ARGS, "fleet_curve": FLEET_ARGS}
     return {**good[endpoint], field: value}
 
 
@@ -226,6 +226,8 @@ TABLE = (
            r"frames per second\) must be a finite number from 1 to 30, got inf"),
        Bad("simulate", Raw('["PIBT planner", 4]'), "didn't receive enough input values"),
        Bad("simulate", Raw('"junk"'), "Input should be a valid list")]
+    + [Bad("compare", sim_args(**{field: value}), message, f"{field}={value!r}") for field, value, message in SIMULATE]
+    + [Bad("compare", Raw('["PIBT planner", 4]'), "didn't receive enough input values")]
     + [Bad("train", train_args(**{field: value}), message, f"{field}={value!r}") for field, value, message in TRAIN]
     + [Bad("train", train_args(budget_kind="timesteps", budget=10**12),
            rf"budget \(timesteps\) must be from 1 to {settings.MAX_TRAIN_TIMESTEPS:,}", "timesteps=10**12"),
@@ -303,11 +305,16 @@ def raw_call(url: str, endpoint: str, body: str) -> str:
     return httpx.get(f"{url}gradio_api/call/{endpoint}/{event}", timeout=30).text
 
 
+def first_row(table: dict) -> dict:
+    """The first row of a table a script got (the summary's: the run it played), by column name."""
+    return dict(zip(table["headers"], table["data"][0]))
+
+
 def good_request(c, endpoint: str, folder: Path) -> None:
     """A good request of the same kind (a simulation after a stop), which must be served as usual."""
-    if endpoint in ("simulate", "stop_simulation", "stop_training", "make_gif"):
+    if endpoint in ("simulate", "compare", "stop_simulation", "stop_training", "make_gif"):
         result = c.predict(**sim_args(steps=10, fps=30), api_name="/simulate")
-        assert "step** 10 / 10" in result[1] and result[3]["data"][0][0] == "PIBT planner"
+        assert "step** 10 / 10" in result[1] and first_row(result[3])["strategy"] == "PIBT planner"
     if endpoint == "make_gif":
         import httpx
 
@@ -398,7 +405,7 @@ def test_an_uploaded_model_that_blows_up_ends_the_episode_with_a_message(app_url
         assert status.startswith("Uploaded **huge-weights.pt**")  # finite weights: the file itself is valid
         result = c.predict(**sim_args(strategy=settings.UPLOADED_STRATEGY, steps=10, fps=30), api_name="/simulate")
         assert "The simulation stopped at step 0 of 10: the strategy failed (RuntimeError" in result[2]
-        assert result[3]["data"][0][4] == "0 / 10 (stopped)"
+        assert first_row(result[3])["steps"] == "0 / 10 (stopped)"
         good_request(c, "simulate", tmp_path)
     finally:
         c.close()
@@ -415,7 +422,7 @@ def test_a_refused_upload_keeps_the_sessions_previous_model(app_url, tmp_path):
             c.predict(handle_file(str(truncated(tmp_path))), api_name="/upload_model")
         played = c.predict(**sim_args(strategy=settings.UPLOADED_STRATEGY, robots=5, steps=10, fps=30),
                            api_name="/simulate")
-        assert "IPPO (uploaded): shared model, 42 training steps" in played[2] and played[3]["data"][0][1] == 5
+        assert "IPPO (uploaded): shared model, 42 training steps" in played[2] and first_row(played[3])["robots"] == 5
     finally:
         c.close()
 

@@ -120,7 +120,8 @@ def test_charts_wait_for_two_points_then_draw_the_reference_levels_across():
     deliveries = charts["deliveries"]
     refs = deliveries[deliveries["series"] != "IPPO"]
     assert sorted(zip(refs["series"], refs["seconds"], refs["deliveries per episode"])) == [
-        ("bfs", 0.0, 1.5), ("bfs", 120.0, 1.5), ("pibt", 0.0, 4.0), ("pibt", 120.0, 4.0)]  # to the budget's end
+        ("BFS solver", 0.0, 1.5), ("BFS solver", 120.0, 1.5),
+        ("PIBT planner", 0.0, 4.0), ("PIBT planner", 120.0, 4.0)]  # to the budget's end
     assert list(charts["collisions"]["collisions per episode"]) == [2.0, 2.0]
     assert run.x_limit() == [0, 120.0]
     assert run_of(kind="timesteps", budget=5000).x_limit() == [0, None]

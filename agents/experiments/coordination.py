@@ -19,7 +19,7 @@ from typing import Callable
 import numpy as np
 
 from agents.evaluate import run_episodes
-from agents.policies import world_options
+from agents.policies import display_name, world_options
 from warehouse.engine import WorldConfig
 from warehouse.settings import split_evenly
 
@@ -120,7 +120,7 @@ def plot_curves(rows: list[dict], title: str = "Deliveries per episode against f
         for policy in dict.fromkeys(r["policy"] for r in mine):
             line = sorted((r for r in mine if r["policy"] == policy), key=lambda r: r["robots"])
             x = [r["robots"] for r in line]
-            ax.plot(x, [r[mean] for r in line], marker="o", label=policy)
+            ax.plot(x, [r[mean] for r in line], marker="o", label=display_name(policy))
             ax.fill_between(x, [r[low] for r in line], [r[high] for r in line], alpha=0.15)
         known = {**FAMILIES, FULFILMENT.name: FULFILMENT}
         steps = known[family].steps if family in known else None

@@ -59,7 +59,10 @@ class Session:
         self.lock = threading.Lock()
         self.recording = None  # the last simulation (appkit.tabs.simulation.Recording)
         self.recording_dropped = False  # the server let it go to keep within MAX_RECORDING_BYTES (said at GIF)
+        self.simulations = 0  # this session's simulations so far (the summary numbers its runs 1, 2, ...)
+        self.run_rows: list = []  # the summary rows of its last runs (pandas DataFrames), newest last
         self.training = None  # the current or last run (appkit.tabs.training.TrainingRun)
+        self.trainings = 0  # this session's trainings so far (its runs are numbered 1, 2, ...)
         self.models: list[SessionModel] = []  # the models trained here, oldest first, at most MODEL_HISTORY
         self.token: str | None = None  # the tab's token (sessionStorage), set once a page attached
         self.pages: list[str] = []  # session hashes of the pages that used this Session, the current one last

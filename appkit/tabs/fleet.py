@@ -20,7 +20,7 @@ from appkit.tabs.benchmark import BENCHMARKS
 from appkit.text import failure
 
 log = logging.getLogger(__name__)
-REFERENCE = "PIBT planner"  # the ratio column compares with this strategy
+REFERENCE = settings.PIBT_STRATEGY  # the ratio column compares with this strategy
 # the curves drawn: baselines, and the shipped learned coordinator as it is and through the shield
 CURVES = (("BFS solver", False), (REFERENCE, False), (settings.VIEW_STRATEGY, False), (settings.VIEW_STRATEGY, True))
 

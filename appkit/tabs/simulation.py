@@ -32,10 +32,10 @@ from warehouse.heat import FloorUse
 from warehouse.render import Renderer, frames_to_gif, render_env, renderer_for
 from warehouse.tasks import task_class
 
-SUMMARY_COLUMNS = ("strategy", "robots", "layout", "seed", "steps", "deliveries", "collisions", "bumps", "team reward",
+SUMMARY_COLUMNS = ("run", "strategy", "robots", "layout", "seed", "steps", "deliveries", "collisions", "bumps", "team reward",
                    "deliveries / 100 steps", "fps asked", "fps played")
 # a cleaning episode's summary: whether the map was cleaned and in how many steps, instead of deliveries
-CLEANING_SUMMARY_COLUMNS = ("strategy", "robots", "layout", "seed", "steps", "map cleaned", "tiles cleaned",
+CLEANING_SUMMARY_COLUMNS = ("run", "strategy", "robots", "layout", "seed", "steps", "map cleaned", "tiles cleaned",
                             "lives left", "collisions", "bumps", "team reward", "fps asked", "fps played")
 # Python's own share of one recorded state beside its arrays' data: the tuple, three array headers and three ints
 # (sys.getsizeof: 88 + 144 + 144 + 116 + 3 x 28 less the data, 540 bytes)
@@ -59,21 +59,25 @@ log = logging.getLogger(__name__)
 GIFS = Gate(settings.MAX_GIFS, "GIFs being made")
 
 
-class Shown(updates.outputs("image counters note summary state heat jams")):
-    """What Run shows of an episode: its picture, the counters under it, the note, the summary table, the
-    session (given to the page once), and at its end where the robots went and where their moves were refused."""
+class Shown(updates.outputs("image counters note summary state heat jams partner gif")):
+    """What Run shows of an episode: its picture, the counters under it, the note, the summary table (the
+    session's last runs), the session (given to the page once), at its end where the robots went and where their
+    moves were refused, (Compare) the planner's picture beside it, hidden otherwise, and the GIF of the last
+    episode (cleared when a new one starts: it showed the one before)."""
 
 
-class Stopped(updates.outputs("summary note")):
-    """What Stop shows: the summary so far and where the episode stopped."""
+class Stopped(updates.outputs("summary note counters")):
+    """What Stop shows: the summary so far, where the episode stopped, and the counters of that same step."""
 
 
 class Recording:
     """One episode as a list of states (not frames), plus a stop switch the Stop button flips."""
 
     def __init__(self, strategy: str, n_robots: int, layout: str, steps: int, seed: int, fps: float,
-                 shield: bool = False, task: str = "delivery"):
+                 shield: bool = False, task: str = "delivery", number: int = 1):
         self.strategy, self.n_robots, self.layout, self.task = strategy, n_robots, layout, task
+        self.number = number  # the session's count of its simulations: the summary's "run"
+        self.partner: Recording | None = None  # Compare: the planner's episode in the same world, step for step
         self.steps, self.seed, self.fps = steps, seed, fps
         self.shield = shield  # asked for; `shielded` says whether it applied
         self.shielded = False
@@ -81,7 +85,7 @@ class Recording:
         # at most 128), not the engine's int64: 1,000 robots x 500 steps keep 4.5 MB in the session, not 16.5 MB
         self.states: list[tuple] = []
         self.floor: FloorUse | None = None  # visits and refused moves per cell, of the states recorded
-        self.nbytes = 0  # what the states hold (the server keeps all sessions' within MAX_RECORDING_BYTES)
+        self.own_bytes = 0  # what its states hold (`nbytes`: with the planner's beside it)
         self.totals = {"deliveries": 0.0, "collisions": 0.0, "bumps": 0.0, "team_reward": 0.0, "cleaned": 0.0,
                        "lives_left": 0.0, "completed": 0.0}
         # cleaning: the tiles still dirty at each recorded state (a bit per tile of the map, packed), so that the
@@ -112,7 +116,7 @@ class Recording:
         None for the first state)."""
         if self.floor is None:
             self.floor = FloorUse(engine.layout)
-            self.nbytes += self.floor.visits.nbytes + self.floor.refused.nbytes
+            self.own_bytes += self.floor.visits.nbytes + self.floor.refused.nbytes
             side = max(engine.layout.height, engine.layout.width)
             self._cells = np.int16 if side <= np.iinfo(np.int16).max else np.int64
         self.floor.record(engine, result)
@@ -123,12 +127,18 @@ class Recording:
         self.states.append((engine.positions[0].astype(self._cells), engine.goals[0].astype(self._cells),
                             engine.carrying[0].copy(),
                             int(engine.t[0]), int(stats[score][0]), int(stats["collisions"][0])))
-        self.nbytes += sum(a.nbytes for a in self.states[-1][:3]) + STATE_OVERHEAD_BYTES
+        self.own_bytes += sum(a.nbytes for a in self.states[-1][:3]) + STATE_OVERHEAD_BYTES
         if self.cleaning:
             tiles = engine.env_layout(0).dirty_cells
             self.tiles = len(tiles)
             self.dirty.append(np.packbits(np.isin(tiles, engine.dirty_cells(0))))
-            self.nbytes += self.dirty[-1].nbytes + STATE_OVERHEAD_BYTES // 4  # one more array header
+            self.own_bytes += self.dirty[-1].nbytes + STATE_OVERHEAD_BYTES // 4  # one more array header
+
+    @property
+    def nbytes(self) -> int:
+        """What its states hold, and the planner's beside it (the server keeps all sessions' within
+        MAX_RECORDING_BYTES)."""
+        return self.own_bytes + (self.partner.own_bytes if self.partner is not None else 0)
 
     @property
     def cleaning(self) -> bool:
@@ -156,13 +166,20 @@ class Recording:
         return self.states[-1][3] if self.states else 0
 
     def counters(self) -> str:
+        """The counters under the picture (Compare: the planner's under them, named)."""
+        if self.partner is None:
+            return self.own_counters()
+        return (f"**{self.strategy}:** {self.own_counters()}  \n"
+                f"**{self.partner.strategy}:** {self.partner.own_counters()}")
+
+    def own_counters(self) -> str:
         t, gap = self.totals, " &nbsp;·&nbsp; "
         if self.cleaning:  # the frame's HUD counts tiles cleaned; the lives are what a cleaning team spends
             return (f"**step** {self.step} / {self.steps}{gap}**tiles cleaned** {t['cleaned']:.0f} / {self.tiles}"
                     f"{gap}**lives left** {t['lives_left']:.0f}{gap}**collisions** {t['collisions']:.0f}{gap}"
                     f"**team reward** {t['team_reward']:.2f}")
-        return (f"**step** {self.step} / {self.steps}{gap}**deliveries** {t['deliveries']:.0f}{gap}"
-                f"**collisions** {t['collisions']:.0f}{gap}**team reward** {t['team_reward']:.2f}")
+        return (f"**step** {self.step} / {self.steps}{gap}**deliveries** {t['deliveries']:,.0f}{gap}"
+                f"**collisions** {t['collisions']:,.0f}{gap}**team reward** {t['team_reward']:,.2f}")
 
     @property
     def map_cleaned(self) -> bool:
@@ -185,7 +202,7 @@ class Recording:
         span = end - self.started - (self.first_frame_s or 0.0)
         t = self.totals
         row = {
-            "strategy": self.strategy + (settings.SHIELD_SUFFIX if self.shielded else ""), "robots": self.n_robots,
+            "run": self.number, "strategy": self.strategy + (settings.SHIELD_SUFFIX if self.shielded else ""), "robots": self.n_robots,
             "layout": self.layout, "seed": self.seed,
             "steps": f"{self.step} / {self.steps}" + (" (stopped)" if self.stopped_by_user or self.timed_out
                                                       or self.error else ""),
@@ -199,6 +216,13 @@ class Recording:
         row.update({"map cleaned": f"yes, in {self.step} steps" if self.map_cleaned else "no",
                     "tiles cleaned": f"{t['cleaned']:.0f} / {self.tiles}", "lives left": int(t["lives_left"])})
         return pd.DataFrame([row], columns=list(CLEANING_SUMMARY_COLUMNS))
+
+    def partner_summary(self) -> pd.DataFrame:
+        """The planner's row of a Compare, played to the same clock as this run (its fps is this run's)."""
+        partner = self.partner
+        partner.started, partner.first_frame_s, partner.finished_s = self.started, self.first_frame_s, self.finished_s
+        partner.stopped_by_user, partner.timed_out = self.stopped_by_user, self.timed_out
+        return partner.summary()
 
     def floor_note(self) -> str:
         """How the fleet used the floor, said under the picture at the end (the summary table keeps to 1366 px)."""
@@ -285,10 +309,11 @@ def check_inputs(strategy, robots, layout, map_seed, steps, seed, fps, shield, s
 
 
 def simulate(strategy, robots, layout, map_seed, steps, seed, fps, shield=False, state=None,
-             request: gr.Request = None) -> Iterator[Shown]:
+             request: gr.Request = None, compare: bool = False) -> Iterator[Shown]:
     """Stream one episode (through the collision shield if `shield` and the strategy is learned), what it shows
-    after each step. Run pressed while an episode of this session plays
-    stops that one (it yields nothing more) and starts this one, saying so in the note."""
+    after each step; with `compare`, the planner (COMPARE_STRATEGY) plays the same world and seed beside it, step
+    for step. Run pressed while an episode of this session plays stops that one (it yields nothing more) and
+    starts this one, saying so in the note."""
     session = get_session(state, request)
     strategy, robots, layout, steps, seed, fps, shield, task = check_inputs(strategy, robots, layout, map_seed, steps,
                                                                             seed, fps, shield, session)
@@ -299,7 +324,10 @@ def simulate(strategy, robots, layout, map_seed, steps, seed, fps, shield=False,
         earlier.replaced = True
         earlier.stop()
         replaced = f" (The episode that was playing stopped at step {earlier.step} of {earlier.steps} for this one.)"
-    rec = session.recording = Recording(strategy, robots, layout, steps, seed, fps, shield, task)
+    session.simulations += 1
+    rec = session.recording = Recording(strategy, robots, layout, steps, seed, fps, shield, task, session.simulations)
+    if compare:
+        rec.partner = Recording(settings.COMPARE_STRATEGY, robots, layout, steps, seed, fps, False, task, rec.number)
     session.recording_dropped = False
     rec.replacing = replaced
     try:
@@ -324,58 +352,77 @@ def simulate(strategy, robots, layout, map_seed, steps, seed, fps, shield=False,
         memory.trim_soon()  # a big fleet's per-step arrays were freed on this worker thread: return its pages
 
 
-def _play(rec: Recording, session, first_yield_has_state: bool) -> Iterator[Shown]:
-    """The episode itself, once it holds a simulation slot."""
-    try:
+def compare(strategy, robots, layout, map_seed, steps, seed, fps, shield=False, state=None,
+            request: gr.Request = None) -> Iterator[Shown]:
+    """Compare button: the strategy's episode with the planner's beside it (simulate with `compare`)."""
+    yield from simulate(strategy, robots, layout, map_seed, steps, seed, fps, shield, state, request, compare=True)
+
+
+class Player:
+    """One episode being played: its recording, the policy behind its strategy, its world."""
+
+    def __init__(self, rec: Recording, session):
         choice = strategies.resolve(rec.strategy, rec.n_robots, rec.seed, session, shield=rec.shield)
-        engine = Engine(WorldConfig(n_robots=choice.n_robots, layout=rec.layout, max_steps=rec.steps, task=rec.task,
-                                    **choice.world), n_envs=1, seed=rec.seed, auto_reset=False)
+        self.engine = Engine(WorldConfig(n_robots=choice.n_robots, layout=rec.layout, max_steps=rec.steps,
+                                         task=rec.task, **choice.world), n_envs=1, seed=rec.seed, auto_reset=False)
+        rec.n_robots, rec.shielded = choice.n_robots, choice.shielded
+        self.rec, self.choice, self.done = rec, choice, choice.policy is None
+        self.paletted = streams_paletted(self.engine.env_layout(0))
+        rec.add(self.engine)
+        self.obs = self.engine.observe() if not self.done and observes(choice.policy) else None  # then each step's
+
+    def picture(self) -> np.ndarray:
+        return render_env(self.engine, paletted=self.paletted)
+
+    def step(self):
+        """One step of its policy (None once its episode ended: the picture stays)."""
+        if self.done:
+            return None
+        result = self.engine.step(act(self.choice.policy, self.engine, self.obs))
+        self.obs = result.obs
+        return result
+
+    def record(self, result) -> None:
+        """Record the step shown (an ended episode records nothing more)."""
+        if result is None:
+            return
+        self.rec.add(self.engine, result)
+        if result.terminated[0] or result.truncated[0]:  # the time limit, or (cleaning) the map clean or no lives
+            self.rec.ended = self.done = True
+
+
+def _players(rec: Recording, session) -> list[Player]:
+    """The strategy's player, and (Compare) the planner's on the same world, with as many robots."""
+    try:
+        players = [Player(rec, session)]
+        if rec.partner is not None:
+            rec.partner.n_robots = rec.n_robots
+            players.append(Player(rec.partner, session))
     except Exception as err:  # noqa: BLE001  (said to this user; the server goes on)
         log.exception("simulation could not start")
         raise inputs.Refusal(f"The simulation could not start: {failure(err)}") from None
-    rec.n_robots, rec.shielded = choice.n_robots, choice.shielded
+    return players
+
+
+def _play(rec: Recording, session, first_yield_has_state: bool) -> Iterator[Shown]:
+    """The episode itself (and the planner's beside it), once it holds a simulation slot."""
+    players = _players(rec, session)
+    main = players[0]
     rec.started = time.perf_counter()
-    rec.add(engine)
-    note = choice.note or f"{rec.strategy}: {choice.n_robots} robots on {rec.layout}, seed {rec.seed}."
+    note = main.choice.note or f"{rec.strategy}: {rec.n_robots} robots on {rec.layout}, seed {rec.seed}."
+    if rec.partner is not None:
+        note += f" Beside it, the {settings.COMPARE_STRATEGY} plays the same world and seed."
     note += rec.replacing
     rec.first_frame_s = time.perf_counter() - rec.started
-    paletted = streams_paletted(engine.env_layout(0))
-    yield Shown(image=render_env(engine, paletted=paletted), counters=rec.counters(), note=note, heat=None, jams=None,
-                state=session if first_yield_has_state else gr.skip())
-    if choice.policy is None:  # said why in the note; the world is shown, nothing moves
+    partner = (gr.Image(players[1].picture(), visible=True) if rec.partner is not None
+               else gr.Image(None, visible=False))
+    yield Shown(image=main.picture(), counters=rec.counters(), note=note, heat=None, jams=None, partner=partner,
+                gif=None, state=session if first_yield_has_state else gr.skip())
+    if main.done:  # no policy: said why in the note; the world is shown, nothing moves
         rec.finished_s = time.perf_counter()
-        yield Shown(counters=rec.counters(), note=note, summary=rec.summary())
+        yield Shown(counters=rec.counters(), note=note, summary=remember(session, rec))
         return
-    period = 1.0 / rec.fps
-    start = time.perf_counter()  # frame k is due at start + k * period
-    deadline = start + settings.MAX_SIMULATION_SECONDS
-    obs = engine.observe() if observes(choice.policy) else None  # then each step's: built once a step
-    for k in range(1, rec.steps + 1):
-        try:
-            result = engine.step(act(choice.policy, engine, obs))
-            obs = result.obs
-        except Exception as err:  # noqa: BLE001  (e.g. a model that outputs NaN: this episode ends, said why)
-            log.exception("simulation step %d failed", k)
-            rec.error = f"the strategy failed ({failure(err)})"
-            break
-        frame = render_env(engine, paletted=paletted)
-        late = time.perf_counter() - (start + k * period)
-        if late > period:  # far behind (a busy server): start a new schedule instead of bursting
-            start += late
-        elif rec.wait(-late):
-            break
-        if rec.stopped_by_user:
-            break
-        if time.perf_counter() > deadline:
-            rec.timed_out = True
-            break
-        # recorded as it is shown: a step simulated but stopped before its frame went out is not counted, so the
-        # counters, the note, the summary and the GIF end on the picture the user saw last
-        rec.add(engine, result)
-        yield Shown(image=frame, counters=rec.counters())
-        if result.terminated[0] or result.truncated[0]:  # the time limit, or (cleaning) the map clean or no lives
-            rec.ended = True
-            break
+    yield from _steps(rec, players)
     rec.finished_s = time.perf_counter()
     if rec.replaced:
         return  # a newer Run of this session shows its own episode now
@@ -383,7 +430,52 @@ def _play(rec: Recording, session, first_yield_has_state: bool) -> Iterator[Show
     said = rec.end_note(note)
     if rec.cleaning and said == note:  # it ran to its end: say how the cleaning went
         said = f"{note} {rec.outcome()}"
-    yield Shown(counters=rec.counters(), note=said + rec.floor_note(), summary=rec.summary(), heat=heat, jams=jams)
+    yield Shown(counters=rec.counters(), note=said + rec.floor_note(), summary=remember(session, rec), heat=heat,
+                jams=jams)
+
+
+def _steps(rec: Recording, players: list[Player]) -> Iterator[Shown]:
+    """Step every player, frame k shown at start + k / fps, until the episodes end, Stop, or the time cap."""
+    period = 1.0 / rec.fps
+    start = time.perf_counter()  # frame k is due at start + k * period
+    deadline = start + settings.MAX_SIMULATION_SECONDS
+    for k in range(1, rec.steps + 1):
+        try:
+            results = [player.step() for player in players]
+        except Exception as err:  # noqa: BLE001  (e.g. a model that outputs NaN: this episode ends, said why)
+            log.exception("simulation step %d failed", k)
+            rec.error = f"the strategy failed ({failure(err)})"
+            return
+        frames = [player.picture() if result is not None else gr.skip() for player, result in zip(players, results)]
+        late = time.perf_counter() - (start + k * period)
+        if late > period:  # far behind (a busy server): start a new schedule instead of bursting
+            start += late
+        elif rec.wait(-late):
+            return
+        if rec.stopped_by_user:
+            return
+        if time.perf_counter() > deadline:
+            rec.timed_out = True
+            return
+        # recorded as it is shown: a step simulated but stopped before its frame went out is not counted, so the
+        # counters, the note, the summary and the GIF end on the picture the user saw last
+        for player, result in zip(players, results):
+            player.record(result)
+        yield Shown(image=frames[0], counters=rec.counters(), **({"partner": frames[1]} if len(players) > 1 else {}))
+        if all(player.done for player in players):
+            return
+
+
+def remember(session, rec: Recording) -> pd.DataFrame:
+    """The summary table: this run's rows (its strategy's, then the planner's beside it) kept among the session's
+    last SUMMARY_RUNS runs, and shown newest first, with the earlier runs of the same kind of task (a cleaning
+    summary has its own columns)."""
+    rows = rec.summary() if rec.partner is None else pd.concat([rec.summary(), rec.partner_summary()],
+                                                               ignore_index=True)
+    kept = [r for r in session.run_rows if r["run"].iloc[0] != rec.number] + [rows]
+    session.run_rows = kept[-settings.SUMMARY_RUNS:]
+    return pd.concat([r for r in reversed(session.run_rows) if list(r.columns) == list(rows.columns)],
+                     ignore_index=True)
 
 
 def stop(state=None, request: gr.Request = None) -> Stopped:
@@ -395,7 +487,7 @@ def stop(state=None, request: gr.Request = None) -> Stopped:
     rec.stop()
     if rec.finished_s is None:
         rec.finished_s = time.perf_counter()
-    return Stopped(summary=rec.summary(), note=rec.stopped_note())
+    return Stopped(summary=remember(session, rec), note=rec.stopped_note(), counters=rec.counters())
 
 
 def make_gif(state=None, request: gr.Request = None):

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import atexit
 import dataclasses
-import itertools
 import logging
 import math
 import threading
@@ -27,6 +26,7 @@ from collections.abc import Iterator
 import gradio as gr
 import pandas as pd
 
+from agents.policies import display_name
 from appkit import controls, inputs, settings, strategies, updates
 from appkit.server import memory
 from appkit.server import session as sessions
@@ -42,14 +42,15 @@ QUIET_YIELD_S = 5.0  # a watcher with nothing new yields nothing-changed this of
 CATCH_UP = 10  # a watcher this many updates behind jumps to the latest (the charts hold every point anyway)
 MIN_POINTS = 2  # a chart is drawn from its second point on
 KEPT_RECORDS = 2 * CATCH_UP  # update records a run keeps for its watchers (the charts' rows are kept apart)
-SERIES_COLOURS = {"IPPO": "#1f5fbf", "bfs": "#d62728", "pibt": "#2ca02c"}
+SERIES_COLOURS = {"IPPO": "#1f5fbf", display_name("bfs"): "#d62728", display_name("pibt"): "#2ca02c"}  # the lines' names
 CHARTS = {  # chart -> column of the update records it plots
     "collisions": "collisions per episode", "team_reward": "team reward per episode",
     "deliveries": "deliveries per episode", "per_delivery": "collisions per delivery",
 }
 CHART_TITLES = {  # chart -> its title on the page
     "collisions": "Collisions per episode", "per_delivery": "Collisions per delivery (last 5 updates; lower is better)",
-    "deliveries": "Deliveries per episode (IPPO against bfs and pibt)", "team_reward": "Team reward per episode",
+    "deliveries": "Deliveries per episode (IPPO against the BFS solver and the PIBT planner)",
+    "team_reward": "Team reward per episode",
 }
 # a cleaning run's charts, in the same places: tiles cleaned where deliveries are, the lives the team kept where
 # collisions per delivery are (a cleaning team delivers nothing), each with the bfs and pibt levels of its world
@@ -59,9 +60,10 @@ CLEANING_CHARTS = {
 }
 CLEANING_CHART_TITLES = {
     "collisions": "Collisions per episode",
-    "per_delivery": "Lives left when an episode ends (IPPO against bfs and pibt; each idle robot-step costs one)",
-    "deliveries": "Tiles cleaned per episode (IPPO against bfs and pibt)",
-    "team_reward": "Team reward per episode (IPPO against bfs and pibt)",
+    "per_delivery": "Lives left when an episode ends (IPPO against the BFS solver and the PIBT planner; each idle "
+                    "robot-step costs one)",
+    "deliveries": "Tiles cleaned per episode (IPPO against the BFS solver and the PIBT planner)",
+    "team_reward": "Team reward per episode (IPPO against the BFS solver and the PIBT planner)",
 }
 CLEANING_LEVELS = {"deliveries": "cleaned", "per_delivery": "lives_left", "team_reward": "team_reward"}  # chart -> stat
 # collisions per delivery: over the episodes of the last RATIO_WINDOW updates with episodes (a single update's
@@ -71,7 +73,6 @@ RATIO_MIN_DELIVERIES = 0.25
 RATIO_REFERENCES = ("pibt",)  # its floor (PIBT plans around collisions); bfs's hundreds per delivery would flatten it
 WATCHED = ("actor_loss", "critic_loss", "entropy", "approx_kl")  # a non-finite one means the run diverged
 log = logging.getLogger(__name__)
-_RUN_NUMBERS = itertools.count(1)
 _LIVE: "weakref.WeakSet[TrainingRun]" = weakref.WeakSet()  # runs whose thread may still be going
 RUN_DEFAULTS: dict = {}  # TrainConfig fields of every run of the app (the controls start at them; none: as declared)
 
@@ -87,10 +88,10 @@ class Shown(updates.outputs("status collisions team_reward deliveries frame metr
 class TrainingRun:
     """One Start press: its config, its trainer (once it holds a slot), its metric rows, its stop switch."""
 
-    def __init__(self, config, budget_text: str):
+    def __init__(self, config, budget_text: str, number: int = 1):
         self.config, self.budget_text = config, budget_text
         self.how = describe(config)
-        self.number = next(_RUN_NUMBERS)
+        self.number = number  # the session's count of its trainings: its models are named by it
         self.trainer = None
         self.rows: list[dict] = []
         self.last_record: dict | None = None
@@ -251,7 +252,7 @@ class TrainingRun:
 
         def with_levels(column: str, levels: dict):
             chart = frame[["seconds", "series", column]].dropna()
-            refs = pd.DataFrame([{"seconds": x, "series": name, column: level}
+            refs = pd.DataFrame([{"seconds": x, "series": display_name(name), column: level}
                                  for name, level in levels.items() for x in (0.0, x_end)])
             return pd.concat([chart, refs], ignore_index=True) if len(refs) else chart
 
@@ -557,7 +558,8 @@ def train(robots, layout, map_seed, arch, solver_features, budget_kind, budget, 
     with session.lock:
         busy = session.training if session.training is not None and session.training.active else None
         if busy is None:
-            run = session.training = TrainingRun(config, budget_text)
+            session.trainings += 1
+            run = session.training = TrainingRun(config, budget_text, session.trainings)
     if busy is not None:  # said, never silently ignored; the run in progress goes on (its page shows it)
         gr.Warning(f"This session is already training (run {busy.number}: {busy.budget_text}); it goes on. Press "
                    f"Stop first to start another one: its model is kept.")
