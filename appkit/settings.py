@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from agents.policies import DISPLAY_NAMES, SHIELD_SUFFIX, SHIPPED, SHIPPED_DIR  # noqa: F401  (SHIELD_SUFFIX: read as settings.SHIELD_SUFFIX)
+from agents.policies import DISPLAY_NAMES, SHIELD_SUFFIX, SHIPPED, SHIPPED_DIR  # noqa: F401  (SHIELD_SUFFIX: settings.)
 from warehouse.pogema import LAYOUT_PREFIX, PUBLISHED_WAREHOUSE
 
 LIMITS: dict[str, tuple[str, str]] = {}  # variable -> (its default in words, what it bounds), in docs/app.md's order

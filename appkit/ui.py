@@ -10,10 +10,11 @@ import pandas as pd
 from starlette.middleware import Middleware
 
 from agents.experiments.coordination import FAMILIES
-from appkit import controls, inputs, settings, strategies, text
+from appkit import controls, inputs, settings, strategies
 from appkit.server.cache import UploadRoom
 from appkit.server.limits import calm_the_queue, guard_the_queue
 from appkit.server.session import attach_page, get_session, on_state_deleted, on_unload
+from appkit.tables import ResultsTable
 from appkit.tabs import arena, benchmark, docs, fleet, simulation, training, upload
 from appkit.updates import outputs
 from warehouse.render import legend
@@ -406,21 +407,11 @@ def _chart(key: str) -> gr.LinePlot:
                        elem_id=f"train-{key.replace('_', '-')}", elem_classes=["train-chart"])
 
 
-def _separated(value):
-    """A results table's value with its numbers shown thousands separated ('1,061,452.49'): a pandas Styler,
-    whose text Gradio sends as the cells' display values beside the data, so a script still gets the numbers."""
-    return value.style.format(text.separated) if isinstance(value, pd.DataFrame) and len(value) else value
-
-
 def _table(label: str, columns, elem_id: str) -> gr.Dataframe:
     """A results table that shows its column names before the first result (not Gradio's '1 | 2 | 3')."""
     # wrap: long strategy names and headers wrap in their cells, so the table fits a 1366 px screen unscrolled
-    table = gr.Dataframe(pd.DataFrame(columns=list(columns)), label=label, interactive=False, elem_id=elem_id,
-                         wrap=True, elem_classes=["results-table"])
-    # on this one table, not a subclass: Gradio writes a .pyi beside the module of every Component subclass
-    postprocess = table.postprocess
-    table.postprocess = lambda value: postprocess(_separated(value))
-    return table
+    return ResultsTable(pd.DataFrame(columns=list(columns)), label=label, interactive=False, elem_id=elem_id,
+                        wrap=True, elem_classes=["results-table"])
 
 
 def _benchmark_tab(state):

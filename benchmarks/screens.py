@@ -3,6 +3,7 @@
 
     python -m benchmarks.screens --out screens/            # PNGs, and one line per screen and element
     python -m benchmarks.screens --out screens/ --json     # the same as one JSON object
+    python -m benchmarks.screens --out screens/ --hero assets/screenshot.png   # and the README's picture
 
 For each screen it prints the top and bottom (in CSS pixels, from the page's top) of the picture, the strategy
 box and Run (Simulation), Start and the charts (Training), and whether each lies on the first screen (bottom above
@@ -80,11 +81,27 @@ def measure_screen(browser, url: str, screen: str, out: Path) -> dict:
     return result
 
 
+def hero(browser, url: str, path: Path) -> None:
+    """The README's picture: the laptop's first screen after Compare played 60 steps of the default strategy."""
+    page = browser.new_page(viewport=SCREENS["desktop"])
+    page.goto(url)
+    page.wait_for_selector("#sim-image img", state="attached", timeout=60_000)
+    page.locator("#sim-steps input[type=number]").fill("60")
+    page.press("#sim-steps input[type=number]", "Tab")
+    page.click("#sim-compare")
+    page.wait_for_function("document.querySelector('#sim-summary').innerText.includes('60 / 60')", timeout=120_000)
+    page.wait_for_timeout(1000)
+    page.evaluate("window.scrollTo(0, 0)")
+    page.screenshot(path=str(path))
+    page.close()
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.screens", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", type=Path, required=True, help="folder for the screenshots (made if missing)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--hero", type=Path, help="also write the README's picture here (a Compare on the laptop)")
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     from playwright.sync_api import sync_playwright
@@ -93,6 +110,8 @@ def main(argv=None) -> None:
         time.sleep(WARM_UP_S)
         browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
         results = {screen: measure_screen(browser, server.url, screen, args.out) for screen in SCREENS}
+        if args.hero:
+            hero(browser, server.url, args.hero)
         browser.close()
     results["load"] = load_average()
     if args.json:

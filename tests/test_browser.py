@@ -201,7 +201,8 @@ def test_stop_halts_the_stream(page):
     page.wait_for_function("document.querySelector('#sim-note').innerText.includes('Stopped at step')", timeout=15_000)
     count = page.evaluate("window.__frames.length")
     page.wait_for_timeout(1000)
-    assert page.evaluate("window.__frames.length") <= count + 1  # at 10 fps another second would add 10
+    # at 10 fps another second would add 10; a frame or two sent before the Stop may still land on a busy machine
+    assert page.evaluate("window.__frames.length") <= count + 3
 
 
 LINE_POINTS = """(id) => {

@@ -88,13 +88,17 @@ def test_compare_counts_the_planners_recording_in_the_sessions_memory():
 
 
 def test_tables_show_numbers_with_separators_and_scripts_get_the_numbers():
-    from appkit.ui import _separated
+    from appkit.tables import ResultsTable
 
     frame = simulation.pd.DataFrame([{"strategy": "PIBT planner", "robots": 1000, "team reward": 1061452.49,
                                       "fps played": None}])
-    data = simulation.gr.Dataframe(interactive=False).postprocess(_separated(frame))
+    table = ResultsTable(interactive=False)
+    data = table.postprocess(frame)
     assert data.metadata["display_value"][0] == ["PIBT planner", "1,000", "1,061,452.49", ""]
     assert data.data[0][1:3] == [1000, 1061452.49]  # the values themselves stay numbers
+    # a handler that skips the table makes Gradio rebuild the session's copy from its class and arguments
+    rebuilt = type(table)(**table.constructor_args)
+    assert rebuilt.postprocess(frame).metadata["display_value"][0][1] == "1,000"
     assert text.separated(12) == "12" and text.separated("10 / 10") == "10 / 10" and text.separated(True) == "True"
 
 

@@ -32,8 +32,8 @@ from warehouse.heat import FloorUse
 from warehouse.render import Renderer, frames_to_gif, render_env, renderer_for
 from warehouse.tasks import task_class
 
-SUMMARY_COLUMNS = ("run", "strategy", "robots", "layout", "seed", "steps", "deliveries", "collisions", "bumps", "team reward",
-                   "deliveries / 100 steps", "fps asked", "fps played")
+SUMMARY_COLUMNS = ("run", "strategy", "robots", "layout", "seed", "steps", "deliveries", "collisions", "bumps",
+                   "team reward", "deliveries / 100 steps", "fps asked", "fps played")
 # a cleaning episode's summary: whether the map was cleaned and in how many steps, instead of deliveries
 CLEANING_SUMMARY_COLUMNS = ("run", "strategy", "robots", "layout", "seed", "steps", "map cleaned", "tiles cleaned",
                             "lives left", "collisions", "bumps", "team reward", "fps asked", "fps played")
@@ -202,8 +202,8 @@ class Recording:
         span = end - self.started - (self.first_frame_s or 0.0)
         t = self.totals
         row = {
-            "run": self.number, "strategy": self.strategy + (settings.SHIELD_SUFFIX if self.shielded else ""), "robots": self.n_robots,
-            "layout": self.layout, "seed": self.seed,
+            "run": self.number, "strategy": self.strategy + (settings.SHIELD_SUFFIX if self.shielded else ""),
+            "robots": self.n_robots, "layout": self.layout, "seed": self.seed,
             "steps": f"{self.step} / {self.steps}" + (" (stopped)" if self.stopped_by_user or self.timed_out
                                                       or self.error else ""),
             "deliveries": int(t["deliveries"]), "collisions": int(t["collisions"]), "bumps": int(t["bumps"]),
