@@ -329,7 +329,7 @@ def _task_maps(task, max_steps) -> TaskMaps:
 
 
 def _training_tab(state, strategy):
-    with gr.Row(elem_id="train-main"):
+    with gr.Row():
         with gr.Column(scale=1, min_width=280):
             with gr.Row(elem_classes=["run-row"]):  # first: beside the charts, on the first screen
                 start = gr.Button("Start", variant="primary", elem_id="train-start", min_width=80)
