@@ -153,14 +153,24 @@ def _map_strategies(layout, strategy, state=None, request: gr.Request = None) ->
     session.map_task = task
     offered = strategies.labels(session, task)
     value = strategy if isinstance(strategy, str) and strategy in offered else settings.DEFAULT_STRATEGIES[task]
-    if layout in settings.LONG_TRIP_STEPS:
-        steps = gr.Slider(value=settings.LONG_TRIP_STEPS[layout], info=LONG_TRIP_INFO)
-    elif task_class(task).ends_itself:
-        steps = gr.Slider(value=settings.STEPS[1], info=STEPS_INFO[task])
-    else:
-        steps = gr.Slider(info=STEPS_INFO[task])
+    steps = _long_trip_steps(layout)
+    if steps is None:
+        steps = gr.Slider(value=settings.STEPS[1], info=STEPS_INFO[task]) if task_class(task).ends_itself else \
+            gr.Slider(info=STEPS_INFO[task])
     return MapStrategies(strategy=strategies.dropdown(session, value=value, task=task), steps=steps,
                          state=gr.skip() if state is session else session)
+
+
+def _long_trip_steps(layout) -> gr.Slider | None:
+    """The episode length a floor of long trips proposes (LONG_TRIP_STEPS), saying why; None on another map."""
+    if not isinstance(layout, str) or layout not in settings.LONG_TRIP_STEPS:
+        return None
+    return gr.Slider(value=settings.LONG_TRIP_STEPS[layout], info=LONG_TRIP_INFO)
+
+
+def _bench_steps(layout):
+    """The Benchmark tab's layout changed: a floor of long trips proposes its episode length there too."""
+    return _long_trip_steps(layout) or gr.skip()
 
 
 def _legend_html() -> str:
@@ -437,6 +447,8 @@ def _benchmark_tab(state):
     floors = gr.Gallery(None, label="Where each strategy's robots went (left) and where their moves were refused "
                                     "(right)", columns=4, height=330, object_fit="contain", format="png",
                         elem_id="bench-floors", interactive=False)
+    layout.change(_bench_steps, [layout], [steps], api_visibility="private", show_progress="hidden",
+                  concurrency_limit=None, queue=False)
     run.click(benchmark.benchmark, [robots, layout, map_seed, episodes, steps, seed, state],
               benchmark.Results.wired(chart=chart, table=table, notes=notes, state=state, floors=floors),
               api_name="benchmark",

@@ -172,3 +172,11 @@ def test_training_boxes_say_their_setting_in_words_and_by_name():
 
     assert controls.label("lr") == "Learning rate (lr)" and controls.label("task") == "Task (task)"
     assert controls.label("rollout_steps") == "Rollout steps (rollout_steps)"
+
+
+def test_the_benchmark_tab_proposes_the_long_floors_length_too():
+    from appkit.ui import LONG_TRIP_INFO, _bench_steps
+
+    slider = _bench_steps("fulfilment")
+    assert slider.value == settings.LONG_TRIP_STEPS["fulfilment"] and slider.info == LONG_TRIP_INFO
+    assert _bench_steps("classic") == gr.skip() and _bench_steps(["not", "a", "name"]) == gr.skip()
