@@ -168,7 +168,8 @@ ARCHS = {  # label -> the TrainConfig fields it sets ("preset": a name of agents
 }
 BUDGET_KINDS = ("seconds", "timesteps")
 # the Training tab's first run: the coordinator that sees the map, through the shield, for a minute (it reaches
-# 0.8-0.9x pibt's deliveries in that minute in 4 of 5 seeds on classic; independent IPPO 0.1x: docs/app.md)
+# 0.79-0.91x pibt's deliveries in that minute in 4 of 5 seeds on classic, median 0.85x; independent IPPO 0.11x:
+# docs/app.md)
 TRAIN_ARCH = VIEW_ARCH
 TRAIN_SHIELD = True
 TRAIN_BUDGET_S = 60
