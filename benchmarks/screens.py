@@ -7,8 +7,9 @@
 
 For each screen it prints the top and bottom (in CSS pixels, from the page's top) of the picture, the strategy
 box and Run (Simulation), Start and the charts (Training), and whether each lies on the first screen (bottom above
-the viewport's height), and whether every tab's button is visible without an overflow menu. These are facts of
-the layout measured, not checks: tests/test_browser.py checks the behaviour.
+the viewport's height), whether every tab's button is visible without an overflow menu, and how far pressing Run
+moved the picture. These are facts of the layout measured, not checks: tests/test_browser.py checks the
+behaviour.
 """
 from __future__ import annotations
 
@@ -76,6 +77,12 @@ def measure_screen(browser, url: str, screen: str, out: Path) -> dict:
                 place["on_first_screen"] = place["bottom"] <= viewport["height"]
             places[selector] = place
         places["page_height"] = page.evaluate("document.documentElement.scrollHeight")
+        if tab == "simulation":  # pressing Run must move nothing: where the picture is a second after the click
+            page.click("#sim-run")
+            page.wait_for_timeout(1500)
+            after = page.evaluate(PLACE, "#sim-image")
+            places["picture_moved_by_run_px"] = abs(after["top"] - places["#sim-image"]["top"])
+            page.click("#sim-stop")
         result["tabs"][tab] = places
     page.close()
     return result
@@ -125,7 +132,9 @@ def main(argv=None) -> None:
         for tab, places in result["tabs"].items():
             shown = ", ".join(f"{sel} {p['top']}-{p['bottom']}{' (first screen)' if p['on_first_screen'] else ''}"
                               for sel, p in places.items() if isinstance(p, dict))
-            print(f"  {tab}: page {places['page_height']} px; {shown}")
+            moved = (f"; Run moved the picture {places['picture_moved_by_run_px']} px"
+                     if "picture_moved_by_run_px" in places else "")
+            print(f"  {tab}: page {places['page_height']} px; {shown}{moved}")
     print(results["load"])
 
 

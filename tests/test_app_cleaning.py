@@ -422,7 +422,7 @@ def test_a_cleaning_episode_and_training_through_gradio_client(with_cleaner, fre
         result = c.predict(**sim_args(strategy=settings.CLEANING_STRATEGY, robots=2, layout="paper12", steps=500,
                                       fps=30), api_name="/simulate")
         assert "tiles cleaned" in result[1] and "lives left" in result[1]
-        assert result[3]["headers"][5] == "map cleaned"
+        assert result[3]["headers"] == list(simulation.CLEANING_SUMMARY_COLUMNS)
         with pytest.raises(Exception, match="is a learned model of the delivery task"):
             c.predict(**sim_args(strategy=settings.VIEW_STRATEGY, layout="paper12"), api_name="/simulate")
         job = c.submit(**train_args(layout="paper12", arch="shared", solver_features=True, budget_kind="timesteps",
