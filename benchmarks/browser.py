@@ -22,18 +22,46 @@ CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-backg
                  "--disable-component-update", "--no-first-run"]
 VIEWPORT = {"width": 1280, "height": 900}
 
+SENT_FRAMES = """() => {
+    // every picture the server streamed to the page, in order: read from a copy of Gradio's event stream, since
+    // Gradio's <img> may skip a frame when a newer one lands before it has drawn the last (a busy page)
+    window.__sent = [];
+    const fetched = window.fetch;
+    const picture = /https?:[^"\\s]+?[.]png/g;  // the frames are PNGs (the pictures an episode ends with are WebP)
+    window.fetch = async (...args) => {
+        const response = await fetched(...args);
+        const url = String((args[0] && args[0].url) || args[0]);
+        if (!url.includes('/queue/data') || !response.body) return response;
+        const [theirs, ours] = response.body.tee();
+        (async () => {
+            const reader = ours.getReader(), text = new TextDecoder();
+            let held = '';
+            for (;;) {
+                const {done, value} = await reader.read();
+                if (done) break;
+                held += text.decode(value, {stream: true});
+                const events = held.split('\\n\\n');
+                held = events.pop();
+                for (const event of events) {
+                    if (!event.includes('process_generating') && !event.includes('process_completed')) continue;
+                    const now = performance.now();
+                    for (const src of event.match(picture) || []) {
+                        const last = window.__sent[window.__sent.length - 1];
+                        if (!last || last[1] !== src) window.__sent.push([now, src]);
+                    }
+                }
+            }
+        })().catch(() => {});
+        return new Response(theirs, {status: response.status, statusText: response.statusText,
+                                     headers: response.headers});
+    };
+}"""
+
 WATCH_FRAMES = """() => {
-    // frames the page received (Gradio's <img> got a new src) and frames it showed (on each animation frame, the
-    // picture of the <img> on screen, if it changed): what a person watching sees, whichever <img> shows it
+    // frames the page showed (on each animation frame, the picture of the <img> on screen, if it changed): what a
+    // person watching sees, whichever <img> shows it
     const root = document.querySelector('#sim-image');
-    const received = () => root.querySelector('img:not(.frame-shown)');
-    const still = received();
-    window.__srcs = [[0, still ? still.src : '']]; window.__frames = [];  // [0] is the picture before Run
-    new MutationObserver(() => {
-        const img = received();
-        const last = window.__srcs[window.__srcs.length - 1];
-        if (img && (!last || last[1] !== img.src)) window.__srcs.push([performance.now(), img.src]);
-    }).observe(root, {subtree: true, childList: true, attributes: true, attributeFilter: ['src']});
+    window.__frames = [];
     const watch = () => {
         const img = [...root.querySelectorAll('img')].find((i) => i.checkVisibility() && i.complete && i.naturalWidth);
         const last = window.__frames[window.__frames.length - 1];
@@ -52,6 +80,11 @@ SETTLED = """() => {
     if (window.__lastSrc !== src) { window.__lastSrc = src; window.__lastChange = performance.now(); }
     return performance.now() - window.__lastChange > 1500;
 }"""
+
+
+def watch_the_stream(context) -> None:
+    """Every page of `context` keeps the frames the server streams to it (window.__sent) from its first request."""
+    context.add_init_script(script=f"({SENT_FRAMES})()")
 
 
 def set_number(page, elem_id: str, value) -> None:
@@ -79,7 +112,8 @@ def play_watched(page, steps: int, settle_ms: int, timeout_ms: int) -> tuple[lis
     page.click("#sim-run")
     wait_for_summary(page, f"{steps} / {steps}", timeout_ms)
     page.wait_for_timeout(settle_ms)  # the last frame's picture may land just after the summary
-    frames, received, click = page.evaluate("[window.__frames, window.__srcs.slice(1), window.__click]")
+    frames, sent, click = page.evaluate("[window.__frames, window.__sent, window.__click]")
+    received = [(t, src) for t, src in sent if t > click]
     return [(t, src) for t, src in frames if src != first_src], received, click
 
 
@@ -102,8 +136,8 @@ def play_fulfilment_floor(page, robots: int, steps: int, timeout_ms: int) -> tup
     page.click("#sim-run")
     wait_for_summary(page, f"{steps} / {steps}", timeout_ms)
     page.wait_for_timeout(300)
-    frames, received, click = page.evaluate("[window.__frames, window.__srcs.slice(1), window.__click]")
-    return [f for f in frames if f[0] > click], [r for r in received if r[0] > click]
+    frames, sent, click = page.evaluate("[window.__frames, window.__sent, window.__click]")
+    return [f for f in frames if f[0] > click], [r for r in sent if r[0] > click]
 
 
 def wait_for_summary(page, text: str, timeout_ms: int) -> None:
@@ -116,6 +150,7 @@ def measure_round(browser, url: str) -> dict:
     figures = {}
     for scenario in ("classic", "fulfilment"):
         context = browser.new_context(viewport=VIEWPORT)
+        watch_the_stream(context)
         page = context.new_page()
         page.goto(url)
         page.wait_for_selector("#sim-run")

@@ -25,6 +25,7 @@ from benchmarks.browser import (
     play_watched,
     rate,
     set_number,
+    watch_the_stream,
 )
 
 pytestmark = pytest.mark.slow  # a live server driven through Chromium
@@ -63,6 +64,7 @@ def browser():
 @pytest.fixture
 def page(browser, app_url):
     context = browser.new_context(viewport=VIEWPORT)
+    watch_the_stream(context)
     page = context.new_page()
     page.requests = []
     page.on("request", lambda request: page.requests.append(request.url))
