@@ -35,6 +35,13 @@ def test_files_older_than_the_age_go_and_younger_ones_stay(tmp_path):
     assert young.parent.is_dir()
 
 
+def test_an_age_shorter_than_the_grace_spares_files_on_their_way_to_a_browser(tmp_path):
+    # with a 1 s age, 13 of 16 short simulations lost their last frame (403) before the page fetched it
+    fresh, old = put(tmp_path, "frame.png", 10, GRACE_S - 5), put(tmp_path, "old.png", 10, GRACE_S + 5, digest="b")
+    assert sweep(tmp_path, max_age_s=1, kept=set(), now=NOW) == 1
+    assert fresh.exists() and not old.exists()
+
+
 def test_kept_files_stay_however_old(tmp_path):
     page = put(tmp_path, "logo.png", 10, 10_000)
     assert sweep(tmp_path, 300, kept={str(page)}, now=NOW) == 0 and page.exists()

@@ -20,6 +20,7 @@ from conftest import tiny_checkpoint, wait_until_served
 
 from agents.learners.checkpoint import load_checkpoint
 from agents.planning.planner import PIBTPolicy
+from appkit.server.cache import GRACE_S
 from warehouse.engine import Engine, WorldConfig
 
 pytestmark = pytest.mark.slow  # eight sessions against a live server
@@ -193,7 +194,7 @@ def cache_mb(folder: Path) -> float:
 
 def stale_files(folder: Path, since: float) -> list[Path]:
     """Cache files written since `since` (the load's start) that a sweep should have removed by now."""
-    cutoff = time.time() - CACHE_MAX_AGE_S - 2  # two sweeps of slack
+    cutoff = time.time() - max(CACHE_MAX_AGE_S, GRACE_S) - 2  # two sweeps of slack (the grace: files in flight)
     return [path for path, stat in cache_files(folder) if since <= stat.st_mtime < cutoff]
 
 
@@ -297,4 +298,4 @@ def test_eight_sessions_at_once_get_their_own_results_under_the_caps(server, tmp
           f"(+{after_again - before:.0f} MiB; bound {RSS_MARGIN_MB})")
     print(f"  after they left: {stats['sessions_now']} sessions, {stats['trainers_alive']} trainers, "
           f"{len(folders)} session folders left; Gradio cache {cache_peak:.1f} MiB at the end of the load, "
-          f"{cache_after:.1f} MiB once swept (what is left: younger than {CACHE_MAX_AGE_S} s, or the page's own)")
+          f"{cache_after:.1f} MiB once swept (what is left: younger than {max(CACHE_MAX_AGE_S, GRACE_S)} s, or the page's own)")
