@@ -149,6 +149,9 @@ def wait_done(job, timeout=30.0) -> None:
 def local_ray():
     """A local Ray for the tests of one module (2 CPUs, no dashboard), its workers finding the project."""
     ray = pytest.importorskip("ray")
+    from agents.experiments.sweep import stay_on_loopback
+
+    stay_on_loopback()  # as the project's own Ray: every server on 127.0.0.1
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
              runtime_env={"env_vars": {"PYTHONPATH": str(Path(__file__).resolve().parents[1]), "OMP_NUM_THREADS": "1"}})
     yield ray

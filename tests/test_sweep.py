@@ -131,6 +131,72 @@ def test_the_runner_turns_rays_usage_reports_off_and_leaves_a_running_ray_alone(
     assert os.environ["RAY_USAGE_STATS_ENABLED"] == "0"
 
 
+def listening_addresses(pids: set[int]) -> set[str]:
+    """The local addresses (hex, as /proc/net/tcp* writes them) that the processes `pids` listen on."""
+    inodes = set()
+    for pid in pids:
+        try:
+            links = [os.readlink(f"/proc/{pid}/fd/{fd}") for fd in os.listdir(f"/proc/{pid}/fd")]
+        except OSError:  # gone, or not ours
+            continue
+        inodes.update(link[8:-1] for link in links if link.startswith("socket:["))
+    found = set()
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        for line in Path(table).read_text().splitlines()[1:]:
+            fields = line.split()
+            if fields[3] == "0A" and fields[9] in inodes:  # 0A: LISTEN
+                found.add(fields[1].rsplit(":", 1)[0])
+    return found
+
+
+LOOPBACK = {"0100007F", "0000000000000000FFFF00000100007F", "00000000000000000000000001000000"}  # 127.0.0.1, ::1
+
+
+def ray_processes() -> set[int]:
+    """Pids of this machine's Ray processes (its GCS, raylets, workers, agents) started by this test process."""
+    ours = {os.getpid()}
+    found = set()
+    for _ in range(4):  # children of children: the raylet starts the workers
+        for entry in Path("/proc").iterdir():
+            try:
+                if entry.name.isdigit() and int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1]) in ours:
+                    found.add(int(entry.name))
+            except (OSError, ValueError, IndexError):
+                continue
+        ours |= found
+    return found
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not Path("/proc/net/tcp").exists(), reason="reads Linux's /proc")
+def test_the_local_ray_listens_on_the_loopback_only(local_ray):
+    # Ray took this machine's outward address for its node and listened on every interface
+    assert local_ray.get(local_ray.remote(lambda: os.getpid()).remote()) > 0  # a worker is up
+    addresses = listening_addresses(ray_processes())
+    assert addresses and addresses <= LOOPBACK, addresses
+    assert {node["NodeManagerAddress"] for node in local_ray.nodes()} == {"127.0.0.1"}
+
+
+def test_a_ray_address_that_does_not_answer_ends_the_command_in_seconds(monkeypatch):
+    # RAY_ADDRESS=127.0.0.1:1 made Ray retry the machine's outward address for over 200 s
+    monkeypatch.setenv("RAY_ADDRESS", "127.0.0.1:1")
+    started = time.monotonic()
+    with pytest.raises(SystemExit, match="Ray at 127.0.0.1:1 does not answer"):
+        sweep.connect()
+    assert time.monotonic() - started < sweep.RAY_REACH_S + 5
+    for bad in ("no-port", "host:0", "ray://:10001", "a:b"):
+        with pytest.raises(SystemExit, match="is not host:port"):
+            sweep.connect(bad)
+
+
+def test_the_cli_says_an_unreachable_ray_address_without_a_traceback(tmp_path):
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "RAY_ADDRESS": "127.0.0.1:1"}
+    done = subprocess.run([sys.executable, "-m", "agents.experiments.sweep", "--set", *TINY_SET, "total_timesteps=800",
+                           "--out", str(tmp_path)], cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
+    assert done.returncode != 0 and "Ray at 127.0.0.1:1 does not answer" in done.stderr
+    assert "Traceback" not in done.stderr
+
+
 def start_sweep(out: Path, *extra) -> subprocess.Popen:
     """`python -m agents.experiments.sweep` in its own process (its own local Ray), its output to out/log."""
     out.mkdir(parents=True, exist_ok=True)

@@ -9,9 +9,9 @@ one Trainer in its own process on one torch thread, as many at once as the Ray i
 Every update's metrics go to Tune; every --checkpoint-every updates (and at the end) the trainer's state is a Tune
 checkpoint, so a trial whose process dies resumes from its last one (up to --max-failures times) and a sweep that
 was interrupted carries on with --resume. With nothing set, Ray starts on this machine, sized to its cores, with
-no dashboard and its usage statistics off (it calls out to nothing; it listens on this machine's own address, as
-Ray will not take 127.0.0.1 for a node); with --address or RAY_ADDRESS it joins that cluster, and the project's
-code travels to the workers in Ray's runtime environment. Results: --out/sweep.csv (a row per trial),
+no dashboard and its usage statistics off (it calls out to nothing), every one of its servers on 127.0.0.1; with
+--address or RAY_ADDRESS it joins that cluster (an address that does not answer in seconds ends the command), and
+the project's code travels to the workers in Ray's runtime environment. Results: --out/sweep.csv (a row per trial),
 --out/runs/<trial>.csv (its curve, a row per update), --out/sweep.png, and Tune's own folder --out/tune/<name>.
 """
 from __future__ import annotations
@@ -189,24 +189,74 @@ class _Progress:
         return Progress()
 
 
+RAY_REACH_S = 5.0  # how long a Ray address given may take to answer before the command fails (Ray retries for minutes)
+# Ray's own switch for a one-machine Ray (its default on macOS and Windows): node address 127.0.0.1 and every server
+# on the loopback. Without it Ray takes the machine's outward address for its node, listens there and rewrites a
+# 127.0.0.1 address given to it (RAY_ADDRESS=127.0.0.1:1 then retried the outward address for over 200 s).
+ONE_MACHINE = {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
+
+
 def connect(address: str | None = None) -> bool:
     """Join the Ray cluster at `address` (or RAY_ADDRESS), sending it the project's code, or start one on this
-    machine; nothing if Ray already runs here (a test's). True if this call started or joined it (then shut it
-    down)."""
+    machine's loopback; nothing if Ray already runs here (a test's). True if this call started or joined it (then
+    shut it down). An address that does not answer within RAY_REACH_S ends the command, naming it."""
     # Ray reports usage statistics to its makers unless told not to: this project never calls out
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    address = address or os.environ.get("RAY_ADDRESS")
+    if address:
+        check_reachable(address)
+    if not address or _is_loopback(address):
+        stay_on_loopback()
     import ray
 
     if ray.is_initialized():
         return False
     env = {"OMP_NUM_THREADS": "1", "OMP_WAIT_POLICY": "PASSIVE"}  # one torch thread a trial, not busy-waiting
-    address = address or os.environ.get("RAY_ADDRESS")
     if address:
         ray.init(address=address, runtime_env={"working_dir": str(ROOT), "excludes": NOT_SENT, "env_vars": env})
     else:
         ray.init(num_cpus=os.cpu_count() or 1, include_dashboard=False, log_to_driver=False,
                  runtime_env={"env_vars": {**env, "PYTHONPATH": str(ROOT)}})
     return True
+
+
+def stay_on_loopback() -> None:
+    """Make the Ray started from this process (and its own processes) one machine's, on 127.0.0.1 only."""
+    os.environ.update(ONE_MACHINE)
+    if "ray" in sys.modules:  # Ray reads the switch when imported: one imported already reads it here
+        from ray._private import ray_constants
+
+        ray_constants.ENABLE_RAY_CLUSTER = False
+
+
+def _host_port(address: str) -> tuple[str, int]:
+    """(host, port) of a Ray address "host:port" or "ray://host:port"; SystemExit naming it if it is neither."""
+    bare = address.split("://", 1)[1] if "://" in address else address
+    host, _, port = bare.rstrip("/").rpartition(":")
+    if not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise SystemExit(f"Ray address {address!r} is not host:port (or ray://host:port)")
+    return host.strip("[]"), int(port)
+
+
+def _is_loopback(address: str) -> bool:
+    if address in ("auto", "local"):
+        return address == "local"
+    host, _ = _host_port(address)
+    return host in ("127.0.0.1", "localhost", "::1")
+
+
+def check_reachable(address: str) -> None:
+    """SystemExit naming `address` unless something accepts a connection there within RAY_REACH_S."""
+    if address in ("auto", "local"):  # Ray finds (or starts) the cluster on this machine itself
+        return
+    import socket
+
+    host, port = _host_port(address)
+    try:
+        socket.create_connection((host, port), timeout=RAY_REACH_S).close()
+    except OSError as err:
+        raise SystemExit(f"Ray at {address} does not answer ({err.strerror or err}); start it there "
+                         f"(`ray start --head`) or leave --address and RAY_ADDRESS out to use this machine") from None
 
 
 # ----------------------------------------------------------------- results
