@@ -129,6 +129,19 @@ def test_a_sweep_past_the_trial_cap_is_refused_before_any_trial_is_made():
         plan({}, grid, {}, 1, (0,))
 
 
+def test_a_huge_grid_is_refused_by_its_count_before_its_points_are_made(monkeypatch):
+    # 1000 x 999 x 100 values took 33 s and 7.3 GB to refuse (three times larger: MemoryError)
+    from agents.experiments import sweep_plan
+
+    def made(*_):
+        raise AssertionError("the grid's points were made before its size was checked")
+
+    monkeypatch.setattr(sweep_plan.itertools, "product", made)
+    grid = {"lr": [0.001] * 10**4, "gamma": [0.99] * 10**4, "clip": [0.2] * 10**4}
+    with pytest.raises(ValueError, match="the sweep has 1,000,000,000,000 trials; at most"):
+        plan({}, grid, {}, 1, (0,))
+
+
 def test_a_trial_the_config_refuses_is_named_with_its_values():
     with pytest.raises(ValueError, match=r"trial t001-n_envs=2-seed=0: .*minibatches"):
         plan({"rollout_steps": 2, "minibatches": 8}, {"n_envs": [8, 2]}, {}, 1, (0,))

@@ -98,10 +98,11 @@ def plan(fixed: dict, grid: dict[str, list], ranges: dict[str, Range], samples: 
         raise ValueError("seeds: at least one seed")
     if ranges and samples < 1:
         raise ValueError(f"samples must be at least 1 with a range to draw from, got {samples}")
-    points = list(itertools.product(*grid.values())) if grid else [()]
-    count = len(points) * (samples if ranges else 1) * len(seeds)
+    # counted before the grid's points are made: 1000 x 999 x 100 values once took 33 s and 7.3 GB to refuse
+    count = math.prod(len(values) for values in grid.values()) * (samples if ranges else 1) * len(seeds)
     if count > MAX_TRIALS:
         raise ValueError(f"the sweep has {count:,} trials; at most {MAX_TRIALS:,}")
+    points = list(itertools.product(*grid.values())) if grid else [()]
     rng, trials = np.random.default_rng(sample_seed), []
     base = base or TrainConfig()
     for point in points:
