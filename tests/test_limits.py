@@ -44,6 +44,17 @@ def test_a_benchmark_starts_no_strategy_after_its_time_cap(monkeypatch):
     assert {"BFS solver", "PIBT planner"} <= {r["strategy"] for r in results}
 
 
+def test_a_benchmark_ends_a_strategys_episodes_at_its_time_cap(monkeypatch):
+    # the cap was checked between strategies only: one strategy's 1,000 robots x 200 episodes x 500 steps held the
+    # benchmark 271 s. A clock that moves 1 s a look passes the 60 s cap in the first strategy's episodes.
+    ticks = iter(range(10**6))
+    monkeypatch.setattr(benchmark.time, "perf_counter", lambda: float(next(ticks)))
+    monkeypatch.setattr(settings, "MAX_BENCHMARK_SECONDS", 60)
+    results, notes = benchmark.run_all(2, "classic", 1, 100, 0)  # 100 steps: past the cap within the first
+    assert results == [] and any("ran out during its episodes" in n for n in notes), notes
+    assert next(ticks) < 200  # no strategy played on after the cap: each later one is left out at once
+
+
 @pytest.mark.parametrize("data,expected", [
     ([{"path": "http://127.0.0.1:9/m.pt", "meta": {"_type": "gradio.FileData"}}, None], True),
     ([{"path": "HTTPS://127.0.0.1:9/m.pt"}], True), ([{"nested": [{"path": "file:///etc/passwd"}]}], True),

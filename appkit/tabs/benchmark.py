@@ -27,6 +27,20 @@ class Results(updates.outputs("chart table notes state floors")):
     strategy where its robots went and where their moves were refused (a gallery of heat maps)."""
 
 
+class OutOfTime(Exception):
+    """The benchmark's time ran out in the middle of a strategy's episodes."""
+
+
+def _until(deadline: float, record):
+    """`record` as an after-step hook that ends the episodes at `deadline` (checked every step: checked between
+    strategies only, 1,000 robots x 200 episodes x 500 steps held the benchmark's slot 271 s for Random alone)."""
+    def after_step(engine, result):
+        if time.perf_counter() > deadline:
+            raise OutOfTime
+        record(engine, result)
+    return after_step
+
+
 def run_all(robots: int, layout: str, episodes: int, steps: int, seed: int,
             session=None) -> tuple[list[dict], list[str]]:
     """Evaluate every strategy that exists (shipped and session models too) on the same seeds; a learned
@@ -55,7 +69,11 @@ def run_all(robots: int, layout: str, episodes: int, steps: int, seed: int,
             floor = FloorUse(get_layout(layout))
             try:
                 result = evaluate(variant.policy, WorldConfig(n_robots=robots, layout=layout, max_steps=steps),
-                                  episodes, seed, after_step=floor.record)
+                                  episodes, seed, after_step=_until(deadline, floor.record))
+            except OutOfTime:
+                notes.append(f"{name} left out: the benchmark's {settings.MAX_BENCHMARK_SECONDS} s on this server ran "
+                             f"out during its episodes (fewer episodes or steps fit more strategies).")
+                continue
             except Exception as err:  # noqa: BLE001  (one strategy that fails, e.g. an odd uploaded model, is skipped)
                 log.exception("benchmark of %s failed", name)
                 notes.append(f"{name} failed and is left out ({failure(err)}).")
