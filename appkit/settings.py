@@ -80,6 +80,9 @@ MAX_QUEUE = _env_int("WAREHOUSE_MAX_QUEUE", 64, "requests waiting in Gradio's qu
 MAX_QUEUED_PER_SESSION = _env_int("WAREHOUSE_MAX_QUEUED_PER_SESSION", 4, "of those, from one page")
 MAX_QUEUED_PER_CLIENT = _env_int("WAREHOUSE_MAX_QUEUED_PER_CLIENT", MAX_QUEUE // 2, "of those, from one client "
                                  "address", default_said="queue / 2")
+QUEUE_KEPT_FOR_NEW = _env_int("WAREHOUSE_QUEUE_KEPT_FOR_NEW", MAX_QUEUE // 4, "of those, the last places: only for "
+                               "addresses with nothing waiting (two addresses cannot fill the queue)", low=0,
+                               default_said="queue / 4")
 MAX_BENCHMARKS = _env_int("WAREHOUSE_MAX_BENCHMARKS", 1, "benchmarks and fleet curves running at once")
 MAX_BENCHMARK_SECONDS = _env_int("WAREHOUSE_MAX_BENCHMARK_SECONDS", 60, "a benchmark starts no strategy after this "
                                  "long (the rest are listed as left out)")

@@ -532,7 +532,7 @@ def build_demo() -> gr.Blocks:
                   api_visibility="private", show_progress="hidden", concurrency_limit=None)
     # api_open=False: /gradio_api/run/<name> would run an event beside the queue, past every concurrency limit
     demo.queue(default_concurrency_limit=2, max_size=settings.MAX_QUEUE, api_open=False)
-    guard_the_queue(demo, settings.MAX_QUEUED_PER_SESSION, settings.MAX_QUEUED_PER_CLIENT)
+    guard_the_queue(demo, settings.MAX_QUEUED_PER_SESSION, settings.MAX_QUEUED_PER_CLIENT, settings.QUEUE_KEPT_FOR_NEW)
     calm_the_queue(demo)
     return demo
 

@@ -4,7 +4,7 @@ import shutil
 
 import httpx
 import pytest
-from conftest import serve_app
+from conftest import client, serve_app, sim_args
 from starlette.middleware import Middleware
 
 from appkit.server.cache import UploadRoom, cache_bytes
@@ -29,6 +29,11 @@ def app(shipped_dir, free_port, tmp_path_factory):
         yield url, folder, cap
 
 
+def fn_indices(url) -> dict[str, int]:
+    return {d["api_name"]: i for i, d in enumerate(httpx.get(url + "config").json()["dependencies"])
+            if d.get("api_name")}
+
+
 def test_one_upload_of_many_files_is_cut_off_at_the_caches_cap(app):
     url, folder, cap = app
     files = [("files", (f"part{i}.bin", b"x" * PART)) for i in range(3 * ROOM // PART)]  # three times the room
@@ -37,3 +42,18 @@ def test_one_upload_of_many_files_is_cut_off_at_the_caches_cap(app):
     assert cache_bytes(folder) <= cap + PART  # within its cap plus one file (it held 1,007 MiB of a 60 MiB cap)
     good = httpx.post(url + "gradio_api/upload", files={"files": ("model.pt", b"y" * 1000)}, timeout=30)
     assert good.status_code == 200 and good.json()[0].endswith("model.pt")  # the room came back
+
+
+@pytest.mark.parametrize("fn_index, session_hash", [(999, "odd-page"), (-1, "odd-page"), ("simulate", "odd-page"),
+                                                    ("<simulate>", ""), ("<simulate>", None)])
+def test_a_join_naming_no_event_or_no_page_is_refused_with_400_and_the_next_served(app, fn_index, session_hash):
+    # Gradio answered 500 with a logged traceback
+    url, _, _ = app
+    if isinstance(fn_index, str) and fn_index.startswith("<"):
+        fn_index = fn_indices(url)[fn_index[1:-1]]
+    refused = httpx.post(url + "gradio_api/queue/join", json={"data": [], "fn_index": fn_index,
+                                                             "session_hash": session_hash}, timeout=10)
+    assert refused.status_code in (400, 422), (refused.status_code, refused.text)
+    assert "Traceback" not in refused.text
+    result = client(url).predict(**sim_args(robots=2, steps=10, fps=30), api_name="/simulate")
+    assert "2 robots on classic" in result[2]  # a good request is served after it

@@ -111,7 +111,9 @@ def test_the_queue_gives_each_page_and_each_address_its_share():
     def request(host):
         return type("Request", (), {"client": type("C", (), {"host": host})(), "headers": {}})()
 
-    class Queue:  # the two things of Gradio's Queue the guard reads: its waiting lines and push
+    class Queue:  # the things of Gradio's Queue the guard reads: its waiting lines, its size and push
+        max_size = 64
+
         def __init__(self):
             self.event_queue_per_concurrency_id = {"benchmark": type("Line", (), {"queue": []})()}
 
@@ -120,11 +122,11 @@ def test_the_queue_gives_each_page_and_each_address_its_share():
                 type("Event", (), {"session_hash": body.session_hash, "request": req})())
             return True, "event-id", "success"
 
-    demo = type("Demo", (), {"_queue": Queue()})()
+    demo = type("Demo", (), {"_queue": Queue(), "fns": {0: "benchmark"}})()
     guard_the_queue(demo, per_session=2, per_client=3)
 
-    def push(session, host, data=None):
-        body = type("Body", (), {"session_hash": session, "data": data or [1]})()
+    def push(session, host, data=None, fn_index=0):
+        body = type("Body", (), {"session_hash": session, "data": data or [1], "fn_index": fn_index})()
         return asyncio.run(demo._queue.push(body, request(host), None))
 
     assert [push("page-a", "10.0.0.1")[2] for _ in range(3)] == ["success", "success", "queue_full"]
@@ -133,3 +135,41 @@ def test_the_queue_gives_each_page_and_each_address_its_share():
     assert push("page-d", "10.0.0.2")[2] == "success"  # other addresses are served
     refused = push("page-e", "10.0.0.3", data=[{"path": "https://127.0.0.1:9/m.pt"}])
     assert refused[:1] == (False,) and "not given as an address" in refused[1]
+    # Gradio answered these with 500 and a logged traceback
+    for session, fn_index, says in [("page-f", 999, "fn_index 999"), ("page-f", -1, "fn_index -1"),
+                                    ("page-f", None, "fn_index None"), ("", 0, "session_hash"),
+                                    ("a b", 0, "session_hash"), ("x" * 129, 0, "session_hash"),
+                                    (None, 0, "session_hash")]:
+        refused = push(session, "10.0.0.4", fn_index=fn_index)
+        assert refused[0] is False and refused[2] == "error" and says in refused[1], (session, fn_index, refused)
+    assert push("page-f", "10.0.0.4")[2] == "success"  # the same address, a good request
+
+
+def test_the_queues_last_places_are_kept_for_addresses_with_nothing_waiting():
+    import asyncio
+
+    from appkit.server.limits import guard_the_queue
+
+    class Queue:
+        max_size = 8
+
+        def __init__(self):
+            self.event_queue_per_concurrency_id = {"benchmark": type("Line", (), {"queue": []})()}
+
+        async def push(self, body, req, username):
+            self.event_queue_per_concurrency_id["benchmark"].queue.append(
+                type("Event", (), {"session_hash": body.session_hash, "request": req})())
+            return True, "event-id", "success"
+
+    demo = type("Demo", (), {"_queue": Queue(), "fns": {0: "benchmark"}})()
+    guard_the_queue(demo, per_session=1, per_client=4, kept_for_new=3)  # two addresses of 4 would fill all 8
+
+    def push(n, host):
+        page = f"page-{host.replace('.', '_')}-{n}"
+        body = type("Body", (), {"session_hash": page, "data": [1], "fn_index": 0})()
+        request = type("Request", (), {"client": type("C", (), {"host": host})(), "headers": {}})()
+        return asyncio.run(demo._queue.push(body, request, None))[2]
+
+    assert [push(i, "10.0.0.1") for i in range(4)] == ["success"] * 4
+    assert [push(i, "10.0.0.2") for i in range(2)] == ["success", "queue_full"]  # 5 waiting: the last 3 are kept
+    assert [push(0, f"10.0.0.{k}") for k in (3, 4, 5)] == ["success"] * 3  # each newcomer still gets in

@@ -63,13 +63,18 @@ def at_batch_priority(fn, *args):
     return out["value"]
 
 
-def guard_the_queue(demo, per_session: int, per_client: int) -> None:
-    """Refuse an event from a session (or a client address) that already has this many waiting, and one
-    whose files are given as web addresses (Gradio would fetch them from the server before any handler)."""
+def guard_the_queue(demo, per_session: int, per_client: int, kept_for_new: int = 0) -> None:
+    """Refuse an event from a session (or a client address) that already has this many waiting, one from an
+    address with events waiting once only the last `kept_for_new` places are free (two addresses of half the
+    queue each kept a third out for 87 s), one that names no event of the app, and one whose files are given as
+    web addresses (Gradio would fetch them from the server before any handler)."""
     queue = demo._queue  # Gradio's Queue; its push is the one door into it (routes.py: queue/join)
     push = queue.push
 
     async def fair_push(body, request, username):
+        refusal = malformed(body, demo.fns)
+        if refusal:
+            return False, refusal, "error"
         if names_an_address(body.data):
             return False, "A file must be uploaded to this server, not given as an address.", "error"
         waiting = [event for line in queue.event_queue_per_concurrency_id.values() for event in line.queue]
@@ -78,12 +83,28 @@ def guard_the_queue(demo, per_session: int, per_client: int) -> None:
             return False, (f"This page already has {mine} requests waiting in the server's queue (at most "
                            f"{per_session}); wait for them to finish."), "queue_full"
         host = client_address(request)
-        if host is not None and sum(client_address(event.request) == host for event in waiting) >= per_client:
+        theirs = 0 if host is None else sum(client_address(event.request) == host for event in waiting)
+        if theirs >= per_client:
             return False, (f"Your address already has {per_client} requests waiting in the server's queue (its "
                            f"share); wait for them to finish."), "queue_full"
+        if theirs and queue.max_size is not None and len(waiting) >= queue.max_size - kept_for_new:
+            return False, (f"The server's queue is nearly full and your address has {theirs} requests waiting: the "
+                           f"last {kept_for_new} places are kept for others; wait for yours to finish."), "queue_full"
         return await push(body, request, username)
 
     queue.push = fair_push
+
+
+SESSION_HASH = re.compile(r"[A-Za-z0-9_-]{1,128}")  # a page's id as Gradio's page and gradio_client make them
+
+
+def malformed(body, fns) -> str | None:
+    """Why a queue join names no event of this app (Gradio answered 500 with a logged traceback), or None."""
+    if not isinstance(body.session_hash, str) or not SESSION_HASH.fullmatch(body.session_hash):
+        return "A request needs its page's session_hash (1-128 letters, digits, _ or -)."
+    if not isinstance(body.fn_index, int) or body.fn_index not in fns:
+        return f"No event of this app has fn_index {str(body.fn_index)[:20]}."
+    return None
 
 
 QUEUE_POLL_S = 0.02  # how often Gradio's queue looks for work when it has none (Gradio: every 1 ms on Linux)
