@@ -71,6 +71,21 @@ def test_a_bad_sweep_is_refused_naming_the_field_before_ray_starts(argv, message
     assert exit.value.code == 2 and re.search(message, capsys.readouterr().err)
 
 
+@pytest.mark.parametrize("where", ["a file", "/dev/full", "/proc/sweep", "a link to a file"])
+def test_an_out_folder_it_cannot_write_is_refused_naming_it_before_ray_starts(where, tmp_path, capsys, monkeypatch):
+    # each ended in a traceback (no file harmed)
+    monkeypatch.setattr(sweep, "connect", lambda *a: pytest.fail("Ray was started for a bad --out"))
+    target = tmp_path / "results.csv"
+    target.write_text("kept")
+    out = {"a file": target, "a link to a file": tmp_path / "link"}.get(where, Path(where))
+    if where == "a link to a file":
+        out.symlink_to(target)
+    with pytest.raises(SystemExit) as exit:
+        sweep.main(["--set", *TINY_SET, "--out", str(out), "--serial"])
+    assert exit.value.code == 2 and "argument --out:" in capsys.readouterr().err
+    assert target.read_text() == "kept"
+
+
 def test_a_trainer_resumes_from_its_state_and_ends_at_the_same_update():
     config = TrainConfig(**TINY, total_timesteps=5 * 800, torch_threads=1)
     whole = Trainer(config)

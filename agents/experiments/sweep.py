@@ -377,13 +377,26 @@ def _updates_in(config: TrainConfig) -> int | None:
     return -(-config.total_timesteps // (config.n_envs * config.rollout_steps * max(1, len(config.worlds()))))
 
 
+def writable_folder(out: Path, parser: argparse.ArgumentParser) -> None:
+    """Make `out` (a folder) and check a file can be written in it, before any trial runs; else a usage error
+    naming --out (a file, /dev/full or /proc ended in a traceback)."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=out, prefix=".write-check-") as probe:
+            probe.write(b"x")
+            probe.flush()
+            os.fsync(probe.fileno())
+    except OSError as err:
+        parser.error(f"argument --out: {out} is not a folder this sweep can write in ({err.strerror or err})")
+
+
 def main(argv=None) -> int:
     start_clock()
     parser = build_parser()
     args = parser.parse_args(argv)
     trials = trials_from(args, parser)  # every trial checked before Ray starts
     asha = asha_settings(args, trials)
-    args.out.mkdir(parents=True, exist_ok=True)
+    writable_folder(args.out, parser)
     load = os.getloadavg()[0]
     log(f"{len(trials)} trials" + ("" if args.serial else f" on Ray ({'resuming ' if args.resume else ''}"
                                     f"{args.out / 'tune' / args.name})"))
@@ -404,7 +417,12 @@ def main(argv=None) -> int:
 
                 ray.shutdown()
     seconds = round(time.perf_counter() - started, 1)
-    result = {**write_results(trials, curves, args.out, args.metric), "seconds": seconds,
+    try:
+        written = write_results(trials, curves, args.out, args.metric)
+    except OSError as err:  # a disk filled while the trials ran: Tune's folder still holds them
+        raise SystemExit(f"could not write the results in {args.out}: {err.strerror or err} (Tune's own record is "
+                         f"in {args.out / 'tune' / args.name}; --resume reads it)") from None
+    result = {**written, "seconds": seconds,
               "serial": args.serial, "load_average": [round(load, 2), round(os.getloadavg()[0], 2)]}
     if args.json:
         print(json.dumps(result))
