@@ -20,7 +20,7 @@ def test_the_readme_fits_a_screen_or_two_and_keeps_the_two_commands():
     text = (ROOT / "README.md").read_text()
     assert len(text.splitlines()) <= 200
     assert text.startswith("---\ntitle: MARL Warehouse Coordinator\n")  # the Space's header
-    assert "\npython -m pip install -r requirements-dev.txt && python -m pytest -q\n" in text
+    assert "\npython -m pip install -r requirements-dev.txt && python -m pytest -q -n 2 --dist loadfile\n" in text
     assert "\npython -m pip install -r requirements.txt && python app.py\n" in text
 
 
