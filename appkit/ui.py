@@ -125,6 +125,12 @@ def _attach(token, request: gr.Request) -> Attached:
     return Attached(**shown)
 
 
+def text_box(value="", **kwargs) -> gr.Markdown:
+    """A Markdown that renders no formulas: it shows text from outside (a file's name, a model's strings), where
+    Gradio's default would typeset a name like '$$\\frac{a}{b}$$.pt' (only How it works typesets its formulas)."""
+    return gr.Markdown(value, latex_delimiters=[], **kwargs)
+
+
 def _preview(robots, layout, map_seed, seed) -> Preview:
     """A changed world: its first picture, and the counters and note of the last run cleared (they were the old
     world's)."""
@@ -263,7 +269,7 @@ def _simulation_tab(state):
             model_file = gr.File(label=f"Upload a model (.pt, at most {settings.MAX_UPLOAD_BYTES // 2**20} MB) to "
                                  f"play as '{settings.UPLOADED_STRATEGY}'", file_types=[".pt"], type="filepath",
                                  elem_id="sim-upload", height=120)
-            upload_status = gr.Markdown("", elem_id="sim-upload-status")
+            upload_status = text_box("", elem_id="sim-upload-status")
         with gr.Column(scale=2):
             with gr.Row(equal_height=True):
                 image = gr.Image(simulation.first_frame(4, FIRST_LAYOUT, 0, 0), format="png", label="Warehouse",
@@ -274,8 +280,8 @@ def _simulation_tab(state):
                                    elem_id="sim-partner", buttons=["fullscreen"], height=520, visible=False,
                                    elem_classes=["streamed-frames"])
             gr.HTML(_legend_html(), elem_id="sim-legend")
-            counters = gr.Markdown(PRESS_RUN, label="Counters", elem_id="sim-counters")
-            note = gr.Markdown("", label="Note", elem_id="sim-note")
+            counters = text_box(PRESS_RUN, label="Counters", elem_id="sim-counters")
+            note = text_box("", label="Note", elem_id="sim-note")
     with gr.Row():  # drawn when an episode ends (warehouse.heat): does the fleet spread out, or crowd?
         heat = gr.Image(None, label="Where the robots went (visits)",
                         interactive=False, elem_id="sim-heat", height=260, buttons=["fullscreen"])
@@ -371,7 +377,7 @@ def _training_tab(state, strategy):
                               elem_id="train-more"):
                 learner.update(controls.controls(shown_first=False, defaults=training.RUN_DEFAULTS))
         with gr.Column(scale=2):
-            status = gr.Markdown(TRAIN_FIRST, label="Status", elem_id="train-status")
+            status = text_box(TRAIN_FIRST, label="Status", elem_id="train-status")
             plots = {}
             with gr.Row():  # what to watch first: the learned line reaching the planner's
                 plots["deliveries"] = _chart("deliveries")  # cleaning: the tiles cleaned
@@ -382,7 +388,7 @@ def _training_tab(state, strategy):
             with gr.Row():
                 with gr.Column():
                     # the label said above the picture: Gradio's label box would hide the frame's step banner
-                    gr.Markdown("**The current policy acting** (every few seconds)", elem_id="train-frame-title")
+                    text_box("**The current policy acting** (every few seconds)", elem_id="train-frame-title")
                     frame = gr.Image(None, format="png", label="The current policy acting", show_label=False,
                                      interactive=False, elem_id="train-frame", height=300)
                 with gr.Column():
@@ -439,7 +445,7 @@ def _benchmark_tab(state):
             # no shown label: it covered the figure's own titles
             chart = gr.Plot(label="Deliveries and collisions per episode", show_label=False, elem_id="bench-chart",
                             format="png")
-            notes = gr.Markdown("Every strategy plays the same episodes (same seeds).", label="Notes",
+            notes = text_box("Every strategy plays the same episodes (same seeds).", label="Notes",
                                 elem_id="bench-notes")
     table = _table("Mean and spread per strategy", benchmark.COLUMNS, "bench-table")
     # does each strategy spread its robots over the floor, or crowd one part of it? (warehouse.heat); four a
@@ -458,11 +464,11 @@ def _benchmark_tab(state):
 
 def _coordination_section(state):
     """The Benchmark tab's coordination over fleet sizes: the shipped figure and a live quick curve."""
-    gr.Markdown("## Coordination over fleet sizes\nDeliveries per episode as the fleet grows: where a strategy "
+    text_box("## Coordination over fleet sizes\nDeliveries per episode as the fleet grows: where a strategy "
                 "stops coordinating, its curve bends down.", elem_id="fleet-intro")
     picture = gr.Image(None, format="png", label="Shipped figure (benchmarks.coordination)", show_label=False,
                        interactive=False, elem_id="fleet-shipped", buttons=["fullscreen"])
-    picture_note = gr.Markdown("", elem_id="fleet-shipped-note")
+    picture_note = text_box("", elem_id="fleet-shipped-note")
     first = next(iter(FAMILIES))
     with gr.Row():
         with gr.Column(scale=1, min_width=280):
@@ -478,7 +484,7 @@ def _coordination_section(state):
         with gr.Column(scale=2):
             curve = gr.Plot(label="Deliveries per episode against robots (live)", elem_id="fleet-chart",
                             format="png")
-            notes = gr.Markdown("", elem_id="fleet-notes")
+            notes = text_box("", elem_id="fleet-notes")
     table = _table("The live curve's points", fleet.COLUMNS, "fleet-table")
     family.change(fleet.family_controls, [family, episodes],
                   fleet.FamilyControls.wired(robots=counts, episodes=episodes), api_visibility="private",
@@ -491,10 +497,10 @@ def _coordination_section(state):
 
 def _arena_section():
     """The Benchmark tab's arena: the shipped POGEMA warehouse figure and the note under it."""
-    gr.Markdown("## The field's arena: POGEMA's lifelong warehouse", elem_id="arena-intro")
+    text_box("## The field's arena: POGEMA's lifelong warehouse", elem_id="arena-intro")
     picture = gr.Image(None, format="png", label="Shipped figure (benchmarks.pogema)", show_label=False,
                        interactive=False, elem_id="arena-shipped", buttons=["fullscreen"])
-    return picture, gr.Markdown("", elem_id="arena-note")
+    return picture, text_box("", elem_id="arena-note")
 
 
 def build_demo() -> gr.Blocks:
@@ -504,7 +510,7 @@ def build_demo() -> gr.Blocks:
     with gr.Blocks(title="MARL Warehouse Coordinator",
                    delete_cache=(settings.CACHE_SWEEP_S, settings.CACHE_MAX_AGE_S)) as demo:
         state = gr.State(None, delete_callback=on_state_deleted)
-        gr.Markdown(INTRO, elem_id="intro")
+        text_box(INTRO, elem_id="intro")
         tab_token = gr.Textbox("", visible=False, elem_id="tab-token")
         with gr.Tabs(elem_id="tabs") as tabs:
             with gr.Tab("Simulation", id="simulation", elem_id="tab-simulation"):

@@ -144,3 +144,21 @@ def test_on_the_page_a_refusal_says_the_earlier_model_stays(files, tmp_path):
     assert shown.upload is None
     good = upload.upload_on_page(str(files["shared"]), session)
     assert good.status.startswith("Uploaded **shared.pt**") and good.state is session and good.upload == gr.skip()
+
+
+def test_a_name_with_a_formula_and_line_breaks_is_shown_as_one_line_of_text(files, tmp_path):
+    # '$$...$$' was typeset by the status box and CR/LF reached its Markdown
+    from appkit import ui
+
+    name = "$$\\frac{a}{b}$$\r\n# heading\u2028.pt"
+    status = upload.upload_model({"path": str(files["independent"]), "orig_name": name}, Session())[0]
+    assert "\r" not in status and "\n" not in status and "\u2028" not in status
+    assert r"\# heading" in status  # escaped, on the one line
+    empty = tmp_path / "empty.pt"
+    empty.write_bytes(b"")
+    with pytest.warns(UserWarning, match="empty"):
+        refused = upload.upload_on_page({"path": str(empty), "orig_name": name}, Session()).status
+    assert "\r" not in refused and "\n" not in refused
+    boxes = [b for b in ui.build_demo().blocks.values() if isinstance(b, gr.Markdown)]
+    typesetting = [b.elem_id for b in boxes if b.latex_delimiters]
+    assert typesetting == ["how-it-works"]  # every other box shows its text as text, dollars and all
