@@ -233,8 +233,10 @@ def _learned(path: Path, label: str, n_robots: int, seed: int, missing: str, shi
     if meta.get("view"):
         note += " " + _sees(meta)
     if trained_for is not None and trained_for != n_robots:
-        note += (f" It has one network per robot for {trained_for} robots, so this episode runs {trained_for} "
-                 f"robots instead of {n_robots}.")
+        # a central model's one network picks every robot's move at once, for the fleet it was made for
+        made = (f"one network that moves all its {trained_for} robots at once" if meta["arch"] == "central"
+                else f"one network per robot for {trained_for} robots")
+        note += f" It has {made}, so this episode runs {trained_for} robots instead of {n_robots}."
         n_robots = trained_for
     return Choice(_policy((model, meta), seed, shield), n_robots, note)
 

@@ -197,6 +197,14 @@ def test_an_independent_model_plays_the_robot_count_it_was_made_for(models):
     assert strategies.resolve(settings.SESSION_STRATEGY, 2, 0, session).n_robots == 2
 
 
+def test_a_central_model_says_its_one_network_moves_the_fleet_it_was_made_for(models):
+    # asked for 10 robots it runs its 2, and the note said "one network per robot"
+    choice = strategies.resolve(settings.SESSION_STRATEGY, 10, 0, kept(Session(), models["central"], 1))
+    assert choice.policy is not None and choice.n_robots == 2
+    assert "one network that moves all its 2 robots at once, so this episode runs 2 robots instead of 10" in choice.note
+    assert "per robot" not in choice.note
+
+
 def test_a_shared_model_plays_any_robot_count(models):
     session = kept(Session(), models["shared"], 1)
     choice = strategies.resolve(settings.SESSION_STRATEGY, 7, 0, session)
