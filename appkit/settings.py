@@ -63,10 +63,16 @@ MAX_WAITING_SIMULATIONS = _env_int("WAREHOUSE_MAX_WAITING_SIMULATIONS", 8, "simu
 MAX_SIMULATION_SECONDS = _env_int("WAREHOUSE_MAX_SIMULATION_SECONDS", 300, "one playback ends after this long")
 # shipped models are < 2 MB; the model cache holds at most 8, so this also bounds its memory
 MAX_UPLOAD_BYTES = _env_int("WAREHOUSE_MAX_UPLOAD_BYTES", 8 * 2**20, "an uploaded model file", default_said="8 MiB")
-MAX_SESSIONS = _env_int("WAREHOUSE_MAX_SESSIONS", 1000, "browser sessions the server keeps; only idle ones with no "
-                        "model or run make room, never one with files")
+MAX_SESSIONS = _env_int("WAREHOUSE_MAX_SESSIONS", 1000, "browser sessions the server keeps; idle ones with no "
+                        "model or run make room first, never one that runs something")
 SESSION_IDLE_S = _env_int("WAREHOUSE_SESSION_IDLE_SECONDS", 6 * 3600, "a session unseen this long goes, with its "
                           "files", default_said="21600 (6 h)")
+MAX_SESSIONS_PER_CLIENT = _env_int("WAREHOUSE_MAX_SESSIONS_PER_CLIENT", max(1, MAX_SESSIONS // 8), "of those, "
+                                   "held for one client address (beyond, its least recently seen goes)",
+                                   default_said="sessions / 8")
+SESSION_UNSEEN_S = _env_int("WAREHOUSE_SESSION_UNSEEN_SECONDS", 1800, "a full server lets a session with files go "
+                            "once it is unseen this long (the least recently seen first)",
+                            default_said="1800 (30 min)")
 MAX_NEW_SESSIONS_PER_MINUTE = _env_int("WAREHOUSE_MAX_NEW_SESSIONS_PER_MINUTE", 60, "new sessions one client address "
                                        "may open a minute")
 TRUST_FORWARDED_FOR = _env_int("WAREHOUSE_TRUST_FORWARDED_FOR", 0, "1 behind a proxy (a Space, nginx): the client's "

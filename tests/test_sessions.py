@@ -45,6 +45,35 @@ def test_a_store_full_of_owners_refuses_a_newcomer_and_loses_nothing():
     assert store.get("u1") is owners[1]  # the known ones are still served
 
 
+def test_one_address_holds_only_its_share_and_its_own_oldest_makes_room():
+    # 60 new sessions a minute from one address, each with a small upload, filled all 1,000 places in 17 minutes
+    clock = Clock()
+    store = SessionStore(capacity=10, idle_s=3600, new_per_minute=10**9, clock=clock, per_client=3)
+    user = with_model(store.get("user", "10.0.0.1"))
+    flood = [with_model(store.get(f"f{i}", "10.6.6.6")) for i in range(3)]
+    clock.now += 1
+    store.get("f0", "10.6.6.6")  # seen again: f1 is now that address's least recently seen
+    late = with_model(store.get("f3", "10.6.6.6"))
+    assert store.find("f1") is None and flood[1].closed and not flood[1].model_path.exists()
+    assert all(store.find(k) is not None for k in ("f0", "f2", "f3", "user")) and late.model_path.is_file()
+    assert store.get("user", "10.0.0.1") is user and user.model_path.is_file()  # another address keeps its own
+
+
+def test_a_full_store_lets_the_longest_unseen_owner_go_but_never_one_that_runs(monkeypatch):
+    clock = Clock()
+    store = SessionStore(capacity=3, idle_s=10**6, new_per_minute=10**9, clock=clock, unseen_s=1800)
+    owners = [with_model(store.get(f"u{i}", f"10.0.0.{i}")) for i in range(3)]
+    monkeypatch.setattr(type(owners[0]), "busy", property(lambda s: s is owners[0]))  # u0 trains
+    clock.now += 1000
+    store.get("u2")  # seen
+    with pytest.raises(gr.Error, match="3 sessions that all have a model"):
+        store.get("early")  # nobody unseen for 1800 s yet
+    clock.now += 1000  # u0 (training) and u1 unseen for 2000 s, u2 for 1000 s
+    store.get("newcomer", "10.0.0.9")
+    assert store.find("u1") is None and not owners[1].model_path.exists()
+    assert store.find("u0") is owners[0] and store.find("u2") is owners[2]
+
+
 def test_the_least_recently_seen_empty_session_makes_room():
     clock = Clock()
     store = SessionStore(capacity=3, idle_s=3600, new_per_minute=10**9, clock=clock)

@@ -4,9 +4,11 @@ The Session holds this tab's last simulation (for the GIF), its training run, it
 the model it uploaded. The store, not Gradio's gr.State, decides how long a Session lives: Gradio
 drops the oldest gr.State values once `state_session_capacity` fresh session hashes have been seen,
 and session hashes are chosen by the client, so a flood of fresh hashes once deleted every user's
-models. Here a Session that owns files or runs something is never evicted to make room; only idle,
-empty ones are, a client may open only so many new sessions a minute, and a Session with files goes
-after `SESSION_IDLE_S` unseen (or when Gradio drops the State of a tab closed an hour ago).
+models. Here a Session that runs something is never evicted to make room, and one that owns files only once
+it has been unseen for `SESSION_UNSEEN_S` and the store is full; idle, empty ones go first. A client may open
+only so many new sessions a minute and hold only so many (beyond, its own least recently seen goes), and a
+Session with files goes after `SESSION_IDLE_S` unseen (or when Gradio drops the State of a tab closed an hour
+ago).
 Its folder lives under a folder of this server process, and folders of dead processes are cleared.
 
 A page reload gives the tab a new Gradio session hash. So that a reload loses nothing, each Session
@@ -74,6 +76,7 @@ class Session:
         # upload refreshes that list)
         self.map_task = "delivery"
         self.upload_name: str | None = None  # the file name the user gave it
+        self.client = "unknown"  # the address that opened it (the store holds only so many per address)
         self.last_gif: Path | None = None  # the one GIF kept on disk (Gradio serves its own copy)
         self._dir: Path | None = None
         self._files = 0
@@ -203,8 +206,14 @@ class SessionStore:
     """The Sessions of this server by Gradio session hash, held strongly, with their own limits. After a reload
     a Session is found under its pages' hashes (the old ones and the new one) and under its tab token."""
 
-    def __init__(self, capacity: int, idle_s: float, new_per_minute: int, clock=time.monotonic):
+    def __init__(self, capacity: int, idle_s: float, new_per_minute: int, clock=time.monotonic,
+                 per_client: int | None = None, unseen_s: float | None = None):
         self.capacity, self.idle_s, self.new_per_minute, self.clock = capacity, idle_s, new_per_minute, clock
+        # a client address holds at most per_client sessions (beyond, its own least recently seen makes room),
+        # and at capacity a session with files unseen for unseen_s may go: 60 new sessions a minute from one
+        # address, each with a 13 KB upload, once filled all 1,000 places and locked new users out for 6 hours
+        self.per_client = per_client
+        self.unseen_s = idle_s if unseen_s is None else unseen_s
         self._sessions: OrderedDict[str, Session] = OrderedDict()  # by session hash, least recently seen first
         self._seen: dict[str, float] = {}
         self._tokens: dict[str, Session] = {}
@@ -300,8 +309,9 @@ class SessionStore:
             self._forget(known)
         self._expire_idle()
         self._count_new(client or "unknown")
-        self._make_room()
+        self._make_room(client or "unknown")
         session = Session(session_id)
+        session.client = client or "unknown"
         self._add_page(session, session_id)
         token = self._pending.pop(session_id, None)
         if token is not None:
@@ -378,19 +388,34 @@ class SessionStore:
             for key in [k for k, q in self._new_by_client.items() if not q or now - q[-1] > 60]:
                 del self._new_by_client[key]
 
-    def _make_room(self) -> None:
-        """At capacity, drop the least recently seen session that has nothing to lose; never one with files."""
+    def _make_room(self, client: str) -> None:
+        """Room for a new session of `client`: at its share, its own least recently seen idle session goes; at
+        capacity, the least recently seen that has nothing to lose, else one with files unseen for unseen_s;
+        never one that runs something."""
+        theirs = [(i, s) for i, s in self._sessions.items() if s.client == client] if self.per_client else []
+        if theirs and len({id(s) for _, s in theirs}) >= self.per_client:
+            idle = [i for i, s in theirs if not s.busy]  # least recently seen first
+            if idle:
+                self._drop(idle[0])
         if self._count() < self.capacity:
             return
         for session_id, session in self._sessions.items():
             if not session.owns_files and not session.busy:
                 self._drop(session_id)
                 return
+        now = self.clock()
+        for session_id, session in self._sessions.items():
+            if now - self._seen[session_id] <= self.unseen_s:
+                break  # ordered by last seen: the rest were seen later
+            if not session.busy:
+                self._drop(session_id)
+                return
         raise gr.Error(f"this server holds {self.capacity} sessions that all have a model or a run; try again "
                        f"in a few minutes", print_exception=False)
 
 
-STORE = SessionStore(settings.MAX_SESSIONS, settings.SESSION_IDLE_S, settings.MAX_NEW_SESSIONS_PER_MINUTE)
+STORE = SessionStore(settings.MAX_SESSIONS, settings.SESSION_IDLE_S, settings.MAX_NEW_SESSIONS_PER_MINUTE,
+                     per_client=settings.MAX_SESSIONS_PER_CLIENT, unseen_s=settings.SESSION_UNSEEN_S)
 
 
 def get_session(state, request=None) -> Session:
