@@ -90,6 +90,11 @@ ATTACKS = {  # name -> (build the file, what the refusal says)
     "a megabyte date": (lambda t: tampered(t, with_metadata(saved_at="9" * 2**20)), "'saved_at' must be"),
     "a million unknown keys": (lambda t: tampered(t, lambda p: p["metadata"].update(
         {f"k{i}": 0 for i in range(100_000)})), "and 99992 more"),
+    # 430,000 of them cost ~6 s of the server's CPU (zip directory and unpickling), two at once cut a stream's fps
+    "many tiny tensors": (lambda t: tampered(t, lambda p: p["state_dict"].update(
+        {f"t{i}": torch.zeros(1) for i in range(3_000)})), "holds 3,01[0-9] members; a checkpoint holds at most 256"),
+    "more than 65,535 tensors": (lambda t: tampered(t, lambda p: p["state_dict"].update(
+        {f"t{i}": torch.zeros(1) for i in range(70_000)})), "holds 65,535 or more members"),
 }
 
 

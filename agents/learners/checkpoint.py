@@ -28,6 +28,7 @@ _ADDED_IN = {2: {"view": 0, "view_channels": None}, 3: {"image": None}}  # what 
 MAX_CHECKPOINT_BYTES = 64 * 1024 * 1024  # ~400 independent robots' networks; far above any shipped model
 # Bounds on what a file's metadata may ask for, checked before anything is built (a 1.5 KB file saying
 # 300,000 robots once held a server for a minute): one network per robot up to a fulfilment-centre fleet
+MAX_ARCHIVE_MEMBERS = 256  # files in a checkpoint's zip: a tensor each (networks are stacked over robots: 12-18)
 MAX_MODEL_ROBOTS = 1024
 MAX_HIDDEN = 1024
 MAX_TRAINING_STEPS = 2**62
@@ -237,9 +238,24 @@ def _read_bytes(path: Path) -> bytes:
     return data
 
 
+def _member_count(data: bytes) -> int | None:
+    """How many members a zip says it holds, read from its end record alone (65,535 or more: a zip64 count), or
+    None if it has no end record (zipfile then says what is wrong)."""
+    end = data.rfind(b"PK\x05\x06", max(0, len(data) - 22 - 65_535))
+    if end < 0 or end + 22 > len(data):
+        return None
+    return int.from_bytes(data[end + 10:end + 12], "little")
+
+
 def _check_archive(data: bytes, source: str) -> None:
-    """Refuse a zip that torch.save did not write: compressed members (a 7 MB file once unpacked to
-    7 GB in torch.load), members torch never writes, or sizes that add up to more than the file."""
+    """Refuse a zip that torch.save did not write: more members than a model holds (430,000 tiny tensors cost
+    ~6 s of the server's CPU to read), compressed members (a 7 MB file once unpacked to 7 GB in torch.load),
+    members torch never writes, or sizes that add up to more than the file."""
+    count = _member_count(data)
+    if count is not None and count > MAX_ARCHIVE_MEMBERS:
+        shown = "65,535 or more" if count == 0xFFFF else f"{count:,}"
+        raise CheckpointError(f"{source}: the archive holds {shown} members; a checkpoint holds at most "
+                              f"{MAX_ARCHIVE_MEMBERS} (this app's models: 12-18)")
     try:
         with zipfile.ZipFile(io.BytesIO(data)) as archive:
             members = archive.infolist()
