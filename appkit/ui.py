@@ -12,7 +12,7 @@ from starlette.middleware import Middleware
 from agents.experiments.coordination import FAMILIES
 from appkit import controls, inputs, settings, strategies
 from appkit.server.cache import UploadRoom
-from appkit.server.limits import calm_the_queue, guard_the_queue
+from appkit.server.limits import SmallBodies, calm_the_queue, guard_the_queue
 from appkit.server.session import attach_page, get_session, on_state_deleted, on_unload
 from appkit.tables import ResultsTable
 from appkit.tabs import arena, benchmark, docs, fleet, simulation, training, upload
@@ -543,6 +543,13 @@ def build_demo() -> gr.Blocks:
     return demo
 
 
+def middleware(**room) -> list[Middleware]:
+    """The server's own doors: request bodies bounded, uploads counted against the cache's cap (`room`: UploadRoom's
+    arguments, its cap by default MAX_CACHE_BYTES)."""
+    return [Middleware(SmallBodies, max_bytes=settings.MAX_REQUEST_BYTES),
+            Middleware(UploadRoom, **{"max_bytes": settings.MAX_CACHE_BYTES, **room})]
+
+
 def launch_kwargs(**overrides) -> dict:
     """Arguments of demo.launch: address from GRADIO_SERVER_NAME / _PORT, the theme, nothing external."""
     kwargs = dict(server_name=os.environ.get("GRADIO_SERVER_NAME", "127.0.0.1"),
@@ -550,7 +557,7 @@ def launch_kwargs(**overrides) -> dict:
                   theme=theme(), css=CSS, js=STREAMED_FRAMES, footer_links=["api", "settings"], run_history=False,
                   show_error=True,
                   max_file_size=settings.MAX_UPLOAD_BYTES, state_session_capacity=settings.MAX_SESSIONS,
-                  app_kwargs={"middleware": [Middleware(UploadRoom, max_bytes=settings.MAX_CACHE_BYTES)]})
+                  app_kwargs={"middleware": middleware()})
     kwargs.update(overrides)
     return kwargs
 

@@ -5,9 +5,9 @@ import shutil
 import httpx
 import pytest
 from conftest import client, serve_app, sim_args
-from starlette.middleware import Middleware
 
-from appkit.server.cache import UploadRoom, cache_bytes
+from appkit import settings, ui
+from appkit.server.cache import cache_bytes
 
 pytestmark = pytest.mark.slow  # a live server under attack
 
@@ -24,8 +24,8 @@ def app(shipped_dir, free_port, tmp_path_factory):
         shutil.copyfile(path, models / path.name)
     folder = gradio.utils.get_upload_folder()
     cap = cache_bytes(folder) + ROOM
-    room = [Middleware(UploadRoom, max_bytes=cap, folder=folder, check_every_s=0)]
-    with serve_app(models, free_port, app_kwargs={"middleware": room}) as url:
+    doors = ui.middleware(max_bytes=cap, folder=folder, check_every_s=0)
+    with serve_app(models, free_port, app_kwargs={"middleware": doors}) as url:
         yield url, folder, cap
 
 
@@ -57,3 +57,17 @@ def test_a_join_naming_no_event_or_no_page_is_refused_with_400_and_the_next_serv
     assert "Traceback" not in refused.text
     result = client(url).predict(**sim_args(robots=2, steps=10, fps=30), api_name="/simulate")
     assert "2 robots on classic" in result[2]  # a good request is served after it
+
+
+def test_a_join_carrying_junk_is_refused_before_it_is_held_and_the_next_served(app):
+    # 32 queued joins with a 20 MB junk field took the server from 0.79 to 2.12 GB, held after they drained
+    url, _, _ = app
+    junk = {"data": [], "fn_index": fn_indices(url)["simulate"], "session_hash": "junk-page",
+            "junk": "x" * (settings.MAX_REQUEST_BYTES + 1)}
+    refused = httpx.post(url + "gradio_api/queue/join", json=junk, timeout=30)
+    assert refused.status_code == 413 and "at most" in refused.text
+    chunked = httpx.post(url + "gradio_api/queue/join", timeout=30,  # no length said: counted as it arrives
+                         content=(b"x" * 65536 for _ in range(settings.MAX_REQUEST_BYTES // 65536 + 2)))
+    assert chunked.status_code == 413
+    result = client(url).predict(**sim_args(robots=2, steps=10, fps=30), api_name="/simulate")
+    assert "2 robots on classic" in result[2]  # a good request is served after them

@@ -107,6 +107,44 @@ def malformed(body, fns) -> str | None:
     return None
 
 
+class SmallBodies:
+    """ASGI middleware: a POST other than a file upload carries at most `max_bytes` (413 beyond). Gradio holds a
+    queued event's whole body until it runs: 32 joins with a 20 MB junk field took a server from 0.79 to 2.12 GB,
+    still 2.07 GB six minutes after they drained."""
+
+    def __init__(self, app, max_bytes: int):
+        self.app, self.max_bytes = app, max_bytes
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http" or scope.get("method") != "POST" or \
+                scope.get("path", "").endswith("/gradio_api/upload"):
+            await self.app(scope, receive, send)
+            return
+        body, more = b"", True
+        while more:  # read here, bounded, then handed on whole
+            message = await receive()
+            if message["type"] != "http.request":
+                return  # the client went away
+            body += message.get("body", b"")
+            more = message.get("more_body", False)
+            if len(body) > self.max_bytes:
+                from starlette.responses import PlainTextResponse
+
+                refusal = f"A request may carry at most {self.max_bytes:,} bytes (files go to the upload route)."
+                await PlainTextResponse(refusal, status_code=413)(scope, receive, send)
+                return
+        handed = False
+
+        async def replay():
+            nonlocal handed
+            if not handed:
+                handed = True
+                return {"type": "http.request", "body": body, "more_body": False}
+            return await receive()
+
+        await self.app(scope, replay, send)
+
+
 QUEUE_POLL_S = 0.02  # how often Gradio's queue looks for work when it has none (Gradio: every 1 ms on Linux)
 
 
