@@ -98,6 +98,20 @@ def test_a_client_may_open_only_so_many_sessions_a_minute():
     store.get("h3", "10.9.9.9")  # a minute later it may again
 
 
+def test_new_pages_of_one_address_get_tokens_only_within_its_share_a_minute():
+    # 4,100 attach calls pushed an honest new tab's token out of the store, so its reload did not reattach
+    clock = Clock()
+    store = SessionStore(capacity=100, idle_s=3600, new_per_minute=5, clock=clock)
+    _, honest, _ = store.attach("", "honest-page", "10.0.0.1")
+    tokens = [store.attach("", f"flood-{i}", "10.6.6.6")[1] for i in range(50)]
+    assert all(tokens[:5]) and not any(tokens[5:])  # beyond its 5 a minute: no token, nothing kept
+    assert len(store._pending) == 6
+    session = store.get("honest-page", "10.0.0.1")  # its first action: counted once, at the attach
+    assert store.attach(honest, "honest-page-reloaded", "10.0.0.1")[0] is session  # the reload finds it
+    clock.now += 61
+    assert store.attach("", "flood-late", "10.6.6.6")[1]  # a minute later the address may again
+
+
 def test_an_idle_session_expires_with_its_files_but_not_while_it_trains():
     clock = Clock()
     store = SessionStore(capacity=100, idle_s=60, new_per_minute=10**9, clock=clock)

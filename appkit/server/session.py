@@ -227,10 +227,12 @@ class SessionStore:
         with self._lock:
             return self._get(session_id, client)
 
-    def attach(self, token, session_id: str) -> tuple[Session | None, str, bool]:
+    def attach(self, token, session_id: str, client: str | None = None) -> tuple[Session | None, str, bool]:
         """The page `session_id` has loaded with the tab token it kept ('' for a new tab): (its Session or None
         while it has none, the token for the page to keep, whether the Session is an earlier page's, i.e. the
-        tab reloaded). Makes no Session: a new tab's token waits (`_pending`) for the page's first Session."""
+        tab reloaded). Makes no Session: a new tab's token waits (`_pending`) for the page's first Session. A
+        new page counts as a new session of `client` (beyond its share a minute it gets no token: 4,100 calls
+        once pushed an honest new tab's token out, so its reload did not reattach)."""
         with self._lock:
             known = self._tokens.get(token) if isinstance(token, str) and _TOKEN.match(token) else None
             mine = self._sessions.get(session_id)
@@ -244,6 +246,8 @@ class SessionStore:
                 return known, known.token, True
             if mine is not None and not mine.closed:
                 return mine, self._with_token(mine).token, False
+            if not self._may_open(client or "unknown"):
+                return None, "", False
             fresh = secrets.token_hex(16)  # only tokens made here are ever taken back
             self._pending[session_id] = fresh
             self._pending.move_to_end(session_id)
@@ -308,7 +312,8 @@ class SessionStore:
         if known is not None:
             self._forget(known)
         self._expire_idle()
-        self._count_new(client or "unknown")
+        if session_id not in self._pending:  # a page that attached was counted then
+            self._count_new(client or "unknown")
         self._make_room(client or "unknown")
         session = Session(session_id)
         session.client = client or "unknown"
@@ -377,16 +382,22 @@ class SessionStore:
                 self._drop(session_id)
 
     def _count_new(self, client: str) -> None:
+        if not self._may_open(client):
+            raise gr.Error(f"too many new sessions from your address ({self.new_per_minute} a minute); wait a "
+                           f"minute, or keep using the page you have open", print_exception=False)
+
+    def _may_open(self, client: str) -> bool:
+        """Whether `client` may open one more session (or page) this minute; if so it is counted."""
         now, recent = self.clock(), self._new_by_client.setdefault(client, deque())
         while recent and now - recent[0] > 60:
             recent.popleft()
         if len(recent) >= self.new_per_minute:
-            raise gr.Error(f"too many new sessions from your address ({self.new_per_minute} a minute); wait a "
-                           f"minute, or keep using the page you have open", print_exception=False)
+            return False
         recent.append(now)
         if len(self._new_by_client) > 4 * self.capacity:  # forget clients quiet for a minute
             for key in [k for k, q in self._new_by_client.items() if not q or now - q[-1] > 60]:
                 del self._new_by_client[key]
+        return True
 
     def _make_room(self, client: str) -> None:
         """Room for a new session of `client`: at its share, its own least recently seen idle session goes; at
@@ -452,7 +463,7 @@ def attach_page(token, request=None) -> tuple[Session | None, str, bool]:
     session_id = getattr(request, "session_hash", None) if request is not None else None
     if not session_id:
         return None, "", False
-    return STORE.attach(token, session_id)
+    return STORE.attach(token, session_id, client_address(request))
 
 
 def on_unload(request=None) -> None:
