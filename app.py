@@ -14,6 +14,7 @@ os.environ.setdefault("GRADIO_TEMP_DIR", os.path.join(tempfile.gettempdir(), "wa
 from appkit import settings  # noqa: E402
 from appkit.server.cache import sweep_in_background  # noqa: E402
 from appkit.server.session import STORE, clear_stale_session_folders  # noqa: E402
+from appkit.tabs.training import stop_all  # noqa: E402
 from appkit.ui import build_demo, launch_kwargs, warm_up_in_background  # noqa: E402
 
 demo = build_demo()
@@ -40,6 +41,7 @@ def main() -> None:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         demo.close()
     finally:
+        stop_all()  # the runs end and save first: a save after close_all left its checkpoint behind
         STORE.close_all()
         if warming is not None:  # exiting while it still imports torch can abort the interpreter (rc -6)
             warming.join(timeout=60)

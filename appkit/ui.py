@@ -12,6 +12,7 @@ from starlette.middleware import Middleware
 from agents.experiments.coordination import FAMILIES
 from appkit import controls, inputs, settings, strategies
 from appkit.server.cache import UploadRoom
+from appkit.server.headers import FramedByOwn, own_origin_only
 from appkit.server.limits import SmallBodies, calm_the_queue, guard_the_queue
 from appkit.server.session import attach_page, get_session, on_state_deleted, on_unload
 from appkit.tables import ResultsTable
@@ -544,9 +545,9 @@ def build_demo() -> gr.Blocks:
 
 
 def middleware(**room) -> list[Middleware]:
-    """The server's own doors: request bodies bounded, uploads counted against the cache's cap (`room`: UploadRoom's
-    arguments, its cap by default MAX_CACHE_BYTES)."""
-    return [Middleware(SmallBodies, max_bytes=settings.MAX_REQUEST_BYTES),
+    """The server's own doors: no other origin reads it, only its own pages frame it, request bodies are bounded,
+    uploads are counted against the cache's cap (`room`: UploadRoom's arguments, by default MAX_CACHE_BYTES)."""
+    return [own_origin_only(), Middleware(FramedByOwn), Middleware(SmallBodies, max_bytes=settings.MAX_REQUEST_BYTES),
             Middleware(UploadRoom, **{"max_bytes": settings.MAX_CACHE_BYTES, **room})]
 
 

@@ -4,10 +4,11 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
-from conftest import tiny_checkpoint, wait_until_served
+from conftest import tiny_checkpoint, train_args, wait_until_served
 
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.slow
@@ -37,9 +38,15 @@ def test_sigterm_removes_the_sessions_files_and_a_dead_servers_folder_goes_at_st
         assert "Uploaded" in status
         live = sessions / str(server.pid)
         assert any(live.rglob("uploaded-*.pt"))  # the session's copy of the upload
+        # a training that runs at the signal saves its model as it stops: that file went after the folders did
+        training = Client(url, verbose=False).submit(**train_args(budget=300, budget_kind="seconds"), api_name="/train")
+        deadline = time.monotonic() + 120
+        while len(training.outputs()) < 3 and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert len(training.outputs()) >= 3, "the training did not start"
         server.send_signal(signal.SIGTERM)
-        assert server.wait(timeout=30) == 0
-        assert not any(live.rglob("*.pt"))
+        assert server.wait(timeout=60) == 0
+        assert not any(live.rglob("*.pt")), list(live.rglob("*"))
     finally:
         if server.poll() is None:
             server.kill()

@@ -71,3 +71,19 @@ def test_a_join_carrying_junk_is_refused_before_it_is_held_and_the_next_served(a
     assert chunked.status_code == 413
     result = client(url).predict(**sim_args(robots=2, steps=10, fps=30), api_name="/simulate")
     assert "2 robots on classic" in result[2]  # a good request is served after them
+
+
+def test_another_local_origin_may_not_read_the_app_and_no_other_page_may_frame_it(app):
+    # any http://localhost:* origin was allowed with credentials, and any page could frame the app
+    url, _, _ = app
+    foreign = httpx.get(url + "config", headers={"Origin": "http://localhost:9999"}, timeout=10)
+    assert foreign.status_code == 200 and "access-control-allow-origin" not in foreign.headers
+    assert "access-control-allow-credentials" not in foreign.headers
+    preflight = httpx.options(url + "gradio_api/queue/join", timeout=10, headers={
+        "Origin": "http://localhost:9999", "Access-Control-Request-Method": "POST"})
+    assert "access-control-allow-origin" not in preflight.headers
+    page = httpx.get(url, timeout=10)
+    assert page.headers["content-security-policy"] == "frame-ancestors 'self'"
+    assert page.headers["x-frame-options"] == "SAMEORIGIN"
+    result = client(url).predict(**sim_args(robots=2, steps=10, fps=30), api_name="/simulate")
+    assert "2 robots on classic" in result[2]  # its own clients are served
