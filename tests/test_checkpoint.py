@@ -363,6 +363,24 @@ def test_save_refuses_a_checkpoint_over_the_load_limit(tmp_path, monkeypatch):
     assert (tmp_path / "m.pt").read_bytes() == before and leftovers(tmp_path) == []
 
 
+@pytest.mark.parametrize("failure, says", [
+    (OSError(28, "No space left on device"), "No space left on device"),
+    (RuntimeError("[enforce fail at inline_container.cc:664] . PytorchStreamWriter failed writing file data/0: "
+                  "file write failed"), "the disk is full, or the file could not be written")])
+def test_a_full_disk_while_saving_says_so_and_keeps_the_old_file(tmp_path, monkeypatch, failure, says):
+    # a raw ENOSPC, or torch's "enforce fail", reached the user as a traceback
+    save(tmp_path / "m.pt")
+    before = (tmp_path / "m.pt").read_bytes()
+
+    def full(*_, **__):
+        raise failure
+
+    monkeypatch.setattr(checkpoint.torch, "save", full)
+    with pytest.raises(CheckpointError, match=f"could not write the checkpoint \\({says}\\); the file that was"):
+        save(tmp_path / "m.pt")
+    assert (tmp_path / "m.pt").read_bytes() == before and leftovers(tmp_path) == []
+
+
 # ---------------------------------------------------------------- IPPOPolicy
 
 def engine_for(n_robots=4, solver_features=False, n_envs=5, seed=0):

@@ -188,13 +188,23 @@ def _write_atomically(path: Path, payload: dict) -> None:
             raise CheckpointError(f"{path}: checkpoint would be {size} bytes, over the {MAX_CHECKPOINT_BYTES}-byte "
                                   f"limit that load_checkpoint accepts")
         os.replace(tmp_name, path)
-    except BaseException:
+    except BaseException as err:
         try:
             os.unlink(tmp_name)
         except FileNotFoundError:
             pass
+        if isinstance(err, OSError) or (isinstance(err, RuntimeError) and "write" in str(err).lower()):
+            # a full disk reached the user as a raw ENOSPC, or torch's "enforce fail ... PytorchStreamWriter"
+            raise CheckpointError(f"{path}: could not write the checkpoint ({_why_unwritten(err)}); the file "
+                                  f"that was there is unchanged") from None
         raise
     _fsync_dir(path.parent)
+
+
+def _why_unwritten(err: BaseException) -> str:
+    if isinstance(err, OSError) and err.strerror:
+        return err.strerror
+    return "the disk is full, or the file could not be written"
 
 
 def _umask() -> int:
