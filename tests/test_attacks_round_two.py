@@ -87,3 +87,15 @@ def test_another_local_origin_may_not_read_the_app_and_no_other_page_may_frame_i
     assert page.headers["x-frame-options"] == "SAMEORIGIN"
     result = client(url).predict(**sim_args(robots=2, steps=10, fps=30), api_name="/simulate")
     assert "2 robots on classic" in result[2]  # its own clients are served
+
+
+def test_an_upload_naming_an_empty_path_is_refused_without_naming_the_servers_folders(app):
+    # Gradio answered "Cannot move /.../main" (the server's working folder)
+    url, _, _ = app
+    file = {"path": "", "orig_name": "m.pt", "meta": {"_type": "gradio.FileData"}}
+    refused = httpx.post(url + "gradio_api/queue/join", timeout=10, json={
+        "data": [file, None], "fn_index": fn_indices(url)["upload_model"], "session_hash": "empty-path-page"})
+    assert refused.status_code == 400 and "uploaded to this server first" in refused.text
+    assert "/" not in refused.json()["detail"].replace("uploaded to this server", "")
+    result = client(url).predict(**sim_args(robots=2, steps=10, fps=30), api_name="/simulate")
+    assert "2 robots on classic" in result[2]

@@ -104,7 +104,22 @@ def malformed(body, fns) -> str | None:
         return "A request needs its page's session_hash (1-128 letters, digits, _ or -)."
     if not isinstance(body.fn_index, int) or body.fn_index not in fns:
         return f"No event of this app has fn_index {str(body.fn_index)[:20]}."
+    if names_no_file(body.data):  # Gradio's answer named the server's folder ("Cannot move /.../main")
+        return "A file must be uploaded to this server first (its path was empty)."
     return None
+
+
+def names_no_file(value, depth: int = 0) -> bool:
+    """True if a file in a request's data (a dict with "path") has an empty path or one that is not text."""
+    if depth > 8:
+        return False
+    if isinstance(value, dict):
+        if "path" in value and (not isinstance(value["path"], str) or not value["path"].strip()):
+            return True
+        return any(names_no_file(v, depth + 1) for v in value.values() if isinstance(v, (dict, list)))
+    if isinstance(value, list):
+        return any(names_no_file(v, depth + 1) for v in value if isinstance(v, (dict, list)))
+    return False
 
 
 class SmallBodies:
