@@ -547,12 +547,13 @@ def build_demo() -> gr.Blocks:
 def middleware(**room) -> list[Middleware]:
     """The server's own doors: no other origin reads it, only its own pages frame it, request bodies are bounded,
     uploads are counted against the cache's cap (`room`: UploadRoom's arguments, by default MAX_CACHE_BYTES)."""
-    return [own_origin_only(), Middleware(FramedByOwn), Middleware(SmallBodies, max_bytes=settings.MAX_REQUEST_BYTES),
+    return [Middleware(FramedByOwn), Middleware(SmallBodies, max_bytes=settings.MAX_REQUEST_BYTES),
             Middleware(UploadRoom, **{"max_bytes": settings.MAX_CACHE_BYTES, **room})]
 
 
 def launch_kwargs(**overrides) -> dict:
     """Arguments of demo.launch: address from GRADIO_SERVER_NAME / _PORT, the theme, nothing external."""
+    own_origin_only()  # for every launch: no other origin reads the app
     kwargs = dict(server_name=os.environ.get("GRADIO_SERVER_NAME", "127.0.0.1"),
                   server_port=settings.SERVER_PORT,
                   theme=theme(), css=CSS, js=STREAMED_FRAMES, footer_links=["api", "settings"], run_history=False,

@@ -26,6 +26,7 @@ SENT_FRAMES = """() => {
     // every picture the server streamed to the page, in order: read from a copy of Gradio's event stream, since
     // Gradio's <img> may skip a frame when a newer one lands before it has drawn the last (a busy page)
     window.__sent = [];
+    const seen = new Set();
     const fetched = window.fetch;
     const picture = /https?:[^"\\s]+?[.]png/g;  // the frames are PNGs (the pictures an episode ends with are WebP)
     window.fetch = async (...args) => {
@@ -45,9 +46,8 @@ SENT_FRAMES = """() => {
                 for (const event of events) {
                     if (!event.includes('process_generating') && !event.includes('process_completed')) continue;
                     const now = performance.now();
-                    for (const src of event.match(picture) || []) {
-                        const last = window.__sent[window.__sent.length - 1];
-                        if (!last || last[1] !== src) window.__sent.push([now, src]);
+                    for (const src of event.match(picture) || []) {  // a message may name a frame again
+                        if (!seen.has(src)) { seen.add(src); window.__sent.push([now, src]); }
                     }
                 }
             }

@@ -105,11 +105,15 @@ def wait_until_served(url: str, process, log: Path, seconds: float = 90) -> None
     raise AssertionError(f"the app did not start: {log.read_text()[-2000:]}")
 
 
-def client(url):
-    """A gradio_client session of its own (its own gr.State on the server)."""
+# gradio_client posts uploads with httpx's 5 s default: a busy machine (load 6) once answered a refused upload later
+CLIENT_HTTP = {"timeout": 120}
+
+
+def client(url, **kwargs):
+    """A gradio_client session of its own (its own gr.State on the server), patient with a busy machine."""
     from gradio_client import Client
 
-    return Client(url, verbose=False)
+    return Client(url, verbose=False, httpx_kwargs=dict(CLIENT_HTTP), **kwargs)
 
 
 def sim_args(**overrides) -> dict:

@@ -8,7 +8,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import tiny_checkpoint, train_args, wait_until_served
+from conftest import client, tiny_checkpoint, train_args, wait_until_served
 
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.slow
@@ -32,14 +32,14 @@ def test_sigterm_removes_the_sessions_files_and_a_dead_servers_folder_goes_at_st
         url = f"http://127.0.0.1:{free_port}/"
         wait_until_served(url, server, tmp_path / "server.log")
         assert not stale.exists()  # cleared before serving
-        from gradio_client import Client, handle_file
-        status = Client(url, verbose=False).predict(handle_file(str(tiny_checkpoint(tmp_path / "m.pt"))),
+        from gradio_client import handle_file
+        status = client(url).predict(handle_file(str(tiny_checkpoint(tmp_path / "m.pt"))),
                                                     api_name="/upload_model")[0]
         assert "Uploaded" in status
         live = sessions / str(server.pid)
         assert any(live.rglob("uploaded-*.pt"))  # the session's copy of the upload
         # a training that runs at the signal saves its model as it stops: that file went after the folders did
-        training = Client(url, verbose=False).submit(**train_args(budget=300, budget_kind="seconds"), api_name="/train")
+        training = client(url).submit(**train_args(budget=300, budget_kind="seconds"), api_name="/train")
         deadline = time.monotonic() + 120
         while len(training.outputs()) < 3 and time.monotonic() < deadline:
             time.sleep(0.2)

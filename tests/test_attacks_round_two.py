@@ -45,7 +45,7 @@ def test_one_upload_of_many_files_is_cut_off_at_the_caches_cap(app):
 
 
 @pytest.mark.parametrize("fn_index, session_hash", [(999, "odd-page"), (-1, "odd-page"), ("simulate", "odd-page"),
-                                                    ("<simulate>", ""), ("<simulate>", None)])
+                                                    ("<simulate>", ""), ("<simulate>", None), ("<simulate>", "a/b")])
 def test_a_join_naming_no_event_or_no_page_is_refused_with_400_and_the_next_served(app, fn_index, session_hash):
     # Gradio answered 500 with a logged traceback
     url, _, _ = app
@@ -77,8 +77,8 @@ def test_another_local_origin_may_not_read_the_app_and_no_other_page_may_frame_i
     # any http://localhost:* origin was allowed with credentials, and any page could frame the app
     url, _, _ = app
     foreign = httpx.get(url + "config", headers={"Origin": "http://localhost:9999"}, timeout=10)
+    # without Allow-Origin a browser gives the page nothing (Gradio's Allow-Credentials alone lets nothing through)
     assert foreign.status_code == 200 and "access-control-allow-origin" not in foreign.headers
-    assert "access-control-allow-credentials" not in foreign.headers
     preflight = httpx.options(url + "gradio_api/queue/join", timeout=10, headers={
         "Origin": "http://localhost:9999", "Access-Control-Request-Method": "POST"})
     assert "access-control-allow-origin" not in preflight.headers

@@ -29,6 +29,17 @@ def test_every_response_says_who_may_frame_it_over_what_the_app_said(monkeypatch
     assert said[b"content-type"] == b"text/plain" and len(sent[0]["headers"]) == 3
 
 
-def test_the_cors_the_app_configures_allows_no_other_origin():
-    cors = headers.own_origin_only()
-    assert cors.cls.__name__ == "CORSMiddleware" and cors.kwargs == {"allow_origins": []}
+def test_gradios_cors_answers_only_the_apps_own_origin():
+    from gradio import route_utils
+    from starlette.datastructures import Headers
+
+    headers.own_origin_only()
+    check = route_utils.CustomCORSMiddleware.is_valid_origin
+
+    def valid(origin, host):
+        return check(None, Headers({"origin": origin, "host": host}))
+
+    assert valid("http://127.0.0.1:7860", "127.0.0.1:7860") and valid("https://Me.hf.space", "me.hf.space")
+    assert not valid("http://localhost:9999", "localhost:7860")  # another local app's page (Gradio allowed it)
+    assert not valid("http://127.0.0.1:9999", "127.0.0.1:7860") and not valid("null", "127.0.0.1:7860")
+    assert not valid("https://elsewhere.example", "me.hf.space")  # (Gradio allowed any, deployed)

@@ -139,10 +139,11 @@ def test_the_queue_gives_each_page_and_each_address_its_share():
     for session, fn_index, says in [("page-f", 999, "fn_index 999"), ("page-f", -1, "fn_index -1"),
                                     ("page-f", None, "fn_index None"), ("", 0, "session_hash"),
                                     ("a b", 0, "session_hash"), ("x" * 129, 0, "session_hash"),
-                                    (None, 0, "session_hash")]:
+                                    (5, 0, "session_hash")]:
         refused = push(session, "10.0.0.4", fn_index=fn_index)
         assert refused[0] is False and refused[2] == "error" and says in refused[1], (session, fn_index, refused)
     assert push("page-f", "10.0.0.4")[2] == "success"  # the same address, a good request
+    assert push(None, "10.0.0.4")[2] == "success"  # Gradio's /call route joins with no session_hash
 
 
 def test_the_queues_last_places_are_kept_for_addresses_with_nothing_waiting():

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import httpx
 import pytest
-from conftest import tiny_checkpoint, wait_until_served
+from conftest import client, tiny_checkpoint, wait_until_served
 
 from agents.learners.checkpoint import load_checkpoint
 from agents.planning.planner import PIBTPolicy
@@ -125,10 +125,8 @@ def server(tmp_path_factory, free_port):
 
 def session_run(url: str, index: int, out: dict) -> None:
     """One user: a simulation with its own seed and robot count, then a training run, then its model plays."""
-    from gradio_client import Client
-
     robots, seed = 2 + index % 7, 100 + index
-    c = Client(url, verbose=False, download_files=False)
+    c = client(url, download_files=False)
     try:
         start = time.perf_counter()
         sim = c.predict("PIBT planner", robots, "classic", 0, SIM_STEPS, seed, 30, api_name="/simulate")
@@ -255,10 +253,8 @@ def check_results(results: list[dict]) -> int:
 
 
 def test_eight_sessions_at_once_get_their_own_results_under_the_caps(server, tmp_path):
-    from gradio_client import Client
-
     pid, url = server["pid"], server["url"]
-    warm = Client(url, verbose=False, download_files=False)  # torch, the models, the caches: before the baseline
+    warm = client(url, download_files=False)  # torch, the models, the caches: before the baseline
     warm.predict("PIBT planner", 4, "classic", 0, 10, 0, 30, api_name="/simulate")
     warm.predict(robots=2, layout="classic", map_seed=0, arch="independent IPPO", solver_features=False,
                  budget_kind="timesteps", budget=6400, lr=2.5e-3, entropy=0.01, seed=0, api_name="/train")

@@ -286,9 +286,7 @@ def app_url(shipped_dir, free_port):
 def shared_client(app_url):
     """One gradio_client for the table; each row starts a new session of it (reset_session), as a new tab would.
     It leaves the streamed frames on the server (download_files=False): half the time of a simulation."""
-    from gradio_client import Client
-
-    c = Client(app_url, verbose=False, download_files=False)
+    c = client(app_url, download_files=False)
     yield c
     c.close()
 

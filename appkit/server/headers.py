@@ -1,24 +1,27 @@
 """Who may use the app from another page: which pages may frame it, and that no other origin may read it.
 
-Gradio's own CORS answers let any http://localhost:* page read a local app's responses with credentials (and
-any page at all read a deployed one's); it steps aside when the app configures Starlette's CORSMiddleware, so
-the app does, allowing no origin but its own (a same-origin request needs no CORS). Gradio says nothing about
-framing, so any page could frame the app; here only the app itself may, and on a Hugging Face Space the
-Space's own page, which frames it.
+Gradio's CORS answers let any http://localhost:* page read a local app's responses with the browser's
+credentials (another local app's page could read this one's); here its origin check is the same-origin one (a
+same-origin request needs no CORS at all). Gradio says nothing about framing, so any page could frame the app;
+here only the app itself may, and on a Hugging Face Space the Space's own page, which frames it.
 """
 from __future__ import annotations
 
 import os
-
-from starlette.middleware import Middleware
-from starlette.middleware.cors import CORSMiddleware
+from urllib.parse import urlsplit
 
 SPACE_FRAMER = "https://huggingface.co"  # the page that frames a Space's app
 
 
-def own_origin_only() -> Middleware:
-    """CORS that allows no other origin (Gradio's own CORS then steps aside: its parent_configures_cors)."""
-    return Middleware(CORSMiddleware, allow_origins=[])
+def own_origin_only() -> None:
+    """Gradio's CORS middleware (outside the app's own: it is added last) allows only the app's own origin."""
+    from gradio import route_utils
+
+    def same_origin(self, request_headers) -> bool:
+        origin, host = request_headers.get("origin", ""), request_headers.get("host", "")
+        return bool(host) and urlsplit(origin).netloc.lower() == host.lower()
+
+    route_utils.CustomCORSMiddleware.is_valid_origin = same_origin
 
 
 def frame_ancestors() -> str:
