@@ -110,17 +110,9 @@ def malformed(body, fns) -> str | None:
     return None
 
 
-def names_no_file(value, depth: int = 0) -> bool:
+def names_no_file(value) -> bool:
     """True if a file in a request's data (a dict with "path") has an empty path or one that is not text."""
-    if depth > 8:
-        return False
-    if isinstance(value, dict):
-        if "path" in value and (not isinstance(value["path"], str) or not value["path"].strip()):
-            return True
-        return any(names_no_file(v, depth + 1) for v in value.values() if isinstance(v, (dict, list)))
-    if isinstance(value, list):
-        return any(names_no_file(v, depth + 1) for v in value if isinstance(v, (dict, list)))
-    return False
+    return any(not isinstance(path, str) or not path.strip() for path in _file_paths(value))
 
 
 class SmallBodies:
@@ -170,20 +162,22 @@ def calm_the_queue(demo, poll_s: float = QUEUE_POLL_S) -> None:
     demo._queue.sleep_when_free = poll_s
 
 
-def names_an_address(value, depth: int = 0) -> bool:
+def names_an_address(value) -> bool:
     """True if `value` is a URL, or a file in a request's data is (FileData's "path" with a scheme)."""
-    if depth > 8:
-        return False
     if isinstance(value, (str, os.PathLike)):
         return bool(_URL.match(str(value)))
-    if isinstance(value, dict):
-        path = value.get("path")
-        if isinstance(path, str) and _URL.match(path):
-            return True
-        return any(names_an_address(v, depth + 1) for v in value.values() if not isinstance(v, str))
-    if isinstance(value, list):
-        return any(names_an_address(v, depth + 1) for v in value if not isinstance(v, str))
-    return False
+    return any(isinstance(path, str) and _URL.match(path) for path in _file_paths(value))
+
+
+def _file_paths(value, depth: int = 0):
+    """The "path" of every file (a dict that has one) in a request's data, as sent; no deeper than 8 levels."""
+    if depth > 8:
+        return
+    if isinstance(value, dict) and "path" in value:
+        yield value["path"]
+    for inner in (value.values() if isinstance(value, dict) else value if isinstance(value, list) else ()):
+        if isinstance(inner, (dict, list)):
+            yield from _file_paths(inner, depth + 1)
 
 
 def client_address(request) -> str | None:
