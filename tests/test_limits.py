@@ -103,31 +103,37 @@ def test_a_bad_server_setting_stops_the_start_with_its_name(variable, value, say
     assert out.returncode == 1 and says in out.stderr and "Traceback" not in out.stderr, out.stderr[-500:]
 
 
-def test_the_queue_gives_each_page_and_each_address_its_share():
+class FakeQueue:
+    """The things of Gradio's Queue the guard reads: its waiting lines, its size and push."""
+
+    def __init__(self, max_size: int):
+        self.max_size = max_size
+        self.event_queue_per_concurrency_id = {"benchmark": type("Line", (), {"queue": []})()}
+
+    async def push(self, body, req, username):
+        self.event_queue_per_concurrency_id["benchmark"].queue.append(
+            type("Event", (), {"session_hash": body.session_hash, "request": req})())
+        return True, "event-id", "success"
+
+
+def guarded_push(max_size: int, **shares):
+    """push(session, host, data, fn_index) -> (ok, message, state) through guard_the_queue on a FakeQueue."""
     import asyncio
 
     from appkit.server.limits import guard_the_queue
 
-    def request(host):
-        return type("Request", (), {"client": type("C", (), {"host": host})(), "headers": {}})()
-
-    class Queue:  # the things of Gradio's Queue the guard reads: its waiting lines, its size and push
-        max_size = 64
-
-        def __init__(self):
-            self.event_queue_per_concurrency_id = {"benchmark": type("Line", (), {"queue": []})()}
-
-        async def push(self, body, req, username):
-            self.event_queue_per_concurrency_id["benchmark"].queue.append(
-                type("Event", (), {"session_hash": body.session_hash, "request": req})())
-            return True, "event-id", "success"
-
-    demo = type("Demo", (), {"_queue": Queue(), "fns": {0: "benchmark"}})()
-    guard_the_queue(demo, per_session=2, per_client=3)
+    demo = type("Demo", (), {"_queue": FakeQueue(max_size), "fns": {0: "benchmark"}})()
+    guard_the_queue(demo, **shares)
 
     def push(session, host, data=None, fn_index=0):
         body = type("Body", (), {"session_hash": session, "data": data or [1], "fn_index": fn_index})()
-        return asyncio.run(demo._queue.push(body, request(host), None))
+        request = type("Request", (), {"client": type("C", (), {"host": host})(), "headers": {}})()
+        return asyncio.run(demo._queue.push(body, request, None))
+    return push
+
+
+def test_the_queue_gives_each_page_and_each_address_its_share():
+    push = guarded_push(64, per_session=2, per_client=3)
 
     assert [push("page-a", "10.0.0.1")[2] for _ in range(3)] == ["success", "success", "queue_full"]
     assert push("page-b", "10.0.0.1")[2] == "success"  # another page of the same address: its own share
@@ -147,29 +153,10 @@ def test_the_queue_gives_each_page_and_each_address_its_share():
 
 
 def test_the_queues_last_places_are_kept_for_addresses_with_nothing_waiting():
-    import asyncio
-
-    from appkit.server.limits import guard_the_queue
-
-    class Queue:
-        max_size = 8
-
-        def __init__(self):
-            self.event_queue_per_concurrency_id = {"benchmark": type("Line", (), {"queue": []})()}
-
-        async def push(self, body, req, username):
-            self.event_queue_per_concurrency_id["benchmark"].queue.append(
-                type("Event", (), {"session_hash": body.session_hash, "request": req})())
-            return True, "event-id", "success"
-
-    demo = type("Demo", (), {"_queue": Queue(), "fns": {0: "benchmark"}})()
-    guard_the_queue(demo, per_session=1, per_client=4, kept_for_new=3)  # two addresses of 4 would fill all 8
+    guarded = guarded_push(8, per_session=1, per_client=4, kept_for_new=3)  # two addresses of 4 would fill all 8
 
     def push(n, host):
-        page = f"page-{host.replace('.', '_')}-{n}"
-        body = type("Body", (), {"session_hash": page, "data": [1], "fn_index": 0})()
-        request = type("Request", (), {"client": type("C", (), {"host": host})(), "headers": {}})()
-        return asyncio.run(demo._queue.push(body, request, None))[2]
+        return guarded(f"page-{host.replace('.', '_')}-{n}", host)[2]
 
     assert [push(i, "10.0.0.1") for i in range(4)] == ["success"] * 4
     assert [push(i, "10.0.0.2") for i in range(2)] == ["success", "queue_full"]  # 5 waiting: the last 3 are kept
