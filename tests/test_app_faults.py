@@ -138,7 +138,7 @@ def test_a_save_that_crashes_keeps_the_previous_model_intact(monkeypatch):
     monkeypatch.setattr(torch, "save", half_then_crash)
     final = list(train(state, budget=1600))[-1][0]
     monkeypatch.undo()
-    assert "the model could not be saved (OSError: No space left on device)" in final
+    assert "the model could not be saved (CheckpointError: " in final and "(No space left on device)" in final
     assert state.model_path == previous and previous.read_bytes() == before and load_checkpoint(previous)
     assert sorted(p.name for p in previous.parent.iterdir()) == [previous.name]  # no half file, no temp file
 

@@ -348,7 +348,7 @@ def test_crash_at_the_rename_keeps_the_old_checkpoint(tmp_path, monkeypatch):
     def fail(*args):
         raise OSError("disk gone")
     monkeypatch.setattr(os, "replace", fail)
-    with pytest.raises(OSError, match="disk gone"):
+    with pytest.raises(CheckpointError, match=r"could not write the checkpoint \(disk gone\)"):
         save(tmp_path / "m.pt", model_for(seed=2))
     assert (tmp_path / "m.pt").read_bytes() == before and leftovers(tmp_path) == []
 

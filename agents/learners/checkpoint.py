@@ -202,8 +202,8 @@ def _write_atomically(path: Path, payload: dict) -> None:
 
 
 def _why_unwritten(err: BaseException) -> str:
-    if isinstance(err, OSError) and err.strerror:
-        return err.strerror
+    if isinstance(err, OSError) and (err.strerror or str(err)):
+        return err.strerror or str(err)
     return "the disk is full, or the file could not be written"
 
 
