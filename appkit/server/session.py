@@ -312,11 +312,12 @@ class SessionStore:
         if known is not None:
             self._forget(known)
         self._expire_idle()
+        client = client or "unknown"
         if session_id not in self._pending:  # a page that attached was counted then
-            self._count_new(client or "unknown")
-        self._make_room(client or "unknown")
+            self._count_new(client)
+        self._make_room(client)
         session = Session(session_id)
-        session.client = client or "unknown"
+        session.client = client
         self._add_page(session, session_id)
         token = self._pending.pop(session_id, None)
         if token is not None:
