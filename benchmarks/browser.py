@@ -14,6 +14,7 @@ import argparse
 import json
 import statistics
 import time
+from collections import Counter
 
 from benchmarks.server import WARM_UP_S, Server, load_average
 
@@ -23,8 +24,9 @@ CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-backg
 VIEWPORT = {"width": 1280, "height": 900}
 
 SENT_FRAMES = """() => {
-    // every picture the server streamed to the page, in order: read from a copy of Gradio's event stream, since
-    // Gradio's <img> may skip a frame when a newer one lands before it has drawn the last (a busy page)
+    // every picture the server streamed to the page, in order, with the event that sent it: read from a copy of
+    // Gradio's event stream, since Gradio's <img> may skip a frame when a newer one lands before it has drawn the
+    // last (a busy page)
     window.__sent = [];
     const seen = new Set();
     const fetched = window.fetch;
@@ -46,8 +48,9 @@ SENT_FRAMES = """() => {
                 for (const event of events) {
                     if (!event.includes('process_generating') && !event.includes('process_completed')) continue;
                     const now = performance.now();
+                    const from = (event.match(/"event_id":"([^"]+)"/) || [])[1];
                     for (const src of event.match(picture) || []) {  // a message may name a frame again
-                        if (!seen.has(src)) { seen.add(src); window.__sent.push([now, src]); }
+                        if (!seen.has(src)) { seen.add(src); window.__sent.push([now, src, from]); }
                     }
                 }
             }
@@ -113,8 +116,24 @@ def play_watched(page, steps: int, settle_ms: int, timeout_ms: int) -> tuple[lis
     wait_for_summary(page, f"{steps} / {steps}", timeout_ms)
     page.wait_for_timeout(settle_ms)  # the last frame's picture may land just after the summary
     frames, sent, click = page.evaluate("[window.__frames, window.__sent, window.__click]")
-    received = [(t, src) for t, src in sent if t > click]
-    return [(t, src) for t, src in frames if src != first_src], received, click
+    received = the_runs(sent, click)
+    return [(t, src) for t, src in shown_since(frames, received) if src != first_src], received, click
+
+
+def the_runs(sent: list, click: float) -> list:
+    """The pictures (time, address) the run clicked at `click` streamed: those of the event that sent the most
+    after the click. Another event of the page (a still asked before the click) may complete after it."""
+    after = [(t, src, event) for t, src, event in sent if t > click]
+    if not after:
+        return []
+    run = Counter(event for _, _, event in after).most_common(1)[0][0]
+    return [(t, src) for t, src, event in after if event == run]
+
+
+def shown_since(frames: list, received: list) -> list:
+    """The frames shown from the arrival of the run's first picture on (a still that landed before it is not
+    the run's)."""
+    return [(t, src) for t, src in frames if received and t >= received[0][0]]
 
 
 def play_fulfilment_floor(page, robots: int, steps: int, timeout_ms: int) -> tuple[list, list]:
@@ -137,7 +156,8 @@ def play_fulfilment_floor(page, robots: int, steps: int, timeout_ms: int) -> tup
     wait_for_summary(page, f"{steps} / {steps}", timeout_ms)
     page.wait_for_timeout(300)
     frames, sent, click = page.evaluate("[window.__frames, window.__sent, window.__click]")
-    return [f for f in frames if f[0] > click], [r for r in sent if r[0] > click]
+    received = the_runs(sent, click)
+    return shown_since(frames, received), received
 
 
 def wait_for_summary(page, text: str, timeout_ms: int) -> None:
