@@ -98,6 +98,8 @@ CACHE_SWEEP_S = _env_int("WAREHOUSE_CACHE_SWEEP_SECONDS", 600, "how often the ca
 CACHE_MAX_AGE_S = _env_int("WAREHOUSE_CACHE_MAX_AGE_SECONDS", 1800, "cache files older than this go at a sweep")
 MAX_REQUEST_BYTES = _env_int("WAREHOUSE_MAX_REQUEST_BYTES", 2**20, "a request's body, file uploads aside (a queued "
                               "event's body is held until it runs)", default_said="1 MiB")
+HEADER_S = _env_int("WAREHOUSE_HEADER_SECONDS", 10, "a request's headers must be complete this long after it may "
+                    "begin (the connection opened, or its last answer sent); else the connection closes")
 MAX_CACHE_BYTES = _env_int("WAREHOUSE_MAX_CACHE_BYTES", 2 * 2**30, "Gradio's cache: oldest files go beyond it, and "
                            "uploads are refused (507) while it is full", default_said="2 GiB")
 SERVER_PORT = _env_int("GRADIO_SERVER_PORT", 7860, "where `python app.py` listens (with `GRADIO_SERVER_NAME`, "

@@ -12,8 +12,10 @@ from starlette.middleware import Middleware
 from agents.experiments.coordination import FAMILIES
 from appkit import controls, inputs, settings, strategies
 from appkit.server.cache import UploadRoom
+from appkit.server.connections import headers_in_time
 from appkit.server.headers import FramedByOwn, own_origin_only
 from appkit.server.limits import SmallBodies, calm_the_queue, guard_the_queue
+from appkit.server.quiet import QuietDoors
 from appkit.server.session import attach_page, get_session, on_state_deleted, on_unload
 from appkit.tables import ResultsTable
 from appkit.tabs import arena, benchmark, docs, fleet, simulation, training, upload
@@ -546,14 +548,16 @@ def build_demo() -> gr.Blocks:
 
 def middleware(**room) -> list[Middleware]:
     """The server's own doors: no other origin reads it, only its own pages frame it, request bodies are bounded,
-    uploads are counted against the cache's cap (`room`: UploadRoom's arguments, by default MAX_CACHE_BYTES)."""
+    malformed streams and uploads are answered without a logged traceback, uploads are counted against the cache's
+    cap (`room`: UploadRoom's arguments, by default MAX_CACHE_BYTES)."""
     return [Middleware(FramedByOwn), Middleware(SmallBodies, max_bytes=settings.MAX_REQUEST_BYTES),
-            Middleware(UploadRoom, **{"max_bytes": settings.MAX_CACHE_BYTES, **room})]
+            Middleware(QuietDoors), Middleware(UploadRoom, **{"max_bytes": settings.MAX_CACHE_BYTES, **room})]
 
 
 def launch_kwargs(**overrides) -> dict:
     """Arguments of demo.launch: address from GRADIO_SERVER_NAME / _PORT, the theme, nothing external."""
     own_origin_only()  # for every launch: no other origin reads the app
+    headers_in_time()  # and no connection holds a socket without asking (uvicorn has no header timeout)
     kwargs = dict(server_name=os.environ.get("GRADIO_SERVER_NAME", "127.0.0.1"),
                   server_port=settings.SERVER_PORT,
                   theme=theme(), css=CSS, js=STREAMED_FRAMES, footer_links=["api", "settings"], run_history=False,

@@ -1,6 +1,9 @@
 """The live app against the second round of attacks (issue 26), all on 127.0.0.1: each attack is refused or
 harmless, and a good request from the same client is served after it."""
+import logging
 import shutil
+import socket
+import time
 
 import httpx
 import pytest
@@ -8,6 +11,7 @@ from conftest import client, serve_app, sim_args
 
 from appkit import settings, ui
 from appkit.server.cache import cache_bytes
+from appkit.server.connections import HeaderDeadline
 
 pytestmark = pytest.mark.slow  # a live server under attack
 
@@ -97,5 +101,85 @@ def test_an_upload_naming_an_empty_path_is_refused_without_naming_the_servers_fo
         "data": [file, None], "fn_index": fn_indices(url)["upload_model"], "session_hash": "empty-path-page"})
     assert refused.status_code == 400 and "uploaded to this server first" in refused.text
     assert "/" not in refused.json()["detail"].replace("uploaded to this server", "")
+    result = client(url).predict(**sim_args(robots=2, steps=10, fps=30), api_name="/simulate")
+    assert "2 robots on classic" in result[2]
+
+
+def _half_open(url: str, prefix: bytes) -> socket.socket:
+    host, port = httpx.URL(url).host, httpx.URL(url).port
+    sock = socket.create_connection((host, port), timeout=10)
+    sock.sendall(prefix)
+    return sock
+
+
+def _closed_by_the_server(sock: socket.socket, seconds: float, trickle: bool = False) -> bool:
+    """Whether the server closes `sock` within `seconds` (sending nothing, or a header byte every 0.2 s)."""
+    deadline = time.monotonic() + seconds
+    sock.settimeout(0.2)
+    try:
+        while time.monotonic() < deadline:
+            try:
+                if sock.recv(1024) == b"":
+                    return True
+            except TimeoutError:
+                if trickle:
+                    sock.sendall(b"a")  # a header line that never ends
+        return False
+    except (ConnectionResetError, BrokenPipeError):
+        return True
+    finally:
+        sock.close()
+
+
+def test_a_request_whose_headers_never_end_is_closed_and_a_slow_body_is_not(app, monkeypatch):
+    # uvicorn has no header timeout: 3,000 sockets sending partial headers were held at least 30 s
+    url, _, _ = app
+    monkeypatch.setattr(HeaderDeadline, "header_s", 1)
+    silent = [_half_open(url, b"GET /config HTTP/1.1\r\nHost: 127.0.0.1\r\n") for _ in range(20)]
+    trickling = _half_open(url, b"GET /config HTTP/1.1\r\nX-Slow: ")
+    assert _closed_by_the_server(trickling, 30, trickle=True)  # a byte at a time does not move the deadline
+    assert all(_closed_by_the_server(sock, 30) for sock in silent)
+    # headers sent at once, the body two deadlines later: the app's to bound, and served
+    sock = _half_open(url, b"POST /gradio_api/upload HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: multipart/form-data;"
+                           b" boundary=b\r\nContent-Length: 81\r\n\r\n")
+    time.sleep(2)
+    sock.sendall(b'--b\r\nContent-Disposition: form-data; name="files"; filename="a.pt"\r\n\r\nxx\r\n--b--\r\n')
+    sock.settimeout(30)
+    assert sock.recv(4096).startswith(b"HTTP/1.1 200"), "a slow body is not a slow header"
+    sock.close()
+    # and a stream longer than the deadline plays to its end
+    result = client(url).predict(**sim_args(robots=2, steps=60, fps=30), api_name="/simulate")
+    assert "60 / 60" in result[1]
+
+
+class _Kept(logging.Handler):
+    def __init__(self):
+        super().__init__()
+        self.records = []
+
+    def emit(self, record):
+        self.records.append(record)
+
+
+def test_malformed_requests_get_a_4xx_and_leave_no_traceback_in_the_log(app, capfd):
+    # each logged a traceback of 20-80 lines (a client repeating one floods the log); the short join's echoed
+    # every value it was sent
+    url, _, _ = app
+    kept = _Kept()
+    logging.getLogger("uvicorn.error").addHandler(kept)
+    try:
+        stream = httpx.get(url + "gradio_api/queue/data", params={"session_hash": "nobody"}, timeout=30)
+        assert stream.status_code == 404 and "No events" in stream.text
+        upload = httpx.post(url + "gradio_api/upload", content=b"x" * 100, timeout=30,
+                            headers={"Content-Type": "multipart/form-data; boundary=b"})
+        assert upload.status_code == 400 and "multipart" in upload.text
+        wanted = fn_indices(url)["simulate"]
+        short = httpx.post(url + "gradio_api/queue/join", timeout=30, json={
+            "data": [["x"], {"a": 1}], "fn_index": wanted, "session_hash": "short-page"})
+        assert short.status_code == 400 and "gave 2" in short.text
+        time.sleep(1)  # a traceback Gradio logs comes from its queue's task, after the answer
+    finally:
+        logging.getLogger("uvicorn.error").removeHandler(kept)
+    assert not [r for r in kept.records if r.exc_info] and "Traceback" not in capfd.readouterr().err
     result = client(url).predict(**sim_args(robots=2, steps=10, fps=30), api_name="/simulate")
     assert "2 robots on classic" in result[2]

@@ -122,11 +122,13 @@ def guarded_push(max_size: int, **shares):
 
     from appkit.server.limits import guard_the_queue
 
-    demo = type("Demo", (), {"_queue": FakeQueue(max_size), "fns": {0: "benchmark"}})()
+    benchmark = type("BlockFunction", (), {"inputs": [None]})()  # one input
+    demo = type("Demo", (), {"_queue": FakeQueue(max_size), "fns": {0: benchmark}})()
     guard_the_queue(demo, **shares)
 
     def push(session, host, data=None, fn_index=0):
-        body = type("Body", (), {"session_hash": session, "data": data or [1], "fn_index": fn_index})()
+        body = type("Body", (), {"session_hash": session, "data": [1] if data is None else data,
+                                 "fn_index": fn_index})()
         request = type("Request", (), {"client": type("C", (), {"host": host})(), "headers": {}})()
         return asyncio.run(demo._queue.push(body, request, None))
     return push
@@ -148,6 +150,8 @@ def test_the_queue_gives_each_page_and_each_address_its_share():
                                     (5, 0, "session_hash")]:
         refused = push(session, "10.0.0.4", fn_index=fn_index)
         assert refused[0] is False and refused[2] == "error" and says in refused[1], (session, fn_index, refused)
+    refused = push("page-f", "10.0.0.4", data=[])  # Gradio logged a traceback echoing every value sent
+    assert refused[2] == "error" and "takes 1 values; the request gave 0" in refused[1]
     assert push("page-f", "10.0.0.4")[2] == "success"  # the same address, a good request
     assert push(None, "10.0.0.4")[2] == "success"  # Gradio's /call route joins with no session_hash
 

@@ -99,12 +99,16 @@ SESSION_HASH = re.compile(r"[A-Za-z0-9_-]{1,128}")  # a page's id as Gradio's pa
 
 
 def malformed(body, fns) -> str | None:
-    """Why a queue join names no event of this app (Gradio answered 500 with a logged traceback), or None."""
+    """Why a queue join names no event of this app, or too few values for it (Gradio answered 500 with a logged
+    traceback), or None."""
     if body.session_hash is not None and (not isinstance(body.session_hash, str)  # None: the /call route's own
                                           or not SESSION_HASH.fullmatch(body.session_hash)):
         return "A request's session_hash must be 1-128 letters, digits, _ or -."
     if not isinstance(body.fn_index, int) or body.fn_index not in fns:
         return f"No event of this app has fn_index {str(body.fn_index)[:20]}."
+    wanted, given = len(fns[body.fn_index].inputs), len(body.data) if isinstance(body.data, list) else -1
+    if given < wanted:  # Gradio would log a traceback echoing every value it was sent
+        return f"This event takes {wanted} values; the request gave {max(given, 0)}."
     if names_no_file(body.data):  # Gradio's answer named the server's folder ("Cannot move /.../main")
         return "A file must be uploaded to this server first (its path was empty)."
     return None
