@@ -26,9 +26,10 @@ def load_average() -> str:
 class Server:
     """`python app.py` on a free loopback port, in a temp folder of its own."""
 
-    def __init__(self, **env):
+    def __init__(self, root: Path = ROOT, **env):
         import socket
 
+        self.root = root  # the tree whose app.py runs (a worktree of an older commit, to measure "before")
         with socket.socket() as s:
             s.bind(("127.0.0.1", 0))
             self.port = s.getsockname()[1]
@@ -42,7 +43,7 @@ class Server:
         import httpx
 
         self.log = open(self.folder / "server.log", "w")  # the server's stderr; closed on exit
-        self.process = subprocess.Popen([sys.executable, "app.py"], cwd=ROOT, env=self.env,
+        self.process = subprocess.Popen([sys.executable, "app.py"], cwd=self.root, env=self.env,
                                         stdout=subprocess.DEVNULL, stderr=self.log)
         deadline = time.time() + 120
         while time.time() < deadline:
@@ -59,11 +60,26 @@ class Server:
         self.log.close()
         shutil.rmtree(self.folder, ignore_errors=True)
 
-    def rss_mb(self) -> float:
+    def _status_mb(self, field: str) -> float:
         for line in Path(f"/proc/{self.process.pid}/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
+            if line.startswith(field + ":"):
                 return int(line.split()[1]) / 1024
         return float("nan")
+
+    def rss_mb(self) -> float:
+        return self._status_mb("VmRSS")
+
+    def peak_mb(self) -> float:
+        """The most memory the server held since start or since forget_peak (VmHWM)."""
+        return self._status_mb("VmHWM")
+
+    def forget_peak(self) -> None:
+        """Start a new peak from now (Linux: 5 into clear_refs resets VmHWM)."""
+        Path(f"/proc/{self.process.pid}/clear_refs").write_text("5")
+
+    def log_text(self) -> str:
+        self.log.flush()
+        return (self.folder / "server.log").read_text(errors="replace")
 
     def disk_mb(self) -> float:
         return sum(p.stat().st_size for p in self.folder.rglob("*") if p.is_file()) / 2**20
