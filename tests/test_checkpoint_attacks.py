@@ -87,14 +87,21 @@ ATTACKS = {  # name -> (build the file, what the refusal says)
                       "non-finite values as float32"),
     "markdown in the layout": (lambda t: tampered(t, with_metadata(layout="![x](http://127.0.0.1:9/hit)")),
                                "'layout' must be a layout name"),
-    "a megabyte date": (lambda t: tampered(t, with_metadata(saved_at="9" * 2**20)), "'saved_at' must be"),
+    # past MAX_PICKLE_BYTES the pickle is refused before it is read; below it, by what its metadata says
+    "a megabyte date": (lambda t: tampered(t, with_metadata(saved_at="9" * 2**20)), "its pickle .* is 1,0"),
+    "a long date": (lambda t: tampered(t, with_metadata(saved_at="9" * 100_000)), "'saved_at' must be"),
     "a million unknown keys": (lambda t: tampered(t, lambda p: p["metadata"].update(
-        {f"k{i}": 0 for i in range(100_000)})), "and 99992 more"),
+        {f"k{i}": 0 for i in range(100_000)})), "its pickle .* bytes"),
+    "ten thousand unknown keys": (lambda t: tampered(t, lambda p: p["metadata"].update(
+        {f"k{i}": 0 for i in range(10_000)})), "and 9992 more"),
     # 430,000 of them cost ~6 s of the server's CPU (zip directory and unpickling), two at once cut a stream's fps
     "many tiny tensors": (lambda t: tampered(t, lambda p: p["state_dict"].update(
         {f"t{i}": torch.zeros(1) for i in range(3_000)})), "holds 3,01[0-9] members; a checkpoint holds at most 256"),
     "more than 65,535 tensors": (lambda t: tampered(t, lambda p: p["state_dict"].update(
         {f"t{i}": torch.zeros(1) for i in range(70_000)})), "holds 65,535 or more members"),
+    # few members, but a pickle of 100,000 names (the reported file: 430,000 of them, 7.7 MB, 4-6 s to unpickle)
+    "many keys naming one tensor": (lambda t: tampered(t, lambda p: p["state_dict"].update(
+        dict.fromkeys((f"k{i}" for i in range(100_000)), torch.zeros(1)))), "pickle .* is 1,[0-9,]+ bytes"),
 }
 
 

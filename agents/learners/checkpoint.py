@@ -29,6 +29,9 @@ MAX_CHECKPOINT_BYTES = 64 * 1024 * 1024  # ~400 independent robots' networks; fa
 # Bounds on what a file's metadata may ask for, checked before anything is built (a 1.5 KB file saying
 # 300,000 robots once held a server for a minute): one network per robot up to a fulfilment-centre fleet
 MAX_ARCHIVE_MEMBERS = 256  # files in a checkpoint's zip: a tensor each (networks are stacked over robots: 12-18)
+# A checkpoint's pickle (its metadata and the names of its tensors): this app's models hold 1.5-2.1 KB. A pickle of
+# 430,000 keys naming one tensor is 7.7 MB in 17 members and cost 4-6 s of the server's CPU to unpickle.
+MAX_PICKLE_BYTES = 256 * 2**10
 MAX_MODEL_ROBOTS = 1024
 MAX_HIDDEN = 1024
 MAX_TRAINING_STEPS = 2**62
@@ -258,8 +261,8 @@ def _member_count(data: bytes) -> int | None:
 
 
 def _check_archive(data: bytes, source: str) -> None:
-    """Refuse a zip that torch.save did not write: more members than a model holds (430,000 tiny tensors cost
-    ~6 s of the server's CPU to read), compressed members (a 7 MB file once unpacked to 7 GB in torch.load),
+    """Refuse a zip that torch.save did not write: more members than a model holds, or a bigger pickle (430,000
+    keys cost ~6 s of the server's CPU to unpickle), compressed members (a 7 MB file once unpacked to 7 GB in torch.load),
     members torch never writes, or sizes that add up to more than the file."""
     count = _member_count(data)
     if count is not None and count > MAX_ARCHIVE_MEMBERS:
@@ -279,6 +282,10 @@ def _check_archive(data: bytes, source: str) -> None:
         if member.compress_type != zipfile.ZIP_STORED or member.file_size != member.compress_size:
             raise CheckpointError(f"{source}: archive member {name} is compressed; torch.save stores members "
                                   f"as they are, and a compressed one can unpack to far more than the file")
+    pickles = [m for m in members if m.filename.endswith("/data.pkl")]
+    if pickles and pickles[0].file_size > MAX_PICKLE_BYTES:
+        raise CheckpointError(f"{source}: its pickle (metadata and tensor names) is {pickles[0].file_size:,} bytes; "
+                              f"a checkpoint's is at most {MAX_PICKLE_BYTES:,} (this app's models: about 2 KB)")
     if len({m.filename.split("/", 1)[0] for m in members}) > 1:
         raise CheckpointError(f"{source}: the archive holds more than one top folder; torch.save writes one")
     if sum(m.file_size for m in members) > len(data):
