@@ -58,6 +58,12 @@ class RwareWorld:
         self.shelves = len(self.layout.shelf_cells)
         self.highway_at = self.layout.highways.reshape(-1)
         self.rngs: list[np.random.Generator] = []
+        self._env_rows = np.arange(envs)[:, None]
+        self._goal_cells = np.array([y * self.layout.columns + x for x, y in self.layout.goals])
+        y, x = np.divmod(np.arange(self.layout.rows * self.layout.columns), self.layout.columns)
+        self._forward_cell = np.stack([  # the cell a forward move asks for, by heading and cell (walls: its own)
+            np.clip(y + STEP_Y[h], 0, self.layout.rows - 1) * self.layout.columns
+            + np.clip(x + STEP_X[h], 0, self.layout.columns - 1) for h in range(4)])
 
     # ------------------------------------------------------------------ reset
 
@@ -94,10 +100,13 @@ class RwareWorld:
             raise ValueError(f"actions must be integers 0-{len(ACTIONS) - 1} ({', '.join(ACTIONS)}) shaped "
                              f"(envs, robots) = ({self.envs}, {self.robots}); got {actions.dtype} {actions.shape}")
         rewards = np.zeros((self.envs, self.robots))
-        moves = self.moves(actions)
-        self._turn_and_toggle(actions, rewards)
+        here = self._cells(self.x, self.y)
+        robot_at, shelf_at = self._grids(here)
+        moving, ahead, there = self._asks(actions, here, robot_at, shelf_at)
+        moves = resolve(moving, ahead, there)
+        self._turn_and_toggle(actions, here, shelf_at, rewards)
         self._move(moves)
-        self._deliver(rewards)
+        self._deliver(np.where(moves, there, here), rewards)
         self.steps += 1
         return self.observe(), rewards, self.steps >= self.max_steps
 
@@ -107,65 +116,68 @@ class RwareWorld:
     def grids(self) -> tuple[np.ndarray, np.ndarray]:
         """(robot at each cell, shelf at each cell): envs x cells, -1 where none (a carried shelf is at its
         robot's cell, as in rware's grid)."""
-        e, cells = self.envs, self.layout.rows * self.layout.columns
-        rows = np.arange(e)[:, None]
-        robot_at = np.full((e, cells), -1, np.int64)
-        robot_at[rows, self._cells(self.x, self.y)] = np.arange(self.robots)
-        shelf_at = np.full((e, cells), -1, np.int64)
-        shelf_at[rows, self._cells(self.shelf_x, self.shelf_y)] = np.arange(self.shelves)
-        return robot_at, shelf_at
+        return self._grids(self._cells(self.x, self.y))
 
-    def moves(self, actions: np.ndarray) -> np.ndarray:
-        """Which robots move forward this step (envs, robots), by rware's conflict rules (the module's 1 and 2)."""
-        return resolve(*self.asks(actions))
+    def _grids(self, here: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        e, cells = self.envs, self.layout.rows * self.layout.columns
+        robot_at = np.full((e, cells), -1, np.int64)
+        robot_at[self._env_rows, here] = np.arange(self.robots)
+        shelf_at = np.full((e, cells), -1, np.int64)
+        shelf_at[self._env_rows, self._cells(self.shelf_x, self.shelf_y)] = np.arange(self.shelves)
+        return robot_at, shelf_at
 
     def asks(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(which robots ask to move, after rule 1; the robot in the cell each asks for, or -1; that cell)."""
-        cols, rows_ = self.layout.columns, self.layout.rows
-        to_x = np.clip(self.x + STEP_X[self.heading], 0, cols - 1)
-        to_y = np.clip(self.y + STEP_Y[self.heading], 0, rows_ - 1)
-        here, there = self._cells(self.x, self.y), self._cells(to_x, to_y)
+        here = self._cells(self.x, self.y)
+        return self._asks(np.asarray(actions), here, *self._grids(here))
+
+    def _asks(self, actions, here, robot_at, shelf_at) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        there = self._forward_cell[self.heading, here]
         moving = (actions == FORWARD) & (there != here)
-        robot_at, shelf_at = self.grids()
-        rows = np.arange(self.envs)[:, None]
+        if not moving.any():
+            return moving, np.full_like(there, -1), there
+        rows = self._env_rows
         ahead = robot_at[rows, there]  # the robot in the cell asked for, or -1
-        ahead_loaded = (ahead >= 0) & (self.carried[rows, np.maximum(ahead, 0)] >= 0)
-        blocked = (self.carried >= 0) & (shelf_at[rows, there] >= 0) & ~ahead_loaded
-        moving &= ~blocked
+        loaded = self.carried >= 0
+        ahead_loaded = (ahead >= 0) & loaded[rows, np.maximum(ahead, 0)]
+        moving &= ~(loaded & (shelf_at[rows, there] >= 0) & ~ahead_loaded)  # rule 1
         return moving, np.where(moving, ahead, -1), there
 
-    def _turn_and_toggle(self, actions: np.ndarray, rewards: np.ndarray) -> None:
-        turn = actions == RIGHT
-        self.heading = np.where(turn, TURN_RIGHT[self.heading], self.heading)
-        turn = actions == LEFT
-        self.heading = np.where(turn, TURN_LEFT[self.heading], self.heading)
+    def _turn_and_toggle(self, actions, here, shelf_at, rewards) -> None:
+        self.heading = np.where(actions == RIGHT, TURN_RIGHT[self.heading],
+                                np.where(actions == LEFT, TURN_LEFT[self.heading], self.heading))
         toggle = actions == TOGGLE_LOAD
-        _, shelf_at = self.grids()
-        rows = np.arange(self.envs)[:, None]
-        here = self._cells(self.x, self.y)
-        lift = toggle & (self.carried < 0) & (shelf_at[rows, here] >= 0)
+        if not toggle.any():
+            return
+        above = shelf_at[self._env_rows, here]
+        lift = toggle & (self.carried < 0) & (above >= 0)
         drop = toggle & (self.carried >= 0) & ~self.highway_at[here]
         if self.reward == "two-stage":
             rewards += 0.5 * (drop & self.delivered)
         self.delivered &= ~drop
-        self.carried = np.where(lift, shelf_at[rows, here], np.where(drop, -1, self.carried))
+        self.carried = np.where(lift, above, np.where(drop, -1, self.carried))
 
     def _move(self, moves: np.ndarray) -> None:
+        if not moves.any():
+            return
         self.x = np.where(moves, self.x + STEP_X[self.heading], self.x)
         self.y = np.where(moves, self.y + STEP_Y[self.heading], self.y)
-        env, robot = np.nonzero(self.carried >= 0)
+        env, robot = np.nonzero(moves & (self.carried >= 0))
         shelf = self.carried[env, robot]
         self.shelf_x[env, shelf], self.shelf_y[env, shelf] = self.x[env, robot], self.y[env, robot]
 
-    def _deliver(self, rewards: np.ndarray) -> None:
-        """Each goal in turn: a requested shelf on it is delivered and its request replaced by a fresh draw."""
-        robot_at, shelf_at = self.grids()
-        goals = np.array([self._cells(x, y) for x, y in self.layout.goals])
-        on_goal = shelf_at[:, goals]  # envs x goals
-        requested = (on_goal[:, :, None] == self.queue[:, None, :]).any(axis=2) & (on_goal >= 0)
-        for k in np.nonzero(requested.any(axis=1))[0]:  # a few deliveries a step at most: their draws, in order
-            for g, goal in enumerate(goals):
-                self._deliver_one(k, int(on_goal[k, g]), int(robot_at[k, goal]), rewards)
+    def _deliver(self, here: np.ndarray, rewards: np.ndarray) -> None:
+        """Each goal in turn: a requested shelf on it is delivered and its request replaced by a fresh draw. A
+        goal is a highway, where no shelf is set down: a shelf on a goal is one a robot there carries."""
+        on_goal = here[:, :, None] == self._goal_cells  # envs x robots x goals
+        carrying = on_goal.any(axis=2) & (self.carried >= 0)
+        if not carrying.any():
+            return
+        for k in np.nonzero(carrying.any(axis=1))[0]:  # a few deliveries a step at most: their draws, in order
+            for g in range(len(self._goal_cells)):
+                robot = np.nonzero(on_goal[k, :, g])[0]
+                if len(robot):
+                    self._deliver_one(k, int(self.carried[k, robot[0]]), int(robot[0]), rewards)
 
     def _deliver_one(self, k: int, shelf: int, robot: int, rewards: np.ndarray) -> None:
         place = np.nonzero(self.queue[k] == shelf)[0]
@@ -193,44 +205,47 @@ class RwareWorld:
 
 def resolve(moving: np.ndarray, ahead: np.ndarray, there: np.ndarray) -> np.ndarray:
     """Which of the robots asking to move (envs x robots; `ahead`: the robot in the cell each asks for, or -1;
-    `there`: that cell) move, by the module's rule 2 (numpy over envs; loops over the robot count only)."""
+    `there`: that cell) move, by the module's rule 2. Numpy over envs, dense over pairs of robots (an env holds
+    at most 19), looping over chain lengths only."""
     e, n = moving.shape
-    rows, me = np.arange(e)[:, None], np.broadcast_to(np.arange(n), (e, n))
+    rows, me = np.arange(e)[:, None], np.arange(n)
     into_robot = moving & (ahead >= 0)
+    into_free = moving & (ahead < 0)
+    rank = np.broadcast_to(n - me, (e, n))  # the lower number, the higher rank
+    if not into_robot.any():  # no chains: of robots asking for one free cell, the lowest-numbered goes
+        return into_free & (rank == _best_of_same(rank, there, into_free))
     succ = np.where(into_robot, ahead, me)  # where each robot's chain goes next; a chain's last robot: itself
-    end, cycle = me.copy(), np.zeros((e, n), np.int64)  # the robot each chain ends at; cycle length, or 0
+    end, cycle = np.broadcast_to(me, (e, n)), np.zeros((e, n), np.int64)  # where chains end; cycle lengths
     for k in range(1, n + 1):
         end = succ[rows, end]
         cycle[(end == me) & (cycle == 0) & into_robot] = k
-    into_free = moving & (ahead < 0)
     tree = moving & (cycle == 0) & into_free[rows, end]  # a chain that ends in a free cell
-    height = _heights(succ, into_robot & tree)
-    key = height * (n + 1) + (n - me)  # the longer chain, then the lower number
-    best_into_cell = _scatter_max(key, there, into_free, e, there.max(initial=0) + 1)
-    best_into_robot = _scatter_max(key, succ, into_robot & tree, e, n)
-    chosen = into_free & (key == best_into_cell[rows, there])
+    feeds = into_robot & tree
+    key = _heights(succ, feeds) * (n + 1) + rank  # the longer chain, then the lower number
+    chosen = into_free & (key == _best_of_same(key, there, into_free))
+    follows = feeds & (key == _best_of_same(key, succ, feeds))
     for _ in range(n):
-        chosen = chosen | (into_robot & tree & chosen[rows, succ] & (key == best_into_robot[rows, succ]))
+        grown = chosen | (follows & chosen[rows, succ])
+        if np.array_equal(grown, chosen):
+            break
+        chosen = grown
     return moving & (chosen | (cycle >= 3))
+
+
+def _best_of_same(values: np.ndarray, group: np.ndarray, among: np.ndarray) -> np.ndarray:
+    """For each robot, the largest of `values` over the robots `among` of its env in the same `group`."""
+    same = (group[:, :, None] == group[:, None, :]) & among[:, None, :]
+    return np.where(same, values[:, None, :], -1).max(axis=2)
 
 
 def _heights(succ: np.ndarray, feeds: np.ndarray) -> np.ndarray:
     """The longest chain of robots ending at each robot, itself included (robots that `feed` their succ)."""
     e, n = succ.shape
+    comes_from = (succ[:, None, :] == np.arange(n)[None, :, None]) & feeds[:, None, :]  # [env, robot, pred]
     height = np.ones((e, n), np.int64)
-    flat = (np.arange(e)[:, None] * n + succ)[feeds]
     for _ in range(n):
-        longer = np.ones(e * n, np.int64)
-        np.maximum.at(longer, flat, height[feeds] + 1)
-        longer = longer.reshape(e, n)
+        longer = 1 + np.where(comes_from, height[:, None, :], 0).max(axis=2)
         if np.array_equal(longer, height):
             break
         height = longer
     return height
-
-
-def _scatter_max(values: np.ndarray, at: np.ndarray, where: np.ndarray, e: int, size: int) -> np.ndarray:
-    """envs x size: the largest of `values` sent to each index `at` (where `where`), -1 where none."""
-    out = np.full(e * size, -1, np.int64)
-    np.maximum.at(out, (np.arange(e)[:, None] * size + at)[where], values[where])
-    return out.reshape(e, size)
