@@ -8,10 +8,10 @@ import numpy as np
 
 SELF_NUMBERS = 8  # x, y, carrying, heading one-hot (4), on a highway
 CELL_NUMBERS = 7  # a robot there, its heading one-hot (4), a shelf there, that shelf requested
-# what a cell reads as, by code: a robot's (0 none, else heading + 1) and a shelf's (0 none, 1 a shelf, 2 requested)
-ROBOT_READS = np.array([[0, 1, 0, 0, 0], [1, 1, 0, 0, 0], [1, 0, 1, 0, 0], [1, 0, 0, 1, 0], [1, 0, 0, 0, 1]],
-                       np.float32)
-SHELF_READS = np.array([[0, 0], [1, 0], [1, 1]], np.float32)
+# what a cell reads as, by its code: 3 x (0 no robot, else its heading + 1) + (0 no shelf, 1 a shelf, 2 requested)
+_ROBOT_READS = [[0, 1, 0, 0, 0], [1, 1, 0, 0, 0], [1, 0, 1, 0, 0], [1, 0, 0, 1, 0], [1, 0, 0, 0, 1]]
+_SHELF_READS = [[0, 0], [1, 0], [1, 1]]
+CELL_READS = np.array([robot + shelf for robot in _ROBOT_READS for shelf in _SHELF_READS], np.float32)
 HEADINGS = np.eye(4, dtype=np.float32)
 
 
@@ -29,16 +29,13 @@ def rware_observation(world) -> np.ndarray:
     e, n, r = world.envs, world.robots, world.sensor_range
     rows = np.arange(e)[:, None]
     # the cells' codes, bordered by r empty cells (outside the map reads as empty)
-    robot_code = np.zeros((e, world.layout.rows + 2 * r, world.layout.columns + 2 * r), np.int8)
-    shelf_code = np.zeros_like(robot_code)
-    robot_code[rows, world.y + r, world.x + r] = world.heading + 1
+    code = np.zeros((e, world.layout.rows + 2 * r, world.layout.columns + 2 * r), np.int8)
     requested = np.zeros((e, world.shelves), np.int8)
     requested[rows, world.queue] = 1
-    shelf_code[rows, world.shelf_y + r, world.shelf_x + r] = 1 + requested
+    code[rows, world.shelf_y + r, world.shelf_x + r] = 1 + requested
+    code[rows, world.y + r, world.x + r] += 3 * (world.heading + 1).astype(np.int8)
     dy, dx = _square(r)
-    ys, xs = world.y[:, :, None] + dy, world.x[:, :, None] + dx
-    seen = np.concatenate([ROBOT_READS[robot_code[rows[:, :, None], ys, xs]],
-                           SHELF_READS[shelf_code[rows[:, :, None], ys, xs]]], axis=3)
+    seen = CELL_READS[code[rows[:, :, None], world.y[:, :, None] + dy, world.x[:, :, None] + dx]]
     own = np.empty((e, n, SELF_NUMBERS), np.float32)
     own[..., 0], own[..., 1], own[..., 2] = world.x, world.y, world.carried >= 0
     own[..., 3:7] = HEADINGS[world.heading]

@@ -19,6 +19,8 @@ the goal, 0.5 when that robot next sets a shelf down). The episode ends after `m
 """
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 from .layout import MAX_STEPS, RwareLayout, RwareTask
@@ -31,6 +33,7 @@ STEP_X = np.array([0, 0, -1, 1])  # a heading's step (x: column, y: row; y grows
 STEP_Y = np.array([-1, 1, 0, 0])
 TURN_RIGHT = np.array([EAST, WEST, UP, DOWN])  # clockwise: up -> right -> down -> left -> up
 TURN_LEFT = np.array([WEST, EAST, DOWN, UP])
+TURNED = np.stack([np.arange(4), np.arange(4), TURN_LEFT, TURN_RIGHT, np.arange(4)])  # [action, heading]
 REWARDS = ("individual", "global", "two-stage")
 TIE_RULE = "of equally long branches into a cell, the one whose robot entering that cell has the lowest number moves"
 
@@ -144,8 +147,7 @@ class RwareWorld:
         return moving, np.where(moving, ahead, -1), there
 
     def _turn_and_toggle(self, actions, here, shelf_at, rewards) -> None:
-        self.heading = np.where(actions == RIGHT, TURN_RIGHT[self.heading],
-                                np.where(actions == LEFT, TURN_LEFT[self.heading], self.heading))
+        self.heading = TURNED[actions, self.heading]
         toggle = actions == TOGGLE_LOAD
         if not toggle.any():
             return
@@ -208,14 +210,13 @@ def resolve(moving: np.ndarray, ahead: np.ndarray, there: np.ndarray) -> np.ndar
     `there`: that cell) move, by the module's rule 2. Numpy over envs, dense over pairs of robots (an env holds
     at most 19), looping over chain lengths only."""
     e, n = moving.shape
-    rows, me = np.arange(e)[:, None], np.arange(n)
+    rows, me, rank = _numbers(e, n)
     into_robot = moving & (ahead >= 0)
     into_free = moving & (ahead < 0)
-    rank = np.broadcast_to(n - me, (e, n))  # the lower number, the higher rank
     if not into_robot.any():  # no chains: of robots asking for one free cell, the lowest-numbered goes
         return into_free & (rank == _best_of_same(rank, there, into_free))
     succ = np.where(into_robot, ahead, me)  # where each robot's chain goes next; a chain's last robot: itself
-    end, cycle = np.broadcast_to(me, (e, n)), np.zeros((e, n), np.int64)  # where chains end; cycle lengths
+    end, cycle = me, np.zeros((e, n), np.int64)  # where chains end; cycle lengths
     for k in range(1, n + 1):
         end = succ[rows, end]
         cycle[(end == me) & (cycle == 0) & into_robot] = k
@@ -230,6 +231,15 @@ def resolve(moving: np.ndarray, ahead: np.ndarray, there: np.ndarray) -> np.ndar
             break
         chosen = grown
     return moving & (chosen | (cycle >= 3))
+
+
+@lru_cache(maxsize=64)
+def _numbers(e: int, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(env rows, each robot's number, its rank: the lower number, the higher), envs x robots (read-only)."""
+    me = np.tile(np.arange(n), (e, 1))
+    rank = n - me
+    me.flags.writeable = rank.flags.writeable = False
+    return np.arange(e)[:, None], me, rank
 
 
 def _best_of_same(values: np.ndarray, group: np.ndarray, among: np.ndarray) -> np.ndarray:
