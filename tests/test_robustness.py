@@ -224,10 +224,11 @@ TABLE = (
     + [Bad("simulate", Raw('["PIBT planner", NaN, "classic", 0, 10, 0, 30, false]'), "robots must be an integer from 2 to 1,000, got nan"),
        Bad("simulate", Raw('["PIBT planner", 4, "classic", 0, 10, 0, Infinity, false]'),
            r"frames per second\) must be a finite number from 1 to 30, got inf"),
-       Bad("simulate", Raw('["PIBT planner", 4]'), "didn't receive enough input values"),
+       # refused at the queue's door (Gradio's own check logged a traceback echoing every value)
+       Bad("simulate", Raw('["PIBT planner", 4]'), "takes 9 values; the request gave 2"),
        Bad("simulate", Raw('"junk"'), "Input should be a valid list")]
     + [Bad("compare", sim_args(**{field: value}), message, f"{field}={value!r}") for field, value, message in SIMULATE]
-    + [Bad("compare", Raw('["PIBT planner", 4]'), "didn't receive enough input values")]
+    + [Bad("compare", Raw('["PIBT planner", 4]'), "takes 9 values; the request gave 2")]
     + [Bad("train", train_args(**{field: value}), message, f"{field}={value!r}") for field, value, message in TRAIN]
     + [Bad("train", train_args(budget_kind="timesteps", budget=10**12),
            rf"budget \(timesteps\) must be from 1 to {settings.MAX_TRAIN_TIMESTEPS:,}", "timesteps=10**12"),
