@@ -43,17 +43,25 @@ def _client(server: Server, address: str | None = None):
     return Client(server.url, verbose=False, download_files=False, headers=headers, httpx_kwargs={"timeout": 300})
 
 
-def _stream(server: Server, address: str | None = None, seed: int = 3, steps: int = HONEST_STEPS) -> tuple:
-    """An honest PIBT simulation at 30 fps asked: (the times its messages arrived, its last frame's address)."""
+def _stream(server: Server, address: str | None = None, seed: int = 3, steps: int = HONEST_STEPS,
+            patience_s: float = 120) -> tuple:
+    """An honest PIBT simulation at 30 fps asked: (the times its messages arrived, its last frame's address).
+    Raises TimeoutError if it has not ended after `patience_s` (waiting behind a flood, say)."""
     job = _client(server, address).submit("PIBT planner", 4, "classic", 0, steps, seed, 30, False,
                                           api_name="/simulate")
-    times, last = [], None
-    for shown in job:
-        times.append(time.perf_counter())
-        image = shown[0] if isinstance(shown, (list, tuple)) else None
-        last = image.get("url") if isinstance(image, dict) and image.get("url") else last
-    job.result()
-    return times, last
+    times, deadline = [], time.perf_counter() + patience_s
+    while not job.done():
+        if time.perf_counter() > deadline:
+            job.cancel()
+            raise TimeoutError(f"no end after {patience_s:.0f} s ({len(times)} messages)")
+        arrived = len(job.outputs())
+        times += [time.perf_counter()] * (arrived - len(times))
+        time.sleep(0.005)
+    job.result()  # raises what refused it, if anything did
+    outputs = job.outputs()
+    times += [time.perf_counter()] * (len(outputs) - len(times))
+    images = [shown[0] for shown in outputs if isinstance(shown, (list, tuple)) and isinstance(shown[0], dict)]
+    return times, next((image["url"] for image in reversed(images) if image.get("url")), None)
 
 
 def _honest_fps(server: Server, address: str | None = None) -> str:
@@ -331,14 +339,18 @@ def age_sweep(server: Server) -> str:
 
 
 def sigterm_leftovers(server: Server) -> str:
-    """Two trainings, then SIGTERM: checkpoint files left in the server's folder."""
-    from benchmarks.hardening import _user_trains
+    """Two trainings running, then SIGTERM: checkpoint files left in the server's folder."""
+    from gradio_client import Client
 
-    with ThreadPoolExecutor(2) as pool:
-        list(pool.map(lambda _: _user_trains(server.url), range(2)))
+    clients = [Client(server.url, verbose=False, download_files=False) for _ in range(2)]
+    jobs = [c.submit(2, "classic", 0, "shared", False, "seconds", 60, 2.5e-3, 0.01, 0, False, api_name="/train")
+            for c in clients]
+    time.sleep(8)  # both training, each past its first save
     server.process.terminate()
     server.process.wait(timeout=60)
+    time.sleep(2)  # a training thread's final save would land now
     left = [p for p in server.folder.rglob("*.pt") if "gradio" not in p.parts]
+    del jobs
     return f"{len(left)} checkpoint files ({sum(p.stat().st_size for p in left) / 1024:,.0f} KB) left after SIGTERM"
 
 
