@@ -62,6 +62,8 @@ def test_bad_world_settings_and_actions_are_refused_by_name():
         RwareWorld(RwareTask("tiny", 2), reward="team")
     with pytest.raises(ValueError, match="sensor_range"):
         RwareWorld(RwareTask("tiny", 2), sensor_range=0)
+    with pytest.raises(ValueError, match="max_steps"):
+        RwareWorld(RwareTask("tiny", 2), max_steps=0)
     world = RwareWorld(RwareTask("tiny", 2), envs=2)
     with pytest.raises(ValueError, match="one seed per env"):
         world.reset([1])

@@ -54,8 +54,10 @@ class RwareWorld:
             raise ValueError(f"envs must be a positive integer; got {envs!r}")
         if not isinstance(sensor_range, int) or sensor_range < 1:
             raise ValueError(f"sensor_range must be a positive integer; got {sensor_range!r}")
-        self.task, self.envs, self.reward, self.sensor_range, self.max_steps = task, envs, reward, sensor_range, \
-            max_steps
+        if not isinstance(max_steps, int) or max_steps < 1:
+            raise ValueError(f"max_steps must be a positive integer; got {max_steps!r}")
+        self.task, self.envs, self.reward = task, envs, reward
+        self.sensor_range, self.max_steps = sensor_range, max_steps
         self.layout = layout or task.layout()
         self.robots, self.requests = task.robots, task.requests
         self.shelves = len(self.layout.shelf_cells)
