@@ -8,17 +8,27 @@ warehouse.rware.TIE_RULE) may differ in who moved: such a step is found by the l
 RWARE_ORACLE_STEPS (default 4,000) sets the steps compared in the slow test; the closing figure used 100,000."""
 import os
 
-import gymnasium as gym
 import numpy as np
 import pytest
 import rware  # a pinned dev dependency (requirements-research.txt): the oracle, never imported by the app
 from oracles.rware_rules import reference_moves
 
-from warehouse.rware.layout import DIFFICULTIES, SIZES, RwareTask
+from warehouse.rware.layout import COLUMN_HEIGHT, DIFFICULTIES, MAX_STEPS, SIZES, RwareTask
 from warehouse.rware.world import FORWARD, LEFT, NOOP, RIGHT, TOGGLE_LOAD, RwareWorld, resolve
 
 REWARD_TYPES = {"individual": rware.RewardType.INDIVIDUAL, "global": rware.RewardType.GLOBAL,
                 "two-stage": rware.RewardType.TWO_STAGE}
+
+
+def rwares(task: RwareTask, reward: str = "individual", sensor_range: int = 1):
+    """rware's own Warehouse for `task`, made from its class (not gym.make: warehouse.rware.env registers our
+    world under rware's ids, and a worker that imported it would hand back ours)."""
+    from rware.warehouse import Warehouse
+
+    rows, columns = SIZES[task.size]
+    return Warehouse(shelf_columns=columns, column_height=COLUMN_HEIGHT, shelf_rows=rows, n_agents=task.robots,
+                     msg_bits=0, sensor_range=sensor_range, request_queue_size=task.requests,
+                     max_inactivity_steps=None, max_steps=MAX_STEPS, reward_type=REWARD_TYPES[reward])
 
 
 def theirs(env) -> dict:
@@ -92,7 +102,7 @@ def compare(task: RwareTask, seed: int, steps: int, policy: str, reward: str = "
             sensor_range: int = 1) -> tuple[int, int]:
     """Step rware and our world side by side; (steps compared, tie steps that differed). Fails at the first
     difference that is not a tie's."""
-    env = gym.make(task.name, disable_env_checker=True, reward_type=REWARD_TYPES[reward], sensor_range=sensor_range)
+    env = rwares(task, reward, sensor_range)
     their_obs, _ = env.reset(seed=seed)
     world = RwareWorld(task, reward=reward, sensor_range=sensor_range)
     our_obs = world.reset([seed])

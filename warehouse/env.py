@@ -214,8 +214,15 @@ def _action_problem(value) -> str | None:
     return None
 
 
-def parallel_env(config: WorldConfig | None = None, *, render_mode=None, **world):
+def parallel_env(config: WorldConfig | None = None, *, render_mode=None, scenario=None, **world):
     """The PettingZoo ParallelEnv over one warehouse (see WarehouseParallelEnv): a WorldConfig, or its settings by
     name (n_robots=4, layout="wide", ...); `view=K` gives each robot a K x K local view of the map instead of the
-    13 numbers."""
+    13 numbers. `scenario="rware-tiny-2ag-v2"` (any of rware's task names) plays RWARE by its own rules instead
+    (warehouse.rware.env.RwareParallelEnv; its settings by name: reward, sensor_range, max_steps)."""
+    if scenario is not None:
+        if config is not None or render_mode is not None:
+            raise TypeError("an RWARE scenario takes no WorldConfig or render_mode (its settings: reward, "
+                            "sensor_range, max_steps)")
+        from .rware.env import RwareParallelEnv
+        return RwareParallelEnv(scenario, **world)
     return WarehouseParallelEnv(config, render_mode=render_mode, **world)

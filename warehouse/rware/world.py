@@ -72,13 +72,18 @@ class RwareWorld:
 
     # ------------------------------------------------------------------ reset
 
-    def reset(self, seeds) -> np.ndarray:
-        """Every env drawn as rware draws it for its seed; the observations (envs, robots, OBS)."""
-        seeds = list(seeds)
-        if len(seeds) != self.envs:
-            raise ValueError(f"reset needs one seed per env ({self.envs}); got {len(seeds)}")
+    def reset(self, seeds=None) -> np.ndarray:
+        """Every env drawn as rware draws it for its seed (None: from each env's generator as it stands, as rware
+        resets without a seed; a first reset without seeds takes fresh ones from the OS); the observations
+        (envs, robots, OBS)."""
+        if seeds is None:
+            self.rngs = self.rngs or [np.random.default_rng() for _ in range(self.envs)]
+        else:
+            seeds = list(seeds)
+            if len(seeds) != self.envs:
+                raise ValueError(f"reset needs one seed per env ({self.envs}); got {len(seeds)}")
+            self.rngs = [gymnasium_rng(seed) for seed in seeds]
         e, n = self.envs, self.robots
-        self.rngs = [gymnasium_rng(seed) for seed in seeds]
         self.x, self.y = np.zeros((e, n), np.int64), np.zeros((e, n), np.int64)
         self.heading = np.zeros((e, n), np.int64)
         self.queue = np.zeros((e, self.requests), np.int64)
