@@ -5,7 +5,7 @@ goals, a queue of requested shelves; numpy over environments x robots, the same 
 Actions are RWARE's own, relative to a robot's heading (never the absolute moves of our other worlds):
 NOOP, FORWARD, LEFT, RIGHT (turn in place), TOGGLE_LOAD (lift the shelf above, or set the carried one down
 off the highways). A step, as rware takes it:
-1. A loaded robot asking to move into a cell with a shelf that no moving, loaded robot carries is refused.
+1. A loaded robot asking to move into a cell holding a shelf is refused, unless a robot there carries it.
 2. Each robot is an edge from its cell to the cell it asks for (a robot that stays: an edge to itself). In each
    connected part of that graph: a cycle of 3 or more robots all move; a cycle of 2 (a swap) stays; a robot
    that stays holds everyone behind it; otherwise the longest chain into the free cell moves and every other
