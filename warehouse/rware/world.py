@@ -123,12 +123,9 @@ class RwareWorld:
     def _cells(self, x, y) -> np.ndarray:
         return y * self.layout.columns + x
 
-    def grids(self) -> tuple[np.ndarray, np.ndarray]:
+    def _grids(self, here: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(robot at each cell, shelf at each cell): envs x cells, -1 where none (a carried shelf is at its
         robot's cell, as in rware's grid)."""
-        return self._grids(self._cells(self.x, self.y))
-
-    def _grids(self, here: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         e, cells = self.envs, self.layout.rows * self.layout.columns
         robot_at = np.full((e, cells), -1, np.int64)
         robot_at[self._env_rows, here] = np.arange(self.robots)
