@@ -1,5 +1,6 @@
 """Learning on RWARE (python -m benchmarks.rware learn): our IPPO or MAPPO on each task for a wall-clock budget,
-several seeds two at a time (one core each), against the best return Papoudakis et al. (2021) published for the
+several seeds two at a time (one core each) or, with `"workers": 2` in the settings, one at a time on both cores
+(agents.learners.replicas), against the best return Papoudakis et al. (2021) published for the
 task (agents.learners.rware_ppo.PUBLISHED) and the solver bar (agents.planning.rware_solver) measured in the same run.
 
 Returns are the paper's measure: deliveries per 500-step episode summed over robots. Ours are the training
@@ -21,7 +22,7 @@ from benchmarks import curves
 from benchmarks.server import load_average
 
 EVAL_EPISODES = 20
-WORKERS = 2  # runs side by side: one core each
+CORES = 2  # the cores the runs share: one each side by side, or a run of `workers` processes on them all
 
 
 def one_run(job: dict) -> dict:
@@ -57,17 +58,24 @@ def evaluate(model, task: str, deterministic: bool, seed: int, episodes: int = E
 
 
 def learn(tasks, algo: str, seeds, minutes: float, out: Path | None, settings: dict | None = None) -> dict:
-    """Every (task, seed) run for `minutes`, WORKERS at a time; prints and returns the table's figures."""
+    """Every (task, seed) run for `minutes`, a core for each process: CORES runs side by side, or one at a time of
+    `workers` processes; prints and returns the table's figures."""
     from agents.planning.rware_solver import solver_return
 
     jobs = [{"task": t, "algo": algo, "seed": s, "seconds": 60 * minutes, "settings": settings or {},
              "save": None if out is None else str(out.with_name(f"{out.stem}_{t}_seed{s}.pt"))}
             for t in tasks for s in seeds]  # each run's model beside the JSON (RwarePolicy plays it)
-    print(f"RWARE learning: {algo}, seeds {list(seeds)}, {minutes:g} min each, {WORKERS} runs at a time (one core "
-          f"each); settings {settings or 'the defaults'}; {load_average()}", flush=True)
+    workers = (settings or {}).get("workers", 1)
+    side_by_side = max(1, CORES // workers)
+    print(f"RWARE learning: {algo}, seeds {list(seeds)}, {minutes:g} min each, {side_by_side} run(s) at a time of "
+          f"{workers} process(es) each, one core each; settings {settings or 'the defaults'}; {load_average()}",
+          flush=True)
     started = time.perf_counter()
-    with multiprocessing.get_context("spawn").Pool(WORKERS) as pool:
-        runs = pool.map(one_run, jobs, chunksize=1)
+    if side_by_side == 1:  # one at a time, here: a pool's daemon processes may not start a run's replicas
+        runs = [one_run(job) for job in jobs]
+    else:
+        with multiprocessing.get_context("spawn").Pool(side_by_side) as pool:
+            runs = pool.map(one_run, jobs, chunksize=1)
     print(f"  trained in {time.perf_counter() - started:.0f} s; {load_average()}", flush=True)
     results = {t: summary(t, [r for r in runs if r["task"] == t], solver_return(t)) for t in tasks}
     print_table(results, minutes)
@@ -131,7 +139,7 @@ def plot(path: Path, task: str, runs: list[dict], algo: str, solver: float) -> N
     seconds = {row["timesteps"]: row["seconds"] for row in max(curves_, key=len)}  # the band's points are its rows
     minutes = np.array([seconds[int(s)] / 60 for s in steps])
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), dpi=110, sharey=True)
-    for ax, x, label in ((axes[0], steps / 1e6, "env steps (millions)"), (axes[1], minutes, "minutes (one core)")):
+    for ax, x, label in ((axes[0], steps / 1e6, "env steps (millions)"), (axes[1], minutes, "minutes (wall clock)")):
         ax.plot(x, mean, color="C0", label=f"our {algo.upper()} ({len(runs)} seeds)")
         ax.fill_between(x, mean - std, mean + std, color="C0", alpha=0.2, linewidth=0)
         ax.axhline(PUBLISHED[task][0], color="C3", linestyle="--", linewidth=1,

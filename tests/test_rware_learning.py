@@ -23,7 +23,8 @@ def small(**changes) -> RwareTrainConfig:
     ("rollout_steps", True), ("epochs", -1), ("minibatches", 0), ("hidden", "64"), ("total_steps", 0),
     ("max_steps", 0), ("lr", 0), ("lr", float("nan")), ("clip", -0.1), ("gamma", 1.5), ("gae_lambda", -0.5),
     ("entropy_coef", -1), ("value_coef", float("inf")),
-    ("lr_end", -1e-4), ("entropy_end", float("nan")), ("seconds", 0), ("seed", -1), ("seed", 2**31)])
+    ("lr_end", -1e-4), ("entropy_end", float("nan")), ("seconds", 0), ("seed", -1), ("seed", 2**31),
+    ("scale_positions", "yes"), ("workers", 0)])
 def test_a_bad_setting_is_refused_by_its_name(field, value):
     with pytest.raises(ValueError, match=f"^{field}"):
         RwareTrainConfig(**{field: value}).check()
@@ -161,3 +162,46 @@ def test_rware_refuses_a_delivery_worlds_model_naming_both_worlds(tmp_path):
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(CheckpointError):
         world_of(tmp_path / "junk.pt")
+
+
+def test_positions_are_scaled_to_the_warehouse_and_the_scale_travels_with_the_model(tmp_path):
+    trainer = RwareTrainer(small())
+    layout = parse_task("rware-tiny-2ag-v2").layout()
+    assert (layout.columns, layout.rows) == (10, 11)  # x by the columns, y by the rows
+    assert trainer.model.input_scale[:2].tolist() == pytest.approx([1 / 10, 1 / 11])
+    assert torch.equal(trainer.model.input_scale[2:], torch.ones(69))
+    obs = torch.zeros(1, 2, 71)
+    moved = obs.clone()
+    moved[..., 0] = 10.0  # an x of the warehouse's width reads as 1.0, on the scale of the view's 0/1 numbers
+    net = trainer.model.actor[0]
+    assert torch.allclose(net(torch.cat([trainer.model.input_scale * moved, torch.zeros(1, 2, 2)], -1)) - net(
+        torch.cat([obs, torch.zeros(1, 2, 2)], -1)), net.weight[:, 0].detach(), atol=1e-6)
+    trainer.save(tmp_path / "rware.pt")
+    model, _ = load_rware_model(tmp_path / "rware.pt")
+    assert torch.equal(model.input_scale, trainer.model.input_scale)
+    assert torch.equal(model(moved)[0], trainer.model(moved)[0])
+    raw = RwareTrainer(small(scale_positions=False)).model.input_scale
+    assert torch.equal(raw, torch.ones(71))
+
+
+def test_a_model_saved_before_positions_were_scaled_reads_them_raw(tmp_path):
+    trainer = RwareTrainer(small(scale_positions=False))
+    trainer.save(tmp_path / "rware.pt")
+    saved = torch.load(tmp_path / "rware.pt", weights_only=True)
+    del saved["state_dict"]["input_scale"]  # as the models shipped before it were saved
+    torch.save(saved, tmp_path / "old.pt")
+    model, _ = load_rware_model(tmp_path / "old.pt")
+    assert torch.equal(model.input_scale, torch.ones(71))
+    obs = torch.rand(3, 2, 71) * 5
+    assert torch.equal(model(obs)[0], trainer.model(obs)[0])
+
+
+@pytest.mark.parametrize("scale", [float("nan"), 0.0, -1.0])
+def test_a_model_whose_input_scale_is_not_finite_and_positive_is_refused(tmp_path, scale):
+    trainer = RwareTrainer(small())
+    trainer.save(tmp_path / "rware.pt")
+    saved = torch.load(tmp_path / "rware.pt", weights_only=True)
+    saved["state_dict"]["input_scale"][0] = scale
+    torch.save(saved, tmp_path / "bad.pt")
+    with pytest.raises(CheckpointError, match="input_scale must be finite and positive"):
+        load_rware_model(tmp_path / "bad.pt")

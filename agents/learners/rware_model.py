@@ -38,9 +38,15 @@ ACTIVATION = nn.ReLU  # EPyMARL's; on one core torch's tanh cost as much as the 
 
 class RwareActorCritic(nn.Module):
     """(envs, robots, observation) -> logits (envs, robots, 5) and values (envs, robots); under MAPPO every
-    robot's value is the team's."""
+    robot's value is the team's.
 
-    def __init__(self, robots: int, obs_size: int, hidden: int = 128, algo: str = "mappo"):
+    `position_scale` multiplies a robot's x and y (the vector's first two numbers, whole cells up to the
+    warehouse's size, where every other number is 0 or 1) before the networks read them: (1 / columns, 1 / rows)
+    puts them on the others' scale. It is saved with the weights (`input_scale`); a model saved before it existed
+    read positions as they are (a scale of 1)."""
+
+    def __init__(self, robots: int, obs_size: int, hidden: int = 128, algo: str = "mappo",
+                 position_scale: tuple[float, float] | None = None):
         super().__init__()
         if algo not in ALGOS:
             raise ValueError(f"algo must be one of {', '.join(ALGOS)}; got {algo!r}")
@@ -49,9 +55,14 @@ class RwareActorCritic(nn.Module):
         critic_in = robots * obs_size if algo == "mappo" else obs_size + robots
         self.critic = mlp(critic_in, 1, VALUE_GAIN, hidden, ACTIVATION)
         self.register_buffer("numbers", torch.eye(robots), persistent=False)
+        scale = torch.ones(obs_size)
+        if position_scale is not None:
+            scale[:2] = torch.tensor(position_scale)
+        self.register_buffer("input_scale", scale)
 
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         envs = obs.shape[0]
+        obs = obs * self.input_scale
         own = torch.cat([obs, self.numbers.expand(envs, -1, -1)], dim=-1)
         logits = self.actor(own)
         if self.algo == "mappo":
@@ -89,8 +100,12 @@ def load_rware_model(path, task: str | None = None) -> tuple[RwareActorCritic, d
     trained = parse_task(metadata["task"])
     model = RwareActorCritic(trained.robots, observation_size(metadata["sensor_range"]), metadata["hidden"],
                              metadata["algo"])
+    if isinstance(state, dict) and "input_scale" not in state:  # saved before positions were scaled: raw
+        state = {**state, "input_scale": torch.ones(model.obs_size)}
     try:
         model.load_state_dict(state)
+        if not bool(torch.isfinite(model.input_scale).all() and (model.input_scale > 0).all()):
+            raise CheckpointError(f"{source}: input_scale must be finite and positive")
     except (RuntimeError, TypeError, AttributeError) as err:
         raise CheckpointError(f"{source}: weights do not fit an RWARE {metadata['algo']} model of "
                               f"{metadata['task']}: {str(err).splitlines()[0][:200]}") from None

@@ -5,10 +5,16 @@ summed over robots).
 
 RWARE ends every episode after 500 steps as `done`; the observation holds no clock, so the learner treats that
 end as a time limit (it bootstraps from the last state's value) rather than as a state worth nothing.
+
+`workers` > 1 trains one model on that many processes (agents.learners.replicas): each steps its share of the envs
+and the minibatch is the union of theirs (their gradients averaged, its advantages normalised over all of it), so
+the run is the one-process run's algorithm on more cores.
 """
 from __future__ import annotations
 
 import dataclasses
+import multiprocessing.connection
+import threading
 import time
 from dataclasses import dataclass
 from typing import Iterator
@@ -18,6 +24,7 @@ import torch
 
 from agents.learners import ppo
 from agents.learners.networks import log_prob_and_entropy, sample_actions
+from agents.learners.replicas import MAX_WORKERS, ReplicaError, Replicas, average_gradients
 from agents.learners.rware_model import ALGOS, RwareActorCritic, save_rware_model
 from warehouse.rware import RwareWorld, observation_size, parse_task
 from warehouse.rware.layout import MAX_STEPS
@@ -66,6 +73,8 @@ class RwareTrainConfig:
     seconds: float | None = None  # a wall-clock budget as well, if set
     seed: int = 0
     torch_threads: int | None = None  # set torch's threads (process-wide) to this; None: leave them as they are
+    scale_positions: bool = True  # x / columns and y / rows in (RwareActorCritic): learned small-4ag faster
+    workers: int = 1  # processes training the model together, `envs / workers` envs each (one core each, ideally)
 
     def check(self) -> "RwareTrainConfig":
         try:
@@ -89,34 +98,128 @@ class RwareTrainConfig:
             check_number("seconds", self.seconds, 0, low_open=True)
         if self.torch_threads is not None:
             check_int("torch_threads", self.torch_threads, 1)
+        if not isinstance(self.scale_positions, bool):
+            raise ValueError(f"scale_positions must be true or false; got {self.scale_positions!r}")
+        check_int("workers", self.workers, 1, MAX_WORKERS)
+        if self.envs % self.workers:
+            raise ValueError(f"workers ({self.workers}) must divide envs ({self.envs}): each steps as many")
         check_int("seed", self.seed, 0, 2**31 - 1)
-        if self.minibatches > self.envs * self.rollout_steps:
-            raise ValueError(f"minibatches ({self.minibatches}) must be at most envs x rollout_steps "
-                             f"({self.envs * self.rollout_steps})")
+        if self.minibatches > self.envs // self.workers * self.rollout_steps:
+            raise ValueError(f"minibatches ({self.minibatches}) must be at most envs / workers x rollout_steps "
+                             f"({self.envs // self.workers * self.rollout_steps})")
         return self
 
 
 class RwareTrainer:
-    """Trains one model on `config.envs` envs of one RWARE task; `run()` yields a metrics dict per update."""
+    """Trains one model on `config.envs` envs of one RWARE task; `run()` yields a metrics dict per update.
 
-    def __init__(self, config: RwareTrainConfig | None = None):
+    With `config.workers` > 1 this trainer is replica 0, the leader: it starts the others (spawned processes,
+    `_follow`), decides when the run ends and reports the metrics, its episodes' and theirs together."""
+
+    def __init__(self, config: RwareTrainConfig | None = None, rank: int = 0, replicas: Replicas | None = None):
         self.config = cfg = (config or RwareTrainConfig()).check()
         if cfg.torch_threads is not None:
             torch.set_num_threads(cfg.torch_threads)
         torch.manual_seed(cfg.seed)
-        self.generator = torch.Generator().manual_seed(cfg.seed)
-        self.world = RwareWorld(parse_task(cfg.task), envs=cfg.envs, reward=cfg.reward, max_steps=cfg.max_steps)
-        self.obs = self.world.reset([cfg.seed * cfg.envs + k for k in range(cfg.envs)])
-        self.model = RwareActorCritic(self.world.robots, observation_size(1), cfg.hidden, cfg.algo)
+        self.rank, local = rank, cfg.envs // cfg.workers
+        self.generator = torch.Generator().manual_seed(cfg.seed + (rank << 32))
+        self.world = RwareWorld(parse_task(cfg.task), envs=local, reward=cfg.reward, max_steps=cfg.max_steps)
+        self.obs = self.world.reset([cfg.seed * cfg.envs + rank * local + k for k in range(local)])
+        scale = (1 / self.world.layout.columns, 1 / self.world.layout.rows) if cfg.scale_positions else None
+        self.model = RwareActorCritic(self.world.robots, observation_size(1), cfg.hidden, cfg.algo, scale)
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.lr, eps=1e-5)
         self.steps, self.updates, self.started = 0, 0, time.perf_counter()
         self.stopped = False  # stop() asks the run to end after the update in progress
-        self.episode_return = np.zeros(cfg.envs)
+        self.episode_return = np.zeros(local)
         self.finished: list[float] = []  # the returns of the episodes ended since the last metrics
+        self._progress: float | None = None  # the budget's fraction for this update, the leader's
+        self.replicas, self.followers = replicas, []
+        self._ending = threading.Event()  # set once the leader has decided the run ends: followers may then exit
+        if cfg.workers > 1 and replicas is None:
+            self._start_followers()
+        if self.replicas is not None:
+            self._take_leaders_weights()
+
+    def _start_followers(self) -> None:
+        context = torch.multiprocessing.get_context("spawn")  # torch's: it shares the exchange's tensor
+        size = max(4, sum(p.numel() for p in self.model.parameters()))
+        self.replicas = Replicas.create(self.config.workers, size, context)
+        self.followers = [context.Process(target=_follow, args=(self.config, r, self.replicas.for_rank(r)),
+                                          daemon=True, name=f"rware-replica-{r}") for r in range(1, self.config.workers)]
+        for process in self.followers:
+            process.start()
+        threading.Thread(target=self._watch_followers, args=([p.sentinel for p in self.followers],), daemon=True,
+                         name="rware-replica-watch").start()
+
+    def _watch_followers(self, sentinels: list) -> None:
+        """A follower that ends before the leader ends the run (it failed before its first exchange, or was killed)
+        releases the others at once. It only watches: reaping the process is the leader's (join)."""
+        multiprocessing.connection.wait(sentinels)
+        if not self._ending.is_set():
+            self.replicas.abort()
+
+    def _take_leaders_weights(self) -> None:
+        """Every replica starts from the leader's weights (the same seed makes them already; this makes sure)."""
+        flat = torch.nn.utils.parameters_to_vector(self.model.parameters()).detach()
+        leaders = self.replicas.sum(flat if self.rank == 0 else torch.zeros_like(flat))
+        torch.nn.utils.vector_to_parameters(leaders, self.model.parameters())
 
     def run(self) -> Iterator[dict]:
-        while self.budget_left():
-            yield self.train_step()
+        try:
+            while not self._agree_to_stop():
+                yield self.train_step()
+            self._check_replicas_agree()
+        except GeneratorExit:  # the caller stopped reading: release the followers waiting for the next update
+            if self.followers:
+                self._agree_to_stop(leader_stops=True)
+                self._check_replicas_agree()  # as the followers do once told to stop
+            self._join_followers()
+            raise
+        except ReplicaError as err:
+            failed = self._join_followers()
+            raise ReplicaError(f"{err}: {self._failures(failed)}" if failed else str(err)) from None
+        except BaseException:
+            if self.replicas is not None:
+                self.replicas.abort()  # the others stop at their next exchange instead of waiting for this one
+            self._join_followers()
+            raise
+        failed = self._join_followers()
+        if failed:
+            raise RuntimeError(self._failures(failed))
+
+    def _agree_to_stop(self, leader_stops: bool = False) -> bool:
+        """Whether the run ends now: the leader's budget rules, so every replica makes as many updates."""
+        stop = leader_stops or not self.budget_left()
+        if stop:
+            self._ending.set()
+        return bool(self._leaders(float(stop)))
+
+    def _leaders(self, value: float) -> float:
+        """The leader's `value`, in every replica (its own, without replicas)."""
+        if self.replicas is None:
+            return value
+        return self.replicas.sum(torch.tensor([value if self.rank == 0 else 0.0], dtype=torch.float64)).item()
+
+    def _check_replicas_agree(self) -> None:
+        if self.replicas is None:
+            return
+        flat = torch.nn.utils.parameters_to_vector(self.model.parameters()).detach().double()
+        if not torch.equal(self.replicas.sum(flat), flat * self.config.workers):
+            raise RuntimeError("the replicas' weights differ at the end of the run: their updates diverged")
+
+    def _join_followers(self) -> list:
+        """Wait for the followers to end; those that failed (or had to be killed)."""
+        for process in self.followers:
+            process.join(timeout=30)
+            if process.exitcode is None:
+                process.kill()
+                process.join()
+        failed, self.followers = [p for p in self.followers if p.exitcode != 0], []
+        return failed
+
+    @staticmethod
+    def _failures(failed: list) -> str:
+        return "; ".join(f"{p.name} failed with exit code {p.exitcode} (its traceback is on stderr)" for p in failed)
 
     def stop(self) -> None:
         """End the run after the update in progress (from any thread)."""
@@ -137,19 +240,29 @@ class RwareTrainer:
 
     def scheduled(self, start: float, end: float | None) -> float:
         """A setting's value now: `start` at the budget's start, linearly to `end` at its end (None: `start`)."""
-        return start if end is None else start + (end - start) * self.progress()
+        progress = self.progress() if self._progress is None else self._progress
+        return start if end is None else start + (end - start) * progress
 
     def train_step(self) -> dict:
         rollout = self.collect()
+        self._progress = self._leaders(self.progress())  # the schedules' point for this update, the same in all
         for group in self.optimizer.param_groups:
             group["lr"] = self.scheduled(self.config.lr, self.config.lr_end)
         losses = self.update(rollout)
         self.updates += 1
-        returns, self.finished = self.finished, []
+        episodes, mean_return = self._finished_episodes()
         return {"update": self.updates, "env_steps": self.steps, "seconds": time.perf_counter() - self.started,
-                "episodes": len(returns), "episode_return": float(np.mean(returns)) if returns else None,
+                "episodes": episodes, "episode_return": mean_return,
                 "lr": self.optimizer.param_groups[0]["lr"],
                 "entropy_coef": self.scheduled(self.config.entropy_coef, self.config.entropy_end), **losses}
+
+    def _finished_episodes(self) -> tuple[int, float | None]:
+        """How many episodes ended since the last metrics, and their mean return: every replica's."""
+        returns, self.finished = self.finished, []
+        total, count = float(np.sum(returns)), len(returns)
+        if self.replicas is not None:
+            total, count = self.replicas.sum(torch.tensor([total, count], dtype=torch.float64)).tolist()
+        return int(count), (total / count if count else None)
 
     def collect(self) -> dict:
         """T steps of every env: observations, actions, log-probs, values, the team's rewards, episode ends and
@@ -193,23 +306,36 @@ class RwareTrainer:
                    "advantages": advantages, "returns": returns}
         samples = {k: v.reshape(-1, *v.shape[2:]) for k, v in samples.items()}  # (T x envs, robots, ...)
         count = samples["actions"].shape[0]
-        terms = []
-        for _ in range(cfg.epochs):
-            order = torch.randperm(count, generator=self.generator)
-            for batch in order.chunk(cfg.minibatches):
-                terms.append(self._minibatch({k: v[batch] for k, v in samples.items()}))
+        batches = [batch for _ in range(cfg.epochs)
+                   for batch in torch.randperm(count, generator=self.generator).chunk(cfg.minibatches)]
+        scales = self._advantage_scales([samples["advantages"][batch] for batch in batches])
+        terms = [self._minibatch({k: v[batch] for k, v in samples.items()}, *scale)
+                 for batch, scale in zip(batches, scales)]
         return {k: float(np.mean([t[k] for t in terms])) for k in terms[0]}
 
-    def _minibatch(self, batch: dict) -> dict:
+    def _advantage_scales(self, parts: list[torch.Tensor]) -> list[tuple[float, float]]:
+        """Each minibatch's advantage mean and std (unbiased, as torch.std): over every replica's part of it, all
+        minibatches of the update in one exchange (the advantages do not change while it runs)."""
+        sums = torch.stack([torch.stack([torch.tensor(a.numel(), dtype=torch.float64), a.double().sum(),
+                                         a.double().square().sum()]) for a in parts])
+        if self.replicas is not None:
+            sums = self.replicas.sum(sums).reshape(-1, 3)
+        n, total, squares = sums.unbind(dim=1)
+        mean = total / n
+        variance = ((squares - n * mean * mean) / (n - 1).clamp(min=1)).clamp(min=0)
+        return list(zip(mean.tolist(), variance.sqrt().tolist()))
+
+    def _minibatch(self, batch: dict, adv_mean: float, adv_std: float) -> dict:
         cfg = self.config
         logits, values = self.model(batch["obs"])
         new_logp, entropy = log_prob_and_entropy(logits, batch["actions"])
-        adv = batch["advantages"]
-        adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+        adv = (batch["advantages"] - adv_mean) / (adv_std + 1e-8)
         loss = ppo.ppo_loss(new_logp, batch["logp"], adv, values, batch["returns"], entropy, cfg.clip,
                             cfg.value_coef, self.scheduled(cfg.entropy_coef, cfg.entropy_end))
         self.optimizer.zero_grad()
         loss.total.backward()
+        if self.replicas is not None:
+            average_gradients(self.model.parameters(), self.replicas)
         torch.nn.utils.clip_grad_norm_(self.model.parameters(), cfg.max_grad_norm)
         self.optimizer.step()
         return {"loss": loss.total.item(), "entropy": loss.entropy.item(), "approx_kl": loss.approx_kl.item()}
@@ -217,3 +343,17 @@ class RwareTrainer:
     def save(self, path) -> dict:
         return save_rware_model(path, self.model, task=self.config.task, sensor_range=1, training_steps=self.steps,
                                 train_config=dataclasses.asdict(self.config))
+
+
+def _follow(config: RwareTrainConfig, rank: int, replicas: Replicas) -> None:
+    """A follower replica's life (a spawned process): train in step with the leader until it says stop."""
+    if config.torch_threads is None:
+        torch.set_num_threads(1)  # a replica is one core's work; torch's default threads busy-wait on shared cores
+    try:
+        for _ in RwareTrainer(config, rank=rank, replicas=replicas).run():
+            pass
+    except ReplicaError:
+        raise SystemExit(1) from None  # the leader stopped first: its error is the one to report
+    except BaseException:
+        replicas.abort()
+        raise  # multiprocessing prints it and the process ends with exit code 1
