@@ -5,6 +5,11 @@ it against the published returns (benchmarks.rware_learning).
     python -m benchmarks.rware speed                       # tiny-2ag, tiny-4ag, small-4ag
     python -m benchmarks.rware speed --tasks rware-large-19ag-v2 --envs 1 64 256 --rounds 5
     python -m benchmarks.rware learn --minutes 30 --seeds 0 1 2 3 4 --out benchmarks/data/rware_learning.json
+    python -m benchmarks.rware workers --tasks rware-small-4ag-v2 --seconds 25 --rounds 2
+
+Workers: one MAPPO run's training speed (env steps a second, after its first updates) on one process and on two
+(agents.learners.replicas): 1 x 64 envs (the default), 2 x 32 (the same batch on two cores), 2 x 64 (twice the
+batch); rounds alternate them.
 
 Speed: rounds alternate rware and ours; the table gives each one's median over the rounds and the ratios of medians.
 The oracle's figure (steps compared against rware) comes from the test:
@@ -83,13 +88,49 @@ def speed(tasks, envs_list, rounds: int, seconds: float) -> None:
     print(f"  ({load_average()})")
 
 
+WORKER_SHAPES = ((1, 64), (2, 64), (2, 128))  # (workers, envs in all): the default, its batch on two, twice it
+WARM_UPDATES = 5  # a run's first updates (the replicas' start) are not counted
+
+
+def training_steps_per_s(task: str, workers: int, envs: int, seconds: float) -> float:
+    import torch
+
+    from agents.learners.rware_ppo import RwareTrainer
+
+    torch.set_num_threads(1)
+    trainer = RwareTrainer(RwareTrainConfig(task=task, workers=workers, envs=envs, seconds=seconds,
+                                            total_steps=2**62))
+    metrics = list(trainer.run())
+    if len(metrics) < WARM_UPDATES + 2:
+        raise SystemExit(f"--seconds {seconds:g}: {len(metrics)} updates of {task}, too few to time after "
+                         f"the first {WARM_UPDATES}")
+    first, last = metrics[WARM_UPDATES], metrics[-1]
+    return (last["env_steps"] - first["env_steps"]) / (last["seconds"] - first["seconds"])
+
+
+def workers_speed(tasks, rounds: int, seconds: float) -> None:
+    print(f"RWARE training speed, one run on 1 or 2 processes: env-steps/s after {WARM_UPDATES} updates; {rounds} "
+          f"rounds of {seconds:.0f} s, alternated; one torch thread each; {load_average()}", flush=True)
+    names = [f"{w} x {e // w} envs" for w, e in WORKER_SHAPES]
+    print(f"  {'task':22s} " + " ".join(f"{n:>14s}" for n in names) + "   ratios to the first")
+    for task in tasks:
+        got = {shape: [] for shape in WORKER_SHAPES}
+        for _ in range(rounds):
+            for shape in WORKER_SHAPES:
+                got[shape].append(training_steps_per_s(task, *shape, seconds))
+        medians = [statistics.median(got[shape]) for shape in WORKER_SHAPES]
+        print(f"  {task:22s} " + " ".join(f"{m:>14,.0f}" for m in medians) + "   "
+              + ", ".join(f"{n}: {m / medians[0]:.2f}x" for n, m in zip(names[1:], medians[1:])), flush=True)
+    print(f"  ({load_average()})")
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("part", choices=("speed", "learn"))
+    parser.add_argument("part", choices=("speed", "learn", "workers"))
     parser.add_argument("--tasks", nargs="+", default=list(TASKS), type=str)
     parser.add_argument("--envs", nargs="+", type=int, default=[1, 256])
     parser.add_argument("--rounds", type=int, default=3)
-    parser.add_argument("--seconds", type=float, default=3.0, help="speed: each round's length")
+    parser.add_argument("--seconds", type=float, default=3.0, help="speed, workers: each round's length")
     parser.add_argument("--algo", choices=ALGOS, default="mappo", help="learn: the learner")
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4], help="learn: one run each")
     parser.add_argument("--minutes", type=float, default=30.0, help="learn: each run's wall-clock budget")
@@ -105,6 +146,8 @@ def main(argv=None) -> None:
         parser.error("--envs, --rounds, --seconds and --minutes must be positive")
     if args.part == "speed":
         return speed(args.tasks, args.envs, args.rounds, args.seconds)
+    if args.part == "workers":
+        return workers_speed(args.tasks, args.rounds, args.seconds)
     unpublished = [t for t in args.tasks if t not in PUBLISHED]
     if unpublished:
         parser.error(f"--tasks: no published return for {', '.join(unpublished)} (learn knows {', '.join(PUBLISHED)})")
