@@ -3,12 +3,13 @@ every replica's values in each, an aborted replica releases the others, two repl
 exactly the step one trainer takes on all of it, and a spawned run ends with its replicas equal."""
 import dataclasses
 import threading
+import time
 
 import numpy as np
 import pytest
 import torch
 
-from agents.learners.replicas import ReplicaError, Replicas
+from agents.learners.replicas import Followers, ReplicaError, Replicas
 from agents.learners.rware_ppo import RwareTrainConfig, RwareTrainer
 
 
@@ -99,19 +100,35 @@ def test_a_bad_number_of_workers_is_refused_by_name(field, value, message):
 @pytest.mark.slow
 def test_a_run_of_two_spawned_replicas_reports_both_and_ends_with_them_equal():
     trainer = RwareTrainer(small(workers=2, envs=4, total_steps=72))
-    followers = list(trainer.followers)
+    followers = trainer.followers.processes
     metrics = list(trainer.run())  # the run checks at its end that the replicas' weights are equal
     assert [m["env_steps"] for m in metrics] == [24, 48, 72]  # every env's steps, both replicas'
     assert sum(m["episodes"] for m in metrics) == 4 * 3  # 18 steps of 4 envs, 5 an episode: 3 ended in each env
     assert all(np.isfinite(m["loss"]) for m in metrics)
-    assert [p.exitcode for p in followers] == [0] and trainer.followers == []
+    assert [p.exitcode for p in followers] == [0] and trainer.followers is None
 
 
 @pytest.mark.slow
 def test_a_caller_that_stops_reading_releases_the_spawned_replicas():
     trainer = RwareTrainer(small(workers=2, total_steps=10**6))
-    followers = list(trainer.followers)
+    followers = trainer.followers.processes
     run = trainer.run()
     next(run)
     run.close()
     assert [p.exitcode for p in followers] == [0]
+
+
+def _fail_at_once(config, rank, replicas):
+    raise RuntimeError(f"replica {rank} cannot start")
+
+
+@pytest.mark.slow
+def test_a_follower_that_dies_before_its_first_exchange_releases_the_leader_at_once():
+    context = torch.multiprocessing.get_context("spawn")
+    replicas = Replicas.create(2, 4, context)
+    followers = Followers(_fail_at_once, None, replicas, context, name="doomed")
+    started = time.perf_counter()
+    with pytest.raises(ReplicaError):
+        replicas.sum(torch.ones(4))
+    assert time.perf_counter() - started < 60  # the watcher's abort, not WAIT_SECONDS (600)
+    assert followers.join() == "doomed-1 failed with exit code 1 (its traceback is on stderr)"

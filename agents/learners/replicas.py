@@ -11,6 +11,7 @@ after WAIT_SECONDS.
 """
 from __future__ import annotations
 
+import multiprocessing.connection
 import threading
 
 import torch
@@ -74,3 +75,50 @@ def average_gradients(parameters, replicas: Replicas) -> None:
     for p in params:
         p.grad.copy_(mean[offset:offset + p.numel()].view_as(p))
         offset += p.numel()
+
+
+def take_leaders_weights(model: torch.nn.Module, replicas: Replicas) -> None:
+    """Give every replica's `model` replica 0's weights (one exchange, in every replica)."""
+    flat = torch.nn.utils.parameters_to_vector(model.parameters()).detach()
+    leaders = replicas.sum(flat if replicas.rank == 0 else torch.zeros_like(flat))
+    torch.nn.utils.vector_to_parameters(leaders, model.parameters())
+
+
+def weights_agree(model: torch.nn.Module, replicas: Replicas) -> bool:
+    """Whether every replica's `model` holds the same weights, bit for bit (one exchange, in every replica)."""
+    flat = torch.nn.utils.parameters_to_vector(model.parameters()).detach().double()
+    return torch.equal(replicas.sum(flat), flat * replicas.workers)  # exact: a few float32 summed in float64
+
+
+class Followers:
+    """Replicas 1 .. workers-1 of a run as spawned processes, each running `target(config, rank, replicas)`.
+    A follower that ends before the leader calls `ending()` (it failed before its first exchange, or was killed)
+    aborts the exchange at once, so the leader is not left waiting."""
+
+    def __init__(self, target, config, replicas: Replicas, context, name: str = "replica"):
+        self.ending_ = threading.Event()
+        self.processes = [context.Process(target=target, args=(config, r, replicas.for_rank(r)), daemon=True,
+                                          name=f"{name}-{r}") for r in range(1, replicas.workers)]
+        for process in self.processes:
+            process.start()
+        threading.Thread(target=self._watch, args=(replicas,), daemon=True, name=f"{name}-watch").start()
+
+    def _watch(self, replicas: Replicas) -> None:
+        multiprocessing.connection.wait([p.sentinel for p in self.processes])  # watch only: join reaps them
+        if not self.ending_.is_set():
+            replicas.abort()
+
+    def ending(self) -> None:
+        """The leader has decided the run ends: the followers may now exit."""
+        self.ending_.set()
+
+    def join(self, timeout: float = 30.0) -> str | None:
+        """Wait for the followers to end (killing one that does not within `timeout`); what failed, if any."""
+        for process in self.processes:
+            process.join(timeout)
+            if process.exitcode is None:
+                process.kill()
+                process.join()
+        failed = [p for p in self.processes if p.exitcode != 0]
+        return "; ".join(f"{p.name} failed with exit code {p.exitcode} (its traceback is on stderr)"
+                         for p in failed) or None

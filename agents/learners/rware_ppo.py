@@ -13,8 +13,6 @@ the run is the one-process run's algorithm on more cores.
 from __future__ import annotations
 
 import dataclasses
-import multiprocessing.connection
-import threading
 import time
 from dataclasses import dataclass
 from typing import Iterator
@@ -24,7 +22,15 @@ import torch
 
 from agents.learners import ppo
 from agents.learners.networks import log_prob_and_entropy, sample_actions
-from agents.learners.replicas import MAX_WORKERS, ReplicaError, Replicas, average_gradients
+from agents.learners.replicas import (
+    MAX_WORKERS,
+    Followers,
+    ReplicaError,
+    Replicas,
+    average_gradients,
+    take_leaders_weights,
+    weights_agree,
+)
 from agents.learners.rware_model import ALGOS, RwareActorCritic, save_rware_model
 from warehouse.rware import RwareWorld, observation_size, parse_task
 from warehouse.rware.layout import MAX_STEPS
@@ -133,36 +139,17 @@ class RwareTrainer:
         self.episode_return = np.zeros(local)
         self.finished: list[float] = []  # the returns of the episodes ended since the last metrics
         self._progress: float | None = None  # the budget's fraction for this update, the leader's
-        self.replicas, self.followers = replicas, []
-        self._ending = threading.Event()  # set once the leader has decided the run ends: followers may then exit
+        self.replicas, self.followers = replicas, None  # followers: the leader's, once started
         if cfg.workers > 1 and replicas is None:
             self._start_followers()
         if self.replicas is not None:
-            self._take_leaders_weights()
+            take_leaders_weights(self.model, self.replicas)
 
     def _start_followers(self) -> None:
         context = torch.multiprocessing.get_context("spawn")  # torch's: it shares the exchange's tensor
         size = max(4, sum(p.numel() for p in self.model.parameters()))
         self.replicas = Replicas.create(self.config.workers, size, context)
-        self.followers = [context.Process(target=_follow, args=(self.config, r, self.replicas.for_rank(r)),
-                                          daemon=True, name=f"rware-replica-{r}") for r in range(1, self.config.workers)]
-        for process in self.followers:
-            process.start()
-        threading.Thread(target=self._watch_followers, args=([p.sentinel for p in self.followers],), daemon=True,
-                         name="rware-replica-watch").start()
-
-    def _watch_followers(self, sentinels: list) -> None:
-        """A follower that ends before the leader ends the run (it failed before its first exchange, or was killed)
-        releases the others at once. It only watches: reaping the process is the leader's (join)."""
-        multiprocessing.connection.wait(sentinels)
-        if not self._ending.is_set():
-            self.replicas.abort()
-
-    def _take_leaders_weights(self) -> None:
-        """Every replica starts from the leader's weights (the same seed makes them already; this makes sure)."""
-        flat = torch.nn.utils.parameters_to_vector(self.model.parameters()).detach()
-        leaders = self.replicas.sum(flat if self.rank == 0 else torch.zeros_like(flat))
-        torch.nn.utils.vector_to_parameters(leaders, self.model.parameters())
+        self.followers = Followers(_follow, self.config, self.replicas, context, name="rware-replica")
 
     def run(self) -> Iterator[dict]:
         try:
@@ -170,14 +157,14 @@ class RwareTrainer:
                 yield self.train_step()
             self._check_replicas_agree()
         except GeneratorExit:  # the caller stopped reading: release the followers waiting for the next update
-            if self.followers:
+            if self.followers is not None:
                 self._agree_to_stop(leader_stops=True)
                 self._check_replicas_agree()  # as the followers do once told to stop
             self._join_followers()
             raise
         except ReplicaError as err:
             failed = self._join_followers()
-            raise ReplicaError(f"{err}: {self._failures(failed)}" if failed else str(err)) from None
+            raise ReplicaError(f"{err}: {failed}" if failed else str(err)) from None
         except BaseException:
             if self.replicas is not None:
                 self.replicas.abort()  # the others stop at their next exchange instead of waiting for this one
@@ -185,13 +172,13 @@ class RwareTrainer:
             raise
         failed = self._join_followers()
         if failed:
-            raise RuntimeError(self._failures(failed))
+            raise RuntimeError(failed)
 
     def _agree_to_stop(self, leader_stops: bool = False) -> bool:
         """Whether the run ends now: the leader's budget rules, so every replica makes as many updates."""
         stop = leader_stops or not self.budget_left()
-        if stop:
-            self._ending.set()
+        if stop and self.followers is not None:
+            self.followers.ending()
         return bool(self._leaders(float(stop)))
 
     def _leaders(self, value: float) -> float:
@@ -201,25 +188,12 @@ class RwareTrainer:
         return self.replicas.sum(torch.tensor([value if self.rank == 0 else 0.0], dtype=torch.float64)).item()
 
     def _check_replicas_agree(self) -> None:
-        if self.replicas is None:
-            return
-        flat = torch.nn.utils.parameters_to_vector(self.model.parameters()).detach().double()
-        if not torch.equal(self.replicas.sum(flat), flat * self.config.workers):
+        if self.replicas is not None and not weights_agree(self.model, self.replicas):
             raise RuntimeError("the replicas' weights differ at the end of the run: their updates diverged")
 
-    def _join_followers(self) -> list:
-        """Wait for the followers to end; those that failed (or had to be killed)."""
-        for process in self.followers:
-            process.join(timeout=30)
-            if process.exitcode is None:
-                process.kill()
-                process.join()
-        failed, self.followers = [p for p in self.followers if p.exitcode != 0], []
+    def _join_followers(self) -> str | None:
+        failed, self.followers = (None if self.followers is None else self.followers.join()), None
         return failed
-
-    @staticmethod
-    def _failures(failed: list) -> str:
-        return "; ".join(f"{p.name} failed with exit code {p.exitcode} (its traceback is on stderr)" for p in failed)
 
     def stop(self) -> None:
         """End the run after the update in progress (from any thread)."""
