@@ -132,3 +132,12 @@ def test_a_follower_that_dies_before_its_first_exchange_releases_the_leader_at_o
         replicas.sum(torch.ones(4))
     assert time.perf_counter() - started < 60  # the watcher's abort, not WAIT_SECONDS (600)
     assert followers.join() == "doomed-1 failed with exit code 1 (its traceback is on stderr)"
+
+
+@pytest.mark.slow
+def test_a_trainer_never_run_releases_its_replicas_when_closed():
+    trainer = RwareTrainer(small(workers=2))
+    followers = trainer.followers.processes
+    trainer.close()
+    assert [p.exitcode for p in followers] == [0] and trainer.followers is None
+    trainer.close()  # twice: nothing left to release

@@ -157,10 +157,7 @@ class RwareTrainer:
                 yield self.train_step()
             self._check_replicas_agree()
         except GeneratorExit:  # the caller stopped reading: release the followers waiting for the next update
-            if self.followers is not None:
-                self._agree_to_stop(leader_stops=True)
-                self._check_replicas_agree()  # as the followers do once told to stop
-            self._join_followers()
+            self.close()
             raise
         except ReplicaError as err:
             failed = self._join_followers()
@@ -173,6 +170,14 @@ class RwareTrainer:
         failed = self._join_followers()
         if failed:
             raise RuntimeError(failed)
+
+    def close(self) -> None:
+        """End a run of several workers that will not be run to its end (or at all): its followers, waiting for
+        the next update, are told to stop and exit. run() does this itself when its caller stops reading."""
+        if self.followers is not None:
+            self._agree_to_stop(leader_stops=True)
+            self._check_replicas_agree()  # as the followers do once told to stop
+            self._join_followers()
 
     def _agree_to_stop(self, leader_stops: bool = False) -> bool:
         """Whether the run ends now: the leader's budget rules, so every replica makes as many updates."""
