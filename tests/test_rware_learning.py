@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from agents.learners.checkpoint import CheckpointError, load_checkpoint, save_checkpoint, world_of
-from agents.learners.networks import make_network
+from agents.learners.networks import log_prob_and_entropy, make_network
 from agents.learners.rware_model import RwareActorCritic, RwarePolicy, load_rware_model
 from agents.learners.rware_ppo import RwareTrainConfig, RwareTrainer
 from warehouse.rware import RwareWorld, parse_task
@@ -24,7 +24,7 @@ def small(**changes) -> RwareTrainConfig:
     ("max_steps", 0), ("lr", 0), ("lr", float("nan")), ("clip", -0.1), ("gamma", 1.5), ("gae_lambda", -0.5),
     ("entropy_coef", -1), ("value_coef", float("inf")),
     ("lr_end", -1e-4), ("entropy_end", float("nan")), ("seconds", 0), ("seed", -1), ("seed", 2**31),
-    ("scale_positions", "yes"), ("workers", 0)])
+    ("scale_positions", "yes"), ("memory", 1), ("workers", 0)])
 def test_a_bad_setting_is_refused_by_its_name(field, value):
     with pytest.raises(ValueError, match=f"^{field}"):
         RwareTrainConfig(**{field: value}).check()
@@ -205,3 +205,55 @@ def test_a_model_whose_input_scale_is_not_finite_and_positive_is_refused(tmp_pat
     torch.save(saved, tmp_path / "bad.pt")
     with pytest.raises(CheckpointError, match="input_scale must be finite and positive"):
         load_rware_model(tmp_path / "bad.pt")
+
+
+def test_with_memory_the_update_replays_the_rollout_exactly_as_it_was_played():
+    trainer = RwareTrainer(small(memory=True, envs=3, rollout_steps=12, max_steps=5))
+    trainer.collect()  # the second rollout starts mid-episode, with a memory that is not zeros
+    rollout = trainer.collect()
+    assert rollout["starts"].shape == (12, 3) and rollout["starts"][:, 0].tolist() == [
+        False, False, False, True, False, False, False, False, True, False, False, False]  # steps 15 and 20
+    assert rollout["first_state"].abs().sum() > 0
+    with torch.no_grad():
+        logits, values = trainer.model.sequence(rollout["obs"], rollout["first_state"], rollout["starts"])
+    replayed, _ = log_prob_and_entropy(logits, rollout["actions"])
+    assert torch.allclose(replayed, rollout["logp"], atol=1e-5) and torch.allclose(values, rollout["values"], atol=1e-5)
+
+
+def test_memory_is_forgotten_where_an_episode_starts_and_kept_elsewhere():
+    torch.manual_seed(0)
+    model = RwareActorCritic(2, 71, 16, "mappo", memory=True)
+    obs, starts = torch.rand(6, 3, 2, 71), torch.zeros(6, 3, dtype=torch.bool)
+    starts[3, 1] = True  # env 1 begins an episode at step 3
+    changed = obs.clone()
+    changed[:3] += 1.0  # what every env saw before step 3
+    before, _ = model.sequence(obs, torch.zeros(3, 2, 16), starts)
+    after, _ = model.sequence(changed, torch.zeros(3, 2, 16), starts)
+    assert torch.allclose(before[3:, 1], after[3:, 1])  # env 1 forgot it
+    assert not torch.allclose(before[3:, 0], after[3:, 0])  # env 0 remembers it
+
+
+def test_a_model_with_memory_trains_saves_loads_and_plays_remembering(tmp_path):
+    trainer = RwareTrainer(small(memory=True))
+    assert [m["env_steps"] for m in trainer.run()] == [21]
+    trainer.save(tmp_path / "rware.pt")
+    model, _ = load_rware_model(tmp_path / "rware.pt")
+    assert model.memory and torch.equal(model.gru.weight_hh_l0, trainer.model.gru.weight_hh_l0)
+    with pytest.raises(TypeError, match="step"):
+        model(torch.zeros(1, 2, 71))
+    policy = RwarePolicy(model, deterministic=True)
+    world = RwareWorld(parse_task("rware-tiny-2ag-v2"), envs=2)
+    obs = world.reset([0, 1])
+    policy.act(obs)
+    assert policy.state is not None and policy.state.abs().sum() > 0
+    remembered = policy.state.clone()
+    policy.act(obs)
+    assert not torch.equal(policy.state, remembered)
+    policy.reset()
+    assert policy.state is None
+
+
+def test_with_memory_minibatches_are_of_envs():
+    with pytest.raises(ValueError, match=r"minibatches \(4\) must be at most 3"):
+        small(memory=True, minibatches=4).check()
+    small(memory=False, minibatches=4).check()

@@ -62,7 +62,7 @@ def _stacked_mlp(groups: int, n_in: int, n_out: int, head_gain: float, hidden: i
     )
 
 
-def _linear(n_in: int, n_out: int, gain: float) -> nn.Linear:
+def orthogonal_linear(n_in: int, n_out: int, gain: float) -> nn.Linear:
     layer = nn.Linear(n_in, n_out)
     nn.init.orthogonal_(layer.weight, gain)
     nn.init.zeros_(layer.bias)
@@ -70,9 +70,9 @@ def _linear(n_in: int, n_out: int, gain: float) -> nn.Linear:
 
 
 def mlp(n_in: int, n_out: int, head_gain: float, hidden: int, activation=nn.Tanh) -> nn.Sequential:
-    return nn.Sequential(_linear(n_in, hidden, HIDDEN_GAIN), activation(),
-                         _linear(hidden, hidden, HIDDEN_GAIN), activation(),
-                         _linear(hidden, n_out, head_gain))
+    return nn.Sequential(orthogonal_linear(n_in, hidden, HIDDEN_GAIN), activation(),
+                         orthogonal_linear(hidden, hidden, HIDDEN_GAIN), activation(),
+                         orthogonal_linear(hidden, n_out, head_gain))
 
 
 def pooled_side(side: int) -> int:

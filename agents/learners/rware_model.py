@@ -23,7 +23,7 @@ from agents.learners.checkpoint import (
     read_bytes,
     write_atomically,
 )
-from agents.learners.networks import POLICY_GAIN, VALUE_GAIN, mlp, sample_actions
+from agents.learners.networks import HIDDEN_GAIN, POLICY_GAIN, VALUE_GAIN, mlp, orthogonal_linear, sample_actions
 from warehouse.rware import observation_size, parse_task
 from warehouse.rware.world import ACTIONS
 
@@ -43,15 +43,24 @@ class RwareActorCritic(nn.Module):
     `position_scale` multiplies a robot's x and y (the vector's first two numbers, whole cells up to the
     warehouse's size, where every other number is 0 or 1) before the networks read them: (1 / columns, 1 / rows)
     puts them on the others' scale. It is saved with the weights (`input_scale`); a model saved before it existed
-    read positions as they are (a scale of 1)."""
+    read positions as they are (a scale of 1).
+
+    `memory=True` gives the actor a GRU (EPyMARL's MAPPO has one: `use_rnn`): a robot sees 3 x 3 cells, and a
+    memory of where it has looked lets it search for requested shelves. Its state (envs, robots, hidden) goes in
+    and out of `step`; `forward` is for the feed-forward actor only."""
 
     def __init__(self, robots: int, obs_size: int, hidden: int = 128, algo: str = "mappo",
-                 position_scale: tuple[float, float] | None = None):
+                 position_scale: tuple[float, float] | None = None, memory: bool = False):
         super().__init__()
         if algo not in ALGOS:
             raise ValueError(f"algo must be one of {', '.join(ALGOS)}; got {algo!r}")
-        self.robots, self.obs_size, self.hidden, self.algo = robots, obs_size, hidden, algo
-        self.actor = mlp(obs_size + robots, len(ACTIONS), POLICY_GAIN, hidden, ACTIVATION)
+        self.robots, self.obs_size, self.hidden, self.algo, self.memory = robots, obs_size, hidden, algo, memory
+        if memory:
+            self.encoder = nn.Sequential(orthogonal_linear(obs_size + robots, hidden, HIDDEN_GAIN), ACTIVATION())
+            self.gru = nn.GRU(hidden, hidden)  # torch's loop over time (C++), not one Python call a step
+            self.head = orthogonal_linear(hidden, len(ACTIONS), POLICY_GAIN)
+        else:
+            self.actor = mlp(obs_size + robots, len(ACTIONS), POLICY_GAIN, hidden, ACTIVATION)
         critic_in = robots * obs_size if algo == "mappo" else obs_size + robots
         self.critic = mlp(critic_in, 1, VALUE_GAIN, hidden, ACTIVATION)
         self.register_buffer("numbers", torch.eye(robots), persistent=False)
@@ -61,15 +70,51 @@ class RwareActorCritic(nn.Module):
         self.register_buffer("input_scale", scale)
 
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        if self.memory:
+            raise TypeError("a model with memory acts through step(obs, state)")
+        own, values = self._read(obs)
+        return self.actor(own), values
+
+    def initial_state(self, envs: int) -> torch.Tensor | None:
+        """The memory at an episode's start (zeros), None without memory."""
+        return torch.zeros(envs, self.robots, self.hidden) if self.memory else None
+
+    def step(self, obs: torch.Tensor, state: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor, object]:
+        """One step of every robot: logits, values and the memory after it (None without memory)."""
+        if not self.memory:
+            return (*self.forward(obs), None)
+        own, values = self._read(obs)
+        envs = obs.shape[0]
+        _, state = self.gru(self.encoder(own).reshape(1, envs * self.robots, -1),
+                            state.reshape(1, envs * self.robots, -1))
+        state = state.reshape(envs, self.robots, -1)
+        return self.head(state), values, state
+
+    def sequence(self, obs: torch.Tensor, state: torch.Tensor, starts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Logits and values of T steps (T, envs, robots, ...) from the memory before the first, set to zeros where
+        an episode starts (`starts` (T, envs)): the update's pass through time, gradients through the memory. The
+        GRU runs over the stretches between steps where some episode starts (RwareWorld's envs start together:
+        one or two stretches a rollout); the layers before and after it, and the critic, take all T at once."""
+        steps, envs = obs.shape[:2]
+        own, values = self._read(obs.reshape(steps * envs, *obs.shape[2:]))
+        encoded = self.encoder(own).reshape(steps, envs * self.robots, -1)
+        keep = (~starts).repeat_interleave(self.robots, dim=1)[..., None].to(encoded.dtype)  # 0 where one starts
+        cuts = [0, *(t for t in range(1, steps) if bool(starts[t].any())), steps]
+        state, outputs = state.reshape(1, envs * self.robots, -1), []
+        for begin, end in zip(cuts, cuts[1:]):
+            out, state = self.gru(encoded[begin:end], state * keep[begin])
+            outputs.append(out)
+        logits = self.head(torch.cat(outputs)).reshape(steps, envs, self.robots, -1)
+        return logits, values.reshape(steps, envs, self.robots)
+
+    def _read(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Each robot's scaled vector and number (the actor's input), and the critic's values."""
         envs = obs.shape[0]
         obs = obs * self.input_scale
         own = torch.cat([obs, self.numbers.expand(envs, -1, -1)], dim=-1)
-        logits = self.actor(own)
         if self.algo == "mappo":
-            values = self.critic(obs.reshape(envs, -1)).expand(envs, self.robots)
-        else:
-            values = self.critic(own).squeeze(-1)
-        return logits, values
+            return own, self.critic(obs.reshape(envs, -1)).expand(envs, self.robots)
+        return own, self.critic(own).squeeze(-1)
 
 
 def save_rware_model(path, model: RwareActorCritic, *, task: str, sensor_range: int, training_steps: int,
@@ -98,8 +143,9 @@ def load_rware_model(path, task: str | None = None) -> tuple[RwareActorCritic, d
     if task is not None and metadata["task"] != task:
         raise CheckpointError(f"{source}: a model of {metadata['task']}, this world is {task}")
     trained = parse_task(metadata["task"])
+    memory = isinstance(state, dict) and "gru.weight_ih_l0" in state  # the weights say whether the actor has one
     model = RwareActorCritic(trained.robots, observation_size(metadata["sensor_range"]), metadata["hidden"],
-                             metadata["algo"])
+                             metadata["algo"], memory=memory)
     if isinstance(state, dict) and "input_scale" not in state:  # saved before positions were scaled: raw
         state = {**state, "input_scale": torch.ones(model.obs_size)}
     try:
@@ -132,14 +178,22 @@ def _check_metadata(metadata: dict, source: str) -> None:
 
 
 class RwarePolicy:
-    """Acts in an RwareWorld with a trained model: actions (envs, robots) of RWARE's vocabulary."""
+    """Acts in an RwareWorld with a trained model: actions (envs, robots) of RWARE's vocabulary. A model with
+    memory remembers from one call to the next: one policy plays one run of episodes that start together (as
+    an RwareWorld's do); `reset()` forgets, for episodes that start afresh."""
 
     def __init__(self, model: RwareActorCritic, deterministic: bool = False, seed: int = 0):
         self.model, self.deterministic = model, deterministic
         self.generator = torch.Generator().manual_seed(seed)
+        self.state = None
+
+    def reset(self) -> None:
+        self.state = None
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         with torch.no_grad():
-            logits, _ = self.model(torch.from_numpy(obs))
+            if self.model.memory and (self.state is None or self.state.shape[0] != obs.shape[0]):
+                self.state = self.model.initial_state(obs.shape[0])
+            logits, _, self.state = self.model.step(torch.from_numpy(obs), self.state)
             actions, _ = sample_actions(logits, self.deterministic, self.generator)
         return actions.numpy()

@@ -80,6 +80,7 @@ class RwareTrainConfig:
     seed: int = 0
     torch_threads: int | None = None  # set torch's threads (process-wide) to this; None: leave them as they are
     scale_positions: bool = True  # x / columns and y / rows in (RwareActorCritic): learned small-4ag faster
+    memory: bool = False  # a GRU in the actor (RwareActorCritic): minibatches are then of envs, not of steps
     workers: int = 1  # processes training the model together, `envs / workers` envs each (one core each, ideally)
 
     def check(self) -> "RwareTrainConfig":
@@ -104,15 +105,17 @@ class RwareTrainConfig:
             check_number("seconds", self.seconds, 0, low_open=True)
         if self.torch_threads is not None:
             check_int("torch_threads", self.torch_threads, 1)
-        if not isinstance(self.scale_positions, bool):
-            raise ValueError(f"scale_positions must be true or false; got {self.scale_positions!r}")
+        for name in ("scale_positions", "memory"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be true or false; got {getattr(self, name)!r}")
         check_int("workers", self.workers, 1, MAX_WORKERS)
         if self.envs % self.workers:
             raise ValueError(f"workers ({self.workers}) must divide envs ({self.envs}): each steps as many")
         check_int("seed", self.seed, 0, 2**31 - 1)
-        if self.minibatches > self.envs // self.workers * self.rollout_steps:
-            raise ValueError(f"minibatches ({self.minibatches}) must be at most envs / workers x rollout_steps "
-                             f"({self.envs // self.workers * self.rollout_steps})")
+        most = self.envs // self.workers * (1 if self.memory else self.rollout_steps)
+        if self.minibatches > most:
+            raise ValueError(f"minibatches ({self.minibatches}) must be at most {most} (envs / workers"
+                             f"{'' if self.memory else ' x rollout_steps'}: the samples a replica has)")
         return self
 
 
@@ -132,7 +135,9 @@ class RwareTrainer:
         self.world = RwareWorld(parse_task(cfg.task), envs=local, reward=cfg.reward, max_steps=cfg.max_steps)
         self.obs = self.world.reset([cfg.seed * cfg.envs + rank * local + k for k in range(local)])
         scale = (1 / self.world.layout.columns, 1 / self.world.layout.rows) if cfg.scale_positions else None
-        self.model = RwareActorCritic(self.world.robots, observation_size(1), cfg.hidden, cfg.algo, scale)
+        self.model = RwareActorCritic(self.world.robots, observation_size(1), cfg.hidden, cfg.algo, scale, cfg.memory)
+        self.state = self.model.initial_state(local)  # the actor's memory before self.obs (None without one)
+        self.starts = np.ones(local, bool)  # whether self.obs begins an episode
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.lr, eps=1e-5)
         self.steps, self.updates, self.started = 0, 0, time.perf_counter()
         self.stopped = False  # stop() asks the run to end after the update in progress
@@ -245,30 +250,43 @@ class RwareTrainer:
 
     def collect(self) -> dict:
         """T steps of every env: observations, actions, log-probs, values, the team's rewards, episode ends and
-        each step's next-state value (the last state's, where an episode ended)."""
+        each step's next-state value (the last state's, where an episode ended); with memory also where each
+        step starts an episode and the memory before the first step (the update replays the T steps from it)."""
         t_steps, cfg = self.config.rollout_steps, self.config
-        keep = {k: [] for k in ("obs", "actions", "logp", "values", "rewards", "ended", "next_values")}
+        keep = {k: [] for k in ("obs", "actions", "logp", "values", "rewards", "ended", "next_values", "starts")}
+        first_state = self.state
         with torch.no_grad():
-            logits, values = self.model(torch.from_numpy(self.obs))
+            logits, values, state = self.model.step(torch.from_numpy(self.obs), self.state)
             for _ in range(t_steps):
                 actions, logp = sample_actions(logits, generator=self.generator)
                 keep["obs"].append(self.obs)
+                keep["starts"].append(torch.from_numpy(self.starts))
                 obs, rewards, done = self.world.step(actions.numpy())
                 team = rewards.sum(axis=1)
                 self.episode_return += team
-                next_logits, next_values = self.model(torch.from_numpy(obs))
+                next_logits, next_values, next_state = self.model.step(torch.from_numpy(obs), state)
                 keep["next_values"].append(next_values)  # where an episode ended: its last state's, to bootstrap
+                self.state, self.starts = state, done
                 if done.any():  # every env ends at once (they start together and run max_steps): a new episode
                     self._end_episodes(done)
                     obs = self.world.reset(None)
-                    next_logits, next_values = self.model(torch.from_numpy(obs))
+                    self.state = self._forget(state, done)
+                    next_logits, next_values, next_state = self.model.step(torch.from_numpy(obs), self.state)
                 for key, value in (("actions", actions), ("logp", logp), ("values", values),
                                    ("rewards", torch.from_numpy(team).float()),
                                    ("ended", torch.from_numpy(done))):
                     keep[key].append(value)
-                self.obs, logits, values = obs, next_logits, next_values
+                self.obs, logits, values, state = obs, next_logits, next_values, next_state
         self.steps += t_steps * cfg.envs
-        return {k: torch.stack([torch.as_tensor(v) for v in vs]) for k, vs in keep.items()}
+        rollout = {k: torch.stack([torch.as_tensor(v) for v in vs]) for k, vs in keep.items()}
+        return rollout if first_state is None else {**rollout, "first_state": first_state}
+
+    @staticmethod
+    def _forget(state, done: np.ndarray):
+        """The memory with the ended envs' robots' set to zeros (None stays None: no memory)."""
+        if state is None:
+            return None
+        return torch.where(torch.from_numpy(done)[:, None, None], torch.zeros_like(state), state)
 
     def _end_episodes(self, done: np.ndarray) -> None:
         self.finished.extend(self.episode_return[done].tolist())
@@ -283,14 +301,23 @@ class RwareTrainer:
                                       ended, cfg.gamma, cfg.gae_lambda)
         samples = {"obs": rollout["obs"], "actions": rollout["actions"], "logp": rollout["logp"],
                    "advantages": advantages, "returns": returns}
-        samples = {k: v.reshape(-1, *v.shape[2:]) for k, v in samples.items()}  # (T x envs, robots, ...)
-        count = samples["actions"].shape[0]
-        batches = [batch for _ in range(cfg.epochs)
-                   for batch in torch.randperm(count, generator=self.generator).chunk(cfg.minibatches)]
-        scales = self._advantage_scales([samples["advantages"][batch] for batch in batches])
-        terms = [self._minibatch({k: v[batch] for k, v in samples.items()}, *scale)
-                 for batch, scale in zip(batches, scales)]
+        if self.model.memory:  # minibatches of envs, each its T steps in order: the memory is replayed through them
+            samples = {**samples, "starts": rollout["starts"]}
+            parts = [self._envs_of(samples, rollout["first_state"], envs) for _ in range(cfg.epochs)
+                     for envs in torch.randperm(samples["actions"].shape[1], generator=self.generator)
+                     .chunk(cfg.minibatches)]
+        else:  # minibatches of steps drawn from the whole rollout
+            samples = {k: v.reshape(-1, *v.shape[2:]) for k, v in samples.items()}  # (T x envs, robots, ...)
+            parts = [{k: v[batch] for k, v in samples.items()} for _ in range(cfg.epochs)
+                     for batch in torch.randperm(samples["actions"].shape[0], generator=self.generator)
+                     .chunk(cfg.minibatches)]
+        scales = self._advantage_scales([part["advantages"] for part in parts])
+        terms = [self._minibatch(part, *scale) for part, scale in zip(parts, scales)]
         return {k: float(np.mean([t[k] for t in terms])) for k in terms[0]}
+
+    @staticmethod
+    def _envs_of(samples: dict, first_state: torch.Tensor, envs: torch.Tensor) -> dict:
+        return {**{k: v[:, envs] for k, v in samples.items()}, "first_state": first_state[envs]}
 
     def _advantage_scales(self, parts: list[torch.Tensor]) -> list[tuple[float, float]]:
         """Each minibatch's advantage mean and std (unbiased, as torch.std): over every replica's part of it, all
@@ -306,7 +333,10 @@ class RwareTrainer:
 
     def _minibatch(self, batch: dict, adv_mean: float, adv_std: float) -> dict:
         cfg = self.config
-        logits, values = self.model(batch["obs"])
+        if self.model.memory:
+            logits, values = self.model.sequence(batch["obs"], batch["first_state"], batch["starts"])
+        else:
+            logits, values = self.model(batch["obs"])
         new_logp, entropy = log_prob_and_entropy(logits, batch["actions"])
         adv = (batch["advantages"] - adv_mean) / (adv_std + 1e-8)
         loss = ppo.ppo_loss(new_logp, batch["logp"], adv, values, batch["returns"], entropy, cfg.clip,
