@@ -46,7 +46,7 @@ class RwareActorCritic(nn.Module):
     read positions as they are (a scale of 1).
 
     `memory=True` gives the actor a GRU (EPyMARL's MAPPO has one: `use_rnn`): a robot sees 3 x 3 cells, and a
-    memory of where it has looked lets it search for requested shelves. Its state (envs, robots, hidden) goes in
+    memory of where it has looked could let it search for requested shelves. Its state (envs, robots, hidden) goes in
     and out of `step`; `forward` is for the feed-forward actor only."""
 
     def __init__(self, robots: int, obs_size: int, hidden: int = 128, algo: str = "mappo",
@@ -79,7 +79,8 @@ class RwareActorCritic(nn.Module):
         """The memory at an episode's start (zeros), None without memory."""
         return torch.zeros(envs, self.robots, self.hidden) if self.memory else None
 
-    def step(self, obs: torch.Tensor, state: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor, object]:
+    def step(self, obs: torch.Tensor, state: torch.Tensor | None
+             ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """One step of every robot: logits, values and the memory after it (None without memory)."""
         if not self.memory:
             return (*self.forward(obs), None)
