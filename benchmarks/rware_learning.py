@@ -5,8 +5,9 @@ task (agents.learners.rware_ppo.PUBLISHED) and the solver bar (agents.planning.r
 
 Returns are the paper's measure: deliveries per 500-step episode summed over robots. Ours are the training
 episodes' (the policy samples its actions, as it learns), smoothed over curves.SMOOTH_UPDATES updates; at the end
-each seed's model plays EVAL_EPISODES episodes of its own, sampling and greedy. The paper's figure is its
-"maximum return": the best of 41 evaluations (100 episodes each) over 40M steps, mean over five seeds.
+each seed's model plays CHECK_EPISODES episodes of its own, sampling and greedy. The paper's figure is its
+"maximum return": the best of 41 evaluations (100 episodes each) over 40M steps, mean over five seeds; the runs
+check their models so too, every CHECK_SECONDS ("best check").
 """
 from __future__ import annotations
 
@@ -21,7 +22,11 @@ from agents.learners.rware_ppo import PAPER, PUBLISHED
 from benchmarks import curves
 from benchmarks.server import load_average
 
-EVAL_EPISODES = 20
+# the paper's protocol as well: every CHECK_SECONDS of a run, its model plays CHECK_EPISODES episodes (the same
+# ones each time), sampling and greedy; its "maximum return" is the best of them (the paper's: 41 evaluations
+# of 100 episodes over 40M steps). The checks' time counts in the run's budget.
+CHECK_SECONDS = 90.0
+CHECK_EPISODES = 100
 CORES = 2  # the cores the runs share: one each side by side, or a run of `workers` processes on them all
 
 
@@ -35,15 +40,22 @@ def one_run(job: dict) -> dict:
     config = RwareTrainConfig(task=job["task"], algo=job["algo"], seed=job["seed"], seconds=job["seconds"],
                               total_steps=2**62, **job.get("settings", {}))
     trainer = RwareTrainer(config)
-    curve = [{"timesteps": m["env_steps"], "seconds": m["seconds"],
-              "return": np.nan if m["episode_return"] is None else m["episode_return"]} for m in trainer.run()]
+    curve, checks = [], []
+    for m in trainer.run():
+        curve.append({"timesteps": m["env_steps"], "seconds": m["seconds"],
+                      "return": np.nan if m["episode_return"] is None else m["episode_return"]})
+        if m["seconds"] >= CHECK_SECONDS * (len(checks) + 1):
+            checks.append({"timesteps": m["env_steps"], "seconds": m["seconds"],
+                           **{how: evaluate(trainer.model, job["task"], how == "greedy", job["seed"], CHECK_EPISODES)
+                              for how in ("sampling", "greedy")}})
     if job.get("save"):
         trainer.save(job["save"])
-    return {**job, "curve": curve, "sampling": evaluate(trainer.model, job["task"], False, job["seed"]),
-            "greedy": evaluate(trainer.model, job["task"], True, job["seed"])}
+    return {**job, "curve": curve, "checks": checks,
+            "sampling": evaluate(trainer.model, job["task"], False, job["seed"], CHECK_EPISODES),
+            "greedy": evaluate(trainer.model, job["task"], True, job["seed"], CHECK_EPISODES)}
 
 
-def evaluate(model, task: str, deterministic: bool, seed: int, episodes: int = EVAL_EPISODES) -> float:
+def evaluate(model, task: str, deterministic: bool, seed: int, episodes: int = CHECK_EPISODES) -> float:
     """Mean return of `episodes` episodes (played side by side, seeds of their own) by the model's policy."""
     from agents.learners.rware_model import RwarePolicy
     from warehouse.rware import RwareWorld, parse_task
@@ -106,20 +118,30 @@ def summary(task: str, runs: list[dict], solver: float) -> dict:
             "seeds": len(runs), "reach_seconds": reach_seconds, "reach_steps": reach_steps,
             "final": curves.spread(tails), "sampling": curves.spread([r["sampling"] for r in runs]),
             "greedy": curves.spread([r["greedy"] for r in runs]),
+            "best_check": curves.spread([best_check(r) for r in runs]),
             "env_steps": [r["curve"][-1]["timesteps"] if r["curve"] else 0 for r in runs]}
+
+
+def best_check(run: dict) -> float | None:
+    """The paper's "maximum return" of a run: its best check, sampling (how our models play best; None: it made
+    none). One way of playing, not the better of two: the best of more noisy figures would read higher still."""
+    return max((c["sampling"] for c in run.get("checks") or []), default=None)
 
 
 def print_table(results: dict, minutes: float) -> None:
     print(f"  {'task':20s} {'published':>10s} {'solver':>7s} {'reached':>8s} {'median min':>10s} "
-          f"{'end (train)':>13s} {'eval sample':>12s} {'eval greedy':>12s} {'env steps':>10s}")
+          f"{'end (train)':>13s} {'eval sample':>12s} {'eval greedy':>12s} {'best check':>11s} {'env steps':>10s}")
     for task, r in results.items():
         times = [s / 60 for s in r["reach_seconds"] if s is not None]
         when = f"{np.median(times):.1f}" if times else "-"
         print(f"  {task:20s} {r['published']:>10.2f} {r['solver']:>7.2f} {r['reached']:>3d} of {r['seeds']:<2d} "
               f"{when:>10s} {_mean_std(r['final']):>13s} {_mean_std(r['sampling']):>12s} "
-              f"{_mean_std(r['greedy']):>12s} {np.median(r['env_steps']) / 1e6:>9.1f}M")
+              f"{_mean_std(r['greedy']):>12s} {_mean_std(r['best_check']):>11s} "
+              f"{np.median(r['env_steps']) / 1e6:>9.1f}M")
     print(f"  published: {PAPER}; reached: seeds whose smoothed training return reached it within {minutes:g} "
-          f"min (median minutes among them); end: mean +- std over seeds of the last fifth of each curve")
+          f"min (median minutes among them); end: mean +- std over seeds of the last fifth of each curve; eval: "
+          f"the last model, {CHECK_EPISODES} episodes; best check: the best of its models every {CHECK_SECONDS:g} s "
+          f"({CHECK_EPISODES} episodes, sampling), as the paper takes its maximum return")
 
 
 def _mean_std(spread: tuple) -> str:

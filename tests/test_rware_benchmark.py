@@ -31,3 +31,14 @@ def test_updates_without_a_finished_episode_are_skipped_not_read_as_zero():
     nan = float("nan")
     got = summary(TASK, [run([nan, 30.0, nan, 30.0, nan, 30.0])], solver=0.0)
     assert got["reach_steps"] == [2_000] and got["final"][0] == 30.0
+
+
+def test_the_best_check_is_the_best_sampling_evaluation_and_none_without_checks():
+    from benchmarks.rware_learning import best_check
+
+    checked = {**run([1.0, 2.0]), "checks": [{"sampling": 20.0, "greedy": 30.0}, {"sampling": 24.0, "greedy": 1.0},
+                                             {"sampling": 22.0, "greedy": 2.0}]}
+    assert best_check(checked) == 24.0  # sampling only: greedy's 30 is another way of playing
+    assert best_check(run([1.0])) is None
+    got = summary(TASK, [checked, run([1.0])], solver=0.0)
+    assert got["best_check"] == (24.0, 0.0, 1)
