@@ -44,7 +44,8 @@ class Replicas:
         return Replicas(self.buffer, self.barrier, rank)
 
     def sum(self, values: torch.Tensor) -> torch.Tensor:
-        """Every replica's 1-D `values` summed in float64, in rank order (so each replica gets the same bits)."""
+        """Every replica's `values` (flattened; as many in each) summed in float64, the same bits in every replica,
+        as a flat tensor of `values`' dtype."""
         flat = values.detach().reshape(-1)
         n = flat.numel()
         if n > self.buffer.shape[2]:
