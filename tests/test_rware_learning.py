@@ -165,7 +165,7 @@ def test_rware_refuses_a_delivery_worlds_model_naming_both_worlds(tmp_path):
 
 
 def test_positions_are_scaled_to_the_warehouse_and_the_scale_travels_with_the_model(tmp_path):
-    trainer = RwareTrainer(small())
+    trainer = RwareTrainer(small(scale_positions=True))
     layout = parse_task("rware-tiny-2ag-v2").layout()
     assert (layout.columns, layout.rows) == (10, 11)  # x by the columns, y by the rows
     assert trainer.model.input_scale[:2].tolist() == pytest.approx([1 / 10, 1 / 11])
@@ -180,7 +180,7 @@ def test_positions_are_scaled_to_the_warehouse_and_the_scale_travels_with_the_mo
     model, _ = load_rware_model(tmp_path / "rware.pt")
     assert torch.equal(model.input_scale, trainer.model.input_scale)
     assert torch.equal(model(moved)[0], trainer.model(moved)[0])
-    raw = RwareTrainer(small(scale_positions=False)).model.input_scale
+    raw = RwareTrainer(small()).model.input_scale  # the default: positions as rware gives them
     assert torch.equal(raw, torch.ones(71))
 
 

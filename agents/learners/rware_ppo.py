@@ -79,7 +79,7 @@ class RwareTrainConfig:
     seconds: float | None = None  # a wall-clock budget as well, if set
     seed: int = 0
     torch_threads: int | None = None  # set torch's threads (process-wide) to this; None: leave them as they are
-    scale_positions: bool = True  # x / columns and y / rows in (RwareActorCritic): learned small-4ag faster
+    scale_positions: bool = False  # x / columns, y / rows (RwareActorCritic): small-4ag sooner, tiny-2ag worse
     memory: bool = False  # a GRU in the actor (RwareActorCritic): minibatches are then of envs, not of steps
     workers: int = 1  # processes training the model together, `envs / workers` envs each (one core each, ideally)
 
