@@ -109,7 +109,7 @@ def test_a_delivery_model_is_refused_on_an_rware_map_naming_both():
     session = Session()
     first = list(training.train(2, "classic", 0, "independent IPPO", False, "timesteps", 800, 2.5e-3, 0.01, 0,
                                 False, session))[0]
-    assert all(getattr(first, k).visible for k in training.CHARTS)  # shown again after an RWARE run hid three
+    assert all(getattr(first, k).visible for k in training.CHARTS)  # a delivery run shows all four (only an RWARE run hides three)
     with pytest.raises(Refusal, match="is a learned model of the delivery task, and rware-tiny-2ag-v2 is an RWARE "
                                       "map"):
         sim(settings.SESSION_STRATEGY, TINY2, session=session)

@@ -97,7 +97,7 @@ class Followers:
     aborts the exchange at once, so the leader is not left waiting."""
 
     def __init__(self, target, config, replicas: Replicas, context, name: str = "replica"):
-        self.ending_ = threading.Event()
+        self._ending = threading.Event()
         self.processes = [context.Process(target=target, args=(config, r, replicas.for_rank(r)), daemon=True,
                                           name=f"{name}-{r}") for r in range(1, replicas.workers)]
         for process in self.processes:
@@ -106,12 +106,12 @@ class Followers:
 
     def _watch(self, replicas: Replicas) -> None:
         multiprocessing.connection.wait([p.sentinel for p in self.processes])  # watch only: join reaps them
-        if not self.ending_.is_set():
+        if not self._ending.is_set():
             replicas.abort()
 
     def ending(self) -> None:
         """The leader has decided the run ends: the followers may now exit."""
-        self.ending_.set()
+        self._ending.set()
 
     def join(self, timeout: float = 30.0) -> str | None:
         """Wait for the followers to end (killing one that does not within `timeout`); what failed, if any."""
