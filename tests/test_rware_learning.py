@@ -24,7 +24,7 @@ def small(**changes) -> RwareTrainConfig:
     ("max_steps", 0), ("lr", 0), ("lr", float("nan")), ("clip", -0.1), ("gamma", 1.5), ("gae_lambda", -0.5),
     ("entropy_coef", -1), ("value_coef", float("inf")),
     ("lr_end", -1e-4), ("entropy_end", float("nan")), ("seconds", 0), ("seed", -1), ("seed", 2**31),
-    ("scale_positions", "yes"), ("memory", 1), ("workers", 0)])
+    ("scale_positions", "yes"), ("memory", 1), ("workers", 0), ("credit", "individual"), ("credit", None)])
 def test_a_bad_setting_is_refused_by_its_name(field, value):
     with pytest.raises(ValueError, match=f"^{field}"):
         RwareTrainConfig(**{field: value}).check()
@@ -50,12 +50,12 @@ def test_mappo_gives_every_robot_the_teams_value_and_ippo_each_its_own():
     assert not torch.allclose(RwareActorCritic(3, 71, 16, "ippo")(same)[0][:, 0], RwareActorCritic(3, 71, 16)(same)[0][:, 1])
 
 
-def test_a_rollout_records_the_teams_rewards_and_ends_episodes_at_max_steps():
+def test_a_rollout_records_the_robots_rewards_and_ends_episodes_at_max_steps():
     trainer = RwareTrainer(small())
     rollout = trainer.collect()
     assert rollout["obs"].shape == (7, 3, 2, 71) and rollout["actions"].shape == (7, 3, 2)
     assert rollout["ended"][:, 0].tolist() == [False] * 4 + [True, False, False]  # 5 steps an episode
-    assert rollout["rewards"].shape == (7, 3) and len(trainer.finished) == 3  # one episode of each env ended
+    assert rollout["rewards"].shape == (7, 3, 2) and len(trainer.finished) == 3  # one episode of each env ended
     assert trainer.steps == 21 and int(trainer.world.steps[0]) == 2  # the new episodes are 2 steps in
 
 
@@ -89,10 +89,47 @@ def test_team_returns_are_the_sum_of_the_robots_rewards_over_an_episode():
     assert trainer.finished == [10.0, 10.0, 10.0]
 
 
+@pytest.mark.parametrize("credit", ["team", "own"])
+def test_each_robots_returns_are_of_the_reward_its_credit_names(credit):
+    trainer = RwareTrainer(small(credit=credit, gamma=0.5, gae_lambda=1.0))
+    rollout = trainer.collect()
+    for key in ("values", "next_values"):
+        rollout[key] = torch.zeros_like(rollout[key])  # no bootstrapping: returns are discounted sums of rewards
+    rollout["rewards"] = torch.zeros_like(rollout["rewards"])
+    rollout["rewards"][2, :, 0] = 1.0  # robot 0 delivers at step 2 of the first episode (it ends at step 4)
+    _, returns = trainer.advantages(rollout)
+    robot0 = torch.tensor([0.25, 0.5, 1.0, 0.0, 0.0, 0.0, 0.0])  # 0.5 ** (2 - t) up to step 2, nothing after it
+    assert torch.allclose(returns[:, :, 0], robot0[:, None].expand(-1, 3))
+    robot1 = robot0 if credit == "team" else torch.zeros(7)  # the team's reward, or its own (none)
+    assert torch.allclose(returns[:, :, 1], robot1[:, None].expand(-1, 3))
+
+
+def test_own_credit_gives_mappo_a_value_for_each_robot_on_every_robots_vector(tmp_path):
+    torch.manual_seed(0)
+    obs = torch.randn(5, 3, 71)
+    model = RwareActorCritic(3, 71, 16, "mappo", own_values=True)
+    _, values = model(obs)
+    assert values.shape == (5, 3) and not torch.allclose(values[:, 0], values[:, 1])
+    changed = obs.clone()
+    changed[:, 2] += 1  # robot 0's value reads robot 2's vector: a centralised critic still
+    assert not torch.allclose(model(changed)[1][:, 0], values[:, 0])
+    with pytest.raises(ValueError, match="own_values"):
+        RwareActorCritic(3, 71, 16, "ippo", own_values=True)
+    trainer = RwareTrainer(small(credit="own"))
+    assert trainer.model.own_values
+    trainer.save(tmp_path / "own.pt")
+    loaded, meta = load_rware_model(tmp_path / "own.pt")
+    assert loaded.own_values and meta["train_config"]["credit"] == "own"
+    assert torch.equal(loaded(torch.from_numpy(trainer.obs))[1], trainer.model(torch.from_numpy(trainer.obs))[1])
+    assert not RwareTrainer(small(credit="own", algo="ippo")).model.own_values  # IPPO's critic is per robot anyway
+    RwareTrainer(small()).save(tmp_path / "team.pt")
+    assert not load_rware_model(tmp_path / "team.pt")[0].own_values  # one head: the team's value
+
+
 def test_an_update_makes_an_advantaged_action_likelier():
     trainer = RwareTrainer(small(epochs=4, lr=1e-2))
     rollout = trainer.collect()
-    rollout["rewards"] = (rollout["actions"] == FORWARD).float().sum(dim=2)  # the team is paid for forward moves
+    rollout["rewards"] = (rollout["actions"] == FORWARD).float()  # each robot is paid for its forward moves
     with torch.no_grad():
         before = torch.softmax(trainer.model(rollout["obs"][0])[0], dim=-1)[..., FORWARD].mean()
     trainer.update(rollout)

@@ -33,6 +33,7 @@ FORMAT = FORMAT_VERSION  # one numbering for every checkpoint: a delivery loader
 _METADATA = {"format_version": int, "world": str, "task": str, "algo": str, "hidden": int, "sensor_range": int,
              "training_steps": int, "train_config": dict, "saved_at": str}
 MAX_HIDDEN = 1024
+_CRITIC_HEAD = "critic.4.weight"  # the critic mlp's last layer: one row, or one a robot (own_values)
 ACTIVATION = nn.ReLU  # EPyMARL's; on one core torch's tanh cost as much as the layers themselves (profiled)
 
 
@@ -47,14 +48,20 @@ class RwareActorCritic(nn.Module):
 
     `memory=True` gives the actor a GRU (EPyMARL's MAPPO has one: `use_rnn`): a robot sees 3 x 3 cells, and a
     memory of where it has looked could let it search for requested shelves. Its state (envs, robots, hidden) goes in
-    and out of `step`; `forward` is for the feed-forward actor only."""
+    and out of `step`; `forward` is for the feed-forward actor only.
+
+    `own_values=True` (MAPPO only) makes the centralised critic give each robot the value of its own reward, one
+    head a robot on every robot's vector, for a learner that credits each robot with its own deliveries."""
 
     def __init__(self, robots: int, obs_size: int, hidden: int = 128, algo: str = "mappo",
-                 position_scale: tuple[float, float] | None = None, memory: bool = False):
+                 position_scale: tuple[float, float] | None = None, memory: bool = False, own_values: bool = False):
         super().__init__()
         if algo not in ALGOS:
             raise ValueError(f"algo must be one of {', '.join(ALGOS)}; got {algo!r}")
+        if own_values and algo != "mappo":
+            raise ValueError("own_values is MAPPO's: an IPPO critic values each robot on its own vector already")
         self.robots, self.obs_size, self.hidden, self.algo, self.memory = robots, obs_size, hidden, algo, memory
+        self.own_values = own_values
         if memory:
             self.encoder = nn.Sequential(orthogonal_linear(obs_size + robots, hidden, HIDDEN_GAIN), ACTIVATION())
             self.gru = nn.GRU(hidden, hidden)  # torch's loop over time (C++), not one Python call a step
@@ -62,7 +69,7 @@ class RwareActorCritic(nn.Module):
         else:
             self.actor = mlp(obs_size + robots, len(ACTIONS), POLICY_GAIN, hidden, ACTIVATION)
         critic_in = robots * obs_size if algo == "mappo" else obs_size + robots
-        self.critic = mlp(critic_in, 1, VALUE_GAIN, hidden, ACTIVATION)
+        self.critic = mlp(critic_in, robots if own_values else 1, VALUE_GAIN, hidden, ACTIVATION)
         self.register_buffer("numbers", torch.eye(robots), persistent=False)
         scale = torch.ones(obs_size)
         if position_scale is not None:
@@ -114,7 +121,7 @@ class RwareActorCritic(nn.Module):
         obs = obs * self.input_scale
         own = torch.cat([obs, self.numbers.expand(envs, -1, -1)], dim=-1)
         if self.algo == "mappo":
-            return own, self.critic(obs.reshape(envs, -1)).expand(envs, self.robots)
+            return own, self.critic(obs.reshape(envs, -1)).expand(envs, self.robots)  # own_values: one a robot
         return own, self.critic(own).squeeze(-1)
 
 
@@ -144,9 +151,12 @@ def load_rware_model(path, task: str | None = None) -> tuple[RwareActorCritic, d
     if task is not None and metadata["task"] != task:
         raise CheckpointError(f"{source}: a model of {metadata['task']}, this world is {task}")
     trained = parse_task(metadata["task"])
-    memory = isinstance(state, dict) and "gru.weight_ih_l0" in state  # the weights say whether the actor has one
+    # the weights say whether the actor has memory and whether the critic values each robot's own reward
+    memory = isinstance(state, dict) and "gru.weight_ih_l0" in state
+    head = state.get(_CRITIC_HEAD) if isinstance(state, dict) else None
+    own_values = metadata["algo"] == "mappo" and trained.robots > 1 and getattr(head, "shape", (1,))[0] == trained.robots
     model = RwareActorCritic(trained.robots, observation_size(metadata["sensor_range"]), metadata["hidden"],
-                             metadata["algo"], memory=memory)
+                             metadata["algo"], memory=memory, own_values=own_values)
     if isinstance(state, dict) and "input_scale" not in state:  # saved before positions were scaled: raw
         state = {**state, "input_scale": torch.ones(model.obs_size)}
     try:

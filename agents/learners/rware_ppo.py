@@ -45,6 +45,8 @@ PUBLISHED = {
     "rware-tiny-4ag-v2": (49.42, 1.22, "MAPPO"),
     "rware-small-4ag-v2": (27.00, 1.80, "MAPPO"),
 }
+CREDITS = {"team": "every robot learns from the team's reward, the sum of the robots' (as EPyMARL trains)",
+           "own": "each robot learns from its own reward (with rware's individual reward: its own deliveries)"}
 PAPER = "Papoudakis et al. 2021, arXiv:2006.07869v4, Table 3 (max returns, parameter sharing, 40M steps)"
 
 
@@ -57,7 +59,8 @@ class RwareTrainConfig:
 
     task: str = "rware-tiny-2ag-v2"
     algo: str = "mappo"
-    reward: str = "individual"  # rware's; the learner trains on the team's sum of it either way
+    reward: str = "individual"  # rware's kind of reward
+    credit: str = "team"  # what each robot learns from (CREDITS); the return reported is the team's either way
     max_steps: int = MAX_STEPS  # an episode's length (rware's: 500)
     envs: int = 64
     rollout_steps: int = 32
@@ -90,6 +93,7 @@ class RwareTrainConfig:
             raise ValueError(f"task: {err}") from None
         check_choice("algo", self.algo, tuple(ALGOS))
         check_choice("reward", self.reward, REWARDS)
+        check_choice("credit", self.credit, tuple(CREDITS))
         for name in ("max_steps", "envs", "rollout_steps", "epochs", "minibatches", "hidden", "total_steps"):
             check_int(name, getattr(self, name), 1)
         for name in ("lr", "clip", "max_grad_norm"):
@@ -135,7 +139,8 @@ class RwareTrainer:
         self.world = RwareWorld(parse_task(cfg.task), envs=local, reward=cfg.reward, max_steps=cfg.max_steps)
         self.obs = self.world.reset([cfg.seed * cfg.envs + rank * local + k for k in range(local)])
         scale = (1 / self.world.layout.columns, 1 / self.world.layout.rows) if cfg.scale_positions else None
-        self.model = RwareActorCritic(self.world.robots, observation_size(1), cfg.hidden, cfg.algo, scale, cfg.memory)
+        self.model = RwareActorCritic(self.world.robots, observation_size(1), cfg.hidden, cfg.algo, scale, cfg.memory,
+                                      own_values=cfg.credit == "own" and cfg.algo == "mappo")
         self.state = self.model.initial_state(local)  # the actor's memory before self.obs (None without one)
         self.starts = np.ones(local, bool)  # whether self.obs begins an episode
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.lr, eps=1e-5)
@@ -249,7 +254,7 @@ class RwareTrainer:
         return int(count), (total / count if count else None)
 
     def collect(self) -> dict:
-        """T steps of every env: observations, actions, log-probs, values, the team's rewards, episode ends and
+        """T steps of every env: observations, actions, log-probs, values, the robots' rewards, episode ends and
         each step's next-state value (the last state's, where an episode ended); with memory also where each
         step starts an episode and the memory before the first step (the update replays the T steps from it)."""
         t_steps, cfg = self.config.rollout_steps, self.config
@@ -262,8 +267,7 @@ class RwareTrainer:
                 keep["obs"].append(self.obs)
                 keep["starts"].append(torch.from_numpy(self.starts))
                 obs, rewards, done = self.world.step(actions.numpy())
-                team = rewards.sum(axis=1)
-                self.episode_return += team
+                self.episode_return += rewards.sum(axis=1)
                 next_logits, next_values, next_state = self.model.step(torch.from_numpy(obs), state)
                 keep["next_values"].append(next_values)  # where an episode ended: its last state's, to bootstrap
                 self.state, self.starts = state, done
@@ -273,7 +277,7 @@ class RwareTrainer:
                     self.state = self._forget(state, done)
                     next_logits, next_values, next_state = self.model.step(torch.from_numpy(obs), self.state)
                 for key, value in (("actions", actions), ("logp", logp), ("values", values),
-                                   ("rewards", torch.from_numpy(team).float()),
+                                   ("rewards", torch.from_numpy(rewards).float()),
                                    ("ended", torch.from_numpy(done))):
                     keep[key].append(value)
                 self.obs, logits, values, state = obs, next_logits, next_values, next_state
@@ -292,13 +296,19 @@ class RwareTrainer:
         self.finished.extend(self.episode_return[done].tolist())
         self.episode_return[done] = 0.0
 
+    def advantages(self, rollout: dict) -> tuple[torch.Tensor, torch.Tensor]:
+        """Each robot's GAE advantages and returns (T, envs, robots), on the reward `config.credit` names."""
+        cfg, robots = self.config, self.world.robots
+        rewards = rollout["rewards"]  # (T, envs, robots)
+        if cfg.credit == "team":
+            rewards = rewards.sum(dim=2, keepdim=True).expand(-1, -1, robots)
+        ended = rollout["ended"][:, :, None].expand(-1, -1, robots)
+        return ppo.gae(rewards, rollout["values"], rollout["next_values"], torch.zeros_like(ended), ended,
+                       cfg.gamma, cfg.gae_lambda)
+
     def update(self, rollout: dict) -> dict:
         cfg = self.config
-        robots = self.world.robots
-        rewards = rollout["rewards"][:, :, None].expand(-1, -1, robots)
-        ended = rollout["ended"][:, :, None].expand(-1, -1, robots)
-        advantages, returns = ppo.gae(rewards, rollout["values"], rollout["next_values"], torch.zeros_like(ended),
-                                      ended, cfg.gamma, cfg.gae_lambda)
+        advantages, returns = self.advantages(rollout)
         samples = {"obs": rollout["obs"], "actions": rollout["actions"], "logp": rollout["logp"],
                    "advantages": advantages, "returns": returns}
         if self.model.memory:  # minibatches of envs, each its T steps in order: the memory is replayed through them
