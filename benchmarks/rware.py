@@ -6,10 +6,13 @@ it against the published returns (benchmarks.rware_learning).
     python -m benchmarks.rware speed --tasks rware-large-19ag-v2 --envs 1 64 256 --rounds 5
     python -m benchmarks.rware learn --minutes 30 --seeds 0 1 2 3 4 --out benchmarks/data/rware_learning.json
     python -m benchmarks.rware workers --tasks rware-small-4ag-v2 --seconds 25 --rounds 2
+    python -m benchmarks.rware merge --inputs seeds01.json seeds23.json seed4.json --out five_seeds.json
 
 Workers: one MAPPO run's training speed (env steps a second, after its first updates) on one process and on two
 (agents.learners.replicas): 1 x 64 envs (the default), 2 x 32 (the same batch on two cores), 2 x 64 (twice the
 batch); rounds alternate them.
+
+Merge: learn's JSONs of one experiment run in several sittings (a pair of seeds at a time) as one table and plot.
 
 Speed: rounds alternate rware and ours; the table gives each one's median over the rounds and the ratios of medians.
 The oracle's figure (steps compared against rware) comes from the test:
@@ -27,7 +30,7 @@ import numpy as np
 
 from agents.learners.rware_model import ALGOS
 from agents.learners.rware_ppo import RwareTrainConfig
-from benchmarks.rware_learning import PUBLISHED, learn
+from benchmarks.rware_learning import PUBLISHED, learn, merge
 from benchmarks.server import load_average
 from warehouse.rware import RwareWorld, parse_task
 
@@ -126,7 +129,7 @@ def workers_speed(tasks, rounds: int, seconds: float) -> None:
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("part", choices=("speed", "learn", "workers"))
+    parser.add_argument("part", choices=("speed", "learn", "workers", "merge"))
     parser.add_argument("--tasks", nargs="+", default=list(TASKS), type=str)
     parser.add_argument("--envs", nargs="+", type=int, default=[1, 256])
     parser.add_argument("--rounds", type=int, default=3)
@@ -135,8 +138,11 @@ def main(argv=None) -> None:
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4], help="learn: one run each")
     parser.add_argument("--minutes", type=float, default=30.0, help="learn: each run's wall-clock budget")
     parser.add_argument("--settings", default=None, help="learn: RwareTrainConfig changes as JSON, e.g. '{\"hidden\": 128}'")
-    parser.add_argument("--out", default=None, help="learn: a JSON of the runs; plots beside it")
+    parser.add_argument("--out", default=None, help="learn, merge: a JSON of the runs; plots beside it")
+    parser.add_argument("--inputs", nargs="+", default=[], help="merge: learn's JSONs to put together")
     args = parser.parse_args(argv)
+    if args.part == "merge":
+        return _merge(parser, args)
     for name in args.tasks:
         try:
             parse_task(name)
@@ -162,6 +168,17 @@ def main(argv=None) -> None:
     except (ValueError, TypeError) as err:
         parser.error(f"--settings: {err}")
     learn(args.tasks, args.algo, args.seeds, args.minutes, Path(args.out) if args.out else None, settings)
+
+
+def _merge(parser: argparse.ArgumentParser, args) -> None:
+    if not args.inputs:
+        parser.error("--inputs: merge needs learn's JSONs")
+    try:
+        merge([Path(p) for p in args.inputs], Path(args.out) if args.out else None)
+    except KeyError as err:
+        parser.error(f"--inputs: no {err.args[0]!r} field: not a JSON of learn's")
+    except (OSError, ValueError, TypeError) as err:  # a missing or unreadable file, or runs that do not merge
+        parser.error(f"--inputs: {err}")
 
 
 if __name__ == "__main__":

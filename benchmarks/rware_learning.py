@@ -89,16 +89,44 @@ def learn(tasks, algo: str, seeds, minutes: float, out: Path | None, settings: d
         with multiprocessing.get_context("spawn").Pool(side_by_side) as pool:
             runs = pool.map(one_run, jobs, chunksize=1)
     print(f"  trained in {time.perf_counter() - started:.0f} s; {load_average()}", flush=True)
-    results = {t: summary(t, [r for r in runs if r["task"] == t], solver_return(t)) for t in tasks}
-    print_table(results, minutes)
+    runs = [kept_rows(r) for r in runs]
+    header = {"algo": algo, "minutes": minutes, "settings": settings, "load": load_average()}
+    return report(header, runs, {t: solver_return(t) for t in tasks}, out)
+
+
+def report(header: dict, runs: list[dict], solvers: dict, out: Path | None) -> dict:
+    """Each task's figures over its runs: printed, and with `out` written as JSON (the header's fields, the
+    results, the runs) with a plot of each task beside it; returns the results."""
+    tasks = list(dict.fromkeys(r["task"] for r in runs))
+    results = {t: summary(t, [r for r in runs if r["task"] == t], solvers[t]) for t in tasks}
+    print_table(results, header["minutes"])
     if out is not None:
         out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps({"algo": algo, "minutes": minutes, "settings": settings, "load": load_average(),
-                                   "results": results, "runs": [kept_rows(r) for r in runs]}, default=float))
+        out.write_text(json.dumps({**header, "results": results, "runs": runs}, default=float))
         for task in tasks:
-            plot(out.with_name(f"{out.stem}_{task}.png"), task, [r for r in runs if r["task"] == task], algo,
-                 results[task]["solver"])
+            plot(out.with_name(f"{out.stem}_{task}.png"), task, [r for r in runs if r["task"] == task],
+                 header["algo"], results[task]["solver"])
     return results
+
+
+def merge(paths: list[Path], out: Path | None) -> dict:
+    """The runs of several learn() JSONs as one table (five seeds of 30 minutes are run a pair at a time):
+    refused unless every file ran the same learner, minutes and settings, and no (task, seed) twice."""
+    files = [json.loads(Path(p).read_text()) for p in paths]
+    for key in ("algo", "minutes", "settings"):
+        for path, data in zip(paths[1:], files[1:]):
+            if (data.get(key) or None) != (files[0].get(key) or None):
+                raise ValueError(f"{key}: {path} has {data.get(key)!r}, {paths[0]} {files[0].get(key)!r}: "
+                                 f"runs of different {key} are not one experiment")
+    runs = [run for data in files for run in data["runs"]]
+    seen = [(r["task"], r["seed"]) for r in runs]
+    twice = sorted({f"{t} seed {s}" for t, s in seen if seen.count((t, s)) > 1})
+    if twice:
+        raise ValueError(f"runs: {', '.join(twice)} in more than one file")
+    solvers = {t: r["solver"] for data in files for t, r in data["results"].items()}  # the solver is deterministic
+    header = {k: files[0][k] for k in ("algo", "minutes", "settings")}
+    print(f"RWARE learning, merged: {len(runs)} runs from {len(paths)} files; settings {header['settings'] or 'the defaults'}")
+    return report({**header, "load": [data.get("load") for data in files]}, runs, solvers, out)
 
 
 def kept_rows(run: dict) -> dict:

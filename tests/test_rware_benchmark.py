@@ -2,6 +2,8 @@
 env steps and in seconds of its own run, and what the table says of seeds that never did."""
 import math
 
+import pytest
+
 from benchmarks.rware_learning import PUBLISHED, summary
 
 TASK = "rware-tiny-2ag-v2"
@@ -42,3 +44,49 @@ def test_the_best_check_is_the_best_sampling_evaluation_and_none_without_checks(
     assert best_check(run([1.0])) is None
     got = summary(TASK, [checked, run([1.0])], solver=0.0)
     assert got["best_check"] == (24.0, 0.0, 1)
+
+
+def learn_file(path, seeds, settings=None, minutes=30.0):
+    import json
+
+    runs = [{**run([5.0, PUBLISHED[TASK][0] + 1 + seed] * 3), "seed": seed} for seed in seeds]
+    path.write_text(json.dumps({"algo": "mappo", "minutes": minutes, "settings": settings, "load": f"load {seeds}",
+                                "results": {TASK: summary(TASK, runs, solver=19.7)}, "runs": runs}))
+    return path
+
+
+def test_merge_puts_runs_of_several_sittings_into_one_table(tmp_path, capsys):
+    import json
+
+    from benchmarks.rware import main
+
+    first, second = learn_file(tmp_path / "a.json", [0, 1]), learn_file(tmp_path / "b.json", [2])
+    main(["merge", "--inputs", str(first), str(second), "--out", str(tmp_path / "all.json")])
+    merged = json.loads((tmp_path / "all.json").read_text())
+    assert [r["seed"] for r in merged["runs"]] == [0, 1, 2] and merged["load"] == ["load [0, 1]", "load [2]"]
+    result = merged["results"][TASK]
+    assert result["seeds"] == 3 and result["solver"] == 19.7 and result["sampling"][2] == 3
+    assert result == json.loads(json.dumps(summary(TASK, merged["runs"], solver=19.7)))  # all three runs' table
+    assert (tmp_path / f"all_{TASK}.png").stat().st_size > 0 and "3 runs from 2 files" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("other, message", [
+    ({"settings": {"credit": "own"}}, "settings"), ({"minutes": 12.0}, "minutes"), ({"seeds": [1]}, "seed 1")])
+def test_merge_refuses_runs_that_are_not_one_experiment_naming_why(tmp_path, capsys, other, message):
+    from benchmarks.rware import main
+
+    first = learn_file(tmp_path / "a.json", [0, 1])
+    second = learn_file(tmp_path / "b.json", other.get("seeds", [2]), other.get("settings"), other.get("minutes", 30.0))
+    with pytest.raises(SystemExit):
+        main(["merge", "--inputs", str(first), str(second)])
+    assert message in capsys.readouterr().err
+
+
+def test_merge_refuses_a_file_that_is_not_learns(tmp_path, capsys):
+    from benchmarks.rware import main
+
+    (tmp_path / "x.json").write_text('{"runs": []}')
+    for inputs in ([str(tmp_path / "x.json")], [str(tmp_path / "missing.json")], []):
+        with pytest.raises(SystemExit):
+            main(["merge", "--inputs", *inputs])
+        assert "--inputs" in capsys.readouterr().err
