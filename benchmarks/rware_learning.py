@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.learners.rware_ppo import PAPER, PUBLISHED
+from agents.learners.rware_ppo import PAPER, PUBLISHED, TASK_SETTINGS
 from benchmarks import curves
 from benchmarks.server import load_average
 
@@ -37,8 +37,8 @@ def one_run(job: dict) -> dict:
     from agents.learners.rware_ppo import RwareTrainConfig, RwareTrainer
 
     torch.set_num_threads(1)
-    config = RwareTrainConfig(task=job["task"], algo=job["algo"], seed=job["seed"], seconds=job["seconds"],
-                              total_steps=2**62, **job.get("settings", {}))
+    config = RwareTrainConfig.for_task(job["task"], algo=job["algo"], seed=job["seed"], seconds=job["seconds"],
+                                       total_steps=2**62, **job.get("settings", {}))
     trainer = RwareTrainer(config)
     curve, checks = [], []
     for m in trainer.run():
@@ -79,9 +79,10 @@ def learn(tasks, algo: str, seeds, minutes: float, out: Path | None, settings: d
             for t in tasks for s in seeds]  # each run's model beside the JSON (RwarePolicy plays it)
     workers = (settings or {}).get("workers", 1)
     side_by_side = max(1, CORES // workers)
+    own = {t: TASK_SETTINGS[t] for t in tasks if t in TASK_SETTINGS}
     print(f"RWARE learning: {algo}, seeds {list(seeds)}, {minutes:g} min each, {side_by_side} run(s) at a time of "
-          f"{workers} process(es) each, one core each; settings {settings or 'the defaults'}; {load_average()}",
-          flush=True)
+          f"{workers} process(es) each, one core each; settings {settings or 'the defaults'}"
+          f"{f' over the tasks own {own}' if own else ''}; {load_average()}", flush=True)
     started = time.perf_counter()
     if side_by_side == 1:  # one at a time, here: a pool's daemon processes may not start a run's replicas
         runs = [one_run(job) for job in jobs]

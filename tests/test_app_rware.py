@@ -124,6 +124,11 @@ def test_an_rware_training_refuses_a_map_of_another_task_and_bad_settings_by_nam
         list(training.train(2, TINY2, 0, "shared", False, "seconds", 5, 5e-4, 0.01, 0, False, Session()))
 
 
+def test_an_rware_training_takes_the_tasks_own_settings():
+    assert rware_training.check("rware-small-4ag-v2", None, 60.0, 0, {}).train.credit == "own"
+    assert rware_training.check(TINY2, None, 60.0, 0, {}).train.credit == "team"
+
+
 def test_the_papers_level_is_drawn_at_rwares_own_episode_length_only():
     at = {steps: rware_training.check(TINY2, None, 60.0, 0, {"max_steps": steps}) for steps in (500, 100)}
     full, short = rware_training.levels(at[500]), rware_training.levels(at[100])

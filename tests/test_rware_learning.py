@@ -294,3 +294,13 @@ def test_with_memory_minibatches_are_of_envs():
     with pytest.raises(ValueError, match=r"minibatches \(4\) must be at most 3"):
         small(memory=True, minibatches=4).check()
     small(memory=False, minibatches=4).check()
+
+
+def test_a_task_trains_with_its_own_settings_over_the_defaults_and_changes_over_those():
+    from agents.learners.rware_ppo import TASK_SETTINGS
+
+    assert TASK_SETTINGS["rware-small-4ag-v2"] == {"credit": "own"}
+    small_run = RwareTrainConfig.for_task("rware-small-4ag-v2", seed=3)
+    assert small_run.credit == "own" and small_run.seed == 3 and small_run.task == "rware-small-4ag-v2"
+    assert RwareTrainConfig.for_task("rware-small-4ag-v2", credit="team").credit == "team"  # a change wins
+    assert RwareTrainConfig.for_task("rware-tiny-2ag-v2") == RwareTrainConfig(task="rware-tiny-2ag-v2")

@@ -47,6 +47,10 @@ PUBLISHED = {
 }
 CREDITS = {"team": "every robot learns from the team's reward, the sum of the robots' (as EPyMARL trains)",
            "own": "each robot learns from its own reward (with rware's individual reward: its own deliveries)"}
+# where a task trains best otherwise than by the defaults (docs/rware.md's log): small-4ag's robots each learning
+# from their own deliveries reached 27.00 in every run of 30 minutes, the team's reward in 3 of 7; the tiny tasks
+# reach it with the team's. RwareTrainConfig.for_task applies them (the app's training, benchmarks.rware learn)
+TASK_SETTINGS = {"rware-small-4ag-v2": {"credit": "own"}}
 PAPER = "Papoudakis et al. 2021, arXiv:2006.07869v4, Table 3 (max returns, parameter sharing, 40M steps)"
 
 
@@ -85,6 +89,11 @@ class RwareTrainConfig:
     scale_positions: bool = False  # x / columns, y / rows (RwareActorCritic): small-4ag sooner, tiny-2ag worse
     memory: bool = False  # a GRU in the actor (RwareActorCritic): minibatches are then of envs, not of steps
     workers: int = 1  # processes training the model together, `envs / workers` envs each (one core each, ideally)
+
+    @classmethod
+    def for_task(cls, task: str, **changes) -> "RwareTrainConfig":
+        """The config of a run on `task`: the defaults, the task's TASK_SETTINGS over them, `changes` over those."""
+        return cls(task=task, **{**TASK_SETTINGS.get(task, {}), **changes})
 
     def check(self) -> "RwareTrainConfig":
         try:

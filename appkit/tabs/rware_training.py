@@ -4,7 +4,8 @@ the tab's columns, its frames, its checkpoint, and the levels its deliveries cha
 PIBT's return here and the best the paper published for the task, Papoudakis et al. 2021).
 
 On RWARE the tab trains MAPPO (one actor shared by the robots, a critic of the team's state) with RWARE's own
-defaults (agents.learners.rware_ppo.RwareTrainConfig: 64 warehouses at once, 32-step rollouts, 64 wide); the page
+defaults (agents.learners.rware_ppo.RwareTrainConfig.for_task: 64 warehouses at once, 32-step rollouts, 64 wide,
+and the task's own settings: on small-4ag each robot learns from its own deliveries); the page
 sets its learning rate, entropy bonus, episode length, seed and budget. The Architecture and the shield are the
 other tasks' (RWARE's rules never let robots collide).
 """
@@ -56,11 +57,11 @@ class RwareRunConfig:
 
 def check(layout: str, total_timesteps: int | None, time_budget_s: float, seed: int, learner: dict) -> RwareRunConfig:
     """The run's settings from the page's (checked by name already): the learning rate, entropy bonus and episode
-    length taken, RWARE's defaults for the rest."""
+    length taken, the task's RWARE defaults for the rest (RwareTrainConfig.for_task)."""
     taken = {name: learner[name] for name in PAGE_SETTINGS if learner.get(name) is not None}
     budget = total_timesteps if total_timesteps is not None else 2**62
-    train = RwareTrainConfig(task=layout, algo="mappo", seed=seed, seconds=time_budget_s, total_steps=budget,
-                             torch_threads=settings.TRAIN_THREADS, **taken)
+    train = RwareTrainConfig.for_task(layout, algo="mappo", seed=seed, seconds=time_budget_s, total_steps=budget,
+                                      torch_threads=settings.TRAIN_THREADS, **taken)
     try:
         train.check()
     except ValueError as err:
