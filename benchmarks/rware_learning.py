@@ -4,7 +4,8 @@ several seeds two at a time (one core each) or, with `"workers": 2` in the setti
 task (agents.learners.rware_ppo.PUBLISHED) and the solver bar (agents.planning.rware_solver) measured in the same run.
 
 Returns are the paper's measure: deliveries per 500-step episode summed over robots. Ours are the training
-episodes' (the policy samples its actions, as it learns), smoothed over curves.SMOOTH_UPDATES updates; at the end
+episodes' (the policy samples its actions, as it learns), smoothed over the last curves.SMOOTH_UPDATES rows
+where episodes ended (the saved curve's rows, so learn and merge read the same figures); at the end
 each seed's model plays CHECK_EPISODES episodes of its own, sampling and greedy. The paper's figure is its
 "maximum return": the best of 41 evaluations (100 episodes each) over 40M steps, mean over five seeds; the runs
 check their models so too, every CHECK_SECONDS ("best check").
