@@ -49,7 +49,8 @@ CREDITS = {"team": "every robot learns from the team's reward, the sum of the ro
            "own": "each robot learns from its own reward (with rware's individual reward: its own deliveries)"}
 # where a task trains best otherwise than by the defaults (docs/rware.md's log): small-4ag's robots each learning
 # from their own deliveries reached 27.00 in 5 of 5 runs of 30 minutes, with the team's reward in 1 of 4; the tiny
-# tasks reach it with the team's (own rewards: tiny-2ag 1 of 2, tiny-4ag 0 of 1). RwareTrainConfig.for_task applies them (the app's training, benchmarks.rware learn)
+# tasks reach it with the team's (own rewards: tiny-2ag 1 of 2, tiny-4ag 0 of 1). RwareTrainConfig.for_task
+# applies them (the app's training, benchmarks.rware learn)
 TASK_SETTINGS = {"rware-small-4ag-v2": {"credit": "own"}}
 PAPER = "Papoudakis et al. 2021, arXiv:2006.07869v4, Table 3 (max returns, parameter sharing, 40M steps)"
 
