@@ -81,9 +81,10 @@ def learn(tasks, algo: str, seeds, minutes: float, out: Path | None, settings: d
     workers = (settings or {}).get("workers", 1)
     side_by_side = max(1, CORES // workers)
     own = {t: TASK_SETTINGS[t] for t in tasks if t in TASK_SETTINGS}
+    own_text = f", and the tasks' own: {own}" if own else ""
     print(f"RWARE learning: {algo}, seeds {list(seeds)}, {minutes:g} min each, {side_by_side} run(s) at a time of "
           f"{workers} process(es) each, one core each; settings {settings or 'the defaults'}"
-          f"{f', and the tasks own: {own}' if own else ''}; {load_average()}", flush=True)
+          f"{own_text}; {load_average()}", flush=True)
     started = time.perf_counter()
     if side_by_side == 1:  # one at a time, here: a pool's daemon processes may not start a run's replicas
         runs = [one_run(job) for job in jobs]
