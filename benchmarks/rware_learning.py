@@ -51,7 +51,8 @@ def one_run(job: dict) -> dict:
                               for how in ("sampling", "greedy")}})
     if job.get("save"):
         trainer.save(job["save"])
-    return {**job, "curve": curve, "checks": checks,
+    return {**job, "config": {**TASK_SETTINGS.get(job["task"], {}), **job.get("settings", {})},
+            "curve": curve, "checks": checks,
             "sampling": evaluate(trainer.model, job["task"], False, job["seed"], CHECK_EPISODES),
             "greedy": evaluate(trainer.model, job["task"], True, job["seed"], CHECK_EPISODES)}
 
@@ -114,22 +115,39 @@ def report(header: dict, runs: list[dict], solvers: dict, out: Path | None) -> d
 
 def merge(paths: list[Path], out: Path | None) -> dict:
     """The runs of several learn() JSONs as one table (five seeds of 30 minutes are run a pair at a time):
-    refused unless every file ran the same learner, minutes and settings, and no (task, seed) twice."""
+    refused unless every file ran the same learner and minutes, every run of a task trained with the same settings
+    (run_config), and no (task, seed) is in two files."""
     files = [json.loads(Path(p).read_text()) for p in paths]
-    for key in ("algo", "minutes", "settings"):
+    for key in ("algo", "minutes"):
         for path, data in zip(paths[1:], files[1:]):
-            if (data.get(key) or None) != (files[0].get(key) or None):
+            if data.get(key) != files[0].get(key):
                 raise ValueError(f"{key}: {path} has {data.get(key)!r}, {paths[0]} {files[0].get(key)!r}: "
                                  f"runs of different {key} are not one experiment")
-    runs = [run for data in files for run in data["runs"]]
+    runs, configs = [], {}
+    for path, data in zip(paths, files):
+        for run in data["runs"]:
+            run = {**run, "config": run_config(run, data)}
+            first_path, config = configs.setdefault(run["task"], (path, run["config"]))
+            if run["config"] != config:
+                raise ValueError(f"settings: {path}'s {run['task']} seed {run['seed']} trained with {run['config']}, "
+                                 f"{first_path}'s with {config}: runs of different settings are not one experiment")
+            runs.append(run)
     seen = [(r["task"], r["seed"]) for r in runs]
     twice = sorted({f"{t} seed {s}" for t, s in seen if seen.count((t, s)) > 1})
     if twice:
         raise ValueError(f"runs: {', '.join(twice)} in more than one file")
     solvers = {t: r["solver"] for data in files for t, r in data["results"].items()}  # the solver is deterministic
-    header = {k: files[0][k] for k in ("algo", "minutes", "settings")}
-    print(f"RWARE learning, merged: {len(runs)} runs from {len(paths)} files; settings {header['settings'] or 'the defaults'}")
+    configs = {task: config for task, (_, config) in configs.items()}
+    header = {"algo": files[0]["algo"], "minutes": files[0]["minutes"], "settings": configs}
+    print(f"RWARE learning, merged: {len(runs)} runs from {len(paths)} files; settings by task {configs}")
     return report({**header, "load": [data.get("load") for data in files]}, runs, solvers, out)
+
+
+def run_config(run: dict, data: dict) -> dict:
+    """The settings a run trained with over the defaults (its task's TASK_SETTINGS and the command's): recorded
+    with each run since TASK_SETTINGS could differ from the command's; an older file's are its command's (every
+    one in assets/rware ran before a task's own settings, or named them)."""
+    return run.get("config", data.get("settings") or {})
 
 
 def kept_rows(run: dict) -> dict:

@@ -90,3 +90,39 @@ def test_merge_refuses_a_file_that_is_not_learns(tmp_path, capsys):
         with pytest.raises(SystemExit):
             main(["merge", "--inputs", *inputs])
         assert "--inputs" in capsys.readouterr().err
+
+
+def test_merge_compares_the_settings_each_run_trained_with_not_the_commands(tmp_path, capsys):
+    import json
+
+    from benchmarks.rware import main
+
+    own = {"credit": "own"}
+    named = learn_file(tmp_path / "named.json", [0], settings=own)  # an older file: the command named them
+    implicit = learn_file(tmp_path / "implicit.json", [1])  # a newer one: the task's own, recorded with each run
+    data = json.loads(implicit.read_text())
+    data["runs"] = [{**r, "config": own} for r in data["runs"]]
+    implicit.write_text(json.dumps(data))
+    main(["merge", "--inputs", str(named), str(implicit), "--out", str(tmp_path / "all.json")])
+    merged = json.loads((tmp_path / "all.json").read_text())
+    assert [r["config"] for r in merged["runs"]] == [own, own] and merged["settings"] == {TASK: own}
+    data["runs"] = [{**r, "config": {}} for r in data["runs"]]  # recorded otherwise than the named file's
+    implicit.write_text(json.dumps(data))
+    with pytest.raises(SystemExit):
+        main(["merge", "--inputs", str(named), str(implicit)])
+    assert "seed 1 trained with {}" in capsys.readouterr().err
+
+
+def test_a_run_records_its_tasks_own_settings_and_the_commands():
+    import torch
+
+    from benchmarks.rware_learning import one_run
+
+    threads = torch.get_num_threads()
+    try:
+        got = one_run({"task": "rware-small-4ag-v2", "algo": "mappo", "seed": 0, "seconds": 0.5,
+                       "settings": {"envs": 4, "rollout_steps": 8}})
+    finally:
+        torch.set_num_threads(threads)
+    assert got["config"] == {"credit": "own", "envs": 4, "rollout_steps": 8}  # TASK_SETTINGS' and the command's
+    assert got["curve"] and got["sampling"] >= 0
