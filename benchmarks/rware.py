@@ -7,12 +7,16 @@ it against the published returns (benchmarks.rware_learning).
     python -m benchmarks.rware learn --minutes 30 --seeds 0 1 2 3 4 --out benchmarks/data/rware_learning.json
     python -m benchmarks.rware workers --tasks rware-small-4ag-v2 --seconds 25 --rounds 2
     python -m benchmarks.rware merge --inputs seeds01.json seeds23.json seed4.json --out five_seeds.json
+    python -m benchmarks.rware cycles --models five_seeds_rware-tiny-2ag-v2_seed0.pt five_seeds_rware-tiny-2ag-v2_seed1.pt
 
 Workers: one MAPPO run's training speed (env steps a second, after its first updates) on one process and on two
 (agents.learners.replicas): 1 x 64 envs (the default), 2 x 32 (the same batch on two cores), 2 x 64 (twice the
 batch); rounds alternate them.
 
 Merge: learn's JSONs of one experiment run in several sittings (a pair of seeds at a time) as one table and plot.
+
+Cycles: where trained models' time goes (benchmarks.rware_cycles): each robot's legs to a requested shelf, to a
+goal and back to a free cell, in mean steps, and its share of left and right turns.
 
 Speed: rounds alternate rware and ours; the table gives each one's median over the rounds and the ratios of medians.
 The oracle's figure (steps compared against rware) comes from the test:
@@ -30,7 +34,8 @@ import numpy as np
 
 from agents.learners.rware_model import ALGOS
 from agents.learners.rware_ppo import RwareTrainConfig
-from benchmarks.rware_learning import PUBLISHED, learn, merge
+from benchmarks.rware_cycles import print_cycles
+from benchmarks.rware_learning import CHECK_EPISODES, PUBLISHED, learn, merge
 from benchmarks.server import load_average
 from warehouse.rware import RwareWorld, parse_task
 
@@ -129,7 +134,7 @@ def workers_speed(tasks, rounds: int, seconds: float) -> None:
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("part", choices=("speed", "learn", "workers", "merge"))
+    parser.add_argument("part", choices=("speed", "learn", "workers", "merge", "cycles"))
     parser.add_argument("--tasks", nargs="+", default=list(TASKS), type=str)
     parser.add_argument("--envs", nargs="+", type=int, default=[1, 256])
     parser.add_argument("--rounds", type=int, default=3)
@@ -140,9 +145,13 @@ def main(argv=None) -> None:
     parser.add_argument("--settings", default=None, help="learn: RwareTrainConfig changes as JSON, e.g. '{\"hidden\": 128}'")
     parser.add_argument("--out", default=None, help="learn, merge: a JSON of the runs; plots beside it")
     parser.add_argument("--inputs", nargs="+", default=[], help="merge: learn's JSONs to put together")
+    parser.add_argument("--models", nargs="+", default=[], help="cycles: saved RWARE models (learn writes them)")
+    parser.add_argument("--episodes", type=int, default=CHECK_EPISODES, help="cycles: episodes a model")
     args = parser.parse_args(argv)
     if args.part == "merge":
         return _merge(parser, args)
+    if args.part == "cycles":
+        return _cycles(parser, args)
     for name in args.tasks:
         try:
             parse_task(name)
@@ -179,6 +188,20 @@ def _merge(parser: argparse.ArgumentParser, args) -> None:
         parser.error(f"--inputs: no {err.args[0]!r} field: not a JSON of learn's")
     except (OSError, ValueError, TypeError) as err:  # a missing or unreadable file, or runs that do not merge
         parser.error(f"--inputs: {err}")
+
+
+def _cycles(parser: argparse.ArgumentParser, args) -> None:
+    if not args.models:
+        parser.error("--models: cycles needs saved RWARE models")
+    if args.episodes < 1:
+        parser.error(f"--episodes must be a positive whole number; got {args.episodes}")
+    missing = [p for p in args.models if not Path(p).is_file()]
+    if missing:
+        parser.error(f"--models: no such file: {', '.join(missing)}")
+    try:
+        print_cycles(args.models, args.episodes, seed=7)
+    except ValueError as err:  # a file that is not an RWARE model (load_rware_model names what it is)
+        parser.error(f"--models: {err}")
 
 
 if __name__ == "__main__":

@@ -63,12 +63,17 @@ def evaluate(model, task: str, deterministic: bool, seed: int, episodes: int = C
     from warehouse.rware import RwareWorld, parse_task
 
     world = RwareWorld(parse_task(task), envs=episodes)
-    obs = world.reset([10_000 + seed * episodes + k for k in range(episodes)])
+    obs = world.reset(episode_seeds(seed, episodes))
     policy, total, done = RwarePolicy(model, deterministic, seed), np.zeros(episodes), np.zeros(episodes, bool)
     while not done.all():
         obs, rewards, done = world.step(policy.act(obs))
         total += rewards.sum(axis=1)
     return float(total.mean())
+
+
+def episode_seeds(seed: int, episodes: int) -> list[int]:
+    """The seeds of a model's evaluation episodes, the same for every check of a run of seed `seed`."""
+    return [10_000 + seed * episodes + k for k in range(episodes)]
 
 
 def learn(tasks, algo: str, seeds, minutes: float, out: Path | None, settings: dict | None = None) -> dict:
