@@ -304,3 +304,17 @@ def test_a_task_trains_with_its_own_settings_over_the_defaults_and_changes_over_
     assert small_run.credit == "own" and small_run.seed == 3 and small_run.task == "rware-small-4ag-v2"
     assert RwareTrainConfig.for_task("rware-small-4ag-v2", credit="team").credit == "team"  # a change wins
     assert RwareTrainConfig.for_task("rware-tiny-2ag-v2") == RwareTrainConfig(task="rware-tiny-2ag-v2")
+
+
+def test_a_change_of_a_scheduled_value_keeps_it_fixed_unless_it_names_an_end(monkeypatch):
+    from agents.learners import rware_ppo
+
+    monkeypatch.setitem(rware_ppo.TASK_SETTINGS, "rware-tiny-4ag-v2", {"entropy_coef": 0.03, "entropy_end": 0.003,
+                                                                        "lr": 1e-3, "lr_end": 1e-4})
+    task = "rware-tiny-4ag-v2"
+    scheduled = RwareTrainConfig.for_task(task)
+    assert (scheduled.entropy_coef, scheduled.entropy_end, scheduled.lr, scheduled.lr_end) == (0.03, 0.003, 1e-3, 1e-4)
+    fixed = RwareTrainConfig.for_task(task, entropy_coef=0.01)  # the page's bonus: the run keeps it
+    assert (fixed.entropy_coef, fixed.entropy_end, fixed.lr, fixed.lr_end) == (0.01, None, 1e-3, 1e-4)
+    ended = RwareTrainConfig.for_task(task, entropy_coef=0.02, entropy_end=0.002, lr=5e-4)
+    assert (ended.entropy_coef, ended.entropy_end, ended.lr, ended.lr_end) == (0.02, 0.002, 5e-4, None)

@@ -52,6 +52,7 @@ CREDITS = {"team": "every robot learns from the team's reward, the sum of the ro
 # tasks reach it with the team's (own rewards: tiny-2ag 1 of 2, tiny-4ag 0 of 1). RwareTrainConfig.for_task
 # applies them (the app's training, benchmarks.rware learn)
 TASK_SETTINGS = {"rware-small-4ag-v2": {"credit": "own"}}
+SCHEDULES = {"lr": "lr_end", "entropy_coef": "entropy_end"}  # a value and the field that ends its schedule
 PAPER = "Papoudakis et al. 2021, arXiv:2006.07869v4, Table 3 (max returns, parameter sharing, 40M steps)"
 
 
@@ -93,8 +94,12 @@ class RwareTrainConfig:
 
     @classmethod
     def for_task(cls, task: str, **changes) -> "RwareTrainConfig":
-        """The config of a run on `task`: the defaults, the task's TASK_SETTINGS over them, `changes` over those."""
-        return cls(task=task, **{**TASK_SETTINGS.get(task, {}), **changes})
+        """The config of a run on `task`: the defaults, the task's TASK_SETTINGS over them, `changes` over those.
+        A change of a value the task schedules (lr, entropy_coef) that names no end of its own drops the task's
+        end: the value asked for is the one the run keeps (as the app's page shows it)."""
+        dropped = {end for start, end in SCHEDULES.items() if start in changes and end not in changes}
+        own = {name: value for name, value in TASK_SETTINGS.get(task, {}).items() if name not in dropped}
+        return cls(task=task, **{**own, **changes})
 
     def check(self) -> "RwareTrainConfig":
         try:
