@@ -127,6 +127,10 @@ def test_an_rware_training_refuses_a_map_of_another_task_and_bad_settings_by_nam
 def test_an_rware_training_takes_the_tasks_own_settings():
     assert rware_training.check("rware-small-4ag-v2", None, 60.0, 0, {}).train.credit == "own"
     assert rware_training.check(TINY2, None, 60.0, 0, {}).train.credit == "team"
+    tiny = rware_training.check(TINY2, None, 60.0, 0, {}).train  # tiny-2ag's entropy schedule
+    assert (tiny.entropy_coef, tiny.entropy_end) == (0.03, 0.003)
+    paged = rware_training.check(TINY2, None, 60.0, 0, {"entropy_coef": 0.02}).train  # the page's bonus, kept
+    assert (paged.entropy_coef, paged.entropy_end) == (0.02, None)
 
 
 def test_the_papers_level_is_drawn_at_rwares_own_episode_length_only():

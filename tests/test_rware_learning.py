@@ -303,7 +303,9 @@ def test_a_task_trains_with_its_own_settings_over_the_defaults_and_changes_over_
     small_run = RwareTrainConfig.for_task("rware-small-4ag-v2", seed=3)
     assert small_run.credit == "own" and small_run.seed == 3 and small_run.task == "rware-small-4ag-v2"
     assert RwareTrainConfig.for_task("rware-small-4ag-v2", credit="team").credit == "team"  # a change wins
-    assert RwareTrainConfig.for_task("rware-tiny-2ag-v2") == RwareTrainConfig(task="rware-tiny-2ag-v2")
+    assert RwareTrainConfig.for_task("rware-tiny-4ag-v2") == RwareTrainConfig(task="rware-tiny-4ag-v2")
+    tiny_run = RwareTrainConfig.for_task("rware-tiny-2ag-v2")
+    assert (tiny_run.entropy_coef, tiny_run.entropy_end, tiny_run.credit) == (0.03, 0.003, "team")
 
 
 def test_a_change_of_a_scheduled_value_keeps_it_fixed_unless_it_names_an_end(monkeypatch):
