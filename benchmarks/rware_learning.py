@@ -145,7 +145,12 @@ def merge(paths: list[Path], out: Path | None) -> dict:
     configs = {task: config for task, (_, config) in configs.items()}
     header = {"algo": files[0]["algo"], "minutes": files[0]["minutes"], "settings": configs}
     print(f"RWARE learning, merged: {len(runs)} runs from {len(paths)} files; settings by task {configs}")
-    return report({**header, "load": [data.get("load") for data in files]}, runs, solvers, out)
+    loads = [load for data in files for load in _as_list(data.get("load"))]  # a merged file's are a list already
+    return report({**header, "load": loads}, runs, solvers, out)
+
+
+def _as_list(value) -> list:
+    return value if isinstance(value, list) else [value]
 
 
 def run_config(run: dict, data: dict) -> dict:
@@ -167,7 +172,8 @@ def summary(task: str, runs: list[dict], solver: float) -> dict:
     reach_steps = curves.seed_reaches(curves_, "return", best)
     reach_seconds = [None if s is None else next(row["seconds"] for row in c if row["timesteps"] == s)
                      for s, c in zip(reach_steps, curves_)]
-    tails = curves.seed_tails(curves_, "return")
+    tails = [curves.tail_mean(curves.smoothed(c, "return")) for c in curves_]  # each run's own last fifth: runs
+    # of one budget end at different steps (curves.seed_tails would read a shorter run's held last point instead)
     return {"published": best, "solver": solver, "reached": sum(s is not None for s in reach_steps),
             "seeds": len(runs), "reach_seconds": reach_seconds, "reach_steps": reach_steps,
             "final": curves.spread(tails), "sampling": curves.spread([r["sampling"] for r in runs]),
@@ -204,20 +210,21 @@ def _mean_std(spread: tuple) -> str:
 
 
 def plot(path: Path, task: str, runs: list[dict], algo: str, solver: float) -> None:
-    """Two panels: return against env steps and against wall-clock minutes (the longest run's at each point)."""
+    """Two panels: return against env steps and against wall-clock minutes, each run on its own axis."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    curves_ = [r["curve"] for r in runs]
-    steps, mean, std = curves.seed_band(curves_, "return")
-    seconds = {row["timesteps"]: row["seconds"] for row in max(curves_, key=len)}  # the band's points are its rows
-    minutes = np.array([seconds[int(s)] / 60 for s in steps])
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), dpi=110, sharey=True)
-    for ax, x, label in ((axes[0], steps / 1e6, "env steps (millions)"), (axes[1], minutes, "minutes (wall clock)")):
-        ax.plot(x, mean, color="C0", label=f"our {algo.upper()} ({len(runs)} seeds)")
-        ax.fill_between(x, mean - std, mean + std, color="C0", alpha=0.2, linewidth=0)
+    for ax, (key, scale, label) in zip(axes, (("timesteps", 1e6, "env steps (millions)"),
+                                              ("seconds", 60, "minutes (wall clock)"))):
+        x, mean, std = band_over(runs, key)
+        ax.plot(x / scale, mean, color="C0", label=f"our {algo.upper()} ({len(runs)} seeds)")
+        ax.fill_between(x / scale, mean - std, mean + std, color="C0", alpha=0.2, linewidth=0)
+        first_end = min(r["curve"][-1][key] for r in runs if r["curve"])
+        if first_end < x[-1]:  # beyond it fewer runs make the band (runs of one budget end at different steps)
+            ax.axvline(first_end / scale, color="C0", linestyle=":", linewidth=0.8)
         ax.axhline(PUBLISHED[task][0], color="C3", linestyle="--", linewidth=1,
                    label=f"published best ({PUBLISHED[task][2]}, 40M steps)")
         ax.axhline(solver, color="black", linestyle=":", linewidth=1, label="PIBT solver (rotation-aware)")
@@ -230,3 +237,19 @@ def plot(path: Path, task: str, runs: list[dict], algo: str, solver: float) -> N
     plt.close(fig)
     print(f"  wrote {path}")
 
+
+def band_over(runs: list[dict], key: str, points: int = 400) -> tuple[np.ndarray, ...]:
+    """The runs' smoothed returns on a common grid of `key` (timesteps or seconds), each run read off its own
+    curve (linearly between its points) and only where it ran: the grid, and the mean and std over the runs
+    there."""
+    end = max(r["curve"][-1][key] for r in runs if r["curve"])
+    grid = np.linspace(0.0, end, points)
+    values = np.full((len(runs), points), np.nan)
+    for row, run in zip(values, runs):
+        at = np.array([point[key] for point in run["curve"]], dtype=np.float64)
+        smooth = curves.smoothed(run["curve"], "return")
+        seen = ~np.isnan(smooth)
+        if seen.any():
+            row[:] = np.interp(grid, at[seen], smooth[seen], left=np.nan, right=np.nan)
+    keep = (~np.isnan(values)).any(axis=0)
+    return grid[keep], np.nanmean(values[:, keep], axis=0), np.nanstd(values[:, keep], axis=0)

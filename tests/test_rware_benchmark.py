@@ -2,6 +2,8 @@
 env steps and in seconds of its own run, and what the table says of seeds that never did."""
 import math
 
+import numpy as np
+
 import pytest
 
 from benchmarks.rware_learning import PUBLISHED, summary
@@ -126,3 +128,23 @@ def test_a_run_records_its_tasks_own_settings_and_the_commands():
         torch.set_num_threads(threads)
     assert got["config"] == {"credit": "own", "envs": 4, "rollout_steps": 8}  # TASK_SETTINGS' and the command's
     assert got["curve"] and got["sampling"] >= 0
+
+
+def test_runs_that_end_at_different_steps_each_end_on_their_own_last_fifth():
+    from benchmarks import curves
+
+    short, long = run([0.0] * 8 + [10.0, 30.0]), run([20.0] * 20)  # 10 updates in the budget, and 20
+    got = summary(TASK, [short, long], solver=0.0)
+    assert curves.smoothed(short["curve"], "return")[-2:].tolist() == [2.0, 8.0]  # its last fifth: 2 and 8
+    assert got["final"][:2] == (12.5, 7.5)  # (5 + 20) / 2: not the short run's last point (8) held to the long's end
+
+
+def test_the_band_reads_each_run_off_its_own_clock_and_only_where_it_ran():
+    from benchmarks.rware_learning import band_over
+
+    slow, fast = run([4.0] * 10, seconds_per_update=20.0), run([8.0] * 10, seconds_per_update=10.0)
+    x, mean, std = band_over([slow, fast], "seconds", points=21)  # the grid: 0, 10, ..., 200 s
+    assert x[0] == 10.0 and x[-1] == 200.0  # from the first point any run has
+    both, slow_only = x <= 100.0, x > 100.0  # the fast run's 10 updates end at 100 s, the slow one's at 200 s
+    np.testing.assert_allclose(mean[both & (x >= 20.0)], 6.0) and np.testing.assert_allclose(std[both & (x >= 20.0)], 2.0)
+    np.testing.assert_allclose(mean[slow_only], 4.0) and np.testing.assert_allclose(std[slow_only], 0.0)
