@@ -3,7 +3,6 @@ env steps and in seconds of its own run, and what the table says of seeds that n
 import math
 
 import numpy as np
-
 import pytest
 
 from benchmarks.rware_learning import PUBLISHED, summary
