@@ -222,8 +222,8 @@ def plot(path: Path, task: str, runs: list[dict], algo: str, solver: float) -> N
         x, mean, std = band_over(runs, key)
         ax.plot(x / scale, mean, color="C0", label=f"our {algo.upper()} ({len(runs)} seeds)")
         ax.fill_between(x / scale, mean - std, mean + std, color="C0", alpha=0.2, linewidth=0)
-        first_end = min(r["curve"][-1][key] for r in runs if r["curve"])
-        if first_end < x[-1]:  # beyond it fewer runs make the band (runs of one budget end at different steps)
+        first_end = min((r["curve"][-1][key] for r in runs if r["curve"]), default=0.0)
+        if len(x) and first_end < x[-1]:  # beyond it fewer runs make the band (runs of one budget end at different steps)
             ax.axvline(first_end / scale, color="C0", linestyle=":", linewidth=0.8)
         ax.axhline(PUBLISHED[task][0], color="C3", linestyle="--", linewidth=1,
                    label=f"published best ({PUBLISHED[task][2]}, 40M steps)")
@@ -242,7 +242,7 @@ def band_over(runs: list[dict], key: str, points: int = 400) -> tuple[np.ndarray
     """The runs' smoothed returns on a common grid of `key` (timesteps or seconds), each run read off its own
     curve (linearly between its points) and only where it ran: the grid, and the mean and std over the runs
     there."""
-    end = max(r["curve"][-1][key] for r in runs if r["curve"])
+    end = max((r["curve"][-1][key] for r in runs if r["curve"]), default=0.0)
     grid = np.linspace(0.0, end, points)
     values = np.full((len(runs), points), np.nan)
     for row, run in zip(values, runs):
