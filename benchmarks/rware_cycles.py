@@ -4,7 +4,7 @@ to lifting a requested shelf), to a goal (from lifting it to delivering it) and 
 it down on a free shelf cell); and how often it turns left and right.
 
 Why: two MAPPO runs on tiny-2ag that end 3 deliveries apart (23 against 20 an episode) differ in one leg, the
-way back (21 steps against 27-30; docs/rware.md), which is where a learner's search for a free cell shows.
+way back (20-22 steps against 25-28; docs/rware.md), which is where a learner's search for a free cell shows.
 """
 from __future__ import annotations
 
