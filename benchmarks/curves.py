@@ -87,6 +87,12 @@ def seed_tails(curves: list[list[dict]], key: str) -> list[float | None]:
     return [tail_mean(row) for row in values]
 
 
+def own_tails(curves: list[list[dict]], key: str) -> list[float | None]:
+    """Each run's tail_mean over its own rows only: for runs of one wall-clock budget, which end at different
+    steps (seed_tails holds a shorter run's last point to the longest's end, as a converged run would stay)."""
+    return [tail_mean(smoothed(curve, key)) for curve in curves]
+
+
 def plot_bands(path: Path, bands: dict, level: float | None, title: str, ylabel: str,
                level_label: str = "solver") -> None:
     """One line per label of `bands` {label: (steps, mean, std)} with its band shaded, and a dotted line

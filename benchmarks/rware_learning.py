@@ -172,8 +172,7 @@ def summary(task: str, runs: list[dict], solver: float) -> dict:
     reach_steps = curves.seed_reaches(curves_, "return", best)
     reach_seconds = [None if s is None else next(row["seconds"] for row in c if row["timesteps"] == s)
                      for s, c in zip(reach_steps, curves_)]
-    tails = [curves.tail_mean(curves.smoothed(c, "return")) for c in curves_]  # each run's own last fifth: runs
-    # of one budget end at different steps (curves.seed_tails would read a shorter run's held last point instead)
+    tails = curves.own_tails(curves_, "return")  # runs of one wall-clock budget end at different steps
     return {"published": best, "solver": solver, "reached": sum(s is not None for s in reach_steps),
             "seeds": len(runs), "reach_seconds": reach_seconds, "reach_steps": reach_steps,
             "final": curves.spread(tails), "sampling": curves.spread([r["sampling"] for r in runs]),
