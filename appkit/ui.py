@@ -110,7 +110,10 @@ def _unload(request: gr.Request):
 Attached = outputs("token state strategy tabs")  # a page's load: its tab token, session, strategies, open tab
 Preview = outputs("image counters note")  # a changed world: its first picture, the last run's words cleared
 MapStrategies = outputs("strategy steps state")  # a changed map: the strategies of its task, its episode length
-TaskMaps = outputs("layout max_steps lr")  # the Training tab's changed task: its maps, episode length, learning rate
+TaskMaps = outputs("layout max_steps lr entropy_coef")  # the Training tab's changed task: its maps, episode length,
+# and the learner's boxes its first map sets (FOLLOW_THE_MAP)
+MapLearner = outputs("lr entropy_coef")  # the Training tab's changed map: the learner's boxes it sets
+FOLLOW_THE_MAP = MapLearner._fields  # learner boxes whose default is a task's or an RWARE map's own
 
 
 def _attach(token, request: gr.Request) -> Attached:
@@ -336,24 +339,49 @@ def _simulation_tab(state):
     return strategy
 
 
-def _task_maps(task, max_steps, lr) -> TaskMaps:
+def _task_maps(task, max_steps, lr, entropy) -> TaskMaps:
     """The Training tab's task changed: its Layout offers that task's maps (the first picked), and the episode
     length suits it: a cleaning episode ends by itself (on these maps, (lives + tiles) / robots <= 436 steps, so the
     longest allowed never cuts one short), a delivery episode at the declared default, an RWARE one at RWARE's
-    500 steps; to or from RWARE the learning rate goes to that learner's default (its MAPPO learns at 5e-4)."""
+    500 steps; the learning rate and entropy bonus go to the first map's own (_followed)."""
     try:
         task = inputs.choice(task, "task", settings.TRAIN_TASKS)
     except gr.Error:
         return TaskMaps()  # the Start handler names the bad value
     from agents.learners.rware_ppo import RwareTrainConfig
 
-    maps, declared = settings.TASK_LAYOUTS[task], controls.config_class()
-    learner = RwareTrainConfig if task == settings.RWARE else declared
+    maps = settings.TASK_LAYOUTS[task]
+    learner = RwareTrainConfig if task == settings.RWARE else controls.config_class()
     steps = settings.STEPS[1] if settings.ends_itself(task) else learner.max_steps
-    other_lr = declared.lr if task == settings.RWARE else RwareTrainConfig.lr
     return TaskMaps(layout=gr.Dropdown(choices=list(maps), value=maps[0], info=LAYOUT_INFO[task]),
                     **({} if max_steps == steps else {"max_steps": gr.Number(value=steps)}),
-                    **({"lr": gr.Number(value=learner.lr)} if lr == other_lr else {}))
+                    **_followed(task, maps[0], {"lr": lr, "entropy_coef": entropy}))
+
+
+def _map_learner(task, layout, lr, entropy) -> MapLearner:
+    """The Training tab's map changed: the learning rate and entropy bonus go to its own (an RWARE task's own
+    settings: tiny-2ag's entropy bonus starts at 0.03)."""
+    try:
+        task = inputs.choice(task, "task", settings.TRAIN_TASKS)
+        layout = inputs.choice(layout, "layout", settings.TASK_LAYOUTS[task])
+    except gr.Error:
+        return MapLearner()  # a map of another task: the task's change comes with its own maps
+    return MapLearner(**_followed(task, layout, {"lr": lr, "entropy_coef": entropy}))
+
+
+def _followed(task: str, layout: str, shown: dict) -> dict:
+    """The learner boxes (FOLLOW_THE_MAP) that change for `layout` of `task`: a box showing another task's or map's
+    default takes this one's; a value of the user's own is kept."""
+    from appkit.tabs.rware_training import page_value
+
+    declared = controls.config_class()
+    changed = {}
+    for name in FOLLOW_THE_MAP:
+        defaults = {getattr(declared, name), *(page_value(m, name) for m in settings.RWARE_LAYOUTS)}
+        own = page_value(layout, name) if task == settings.RWARE else getattr(declared, name)
+        if shown[name] in defaults and shown[name] != own:
+            changed[name] = gr.Number(value=own)
+    return changed
 
 
 def _training_tab(state, strategy):
@@ -410,9 +438,13 @@ def _training_tab(state, strategy):
               train_shield, state]
     learner.update(beside)
     more = {name: learner[name] for name in controls.the_others()}  # by name: a script sets only what it wants
-    beside["task"].change(_task_maps, [beside["task"], learner["max_steps"], learner["lr"]],
-                          TaskMaps.wired(layout=layout, max_steps=learner["max_steps"], lr=learner["lr"]),
+    beside["task"].change(_task_maps, [beside["task"], learner["max_steps"], learner["lr"], learner["entropy_coef"]],
+                          TaskMaps.wired(layout=layout, max_steps=learner["max_steps"], lr=learner["lr"],
+                                         entropy_coef=learner["entropy_coef"]),
                           api_visibility="private", show_progress="hidden", concurrency_limit=None, queue=False)
+    layout.change(_map_learner, [beside["task"], layout, learner["lr"], learner["entropy_coef"]],
+                  MapLearner.wired(lr=learner["lr"], entropy_coef=learner["entropy_coef"]),
+                  api_visibility="private", show_progress="hidden", concurrency_limit=None, queue=False)
     outputs = training.Shown.wired(status=status, **plots, frame=frame, metrics=metrics, strategy=strategy,
                                    download=download, state=state)
     # trigger_mode="multiple": a click while a run plays reaches the handler (Gradio's default drops it silently);

@@ -280,10 +280,10 @@ def test_the_task_control_is_made_from_the_declaration(boxes):
     assert task.value == TrainConfig.task and task.info.startswith(declared.metadata["help"])
     assert "task" in controls.the_others() and "task" not in controls.NOT_OFFERED  # passed by name to /train
     assert "map_pool" in controls.the_others()  # random cleaning maps per episode, in More settings
-    layout, max_steps, lr = ui._task_maps("cleaning", 100, TrainConfig.lr)
+    layout, max_steps, lr, _ = ui._task_maps("cleaning", 100, TrainConfig.lr, TrainConfig.entropy_coef)
     assert lr == gr.skip() and layout.choices == [(m, m) for m in settings.CLEANING_LAYOUTS] and layout.value == "paper12"
     assert max_steps.value == settings.STEPS[1]
-    layout, max_steps, _ = ui._task_maps("delivery", settings.STEPS[1], TrainConfig.lr)
+    layout, max_steps, *_ = ui._task_maps("delivery", settings.STEPS[1], TrainConfig.lr, TrainConfig.entropy_coef)
     assert layout.value == "classic" and max_steps.value == TrainConfig.max_steps
 
 

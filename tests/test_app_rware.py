@@ -9,7 +9,7 @@ import torch
 from conftest import FAST_RUNS
 
 from agents.learners.rware_model import load_rware_model
-from agents.learners.rware_ppo import PUBLISHED
+from agents.learners.rware_ppo import PUBLISHED, RwareTrainConfig
 from appkit import settings, strategies, ui
 from appkit.inputs import Refusal
 from appkit.server.session import Session
@@ -131,6 +131,10 @@ def test_an_rware_training_takes_the_tasks_own_settings():
     assert (tiny.entropy_coef, tiny.entropy_end) == (0.03, 0.003)
     paged = rware_training.check(TINY2, None, 60.0, 0, {"entropy_coef": 0.02}).train  # the page's bonus, kept
     assert (paged.entropy_coef, paged.entropy_end) == (0.02, None)
+    shown = rware_training.check(TINY2, None, 60.0, 0, {"entropy_coef": 0.03}).train  # the task's own, as shown
+    assert (shown.entropy_coef, shown.entropy_end) == (0.03, 0.003)
+    fixed = rware_training.check(TINY4, None, 60.0, 0, {"entropy_coef": 0.03}).train  # not tiny-4ag's own: fixed
+    assert (fixed.entropy_coef, fixed.entropy_end) == (0.03, None)
 
 
 def test_the_papers_level_is_drawn_at_rwares_own_episode_length_only():
@@ -149,12 +153,24 @@ def test_the_robots_slider_shows_an_rware_tasks_fleet_and_frees_again_elsewhere(
 
 def test_picking_rware_in_training_offers_its_maps_its_length_and_its_learning_rate():
     declared = training.controls.config_class()
-    to_rware = ui._task_maps(settings.RWARE, declared.max_steps, declared.lr)
+    to_rware = ui._task_maps(settings.RWARE, declared.max_steps, declared.lr, declared.entropy_coef)
     assert to_rware.layout.choices == [(m, m) for m in settings.RWARE_LAYOUTS]
     assert to_rware.max_steps.value == 500 and to_rware.lr.value == 5e-4
-    back = ui._task_maps("delivery", 500, 5e-4)
+    back = ui._task_maps("delivery", 500, 5e-4, 0.03)
     assert back.lr.value == declared.lr and back.max_steps.value == declared.max_steps
-    assert ui._task_maps(settings.RWARE, 500, 1e-3).lr == gr.skip()  # a rate of the user's own is kept
+    assert ui._task_maps(settings.RWARE, 500, 1e-3, declared.entropy_coef).lr == gr.skip()  # the user's own kept
+
+
+def test_the_entropy_box_shows_each_rware_maps_own_and_keeps_the_users():
+    declared = training.controls.config_class()
+    assert declared.entropy_coef != 0.03  # else the test below cannot tell a task's value from the declared one
+    first = ui._task_maps(settings.RWARE, declared.max_steps, declared.lr, declared.entropy_coef)
+    assert settings.RWARE_LAYOUTS[0] == TINY2 and first.entropy_coef.value == 0.03  # tiny-2ag's own start
+    assert ui._map_learner(settings.RWARE, TINY4, 5e-4, 0.03).entropy_coef.value == RwareTrainConfig.entropy_coef
+    assert ui._map_learner(settings.RWARE, TINY2, 5e-4, RwareTrainConfig.entropy_coef).entropy_coef.value == 0.03
+    assert ui._map_learner(settings.RWARE, TINY4, 5e-4, 0.05) == ui.MapLearner()  # the user's own: kept
+    assert ui._task_maps("delivery", 500, 5e-4, 0.03).entropy_coef.value == declared.entropy_coef
+    assert ui._map_learner(settings.RWARE, "classic", 5e-4, 0.03) == ui.MapLearner()  # another task's map: no change
 
 
 def rware_model_file(path, task=TINY2):

@@ -458,6 +458,13 @@ def test_training_on_an_rware_map_charts_mappo_against_pibt_and_the_paper(page):
     page.wait_for_function("document.querySelector('#train-layout input').value === 'rware-tiny-2ag-v2'",
                            timeout=30_000)
     assert page.input_value("#train-lr input") == "0.0005"  # (the episode length went to 500: the paper's line below)
+    # the entropy box follows the map: tiny-2ag's own start (its schedule falls from there), tiny-4ag's the default
+    entropy_is = "document.querySelector('#train-entropy-coef input').value === '{}'"
+    page.wait_for_function(entropy_is.format("0.03"), timeout=30_000)
+    for layout, entropy in (("rware-tiny-4ag-v2", "0.01"), ("rware-tiny-2ag-v2", "0.03")):
+        page.click("#train-layout input")
+        page.locator("ul[role=listbox] li", has_text=layout).click()
+        page.wait_for_function(entropy_is.format(entropy), timeout=30_000)
     page.check("#train-budget-kind input[value='timesteps']")
     set_number(page, "train-budget", 98_304)  # three sets of 64 episodes of 500 steps: three points
     page.click("#train-start")

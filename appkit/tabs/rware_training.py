@@ -6,8 +6,9 @@ PIBT's return here and the best the paper published for the task, Papoudakis et 
 On RWARE the tab trains MAPPO (one actor shared by the robots, a critic of the team's state) with RWARE's own
 defaults (agents.learners.rware_ppo.RwareTrainConfig.for_task: 64 warehouses at once, 32-step rollouts, 64 wide,
 and the task's own settings: on small-4ag each robot learns from its own deliveries, on tiny-2ag the entropy bonus
-falls from 0.03 to 0.003 over the budget); the page sets its learning rate, entropy bonus (kept fixed at the
-page's value: it replaces a task's schedule), episode length, seed and budget. The Architecture and the shield are the
+falls from 0.03 to 0.003 over the budget); the page sets its learning rate, entropy bonus, episode length, seed
+and budget. The page's boxes show the task's own values (page_value): one left there keeps the task's schedule
+(tiny-2ag's 0.03 falls to 0.003), another value is the run's, kept fixed. The Architecture and the shield are the
 other tasks' (RWARE's rules never let robots collide).
 """
 from __future__ import annotations
@@ -56,10 +57,18 @@ class RwareRunConfig:
         return f"MAPPO, {self.n_robots} robots on RWARE {self.layout}"
 
 
+def page_value(layout: str, name: str):
+    """What the page shows for one of PAGE_SETTINGS on an RWARE task: the value its run takes by default (the
+    defaults, the task's own settings over them)."""
+    return getattr(RwareTrainConfig.for_task(layout), name)
+
+
 def check(layout: str, total_timesteps: int | None, time_budget_s: float, seed: int, learner: dict) -> RwareRunConfig:
     """The run's settings from the page's (checked by name already): the learning rate, entropy bonus and episode
-    length taken, the task's RWARE defaults for the rest (RwareTrainConfig.for_task)."""
-    taken = {name: learner[name] for name in PAGE_SETTINGS if learner.get(name) is not None}
+    length taken, the task's RWARE defaults for the rest (RwareTrainConfig.for_task). A page value that is the
+    task's own is not a change: the task's schedule for it (tiny-2ag's falling entropy bonus) stays."""
+    taken = {name: learner[name] for name in PAGE_SETTINGS
+             if learner.get(name) is not None and learner[name] != page_value(layout, name)}
     budget = total_timesteps if total_timesteps is not None else 2**62
     train = RwareTrainConfig.for_task(layout, algo="mappo", seed=seed, seconds=time_budget_s, total_steps=budget,
                                       torch_threads=settings.TRAIN_THREADS, **taken)
