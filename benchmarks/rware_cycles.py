@@ -18,6 +18,7 @@ from warehouse.rware import RwareWorld, parse_task
 from warehouse.rware.world import ACTIONS
 
 LEGS = ("to the shelf", "to the goal", "back")
+NAME_WIDTH = 44  # the model column of the table
 SEEK, CARRY, RETURN = range(len(LEGS))
 
 
@@ -84,14 +85,23 @@ def model_cycles(path: str, episodes: int, seed: int) -> Cycles:
     return delivery_cycles(world, RwarePolicy(model, False, seed), episode_seeds(seed, episodes))
 
 
+def shown_name(name: str, width: int = NAME_WIDTH) -> str:
+    """A model's file name in `width` characters: a longer one keeps its start (the run) and its end (the seed),
+    the middle cut to '...'."""
+    if len(name) <= width:
+        return name
+    head = (width - 3) // 2
+    return f"{name[:head]}...{name[len(name) - (width - 3 - head):]}"
+
+
 def print_cycles(paths, episodes: int, seed: int) -> None:
     """Each model's legs (mean steps), turns and deliveries, a row each."""
     print(f"RWARE delivery cycles: {episodes} episodes a model, sampling (episode seeds of run seed {seed}); mean steps "
           f"of each leg; {load_average()}")
-    print(f"  {'model':44s} {'return':>7s} " + " ".join(f"{leg:>13s}" for leg in LEGS)
+    print(f"  {'model':{NAME_WIDTH}s} {'return':>7s} " + " ".join(f"{leg:>13s}" for leg in LEGS)
           + f" {'left':>6s} {'right':>6s} {'other lifts':>11s} {'undelivered':>11s}")
     for path in paths:
         got = model_cycles(path, episodes, seed)
         legs = " ".join("-".rjust(13) if got.mean(leg) is None else f"{got.mean(leg):>13.1f}" for leg in LEGS)
-        print(f"  {Path(path).name[-44:]:44s} {got.deliveries:>7.2f} {legs} {got.action_share['left']:>6.3f} "
+        print(f"  {shown_name(Path(path).name):{NAME_WIDTH}s} {got.deliveries:>7.2f} {legs} {got.action_share['left']:>6.3f} "
               f"{got.action_share['right']:>6.3f} {got.other_lifts:>11d} {got.undelivered:>11d}", flush=True)

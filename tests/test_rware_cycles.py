@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from agents.planning.rware_solver import RwareSolver
-from benchmarks.rware_cycles import LEGS, delivery_cycles
+from benchmarks.rware_cycles import LEGS, NAME_WIDTH, delivery_cycles, shown_name
 from warehouse.rware import RwareWorld, parse_task
 
 
@@ -98,3 +98,10 @@ def test_cycles_prints_a_row_for_each_model_and_refuses_what_is_not_one(tmp_path
             main(argv)
         err = capsys.readouterr().err
         assert "--models" in err or "--episodes" in err
+
+
+def test_a_long_model_name_keeps_its_run_and_its_seed():
+    name = "tiny2_lambda_seed3_rware-tiny-2ag-v2_seed3.pt_and_more_words"
+    shown = shown_name(name)
+    assert len(shown) == NAME_WIDTH and shown.startswith("tiny2_lambda") and shown.endswith(name[-15:])
+    assert "..." in shown and shown_name("short.pt") == "short.pt"
