@@ -145,6 +145,8 @@ def test_the_band_reads_each_run_off_its_own_clock_and_only_where_it_ran():
     x, mean, std = band_over([slow, fast], "seconds", points=21)  # the grid: 0, 10, ..., 200 s
     assert x[0] == 10.0 and x[-1] == 200.0  # from the first point any run has
     both, slow_only = x <= 100.0, x > 100.0  # the fast run's 10 updates end at 100 s, the slow one's at 200 s
-    np.testing.assert_allclose(mean[both & (x >= 20.0)], 6.0) and np.testing.assert_allclose(std[both & (x >= 20.0)], 2.0)
-    np.testing.assert_allclose(mean[slow_only], 4.0) and np.testing.assert_allclose(std[slow_only], 0.0)
+    np.testing.assert_allclose(mean[both & (x >= 20.0)], 6.0)
+    np.testing.assert_allclose(std[both & (x >= 20.0)], 2.0)
+    np.testing.assert_allclose(mean[slow_only], 4.0)
+    np.testing.assert_allclose(std[slow_only], 0.0)
     assert all(len(a) == 0 for a in band_over([{"curve": []}], "seconds"))  # a run that saw no episode end

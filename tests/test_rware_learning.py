@@ -318,5 +318,7 @@ def test_a_change_of_a_scheduled_value_keeps_it_fixed_unless_it_names_an_end(mon
     assert (scheduled.entropy_coef, scheduled.entropy_end, scheduled.lr, scheduled.lr_end) == (0.03, 0.003, 1e-3, 1e-4)
     fixed = RwareTrainConfig.for_task(task, entropy_coef=0.01)  # the page's bonus: the run keeps it
     assert (fixed.entropy_coef, fixed.entropy_end, fixed.lr, fixed.lr_end) == (0.01, None, 1e-3, 1e-4)
+    same = RwareTrainConfig.for_task(task, entropy_coef=0.03)  # the task's own start, as the app's page shows it
+    assert (same.entropy_coef, same.entropy_end) == (0.03, 0.003)  # no change: the schedule stays
     ended = RwareTrainConfig.for_task(task, entropy_coef=0.02, entropy_end=0.002, lr=5e-4)
     assert (ended.entropy_coef, ended.entropy_end, ended.lr, ended.lr_end) == (0.02, 0.002, 5e-4, None)

@@ -98,10 +98,13 @@ class RwareTrainConfig:
     @classmethod
     def for_task(cls, task: str, **changes) -> "RwareTrainConfig":
         """The config of a run on `task`: the defaults, the task's TASK_SETTINGS over them, `changes` over those.
-        A change of a value the task schedules (lr, entropy_coef) that names no end of its own drops the task's
-        end: the value asked for is the one the run keeps (as the app's page shows it)."""
-        dropped = {end for start, end in SCHEDULES.items() if start in changes and end not in changes}
-        own = {name: value for name, value in TASK_SETTINGS.get(task, {}).items() if name not in dropped}
+        A change of a value the task schedules (lr, entropy_coef) to another value, naming no end of its own,
+        drops the task's end: the value asked for is the one the run keeps. Asking for the task's own start (as the
+        app's page does, showing it) is no change: the schedule stays."""
+        task_own = TASK_SETTINGS.get(task, {})
+        dropped = {end for start, end in SCHEDULES.items()
+                   if start in changes and end not in changes and changes[start] != task_own.get(start)}
+        own = {name: value for name, value in task_own.items() if name not in dropped}
         return cls(task=task, **{**own, **changes})
 
     def check(self) -> "RwareTrainConfig":

@@ -65,10 +65,9 @@ def page_value(layout: str, name: str):
 
 def check(layout: str, total_timesteps: int | None, time_budget_s: float, seed: int, learner: dict) -> RwareRunConfig:
     """The run's settings from the page's (checked by name already): the learning rate, entropy bonus and episode
-    length taken, the task's RWARE defaults for the rest (RwareTrainConfig.for_task). A page value that is the
-    task's own is not a change: the task's schedule for it (tiny-2ag's falling entropy bonus) stays."""
-    taken = {name: learner[name] for name in PAGE_SETTINGS
-             if learner.get(name) is not None and learner[name] != page_value(layout, name)}
+    length taken, the task's RWARE defaults for the rest (RwareTrainConfig.for_task: a page value that is the
+    task's own start keeps the task's schedule, tiny-2ag's falling entropy bonus)."""
+    taken = {name: learner[name] for name in PAGE_SETTINGS if learner.get(name) is not None}
     budget = total_timesteps if total_timesteps is not None else 2**62
     train = RwareTrainConfig.for_task(layout, algo="mappo", seed=seed, seconds=time_budget_s, total_steps=budget,
                                       torch_threads=settings.TRAIN_THREADS, **taken)
