@@ -322,3 +322,55 @@ def test_a_change_of_a_scheduled_value_keeps_it_fixed_unless_it_names_an_end(mon
     assert (same.entropy_coef, same.entropy_end) == (0.03, 0.003)  # no change: the schedule stays
     ended = RwareTrainConfig.for_task(task, entropy_coef=0.02, entropy_end=0.002, lr=5e-4)
     assert (ended.entropy_coef, ended.entropy_end, ended.lr, ended.lr_end) == (0.02, 0.002, 5e-4, None)
+
+
+def test_home_is_the_cell_each_robot_lifted_its_shelf_from_and_the_actor_reads_the_way_there():
+    from agents.planning.rware_solver import RwareSolver
+
+    world = RwareWorld(parse_task("rware-tiny-2ag-v2"), envs=2)
+    obs, solver = world.reset([0, 1]), RwareSolver(world)
+    model = RwareActorCritic(2, 71, 16, "mappo", home=True)
+    state, lifted_at = model.initial_state(2), np.zeros((2, 2, 2))
+    carried_before, away = np.full((2, 2), -1), 0
+    for _ in range(150):  # the solver fetches, delivers and carries shelves back: every leg of a cycle
+        cell = np.stack([world.x, world.y], axis=-1).astype(float)
+        lifted = (world.carried >= 0) & (carried_before < 0)
+        lifted_at = np.where(lifted[..., None], cell, lifted_at)  # the slow way: the cell a lift happened on
+        _, _, state = model.step(torch.from_numpy(obs), state)
+        way = model.inputs(torch.from_numpy(obs), state)[..., 71:].numpy()
+        carrying = (world.carried >= 0)[..., None]
+        np.testing.assert_array_equal(state.numpy(), np.where(carrying, lifted_at, cell))
+        np.testing.assert_array_equal(way, np.where(carrying, lifted_at - cell, 0))
+        away += int(np.count_nonzero(way.any(axis=-1)))
+        carried_before = world.carried.copy()
+        obs, _, _ = world.step(solver.act())
+    assert away > 50  # robots carried shelves away from where they lifted them
+
+
+def test_a_model_with_homes_trains_saves_loads_and_plays_as_it_trained(tmp_path):
+    trainer = RwareTrainer(small(home=True, total_steps=42))
+    rollout = trainer.collect()
+    assert rollout["obs"].shape == (7, 3, 2, 73)  # rware's 71 numbers and the way home
+    with torch.no_grad():  # the update reads the vectors the actor acted on
+        logits, _ = trainer.model(rollout["obs"].reshape(21, 2, 73))
+    replayed, _ = log_prob_and_entropy(logits, rollout["actions"].reshape(21, 2))
+    assert torch.allclose(replayed, rollout["logp"].reshape(21, 2), atol=1e-5)
+    trainer.update(rollout)
+    trainer.save(tmp_path / "home.pt")
+    model, _ = load_rware_model(tmp_path / "home.pt")
+    assert model.home and not model.memory and model.inputs_size == 73
+    obs = torch.from_numpy(RwareWorld(parse_task("rware-tiny-2ag-v2"), envs=2).reset([3, 4]))
+    start = model.initial_state(2)
+    torch.testing.assert_close(model.step(obs, start)[0], trainer.model.step(obs, start)[0])
+    policy = RwarePolicy(model)
+    policy.act(obs.numpy())
+    assert policy.state.shape == (2, 2, 2)  # it remembers each robot's home from one call to the next
+
+
+def test_a_model_has_one_memory_home_or_gru():
+    with pytest.raises(ValueError, match="^home and memory"):
+        small(home=True, memory=True).check()
+    with pytest.raises(ValueError, match="memory and home"):
+        RwareActorCritic(2, 71, 16, home=True, memory=True)
+    with pytest.raises(ValueError, match="^home"):
+        small(home="yes").check()

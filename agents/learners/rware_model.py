@@ -25,6 +25,7 @@ from agents.learners.checkpoint import (
 )
 from agents.learners.networks import HIDDEN_GAIN, POLICY_GAIN, VALUE_GAIN, mlp, orthogonal_linear, sample_actions
 from warehouse.rware import observation_size, parse_task
+from warehouse.rware.observe import CARRYING, X, Y
 from warehouse.rware.world import ACTIONS
 
 ALGOS = {"ippo": "a critic per robot on its own vector", "mappo": "one critic for the team on every robot's vector"}
@@ -35,6 +36,9 @@ _METADATA = {"format_version": int, "world": str, "task": str, "algo": str, "hid
 MAX_HIDDEN = 1024
 _CRITIC_HEAD = "critic.4.weight"  # the critic mlp's last layer: one row, or one a robot (own_values)
 ACTIVATION = nn.ReLU  # EPyMARL's; on one core torch's tanh cost as much as the layers themselves (profiled)
+HOME_NUMBERS = 2  # a home is a cell, x and y, as a robot's vector begins (X, Y); and the way there, dx and dy
+_CELL = slice(X, Y + 1)  # a robot's x and y, side by side in its vector
+_ACTOR_IN = "actor.0.weight"  # the feed-forward actor's first layer: its inputs say whether the model has `home`
 
 
 class RwareActorCritic(nn.Module):
@@ -51,44 +55,77 @@ class RwareActorCritic(nn.Module):
     and out of `step`; `forward` is for the feed-forward actor only.
 
     `own_values=True` (MAPPO only) makes the centralised critic give each robot the value of its own reward, one
-    head a robot on every robot's vector, for a learner that credits each robot with its own deliveries."""
+    head a robot on every robot's vector, for a learner that credits each robot with its own deliveries.
+
+    `home=True` makes each robot remember its shelf's home, the cell it lifted the shelf from (where it last stood
+    unloaded: lifting does not move it), and gives the actor and the critic the way there, home minus the robot's
+    cell (0, 0 while unloaded). A memory made by hand from the robot's own vectors, not learned: rware's robot sees
+    3 x 3 cells, and a shelf carried back after its delivery needs a free cell, its home always one unless another
+    robot filled it. Its state (envs, robots, 2), the home's x and y, goes in and out of `step` as the GRU's does;
+    `forward` reads the vectors with the way home appended (`inputs`)."""
 
     def __init__(self, robots: int, obs_size: int, hidden: int = 128, algo: str = "mappo",
-                 position_scale: tuple[float, float] | None = None, memory: bool = False, own_values: bool = False):
+                 position_scale: tuple[float, float] | None = None, memory: bool = False, own_values: bool = False,
+                 home: bool = False):
         super().__init__()
         if algo not in ALGOS:
             raise ValueError(f"algo must be one of {', '.join(ALGOS)}; got {algo!r}")
         if own_values and algo != "mappo":
             raise ValueError("own_values is MAPPO's: an IPPO critic values each robot on its own vector already")
+        if memory and home:
+            raise ValueError("memory and home: a model has one memory, the GRU or its shelf's home")
         self.robots, self.obs_size, self.hidden, self.algo, self.memory = robots, obs_size, hidden, algo, memory
-        self.own_values = own_values
+        self.own_values, self.home = own_values, home
+        self.inputs_size = obs_size + (HOME_NUMBERS if home else 0)  # a robot's vector as the networks read it
         if memory:
             self.encoder = nn.Sequential(orthogonal_linear(obs_size + robots, hidden, HIDDEN_GAIN), ACTIVATION())
             self.gru = nn.GRU(hidden, hidden)  # torch's loop over time (C++), not one Python call a step
             self.head = orthogonal_linear(hidden, len(ACTIONS), POLICY_GAIN)
         else:
-            self.actor = mlp(obs_size + robots, len(ACTIONS), POLICY_GAIN, hidden, ACTIVATION)
-        critic_in = robots * obs_size if algo == "mappo" else obs_size + robots
+            self.actor = mlp(self.inputs_size + robots, len(ACTIONS), POLICY_GAIN, hidden, ACTIVATION)
+        critic_in = robots * self.inputs_size if algo == "mappo" else self.inputs_size + robots
         self.critic = mlp(critic_in, robots if own_values else 1, VALUE_GAIN, hidden, ACTIVATION)
         self.register_buffer("numbers", torch.eye(robots), persistent=False)
-        scale = torch.ones(obs_size)
+        scale = torch.ones(self.inputs_size)
         if position_scale is not None:
             scale[:2] = torch.tensor(position_scale)
+            if home:
+                scale[obs_size:] = torch.tensor(position_scale)  # the way home, in cells as x and y are
         self.register_buffer("input_scale", scale)
 
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Logits and values of robot vectors (..., robots, inputs_size): rware's, and with `home` the way home."""
         if self.memory:
             raise TypeError("a model with memory acts through step(obs, state)")
         own, values = self._read(obs)
         return self.actor(own), values
 
+    @property
+    def remembers(self) -> bool:
+        """Whether it carries a state from step to step (a GRU's or the shelves' homes)."""
+        return self.memory or self.home
+
     def initial_state(self, envs: int) -> torch.Tensor | None:
-        """The memory at an episode's start (zeros), None without memory."""
+        """The memory at an episode's start (zeros; a home is set at the first step, every robot unloaded then),
+        None without memory."""
+        if self.home:
+            return torch.zeros(envs, self.robots, HOME_NUMBERS)
         return torch.zeros(envs, self.robots, self.hidden) if self.memory else None
+
+    def inputs(self, obs: torch.Tensor, state: torch.Tensor | None) -> torch.Tensor:
+        """The vectors the networks read after `obs` with the memory `state` after it: with `home`, each robot's
+        way home appended (the shelf's home minus its cell); rware's vectors as they are otherwise."""
+        if not self.home:
+            return obs
+        return torch.cat([obs, state - obs[..., _CELL]], dim=-1)
 
     def step(self, obs: torch.Tensor, state: torch.Tensor | None
              ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """One step of every robot: logits, values and the memory after it (None without memory)."""
+        if self.home:
+            carrying = obs[..., CARRYING:CARRYING + 1] > 0
+            state = torch.where(carrying, state, obs[..., _CELL])  # unloaded: its cell is the next home
+            return (*self.forward(self.inputs(obs, state)), state)
         if not self.memory:
             return (*self.forward(obs), None)
         own, values = self._read(obs)
@@ -155,10 +192,13 @@ def load_rware_model(path, task: str | None = None) -> tuple[RwareActorCritic, d
     memory = isinstance(state, dict) and "gru.weight_ih_l0" in state
     head = state.get(_CRITIC_HEAD) if isinstance(state, dict) else None
     own_values = metadata["algo"] == "mappo" and trained.robots > 1 and getattr(head, "shape", (1,))[0] == trained.robots
-    model = RwareActorCritic(trained.robots, observation_size(metadata["sensor_range"]), metadata["hidden"],
-                             metadata["algo"], memory=memory, own_values=own_values)
+    obs_size = observation_size(metadata["sensor_range"])
+    actor_in = state.get(_ACTOR_IN) if isinstance(state, dict) else None
+    home = not memory and getattr(actor_in, "shape", (0, 0))[-1] == obs_size + HOME_NUMBERS + trained.robots
+    model = RwareActorCritic(trained.robots, obs_size, metadata["hidden"], metadata["algo"], memory=memory,
+                             own_values=own_values, home=home)
     if isinstance(state, dict) and "input_scale" not in state:  # saved before positions were scaled: raw
-        state = {**state, "input_scale": torch.ones(model.obs_size)}
+        state = {**state, "input_scale": torch.ones(model.inputs_size)}
     try:
         model.load_state_dict(state)
         if not bool(torch.isfinite(model.input_scale).all() and (model.input_scale > 0).all()):
@@ -203,7 +243,7 @@ class RwarePolicy:
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         with torch.no_grad():
-            if self.model.memory and (self.state is None or self.state.shape[0] != obs.shape[0]):
+            if self.model.remembers and (self.state is None or self.state.shape[0] != obs.shape[0]):
                 self.state = self.model.initial_state(obs.shape[0])
             logits, _, self.state = self.model.step(torch.from_numpy(obs), self.state)
             actions, _ = sample_actions(logits, self.deterministic, self.generator)

@@ -94,6 +94,7 @@ class RwareTrainConfig:
     scale_positions: bool = False  # x / columns, y / rows (RwareActorCritic): small-4ag sooner, tiny-2ag worse
     memory: bool = False  # a GRU in the actor (RwareActorCritic): minibatches are then of envs, not of steps
     workers: int = 1  # processes training the model together, `envs / workers` envs each (one core each, ideally)
+    home: bool = False  # each robot remembers the cell it lifted its shelf from and reads the way there (RwareActorCritic)
 
     @classmethod
     def for_task(cls, task: str, **changes) -> "RwareTrainConfig":
@@ -130,9 +131,11 @@ class RwareTrainConfig:
             check_number("seconds", self.seconds, 0, low_open=True)
         if self.torch_threads is not None:
             check_int("torch_threads", self.torch_threads, 1)
-        for name in ("scale_positions", "memory"):
+        for name in ("scale_positions", "memory", "home"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be true or false; got {getattr(self, name)!r}")
+        if self.memory and self.home:
+            raise ValueError("home and memory: a model has one memory, its shelf's home or a GRU; set one of them false")
         check_int("workers", self.workers, 1, MAX_WORKERS)
         if self.envs % self.workers:
             raise ValueError(f"workers ({self.workers}) must divide envs ({self.envs}): each steps as many")
@@ -161,7 +164,7 @@ class RwareTrainer:
         self.obs = self.world.reset([cfg.seed * cfg.envs + rank * local + k for k in range(local)])
         scale = (1 / self.world.layout.columns, 1 / self.world.layout.rows) if cfg.scale_positions else None
         self.model = RwareActorCritic(self.world.robots, observation_size(1), cfg.hidden, cfg.algo, scale, cfg.memory,
-                                      own_values=cfg.credit == "own" and cfg.algo == "mappo")
+                                      own_values=cfg.credit == "own" and cfg.algo == "mappo", home=cfg.home)
         self.state = self.model.initial_state(local)  # the actor's memory before self.obs (None without one)
         self.starts = np.ones(local, bool)  # whether self.obs begins an episode
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.lr, eps=1e-5)
@@ -285,7 +288,7 @@ class RwareTrainer:
             logits, values, state = self.model.step(torch.from_numpy(self.obs), self.state)
             for _ in range(t_steps):
                 actions, logp = sample_actions(logits, generator=self.generator)
-                keep["obs"].append(self.obs)
+                keep["obs"].append(self.model.inputs(torch.from_numpy(self.obs), state))  # as the actor read them
                 keep["starts"].append(torch.from_numpy(self.starts))
                 obs, rewards, done = self.world.step(actions.numpy())
                 self.episode_return += rewards.sum(axis=1)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 SELF_NUMBERS = 8  # x, y, carrying, heading one-hot (4), on a highway
+X, Y, CARRYING = 0, 1, 2  # where those first three are in the vector
 CELL_NUMBERS = 7  # a robot there, its heading one-hot (4), a shelf there, that shelf requested
 # what a cell reads as, by its code: 3 x (0 no robot, else its heading + 1) + (0 no shelf, 1 a shelf, 2 requested)
 _ROBOT_READS = [[0, 1, 0, 0, 0], [1, 1, 0, 0, 0], [1, 0, 1, 0, 0], [1, 0, 0, 1, 0], [1, 0, 0, 0, 1]]
@@ -22,8 +23,8 @@ def own_reads(grids, columns: int) -> np.ndarray:
     2 + carrying: one `take` a step instead of a write for each number."""
     y, x = np.divmod(grids.map_cell, columns)  # the border's rows are never read: no robot stands there
     table = np.zeros((grids.size, 4, 2, SELF_NUMBERS), np.float32)
-    table[..., 0], table[..., 1] = x[:, None, None], y[:, None, None]
-    table[..., 2] = np.arange(2)
+    table[..., X], table[..., Y] = x[:, None, None], y[:, None, None]
+    table[..., CARRYING] = np.arange(2)
     table[..., 3:7] = HEADINGS[:, None, :]
     table[..., 7] = grids.highway[:, None, None]
     return table.reshape(-1, SELF_NUMBERS)
