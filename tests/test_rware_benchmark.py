@@ -125,7 +125,7 @@ def test_a_run_records_its_tasks_own_settings_and_the_commands():
                        "settings": {"envs": 4, "rollout_steps": 8}})
     finally:
         torch.set_num_threads(threads)
-    assert got["config"] == {"credit": "own", "envs": 4, "rollout_steps": 8}  # TASK_SETTINGS' and the command's
+    assert got["config"] == {"credit": "own", "home": True, "envs": 4, "rollout_steps": 8}  # TASK_SETTINGS', the command's
     assert got["curve"] and got["sampling"] >= 0
 
 

@@ -299,13 +299,14 @@ def test_with_memory_minibatches_are_of_envs():
 def test_a_task_trains_with_its_own_settings_over_the_defaults_and_changes_over_those():
     from agents.learners.rware_ppo import TASK_SETTINGS
 
-    assert TASK_SETTINGS["rware-small-4ag-v2"] == {"credit": "own"}
+    assert TASK_SETTINGS["rware-small-4ag-v2"] == {"credit": "own", "home": True}
     small_run = RwareTrainConfig.for_task("rware-small-4ag-v2", seed=3)
-    assert small_run.credit == "own" and small_run.seed == 3 and small_run.task == "rware-small-4ag-v2"
+    assert small_run.credit == "own" and small_run.home and small_run.seed == 3 and small_run.task == "rware-small-4ag-v2"
     assert RwareTrainConfig.for_task("rware-small-4ag-v2", credit="team").credit == "team"  # a change wins
+    assert not RwareTrainConfig.for_task("rware-small-4ag-v2", home=False).home
     assert RwareTrainConfig.for_task("rware-tiny-4ag-v2") == RwareTrainConfig(task="rware-tiny-4ag-v2")
     tiny_run = RwareTrainConfig.for_task("rware-tiny-2ag-v2")
-    assert (tiny_run.entropy_coef, tiny_run.entropy_end, tiny_run.credit) == (0.03, 0.003, "team")
+    assert (tiny_run.entropy_coef, tiny_run.entropy_end, tiny_run.credit, tiny_run.home) == (0.03, 0.003, "team", True)
 
 
 def test_a_change_of_a_scheduled_value_keeps_it_fixed_unless_it_names_an_end(monkeypatch):
