@@ -7,9 +7,9 @@ On RWARE the tab trains MAPPO (one actor shared by the robots, a critic of the t
 defaults (agents.learners.rware_ppo.RwareTrainConfig.for_task: 64 warehouses at once, 32-step rollouts, 64 wide,
 and the task's own settings: on small-4ag each robot learns from its own deliveries, on tiny-2ag the entropy bonus
 falls from 0.03 to 0.003 over the budget, and on both each robot remembers its shelf's home); the page sets its
-learning rate, entropy bonus, episode length, seed and budget. The page's boxes show the task's own values (page_value): one left there keeps the task's schedule
-(tiny-2ag's 0.03 falls to 0.003), another value is the run's, kept fixed. The Architecture and the shield are the
-other tasks' (RWARE's rules never let robots collide).
+learning rate, entropy bonus, episode length, seed and budget. The page's boxes show the task's own values
+(page_value): one left there keeps the task's schedule (tiny-2ag's 0.03 falls to 0.003), another value is the
+run's, kept fixed. The Architecture and the shield are the other tasks' (RWARE's rules never let robots collide).
 """
 from __future__ import annotations
 
