@@ -88,7 +88,7 @@ class RwareActorCritic(nn.Module):
         self.register_buffer("numbers", torch.eye(robots), persistent=False)
         scale = torch.ones(self.inputs_size)
         if position_scale is not None:
-            scale[:2] = torch.tensor(position_scale)
+            scale[_CELL] = torch.tensor(position_scale)
             if home:
                 scale[obs_size:] = torch.tensor(position_scale)  # the way home, in cells as x and y are
         self.register_buffer("input_scale", scale)
