@@ -51,7 +51,7 @@ CREDITS = {"team": "every robot learns from the team's reward, the sum of the ro
 # from their own deliveries reached 27.00 in 5 of 5 runs of 30 minutes, with the team's reward in 1 of 4; tiny-2ag
 # with an entropy bonus from 0.03 down to 0.003 over the budget reached 21.16 in 5 of 5 (the defaults' fixed 0.01:
 # 3 of 5, two seeds stuck near 19.5, their robots carrying shelves back the long way). Over those, each robot
-# remembering its shelf's home (`home`): tiny-2ag ends at 27 in every run, small-4ag at 33 (the way back from a goal
+# remembering its shelf's home (`home`): tiny-2ag ends at 27 in every run of five, small-4ag at 31-33 (the way back from a goal
 # 14 steps against 20-28); tiny-4ag reaches 49.42 with the defaults (5 of 5). RwareTrainConfig.for_task applies
 # them (the app's training, benchmarks.rware learn)
 TASK_SETTINGS = {"rware-small-4ag-v2": {"credit": "own", "home": True},
